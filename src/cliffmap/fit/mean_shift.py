@@ -1,0 +1,303 @@
+r"""Mean Shift on the cylinder: the number and place of the modes that start EM.
+
+Paper Sec. III-A-2: the window is a Gaussian with covariance
+:math:`\mathrm{diag}(h_\theta^2, h_\rho^2)` whose widths follow Silverman's rule
+:math:`h = (4\hat\sigma^5 / 3N)^{1/5}` with :math:`\hat\sigma` the *standard
+deviation* (the circular one, :math:`\sqrt{-2\ln\bar R}`, for θ).  The public
+MATLAB code puts the variance into the rule and then uses the result as a
+covariance; we do not.
+
+Each window centre moves to the kernel-weighted mean of the data under it:
+the weighted *circular* mean for θ, the weighted arithmetic mean for ρ.  The
+kernel is wrapped in θ (a sum over windings, as the SWND of eq. 2).
+
+Why it is fast: the kernel sums are those of *binned* mean shift.  The
+(weighted) observations are spread by linear binning onto a regular grid on
+the cylinder with cells of a quarter bandwidth; the four sums a window needs
+(:math:`\sum K w`, :math:`\sum K w\cos\theta`, :math:`\sum K w\sin\theta`,
+:math:`\sum K w\rho`) are computed for every grid node at once by Gaussian
+filtering (periodic along θ, which *is* the winding sum), and each window
+reads them by bilinear interpolation.  One iteration then costs O(#windows),
+the filtering O(grid size); nothing is O(n²) (Wand 1994, "Fast computation of
+multivariate kernel estimators"; Carreira-Perpiñán 2015, "A review of
+mean-shift algorithms for clustering", §2.3).  Windows start from every
+occupied cell, so every observation climbs (with its cell) to a mode.  The
+exact per-point version, O(n²) per iteration, is kept in the test suite as
+the oracle.
+
+Hand-written: scikit-learn's ``MeanShift`` is Euclidean and isotropic; it can
+neither wrap θ nor use a per-axis bandwidth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import gaussian_filter
+
+from cliffmap.circular import TWO_PI, angle_difference, circular_std, wrap_angle
+
+__all__ = ["MeanShiftResult", "circular_mean_by", "mean_shift", "silverman_bandwidth"]
+
+#: Smallest bandwidth (rad, m/s): keeps identical observations from giving h = 0.
+MIN_BANDWIDTH = (1e-3, 1e-3)
+
+#: Largest number of grid cells along one axis of the binned kernel sums.
+MAX_CELLS = 2048
+
+
+def silverman_bandwidth(
+    theta: NDArray[np.float64], rho: NDArray[np.float64], weights: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
+    r"""Silverman's rule of thumb for each axis, :math:`h = (4\hat\sigma^5/3N)^{1/5}`.
+
+    Silverman, *Density Estimation for Statistics and Data Analysis*, 1986,
+    eq. 3.28, as used in paper Sec. III-A-2.  For θ, :math:`\hat\sigma` is the
+    circular standard deviation :math:`\sqrt{-2\ln \bar R}`; it is capped at π
+    (a uniform sample would give infinity).  ``N`` is the number of
+    observations (the sum of ``weights`` when given).
+
+    Returns
+    -------
+    numpy.ndarray, shape (2,)
+        :math:`(h_\theta, h_\rho)`, at least :data:`MIN_BANDWIDTH`.
+    """
+    w = np.ones_like(theta) if weights is None else np.asarray(weights, dtype=float)
+    n = float(np.sum(w))
+    sigma_theta = min(float(circular_std(theta, w)), np.pi)
+    mean_rho = np.sum(w * rho) / n
+    sigma_rho = float(np.sqrt(np.sum(w * (rho - mean_rho) ** 2) / n))
+    sigma = np.array([sigma_theta, sigma_rho])
+    h = (4.0 * sigma**5 / (3.0 * n)) ** 0.2
+    return np.maximum(h, MIN_BANDWIDTH)
+
+
+@dataclass(frozen=True)
+class MeanShiftResult:
+    """Outcome of :func:`mean_shift`.
+
+    Attributes
+    ----------
+    modes : ndarray, shape (M, 2)
+        Mode positions (θ in ``[0, 2π)``, ρ), densest first.
+    labels : ndarray, shape (n,)
+        Index of the mode each observation climbed to.
+    density : ndarray, shape (M,)
+        Kernel density (unnormalised kernel sum) at each mode.
+    bandwidth : ndarray, shape (2,)
+        The window widths used.
+    n_iter : int
+        Iterations until every window stopped moving.
+    """
+
+    modes: NDArray[np.float64]
+    labels: NDArray[np.int64]
+    density: NDArray[np.float64]
+    bandwidth: NDArray[np.float64]
+    n_iter: int
+
+
+def _grid(
+    theta: NDArray[np.float64], rho: NDArray[np.float64], bandwidth: NDArray[np.float64]
+) -> tuple[int, float, float, int, float]:
+    """Grid over the cylinder: θ cells over [0, 2π), ρ cells over the data ± 5 h.
+
+    Cells are a quarter bandwidth, but at most :data:`MAX_CELLS` along an axis.
+    Returns ``(n_theta, cell_theta, rho0, n_rho, cell_rho)``.
+    """
+    n_theta = int(min(MAX_CELLS, max(4, np.ceil(TWO_PI / (0.25 * bandwidth[0])))))
+    lo, hi = float(rho.min()) - 5 * bandwidth[1], float(rho.max()) + 5 * bandwidth[1]
+    cell_rho = max(0.25 * bandwidth[1], (hi - lo) / MAX_CELLS)
+    n_rho = int(np.ceil((hi - lo) / cell_rho)) + 1
+    return n_theta, TWO_PI / n_theta, lo, n_rho, cell_rho
+
+
+def _corners(
+    theta: NDArray[np.float64], rho: NDArray[np.float64], grid: tuple[int, float, float, int, float]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """Lower grid corner (periodic in θ) and fractional offsets of each point."""
+    n_theta, cell_theta, rho0, n_rho, cell_rho = grid
+    ft = theta / cell_theta
+    fr = np.clip((rho - rho0) / cell_rho, 0.0, n_rho - 1.000001)
+    it, ir = np.floor(ft).astype(np.int64), np.floor(fr).astype(np.int64)
+    return it % n_theta, ir, ft - it, fr - ir
+
+
+def _interpolate(
+    fields: NDArray[np.float64],
+    theta: NDArray[np.float64],
+    rho: NDArray[np.float64],
+    grid: tuple[int, float, float, int, float],
+) -> NDArray[np.float64]:
+    """Bilinear interpolation of ``fields`` (F, n_theta, n_rho) at the points."""
+    it, ir, at, ar = _corners(theta, rho, grid)
+    it1 = (it + 1) % grid[0]
+    return (
+        fields[:, it, ir] * ((1 - at) * (1 - ar))
+        + fields[:, it1, ir] * (at * (1 - ar))
+        + fields[:, it, ir + 1] * ((1 - at) * ar)
+        + fields[:, it1, ir + 1] * (at * ar)
+    )
+
+
+def _kernel_sums(
+    theta: NDArray[np.float64],
+    rho: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    bandwidth: NDArray[np.float64],
+    grid: tuple[int, float, float, int, float],
+) -> NDArray[np.float64]:
+    r"""Gaussian-filtered ``w``, ``w cos θ``, ``w sin θ``, ``w ρ`` on the grid.
+
+    Linear binning puts each observation's weight on its four grid corners;
+    the filter is periodic along θ (the wrapped kernel) and zero outside the
+    ρ range (which holds no data).
+    """
+    n_theta, cell_theta, rho0, n_rho, cell_rho = grid
+    it, ir, at, ar = _corners(theta, rho, grid)
+    it1 = (it + 1) % n_theta
+    mass = np.zeros((n_theta, n_rho))
+    for ti, ri, share in (
+        (it, ir, (1 - at) * (1 - ar)),
+        (it1, ir, at * (1 - ar)),
+        (it, ir + 1, (1 - at) * ar),
+        (it1, ir + 1, at * ar),
+    ):
+        np.add.at(mass, (ti, ri), weights * share)
+    node_theta = np.arange(n_theta) * cell_theta
+    node_rho = rho0 + np.arange(n_rho) * cell_rho
+    raw = np.stack(
+        [
+            mass,
+            mass * np.cos(node_theta)[:, None],
+            mass * np.sin(node_theta)[:, None],
+            mass * node_rho[None, :],
+        ]
+    )
+    sigma = (0.0, bandwidth[0] / cell_theta, bandwidth[1] / cell_rho)
+    return gaussian_filter(raw, sigma, mode=("constant", "wrap", "constant"), truncate=5.0)
+
+
+def mean_shift(
+    theta: NDArray[np.float64],
+    rho: NDArray[np.float64],
+    bandwidth: NDArray[np.float64] | None = None,
+    *,
+    weights: NDArray[np.float64] | None = None,
+    max_iter: int = 500,
+    tol: float = 1e-3,
+    merge_radius: float = 1.0,
+) -> MeanShiftResult:
+    """Find the modes of a sample on the cylinder by (binned) mean shift.
+
+    Parameters
+    ----------
+    theta, rho : ndarray, shape (n,)
+        Observations; θ in radians (any range), ρ in m/s.
+    bandwidth : ndarray, shape (2,), optional
+        :math:`(h_\\theta, h_\\rho)`; default :func:`silverman_bandwidth`.
+    weights : ndarray, shape (n,), optional
+        Observation weights (counts).
+    max_iter : int
+        Largest number of mean-shift steps.
+    tol : float
+        A window has converged when it moves less than ``tol`` bandwidths.
+    merge_radius : float
+        Converged windows closer than this many bandwidths (scaled distance,
+        θ wrapped) are one mode; the densest window names it.
+
+    Returns
+    -------
+    MeanShiftResult
+    """
+    theta = wrap_angle(theta)
+    rho = np.asarray(rho, dtype=float)
+    w = np.ones_like(theta) if weights is None else np.asarray(weights, dtype=float)
+    h = silverman_bandwidth(theta, rho, w) if bandwidth is None else np.asarray(bandwidth, float)
+    grid = _grid(theta, rho, h)
+    fields = _kernel_sums(theta, rho, w, h, grid)
+
+    # one window per occupied quarter-bandwidth cell, started at its members' mean
+    n_theta = int(np.ceil(TWO_PI / (0.25 * h[0])))
+    key = np.minimum((theta * (n_theta / TWO_PI)).astype(np.int64), n_theta - 1) + n_theta * (
+        np.floor((rho - rho.min()) / (0.25 * h[1])).astype(np.int64)
+    )
+    _, cell = np.unique(key, return_inverse=True)
+    count = np.bincount(cell, weights=w)
+    s_theta = circular_mean_by(theta, w, cell, count)
+    s_rho = np.bincount(cell, weights=w * rho) / count
+
+    active = np.arange(s_theta.size)
+    n_iter = 0
+    while active.size and n_iter < max_iter:
+        n_iter += 1
+        d, c, s, r = _interpolate(fields, s_theta[active], s_rho[active], grid)
+        t_new, r_new = wrap_angle(np.arctan2(s, c)), r / d
+        step = np.hypot(
+            angle_difference(t_new, s_theta[active]) / h[0], (r_new - s_rho[active]) / h[1]
+        )
+        s_theta[active], s_rho[active] = t_new, r_new
+        active = active[step >= tol]
+    density = _interpolate(fields[:1], s_theta, s_rho, grid)[0]
+    modes, window_mode = _merge(s_theta, s_rho, density, h, merge_radius)
+    mode_density = _interpolate(fields[:1], modes[:, 0], modes[:, 1], grid)[0]
+    return MeanShiftResult(
+        modes=modes,
+        labels=window_mode[cell],
+        density=mode_density,
+        bandwidth=h,
+        n_iter=n_iter,
+    )
+
+
+def circular_mean_by(
+    theta: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    group: NDArray[np.int64],
+    total: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Weighted circular mean of ``theta`` within each ``group`` (0..G-1)."""
+    c = np.bincount(group, weights=weights * np.cos(theta)) / total
+    s = np.bincount(group, weights=weights * np.sin(theta)) / total
+    return wrap_angle(np.arctan2(s, c))
+
+
+def _merge(
+    s_theta: NDArray[np.float64],
+    s_rho: NDArray[np.float64],
+    density: NDArray[np.float64],
+    bandwidth: NDArray[np.float64],
+    radius: float,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Merge converged windows closer than ``radius`` bandwidths, densest first.
+
+    Windows that converged to the same point (within a tenth of a bandwidth)
+    are collapsed first, so the greedy pass runs over a handful of candidates.
+    """
+    n_theta = max(1, int(np.ceil(TWO_PI / (0.1 * bandwidth[0]))))
+    key = np.round(s_theta / (TWO_PI / n_theta)).astype(np.int64) % n_theta + n_theta * np.round(
+        s_rho / (0.1 * bandwidth[1])
+    ).astype(np.int64)
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    best = np.full(first.size, -np.inf)
+    np.maximum.at(best, inverse, density)
+    order = np.argsort(-best, kind="stable")
+    candidate_mode = np.full(first.size, -1, dtype=np.int64)
+    centres: list[int] = []
+    for i in order:
+        t, r = s_theta[first[i]], s_rho[first[i]]
+        if centres:
+            c = first[np.asarray(centres)]
+            d = np.hypot(
+                angle_difference(s_theta[c], t) / bandwidth[0], (s_rho[c] - r) / bandwidth[1]
+            )
+            nearest = int(np.argmin(d))
+            if d[nearest] < radius:
+                candidate_mode[i] = nearest
+                continue
+        candidate_mode[i] = len(centres)
+        centres.append(int(i))
+    c = first[np.asarray(centres)]
+    return np.column_stack([s_theta[c], s_rho[c]]), candidate_mode[inverse]

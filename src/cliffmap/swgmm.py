@@ -1,0 +1,230 @@
+r"""The semi-wrapped normal distribution and its mixtures (SWGMM) on the cylinder.
+
+A velocity :math:`V = (\theta, \rho)` lives on the cylinder
+:math:`S^1 \times \mathbb{R}`: the orientation wraps around, the speed does
+not.  The semi-wrapped normal density is the periodic sum (paper eq. 2)
+
+.. math:: \mathcal{N}^{SW}_{\mu,\Sigma}(V) = \sum_{k\in\mathbb{Z}}
+          \mathcal{N}_{\mu,\Sigma}\big([\theta + 2\pi k, \rho]^T\big)
+
+and an SWGMM is the mixture :math:`\sum_j \pi_j \mathcal{N}^{SW}_{\mu_j,\Sigma_j}`
+(eq. 3).  Vectors are ordered :math:`(\theta, \rho)`, covariances
+:math:`[[\sigma_{\theta\theta}, \sigma_{\theta\rho}], [\sigma_{\rho\theta},
+\sigma_{\rho\rho}]]`; mean orientations are kept in :math:`[0, 2\pi)`.
+
+The sum is evaluated on the wrapped difference
+:math:`\delta = \mathrm{wrap}(\theta - \mu_\theta) \in [-\pi, \pi)` over the
+windings :math:`k = -W..W`, with :math:`W` chosen from :math:`\sigma_\theta`
+so that the neglected mass is below ``tol`` (:func:`winding_range`): one term
+for a concentrated component, more for a diffuse one.  Everything is computed
+in log space.
+
+Hand-written: scikit-learn's mixtures and scipy's distributions have no
+wrapped dimension (see ``notes/ecosystem.md``).
+
+References
+----------
+A. Roy, S. K. Parui, U. Roy, "SWGMM: a semi-wrapped Gaussian mixture model for
+clustering of circular-linear data", Pattern Anal. Appl., 2016.
+
+T. P. Kucner et al., "Enabling Flow Awareness for Mobile Robots in Partially
+Observable Environments", IEEE RA-L 2(2), 2017, eqs. 2–3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.special import logsumexp, ndtri
+
+from cliffmap.circular import TWO_PI, angle_difference, wrap_angle
+
+__all__ = [
+    "component_log_density",
+    "logpdf",
+    "pdf",
+    "sample",
+    "winding_range",
+    "windings",
+]
+
+#: Largest winding range ever used.  σθ ≥ 2π·MAX_WINDING/4 is uniform in θ to
+#: machine precision anyway.
+MAX_WINDING = 32
+
+
+def winding_range(sigma_theta: ArrayLike, tol: float = 1e-12) -> NDArray[np.int64]:
+    r"""Smallest winding range :math:`W` that leaves less than ``tol`` of the mass out.
+
+    On the wrapped difference :math:`\delta \in [-\pi, \pi)`, the windings
+    :math:`-W..W` cover the unwrapped offsets :math:`[-(2W+1)\pi, (2W+1)\pi)`,
+    so the neglected mass of the θ-marginal is
+    :math:`2\Phi\big(-(2W+1)\pi/\sigma_\theta\big)`.  Setting it to ``tol``
+    gives :math:`W = \lceil (z\,\sigma_\theta/\pi - 1)/2 \rceil` with
+    :math:`z = \Phi^{-1}(1 - \mathrm{tol}/2)`.
+
+    Parameters
+    ----------
+    sigma_theta : array_like
+        Standard deviation of the orientation, rad.
+    tol : float
+        Largest neglected probability mass.
+
+    Returns
+    -------
+    numpy.ndarray of int
+        ``W >= 0`` for each σθ (at most :data:`MAX_WINDING`).
+    """
+    z = -ndtri(0.5 * tol)
+    sigma = np.asarray(sigma_theta, dtype=float)
+    w = np.ceil((z * sigma / np.pi - 1.0) / 2.0)
+    return np.clip(np.nan_to_num(w, nan=MAX_WINDING), 0, MAX_WINDING).astype(np.int64)
+
+
+def windings(covariances: ArrayLike, tol: float = 1e-12) -> NDArray[np.float64]:
+    """The offsets :math:`2\\pi k`, ``k = -W..W``, for the widest of ``covariances``."""
+    covs = np.asarray(covariances, dtype=float)
+    w = int(winding_range(np.sqrt(np.max(covs[..., 0, 0])), tol)) if covs.size else 0
+    return TWO_PI * np.arange(-w, w + 1, dtype=float)
+
+
+def _precision(covariances: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Entries ``a, b, c`` of the inverse of 2×2 covariances and ``log det``."""
+    s00, s01, s11 = covariances[..., 0, 0], covariances[..., 0, 1], covariances[..., 1, 1]
+    det = s00 * s11 - s01 * s01
+    return s11 / det, -s01 / det, s00 / det, np.log(det)
+
+
+def component_log_density(
+    theta: NDArray[np.float64],
+    rho: NDArray[np.float64],
+    means: NDArray[np.float64],
+    covariances: NDArray[np.float64],
+    offsets: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    r"""Log-density of every (observation, component, winding) term.
+
+    .. math:: \log \mathcal{N}\big([\delta_{ij} + 2\pi k, \rho_i - \mu_{j\rho}];
+              0, \Sigma_j\big), \qquad \delta_{ij} = \mathrm{wrap}(\theta_i - \mu_{j\theta})
+
+    Parameters
+    ----------
+    theta, rho : ndarray, shape (n,)
+        Observations.
+    means : ndarray, shape (J, 2)
+    covariances : ndarray, shape (J, 2, 2)
+    offsets : ndarray, shape (K,)
+        ``2πk`` for the windings to include (:func:`windings`).
+
+    Returns
+    -------
+    log_density : ndarray, shape (n, J, K)
+    u : ndarray, shape (n, J, K)
+        Unwrapped orientation residual :math:`\delta_{ij} + 2\pi k`.
+    v : ndarray, shape (n, J)
+        Speed residual :math:`\rho_i - \mu_{j\rho}`.
+    """
+    a, b, c, logdet = _precision(covariances)
+    delta = angle_difference(theta[:, None], means[None, :, 0])
+    u = delta[:, :, None] + offsets[None, None, :]
+    v = rho[:, None] - means[None, :, 1]
+    quad = (
+        a[None, :, None] * u * u
+        + 2.0 * b[None, :, None] * u * v[:, :, None]
+        + c[None, :, None] * (v * v)[:, :, None]
+    )
+    log_density = -np.log(TWO_PI) - 0.5 * logdet[None, :, None] - 0.5 * quad
+    return log_density, u, v
+
+
+def _as_params(
+    weights: ArrayLike, means: ArrayLike, covariances: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    w = np.atleast_1d(np.asarray(weights, dtype=float))
+    mu = np.asarray(means, dtype=float).reshape(-1, 2)
+    cov = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
+    if not (w.shape[0] == mu.shape[0] == cov.shape[0]):
+        raise ValueError("weights, means and covariances disagree on the number of components")
+    return w, mu, cov
+
+
+def logpdf(
+    X: ArrayLike,
+    weights: ArrayLike,
+    means: ArrayLike,
+    covariances: ArrayLike,
+    tol: float = 1e-12,
+) -> NDArray[np.float64]:
+    r"""Log-density of an SWGMM (paper eq. 3) at observations ``X``.
+
+    Parameters
+    ----------
+    X : array_like, shape (n, 2) or (2,)
+        Observations :math:`(\theta, \rho)`; θ may be any real angle.
+    weights : array_like, shape (J,)
+        Mixing factors :math:`\pi_j`, summing to 1.
+    means : array_like, shape (J, 2)
+    covariances : array_like, shape (J, 2, 2)
+    tol : float
+        Largest neglected mass of the winding sum (:func:`winding_range`).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from cliffmap import swgmm
+    >>> cov = np.diag([0.1, 0.04])
+    >>> float(np.round(swgmm.pdf([[0.0, 1.0]], [1.0], [[0.0, 1.0]], [cov])[0], 4))
+    2.5165
+    """
+    X = np.asarray(X, dtype=float).reshape(-1, 2)
+    w, mu, cov = _as_params(weights, means, covariances)
+    log_density, _, _ = component_log_density(X[:, 0], X[:, 1], mu, cov, windings(cov, tol))
+    with np.errstate(divide="ignore"):
+        log_w = np.log(w)
+    return logsumexp(log_density + log_w[None, :, None], axis=(1, 2))
+
+
+def pdf(
+    X: ArrayLike,
+    weights: ArrayLike,
+    means: ArrayLike,
+    covariances: ArrayLike,
+    tol: float = 1e-12,
+) -> NDArray[np.float64]:
+    """Density of an SWGMM at ``X``: ``exp`` of :func:`logpdf`."""
+    return np.exp(logpdf(X, weights, means, covariances, tol))
+
+
+def sample(
+    n: int,
+    weights: ArrayLike,
+    means: ArrayLike,
+    covariances: ArrayLike,
+    random_state: int | np.random.Generator | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    r"""Draw ``n`` observations from an SWGMM.
+
+    A component is drawn with probability :math:`\pi_j`, then a 2-D normal
+    sample from it, whose orientation is wrapped to :math:`[0, 2\pi)`: that is
+    exactly sampling the periodic sum of eq. 2.  The speed axis is the real
+    line of the model, so a component close to zero speed can give slightly
+    negative speeds.
+
+    Returns
+    -------
+    X : ndarray, shape (n, 2)
+    labels : ndarray, shape (n,)
+        Index of the component each sample came from.
+    """
+    rng = np.random.default_rng(random_state)
+    w, mu, cov = _as_params(weights, means, covariances)
+    labels = rng.choice(w.size, size=n, p=w / w.sum())
+    chol = np.linalg.cholesky(cov)
+    z = rng.standard_normal((n, 2))
+    X = mu[labels] + np.einsum("nij,nj->ni", chol[labels], z)
+    X[:, 0] = wrap_angle(X[:, 0])
+    return X, labels
