@@ -40,6 +40,7 @@ from cliffmap.errors import InputError
 __all__ = [
     "COLUMNS",
     "OPTIONAL_COLUMNS",
+    "concatenate",
     "dequantize",
     "estimate_period",
     "from_velocity_components",
@@ -256,3 +257,41 @@ def velocities_from_tracks(
     }
     return out
 
+
+
+def concatenate(frames: list[pd.DataFrame]) -> pd.DataFrame:
+    """Join observation tables of several recordings (sessions) into one.
+
+    Each session's clock is shifted so that it starts one period after the
+    previous one ends: sessions from a camera whose clock restarts every day
+    then add up to the total recording time instead of overlapping, which
+    keeps T_m, T_o and T_t (eqs. 6–7) right.  Track and station ids are made
+    distinct per session.
+
+    Raises
+    ------
+    InputError
+        The sessions come from different kinds of sensor.
+    """
+    if len(frames) == 1:
+        return frames[0]
+    sensors = {f.attrs.get("sensor", "fixed") for f in frames}
+    if len(sensors) > 1:
+        raise InputError(f"cannot combine inputs of different sensors: {sorted(sensors)}")
+    periods = [float(f.attrs.get("period", 1.0)) for f in frames]
+    shifted, end = [], None
+    for k, frame in enumerate(frames):
+        frame = frame.copy()
+        if end is not None:
+            frame["time"] += end + periods[k] - frame["time"].min()
+        end = float(frame["time"].max())
+        for column in OPTIONAL_COLUMNS:
+            if column in frame:
+                frame[column] = [f"{k}:{v}" for v in frame[column]]
+        shifted.append(frame)
+    out = pd.concat(shifted)
+    out.attrs = dict(frames[0].attrs)
+    out.attrs["period"] = min(periods)
+    out.attrs["source"] = ";".join(str(f.attrs.get("source", "")) for f in frames)
+    out.attrs["dequantized"] = all(bool(f.attrs.get("dequantized")) for f in frames)
+    return out

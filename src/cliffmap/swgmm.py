@@ -35,13 +35,14 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import logsumexp, ndtri
+from scipy.special import ndtri
 
 from cliffmap.circular import TWO_PI, angle_difference, wrap_angle
 
 __all__ = [
     "component_log_density",
     "logpdf",
+    "logsumexp",
     "pdf",
     "sample",
     "winding_range",
@@ -186,6 +187,18 @@ def logpdf(
     with np.errstate(divide="ignore"):
         log_w = np.log(w)
     return logsumexp(log_density + log_w[None, :, None], axis=(1, 2))
+
+
+def logsumexp(a: NDArray[np.float64], axis: tuple[int, ...]) -> NDArray[np.float64]:
+    """``log(sum(exp(a)))`` over ``axis``, stably; a lean ``scipy.special.logsumexp``.
+
+    scipy's version costs ~0.5 ms per call in array-API dispatch, which EM
+    pays on every iteration of every location.  Entries of ``-inf`` (zero
+    weight) are fine as long as one entry per reduction is finite.
+    """
+    peak = a.max(axis=axis, keepdims=True)
+    peak = np.where(np.isfinite(peak), peak, 0.0)
+    return np.log(np.exp(a - peak).sum(axis=axis)) + np.squeeze(peak, axis=axis)
 
 
 def pdf(

@@ -28,10 +28,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import logsumexp
 
 from cliffmap.circular import wrap_angle
-from cliffmap.swgmm import component_log_density, windings
+from cliffmap.swgmm import component_log_density, logsumexp, windings
 
 __all__ = ["EMResult", "expectation_maximisation"]
 
@@ -117,10 +116,10 @@ def expectation_maximisation(
     *,
     sample_weight: NDArray[np.float64] | None = None,
     max_iter: int = 200,
-    tol: float = 1e-6,
+    tol: float = 1e-5,
     reg_covar: float = 1e-6,
     min_weight: float = 1e-3,
-    min_count: float = 2.0,
+    min_count: float = 3.0,
     tol_wind: float = 1e-12,
 ) -> EMResult:
     """Refine SWGMM parameters by EM from an initial guess.
@@ -136,14 +135,17 @@ def expectation_maximisation(
     max_iter : int
         Largest number of EM iterations.
     tol : float
-        Convergence threshold on the change of the mean log-likelihood.
+        Convergence threshold on the change of the mean log-likelihood
+        (nats per observation).
     reg_covar : float
         Added to the covariance diagonal (rad², (m/s)²) to keep it positive definite.
     min_weight : float
         Components with a smaller mixing factor are removed.
     min_count : float
         Components explaining fewer (weighted) observations are removed: a
-        component on one point collapses onto it.
+        2-D Gaussian needs three points not to collapse onto them.  So is a
+        component whose variance along an axis has shrunk to the
+        regularisation (it sits on identical values), unless it is the only one.
     tol_wind : float
         Neglected mass of the winding sum.
 
@@ -159,12 +161,14 @@ def expectation_maximisation(
     for iteration in range(max_iter + 1):
         ll, eta, u, _ = _e_step(theta, rho, sw, w, mu, cov, tol_wind)
         result.history.append(ll)
-        if abs(ll - previous) < tol * max(1.0, abs(ll)) or iteration == max_iter:
+        if abs(ll - previous) < tol or iteration == max_iter:
             result.converged = iteration < max_iter
             break
         previous = ll
         new_w, new_mu, new_cov, n_j = _m_step(rho, sw, mu, eta, u, reg_covar)
-        keep = (new_w >= min_weight) & (n_j >= min_count)
+        variances = np.stack([new_cov[:, 0, 0], new_cov[:, 1, 1]], axis=1)
+        collapsed = variances.min(axis=1) < 2.0 * reg_covar
+        keep = (new_w >= min_weight) & (n_j >= min_count) & ~collapsed
         if not keep.any():
             keep[np.argmax(n_j)] = True
         if not keep.all():

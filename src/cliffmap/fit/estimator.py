@@ -19,7 +19,7 @@ from cliffmap import swgmm
 from cliffmap.circular import angle_difference, circular_mean, wrap_angle
 from cliffmap.fit.em import EMResult, expectation_maximisation
 from cliffmap.fit.mean_shift import mean_shift
-from cliffmap.fit.selection import merge_pair, ridgeline_unimodal
+from cliffmap.fit.selection import merge_groups, ridgeline_unimodal
 
 __all__ = ["SWGMM", "initial_parameters"]
 
@@ -63,16 +63,25 @@ def initial_parameters(
 
 
 def _merge_unimodal(em: EMResult, refine: Callable[..., EMResult]) -> EMResult:
-    """Merge the closest unimodal pair and refit, until every pair is bimodal."""
+    """Merge unimodal pairs and refit, until every pair of components is bimodal.
+
+    Each round merges a set of disjoint unimodal pairs, closest first, then
+    reruns EM once.
+    """
     while em.weights.size > 1:
-        pairs = _pairs_by_distance(em.means, em.covariances)
-        pair = next(
-            (p for p in pairs if ridgeline_unimodal(em.weights, em.means, em.covariances, *p)),
-            None,
-        )
-        if pair is None:
+        used: set[int] = set()
+        chosen = []
+        for i, j in _pairs_by_distance(em.means, em.covariances):
+            if i in used or j in used:
+                continue
+            if ridgeline_unimodal(em.weights, em.means, em.covariances, i, j):
+                chosen.append((i, j))
+                used.update((i, j))
+        if not chosen:
             break
-        em = refine(*merge_pair(em.weights, em.means, em.covariances, *pair))
+        w, mu, cov = em.weights, em.means, em.covariances
+        groups = [[i, j] for i, j in chosen] + [[k] for k in range(w.size) if k not in used]
+        em = refine(*merge_groups(w, mu, cov, groups))
     return em
 
 
@@ -125,8 +134,9 @@ class SWGMM(DensityMixin, BaseEstimator):
         the circular standard deviation for θ (paper Sec. III-A-2).
     max_iter : int, default 200
         Largest number of EM iterations.
-    tol : float, default 1e-6
-        EM stops when the mean log-likelihood changes by less than this.
+    tol : float, default 1e-5
+        EM stops when the mean log-likelihood changes by less than this
+        (nats per observation).
     reg_covar : float, default 1e-6
         Added to covariance diagonals.
     min_weight : float, default 0.01
@@ -180,7 +190,7 @@ class SWGMM(DensityMixin, BaseEstimator):
         self,
         bandwidth: tuple[float, float] | None = None,
         max_iter: int = 200,
-        tol: float = 1e-6,
+        tol: float = 1e-5,
         reg_covar: float = 1e-6,
         min_weight: float = 0.01,
         min_cluster_size: float = 2,

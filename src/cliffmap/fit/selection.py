@@ -25,17 +25,7 @@ from numpy.typing import NDArray
 from cliffmap import swgmm
 from cliffmap.circular import angle_difference, wrap_angle
 
-__all__ = ["merge_pair", "ridgeline_unimodal"]
-
-
-def _unwrapped_pair(
-    means: NDArray[np.float64], i: int, j: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Means of components i and j with j's θ moved next to i's."""
-    m1 = means[i].copy()
-    m2 = means[j].copy()
-    m2[0] = m1[0] + angle_difference(m2[0], m1[0])
-    return m1, m2
+__all__ = ["merge_groups", "ridgeline_unimodal"]
 
 
 def ridgeline_unimodal(
@@ -52,7 +42,9 @@ def ridgeline_unimodal(
     second local maximum (a rise of more than 1e-9 relative after a fall)
     means two modes.
     """
-    m1, m2 = _unwrapped_pair(means, i, j)
+    m1 = means[i].copy()
+    m2 = means[j].copy()
+    m2[0] = m1[0] + angle_difference(m2[0], m1[0])
     p1, p2 = np.linalg.inv(covariances[i]), np.linalg.inv(covariances[j])
     alpha = np.linspace(0.0, 1.0, n_alpha)[:, None, None]
     precision = (1 - alpha) * p1 + alpha * p2
@@ -67,30 +59,32 @@ def ridgeline_unimodal(
     return changes == 0 or (changes == 1 and slope[0] > 0)
 
 
-def merge_pair(
+def merge_groups(
     weights: NDArray[np.float64],
     means: NDArray[np.float64],
     covariances: NDArray[np.float64],
-    i: int,
-    j: int,
+    groups: list[list[int]],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    r"""Replace components ``i`` and ``j`` by the moment-matched union.
+    r"""Replace each group of components by its moment-matched union.
 
-    .. math:: \pi = \pi_i + \pi_j,\quad \mu = (\pi_i\mu_i + \pi_j\mu_j)/\pi,\quad
-              \Sigma = \sum_{c\in\{i,j\}} \tfrac{\pi_c}{\pi}\big(\Sigma_c + (\mu_c-\mu)(\mu_c-\mu)^T\big)
+    .. math:: \pi = \sum_c \pi_c,\quad \mu = \sum_c \pi_c\mu_c/\pi,\quad
+              \Sigma = \sum_c \tfrac{\pi_c}{\pi}\big(\Sigma_c + (\mu_c-\mu)(\mu_c-\mu)^T\big)
 
-    with θ of ``j`` unwrapped next to ``i`` and the result wrapped back.
+    with the θ of every member unwrapped next to the group's first member and
+    the result wrapped back to ``[0, 2π)``.  A group of one is kept as is.
     """
-    m1, m2 = _unwrapped_pair(means, i, j)
-    w = weights[i] + weights[j]
-    a, b = weights[i] / w, weights[j] / w
-    mu = a * m1 + b * m2
-    d1, d2 = m1 - mu, m2 - mu
-    cov = a * (covariances[i] + np.outer(d1, d1)) + b * (covariances[j] + np.outer(d2, d2))
-    mu[0] = wrap_angle(mu[0])
-    keep = [k for k in range(len(weights)) if k not in (i, j)]
-    return (
-        np.append(weights[keep], w),
-        np.vstack([means[keep], mu]),
-        np.concatenate([covariances[keep], cov[None]]),
-    )
+    new_w, new_mu, new_cov = [], [], []
+    for group in groups:
+        first = group[0]
+        m = means[group].copy()
+        m[:, 0] = m[0, 0] + angle_difference(m[:, 0], means[first, 0])
+        w = weights[group]
+        total = w.sum()
+        mu = (w[:, None] * m).sum(axis=0) / total
+        d = m - mu
+        cov = np.einsum("c,cij->ij", w / total, covariances[group] + d[:, :, None] * d[:, None, :])
+        mu[0] = wrap_angle(mu[0])
+        new_w.append(total)
+        new_mu.append(mu)
+        new_cov.append(cov)
+    return np.asarray(new_w), np.asarray(new_mu), np.asarray(new_cov)

@@ -1,0 +1,5 @@
+"""``python -m cliffmap``: the command line."""
+
+from cliffmap.cli import main
+
+main()

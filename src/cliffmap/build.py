@@ -1,0 +1,200 @@
+"""Building a CLiFF-map from observations: discretise, then fit every location.
+
+``build_map`` is the one entry point: it places the locations (a regular grid
+or given points), associates every observation within ``radius`` (paper
+Sec. III-B), computes p̄ and q̄ (eqs. 6–7, :mod:`cliffmap.grid`), and fits an
+:class:`~cliffmap.fit.SWGMM` at every location with enough moving
+observations.  Locations are independent, so they are fitted in parallel
+(``jobs``) in fixed chunks; every fit is deterministic, so the map is the same
+for every number of jobs.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from joblib import Parallel, delayed
+from numpy.typing import NDArray
+from tqdm.auto import tqdm
+
+from cliffmap import __version__
+from cliffmap.cliffmap import CliffMap
+from cliffmap.errors import InputError
+from cliffmap.fit import SWGMM
+from cliffmap.grid import Grid, associate, motion_times
+from cliffmap.observations import estimate_period, validate
+
+__all__ = ["DEFAULT_MIN_OBSERVATIONS", "build_map", "fit_locations"]
+
+#: Fewest moving observations for a location to get an SWGMM.  A 2-D mixture
+#: component has 5 free parameters; below ~10 observations its covariance is
+#: noise.  Locations with fewer keep p̄, q̄ and their counts, and no mixture.
+DEFAULT_MIN_OBSERVATIONS = 10
+
+_Mixture = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+def _fit_chunk(samples: list[NDArray[np.float64]], params: dict[str, Any]) -> list[_Mixture]:
+    """Fit one SWGMM per array of (θ, ρ) samples."""
+    out = []
+    for X in samples:
+        model = SWGMM(**params).fit(X)
+        out.append((model.weights_, model.means_, model.covariances_))
+    return out
+
+
+def fit_locations(
+    samples: list[NDArray[np.float64]],
+    params: dict[str, Any],
+    *,
+    jobs: int = 1,
+    progress: bool = False,
+    chunk_size: int = 16,
+) -> list[_Mixture]:
+    """Fit every array of samples, in parallel chunks, keeping the input order."""
+    chunks = [samples[i : i + chunk_size] for i in range(0, len(samples), chunk_size)]
+    bar = tqdm(total=len(samples), desc="fitting", unit="loc", disable=not progress, leave=False)
+    results: list[_Mixture] = []
+    with bar:
+        if jobs == 1:
+            for chunk in chunks:
+                results.extend(_fit_chunk(chunk, params))
+                bar.update(len(chunk))
+        else:
+            parallel = Parallel(n_jobs=jobs, return_as="generator")
+            for chunk, fitted in zip(
+                chunks, parallel(delayed(_fit_chunk)(c, params) for c in chunks), strict=True
+            ):
+                results.extend(fitted)
+                bar.update(len(chunk))
+    return results
+
+
+def build_map(
+    observations: pd.DataFrame,
+    step: float = 0.5,
+    radius: float = 0.5,
+    *,
+    bounds: tuple[float, float, float, float] | None = None,
+    locations: NDArray[np.float64] | None = None,
+    min_observations: int = DEFAULT_MIN_OBSERVATIONS,
+    sensor: str | None = None,
+    period: float | None = None,
+    jobs: int = 1,
+    progress: bool = False,
+    **fit_params: Any,
+) -> CliffMap:
+    """Build a CLiFF-map from velocity observations.
+
+    Parameters
+    ----------
+    observations : pandas.DataFrame
+        An observations table (:mod:`cliffmap.observations`), e.g. from
+        :func:`cliffmap.read`.
+    step : float
+        Grid spacing, m (ignored when ``locations`` is given).
+    radius : float
+        Observations within this distance (m) of a location belong to it.
+    bounds : (x_min, x_max, y_min, y_max), optional
+        Extent of the grid; default the data extent rounded out to ``step``.
+    locations : ndarray, shape (L, 2), optional
+        Explicit locations instead of a grid (e.g. robot way-points).
+    min_observations : int
+        Fewest moving observations for a location to get an SWGMM.
+    sensor : {"fixed", "stations"}, optional
+        Observation-time model for p̄ and q̄ (:mod:`cliffmap.grid`); default
+        ``observations.attrs["sensor"]``, else ``"fixed"``.
+    period : float, optional
+        Sensor period, s; default ``observations.attrs["period"]``, else the
+        median time step within tracks or stations.
+    jobs : int
+        Parallel processes for the fits (``-1``: all cores).
+    progress : bool
+        Show a progress bar on stderr.
+    **fit_params
+        Passed to :class:`~cliffmap.fit.SWGMM` (e.g. ``selection="bic"``).
+
+    Returns
+    -------
+    CliffMap
+    """
+    obs = validate(observations)
+    sensor = sensor or obs.attrs.get("sensor", "fixed")
+    if period is None:
+        period = obs.attrs.get("period")
+    if period is None:
+        group = next((obs[c].to_numpy() for c in ("track_id", "station_id") if c in obs), None)
+        period = estimate_period(obs["time"].to_numpy(), group)
+    SWGMM(**fit_params).get_params()  # unknown parameter names fail here, before any work
+
+    x, y = obs["x"].to_numpy(), obs["y"].to_numpy()
+    if locations is not None:
+        locs = np.asarray(locations, dtype=float).reshape(-1, 2)
+        grid = Grid.points(locs[:, 0], locs[:, 1])
+    elif bounds is not None:
+        grid = Grid.regular(bounds, step)
+    else:
+        grid = Grid.covering(x, y, step)
+    loc, idx = associate(grid, x, y, radius)
+    if loc.size == 0:
+        raise InputError("no observation lies within the radius of any map location", column="bounds")
+
+    speed = obs["speed"].to_numpy()
+    moving = speed[idx] > 0
+    t = obs["time"].to_numpy()
+    times = motion_times(
+        loc, t[idx], moving, len(grid), period=float(period), sensor=sensor,
+        span=(float(t.min()), float(t.max())),
+    )
+    n_obs = np.bincount(loc, minlength=len(grid))
+    n_moving = np.bincount(loc[moving], minlength=len(grid))
+
+    samples_theta = obs["theta"].to_numpy()[idx[moving]]
+    samples_speed = speed[idx[moving]]
+    starts = np.searchsorted(loc[moving], np.arange(len(grid) + 1))
+    fitted_locations = np.flatnonzero(n_moving >= max(2, min_observations))
+    samples = [
+        np.column_stack(
+            [samples_theta[starts[i] : starts[i + 1]], samples_speed[starts[i] : starts[i + 1]]]
+        )
+        for i in fitted_locations
+    ]
+    mixtures = fit_locations(samples, fit_params, jobs=jobs, progress=progress)
+
+    empty: _Mixture = (np.empty(0), np.empty((0, 2)), np.empty((0, 2, 2)))
+    per_location = [empty] * len(grid)
+    for i, mixture in zip(fitted_locations, mixtures, strict=True):
+        per_location[i] = mixture
+
+    attrs: dict[str, Any] = {
+        "step": float(step) if locations is None else float("nan"),
+        "radius": float(radius),
+        "total_time": float(times.total),
+        "sensor": sensor,
+        "period": float(period),
+        "min_observations": int(min_observations),
+        "fit_parameters": json.dumps(SWGMM(**fit_params).get_params(), sort_keys=True),
+        "dequantized": int(bool(obs.attrs.get("dequantized", False))),
+        "source": str(obs.attrs.get("source", "")),
+        "input_format": str(obs.attrs.get("format", "")),
+        "cliffmap_version": __version__,
+    }
+    if grid.shape is not None:
+        attrs.update({"grid_ny": grid.shape[0], "grid_nx": grid.shape[1]})
+    return CliffMap.from_components(
+        grid.x,
+        grid.y,
+        [m[0] for m in per_location],
+        [m[1] for m in per_location],
+        [m[2] for m in per_location],
+        times.motion_probability,
+        times.observation_ratio,
+        n_observations=n_obs,
+        n_moving=n_moving,
+        observed_time=times.observed,
+        motion_time=times.moving,
+        attrs=attrs,
+    )

@@ -1,0 +1,364 @@
+"""The ``cliffmap`` command line: a thin layer over the library.
+
+Every user error (bad file, bad value, bad option) is one line on stderr,
+``cliffmap: error: <file>, row <r>, column <c>: <what>``, and exit status 2;
+no output file is written then (all writers are atomic).
+"""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+import pandas as pd
+
+from cliffmap import __version__
+from cliffmap.errors import InputError
+
+__all__ = ["main"]
+
+MAP_EXPORTS = ("xml", "csv")
+LAYERS = ("modes", "motion", "observations", "location")
+
+
+def _fail(message: str) -> None:
+    click.echo(f"cliffmap: error: {message}", err=True)
+    sys.exit(2)
+
+
+def _user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
+    """Turn library errors a user caused into one line and exit status 2."""
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return command(*args, **kwargs)
+        except InputError as exc:
+            _fail(str(exc))
+        except (FileNotFoundError, PermissionError, IsADirectoryError) as exc:
+            _fail(f"{exc.filename}: {exc.strerror}")
+        except KeyboardInterrupt:
+            click.echo("cliffmap: interrupted; no output written", err=True)
+            sys.exit(130)
+        return None
+
+    return wrapper
+
+
+def _output_path(path: str) -> Path:
+    """Check, before any work, that an output file can be created there."""
+    out = Path(path)
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError("output directory does not exist", parent)
+    if out.is_dir():
+        raise InputError("output path is a directory", out)
+    return out
+
+
+def _parse_bounds(text: str | None) -> tuple[float, float, float, float] | None:
+    if text is None:
+        return None
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise InputError(f"--bounds must be x_min,x_max,y_min,y_max in metres, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def _reader_options(fmt: str, path: str, **given: Any) -> dict[str, Any]:
+    """The options that the reader of ``fmt`` (or of the detected format) accepts."""
+    from cliffmap.io import FORMATS, detect_format
+
+    name = detect_format(path) if fmt == "auto" else fmt
+    accepted = inspect.signature(FORMATS[name]).parameters
+    return {k: v for k, v in given.items() if v is not None and k in accepted}
+
+
+def read_inputs(paths: tuple[str, ...], fmt: str, **options: Any) -> pd.DataFrame:
+    """Read and concatenate every input file (sessions placed one after another)."""
+    from cliffmap.io import read
+    from cliffmap.observations import concatenate
+
+    frames = [read(p, format=fmt, **_reader_options(fmt, p, **options)) for p in paths]
+    return concatenate(frames)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="cliffmap")
+def cli() -> None:
+    """CLiFF-map: probabilistic flow maps from people tracks and wind measurements.
+
+    Build a map from observations, inspect it, draw it, export it.  Run
+    `cliffmap demo` for a first map from the bundled example.
+    """
+
+
+def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
+    from cliffmap.io import FORMATS
+
+    for option in reversed(
+        [
+            click.option("--format", "fmt", type=click.Choice(sorted(FORMATS)), default="auto",
+                         show_default=True, help="Input format."),
+            click.option("--frame-rate", type=float, default=None,
+                         help="Frames per second for frame-indexed formats (Edinburgh: 9)."),
+            click.option("--no-dequantize", is_flag=True,
+                         help="Do not dither whole-pixel positions before differencing."),
+            click.option("--seed", type=int, default=0, show_default=True,
+                         help="Seed of the dithering of whole-pixel positions."),
+        ]
+    ):  # fmt: skip
+        command = option(command)
+    return command
+
+
+@cli.command()
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@_input_options
+@click.option("--step", type=float, default=0.5, show_default=True, help="Grid spacing [m].")
+@click.option("--radius", type=float, default=0.5, show_default=True,
+              help="Observations within this distance [m] belong to a location.")  # fmt: skip
+@click.option("--bounds", default=None, help="Grid extent x_min,x_max,y_min,y_max [m].")
+@click.option("--min-observations", type=int, default=None,
+              help="Fewest moving observations to fit a location (default 10).")  # fmt: skip
+@click.option("--selection", type=click.Choice(["ridgeline", "bic", "none"]), default="ridgeline",
+              show_default=True, help="How the number of components is decided.")  # fmt: skip
+@click.option("--sensor", type=click.Choice(["fixed", "stations"]), default=None,
+              help="Observation-time model for p and q (default: from the input format).")  # fmt: skip
+@click.option("--jobs", "-j", type=int, default=1, show_default=True,
+              help="Parallel processes (-1: all cores).")  # fmt: skip
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Map file (.nc).")
+@_user_errors
+def build(
+    inputs: tuple[str, ...],
+    fmt: str,
+    frame_rate: float | None,
+    no_dequantize: bool,
+    seed: int,
+    step: float,
+    radius: float,
+    bounds: str | None,
+    min_observations: int | None,
+    selection: str,
+    sensor: str | None,
+    jobs: int,
+    quiet: bool,
+    output: str,
+) -> None:
+    """Build a CLiFF-map from observation files INPUTS and save it as netCDF."""
+    from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, build_map
+
+    out = _output_path(output)
+    observations = read_inputs(
+        inputs, fmt, frame_rate=frame_rate, dequantize=not no_dequantize, random_state=seed
+    )
+    cliffmap = build_map(
+        observations,
+        step=step,
+        radius=radius,
+        bounds=_parse_bounds(bounds),
+        min_observations=DEFAULT_MIN_OBSERVATIONS if min_observations is None else min_observations,
+        sensor=sensor,
+        jobs=jobs,
+        progress=not quiet,
+        selection=selection,
+    )
+    cliffmap.save(out)
+    click.echo(f"{out}: {summary_line(cliffmap)}", err=True)
+
+
+def summary_line(cliffmap: Any) -> str:
+    """One line: locations, fitted locations, components."""
+    n = cliffmap.dataset["n_components"].to_numpy()
+    fitted = n[n > 0]
+    mean = float(fitted.mean()) if fitted.size else 0.0
+    return (
+        f"{n.size} locations, {fitted.size} with a distribution, "
+        f"{mean:.2f} components per fitted location"
+    )
+
+
+def describe(cliffmap: Any) -> dict[str, Any]:
+    """The facts `cliffmap info` prints, as a dictionary."""
+    ds = cliffmap.dataset
+    n = ds["n_components"].to_numpy()
+    p = ds["motion_probability"].to_numpy()
+    q = ds["observation_ratio"].to_numpy()
+    counts = np.bincount(n)
+    shape = cliffmap.grid_shape
+    return {
+        "locations": int(n.size),
+        "grid": None if shape is None else f"{shape[1]} x {shape[0]}",
+        "step_m": ds.attrs.get("step"),
+        "radius_m": ds.attrs.get("radius"),
+        "x_range_m": [float(cliffmap.x.min()), float(cliffmap.x.max())],
+        "y_range_m": [float(cliffmap.y.min()), float(cliffmap.y.max())],
+        "fitted_locations": int((n > 0).sum()),
+        "components_per_location": {str(k): int(c) for k, c in enumerate(counts) if c},
+        "mean_components_per_fitted_location": float(n[n > 0].mean()) if (n > 0).any() else 0.0,
+        "motion_probability_range": [float(np.nanmin(p)), float(np.nanmax(p))],
+        "observation_ratio_range": [float(np.nanmin(q)), float(np.nanmax(q))],
+        "observations": int(ds["n_observations"].to_numpy().clip(0).sum()),
+        "sensor": ds.attrs.get("sensor"),
+        "total_time_s": ds.attrs.get("total_time"),
+        "dequantized": bool(ds.attrs.get("dequantized", 0)),
+        "source": ds.attrs.get("source"),
+        "format_version": ds.attrs.get("format_version"),
+    }
+
+
+@cli.command()
+@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
+@_user_errors
+def info(map_file: str, as_json: bool) -> None:
+    """Describe a map: grid, fitted locations, components per location, p range."""
+    from cliffmap.cliffmap import load
+
+    facts = describe(load(map_file))
+    if as_json:
+        click.echo(json.dumps(facts, indent=2))
+        return
+    for key, value in facts.items():
+        click.echo(f"{key.replace('_', ' ')}: {value}")
+
+
+def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd.DataFrame:
+    paths = data or tuple(p for p in str(map_ds.attrs.get("source", "")).split(";") if p)
+    if not paths:
+        raise InputError("the map does not name its input; pass it with --data")
+    return read_inputs(paths, fmt or str(map_ds.attrs.get("input_format") or "auto"))
+
+
+@cli.command()
+@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(), help="Figure file (.png, .pdf, .svg).")
+@click.option("--layer", type=click.Choice(LAYERS), default="modes", show_default=True,
+              help="What to draw (paper Fig. 10a-c, Fig. 1).")  # fmt: skip
+@click.option("--min-weight", type=float, default=0.05, show_default=True,
+              help="Modes layer: smallest mixing factor drawn.")  # fmt: skip
+@click.option("--location", "location", type=int, default=None,
+              help="Location layer: index of the location (default: the busiest).")  # fmt: skip
+@click.option("--data", multiple=True, type=click.Path(dir_okay=False),
+              help="Observation file(s) for the observations/location layers "
+                   "(default: the map's own input).")  # fmt: skip
+@click.option("--format", "fmt", default=None, help="Format of --data (default: as built).")
+@click.option("--dpi", type=int, default=150, show_default=True)
+@_user_errors
+def plot(
+    map_file: str,
+    output: str,
+    layer: str,
+    min_weight: float,
+    location: int | None,
+    data: tuple[str, ...],
+    fmt: str | None,
+    dpi: int,
+) -> None:
+    """Draw a map layer to a figure file."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cliffmap import plot as plots
+    from cliffmap.cliffmap import load
+    from cliffmap.grid import Grid, associate
+
+    out = _output_path(output)
+    cliffmap = load(map_file)
+    if layer == "location":
+        n_moving = cliffmap.dataset["n_moving"].to_numpy()
+        index = int(np.argmax(n_moving)) if location is None else location
+        if not 0 <= index < cliffmap.n_locations:
+            raise InputError(f"--location must be in 0..{cliffmap.n_locations - 1}")
+        samples = None
+        if data or cliffmap.dataset.attrs.get("source"):
+            obs = _observations_for(cliffmap.dataset, data, fmt)
+            here = Grid.points(cliffmap.x[[index]], cliffmap.y[[index]])
+            _, idx = associate(here, obs["x"].to_numpy(), obs["y"].to_numpy(),
+                               float(cliffmap.dataset.attrs["radius"]))  # fmt: skip
+            moving = obs.iloc[idx]
+            moving = moving[moving["speed"] > 0]
+            samples = moving[["theta", "speed"]].to_numpy()
+        figure = plots.plot_location(cliffmap, index, samples)
+    else:
+        figure, ax = plt.subplots(figsize=(9, 6.5), layout="constrained")
+        if layer == "modes":
+            plots.plot_modes(cliffmap, ax, min_weight=min_weight)
+        elif layer == "motion":
+            plots.plot_motion(cliffmap, ax)
+        else:
+            plots.plot_observations(_observations_for(cliffmap.dataset, data, fmt), ax)
+    plots.save_figure(figure, out, dpi=dpi)
+    click.echo(f"{out}: {layer}", err=True)
+
+
+@cli.command()
+@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.option("--to", "target", type=click.Choice(MAP_EXPORTS), required=True,
+              help="xml: CLiFF-map MATLAB / ROS cliffmap_ros; csv: 11 columns of CLiFF-LHMP.")  # fmt: skip
+@click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
+@_user_errors
+def export(map_file: str, target: str, output: str) -> None:
+    """Export a map for other tools (ROS cliffmap_ros XML, CLiFF-LHMP CSV)."""
+    from cliffmap.cliffmap import load
+    from cliffmap.io import map_csv, map_xml
+
+    out = _output_path(output)
+    cliffmap = load(map_file)
+    (map_xml.write_xml if target == "xml" else map_csv.write_csv)(cliffmap, out)
+    click.echo(f"{out}: {target}", err=True)
+
+
+@cli.command()
+@click.option("-o", "--output", "directory", type=click.Path(file_okay=False),
+              default="cliffmap-demo", show_default=True, help="Folder for the results.")  # fmt: skip
+@click.option("--jobs", "-j", type=int, default=1, show_default=True)
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+@_user_errors
+def demo(directory: str, jobs: int, quiet: bool) -> None:
+    """Build, draw and export a map of the bundled Edinburgh example day."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cliffmap import plot as plots
+    from cliffmap.build import build_map
+    from cliffmap.datasets import example_path
+    from cliffmap.io import map_csv, map_xml, read
+
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    source = example_path()
+    click.echo(f"reading {source.name} (Edinburgh Informatics Forum, Majecka 2009)", err=True)
+    observations = read(source, format="edinburgh")
+    cliffmap = build_map(observations, step=0.5, radius=0.5, jobs=jobs, progress=not quiet)
+    cliffmap.save(out / "map.nc")
+    map_xml.write_xml(cliffmap, out / "map.xml")
+    map_csv.write_csv(cliffmap, out / "map.csv")
+    figure, axes = plt.subplots(1, 3, figsize=(24, 6.5), layout="constrained")
+    plots.plot_observations(observations, axes[0])
+    plots.plot_modes(cliffmap, axes[1])
+    plots.plot_motion(cliffmap, axes[2])
+    plots.save_figure(figure, out / "map.png", dpi=110)
+    click.echo(f"{out / 'map.nc'}: {summary_line(cliffmap)}", err=True)
+    for name in ("map.nc", "map.xml", "map.csv", "map.png"):
+        click.echo(str(out / name))
+
+
+def main() -> None:
+    """Entry point of the ``cliffmap`` console script."""
+    cli(prog_name="cliffmap")

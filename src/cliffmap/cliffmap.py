@@ -1,0 +1,263 @@
+r"""The CLiFF-map: one SWGMM per location, with p̄, q̄ and how they were obtained.
+
+The map is data, not code (DESIGN.md §4): an :class:`xarray.Dataset` with
+dimensions ``location`` and ``component`` (padded to the largest mixture;
+padding has weight 0 and NaN parameters), held by the thin :class:`CliffMap`.
+
+================================  =========================  ====================================
+variable                          dims                       meaning
+================================  =========================  ====================================
+``x``, ``y``                      location                   position of the location, m
+``motion_probability``            location                   p̄ = T_m / T_o (eq. 6)
+``observation_ratio``             location                   q̄ = T_o / T_t (eq. 7)
+``trust``                         location                   trust factor (1 where measured)
+``n_observations``                location                   observations within the radius
+``n_moving``                      location                   of which with speed > 0
+``observed_time``                 location                   T_o, s
+``motion_time``                   location                   T_m, s
+``n_components``                  location                   components of the mixture (0: none)
+``weight``                        location, component        mixing factor π
+``mean_theta``, ``mean_speed``    location, component        μ = (θ rad in [0, 2π), ρ m/s)
+``covariance``                    location, component, i, j  Σ, (θ, ρ) order
+================================  =========================  ====================================
+
+Attributes: ``format`` (``"cliffmap"``), ``format_version``, ``step``,
+``radius``, ``grid_nx``/``grid_ny`` (regular grids), ``total_time`` (T_t),
+``sensor``, ``period`` and the build options.  The native file is netCDF-4
+(HDF5 through h5netcdf), written atomically; it is never a pickle.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from numpy.typing import NDArray
+
+from cliffmap import swgmm
+from cliffmap.errors import MapFormatError
+from cliffmap.fileutil import atomic_path
+
+__all__ = ["FORMAT_VERSION", "CliffMap", "load"]
+
+#: Version of the netCDF layout written by this release.  Readers accept
+#: this version and older ones; a newer file is refused with a clear message.
+FORMAT_VERSION = 1
+
+
+class CliffMap:
+    """A CLiFF-map :math:`\\Xi = \\{(\\xi_s, \\bar p_s, \\bar q_s, l_s)\\}` (eq. 5).
+
+    Parameters
+    ----------
+    dataset : xarray.Dataset
+        In the layout of the module docstring.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> m = CliffMap.from_components(
+    ...     x=[0.0], y=[0.0], weights=[[1.0]], means=[[[0.5, 1.2]]],
+    ...     covariances=[[np.diag([0.1, 0.02])]], motion_probability=[0.3],
+    ...     observation_ratio=[1.0])
+    >>> m.n_locations, int(m.dataset.n_components[0])
+    (1, 1)
+    """
+
+    def __init__(self, dataset: xr.Dataset) -> None:
+        self.dataset = dataset
+
+    # ------------------------------------------------------------------ build
+    @classmethod
+    def from_components(
+        cls,
+        x: Any,
+        y: Any,
+        weights: Any,
+        means: Any,
+        covariances: Any,
+        motion_probability: Any,
+        observation_ratio: Any,
+        *,
+        trust: Any = None,
+        n_observations: Any = None,
+        n_moving: Any = None,
+        observed_time: Any = None,
+        motion_time: Any = None,
+        attrs: dict[str, Any] | None = None,
+    ) -> CliffMap:
+        """Assemble a map from per-location lists of mixture parameters.
+
+        ``weights[l]`` is a sequence of J_l mixing factors, ``means[l]`` J_l
+        pairs (θ, ρ), ``covariances[l]`` J_l 2×2 matrices; J_l may be 0.
+        """
+        x = np.asarray(x, dtype=float)
+        n_loc = x.size
+        sizes = [len(w) for w in weights]
+        n_comp = max(sizes, default=0)
+        w_arr = np.zeros((n_loc, n_comp))
+        mu = np.full((n_loc, n_comp, 2), np.nan)
+        cov = np.full((n_loc, n_comp, 2, 2), np.nan)
+        for i, size in enumerate(sizes):
+            if size:
+                w_arr[i, :size] = weights[i]
+                mu[i, :size] = np.asarray(means[i], dtype=float).reshape(size, 2)
+                cov[i, :size] = np.asarray(covariances[i], dtype=float).reshape(size, 2, 2)
+
+        def per_location(values: Any, default: float, dtype: type = float) -> NDArray:
+            if values is None:
+                return np.full(n_loc, default, dtype=dtype)
+            return np.asarray(values, dtype=dtype).reshape(n_loc)
+
+        data = {
+            "motion_probability": ("location", per_location(motion_probability, np.nan)),
+            "observation_ratio": ("location", per_location(observation_ratio, np.nan)),
+            "trust": ("location", per_location(trust, 1.0)),
+            "n_observations": ("location", per_location(n_observations, -1, np.int64)),
+            "n_moving": ("location", per_location(n_moving, -1, np.int64)),
+            "observed_time": ("location", per_location(observed_time, np.nan)),
+            "motion_time": ("location", per_location(motion_time, np.nan)),
+            "n_components": ("location", np.asarray(sizes, dtype=np.int64)),
+            "weight": (("location", "component"), w_arr),
+            "mean_theta": (("location", "component"), mu[..., 0]),
+            "mean_speed": (("location", "component"), mu[..., 1]),
+            "covariance": (("location", "component", "i", "j"), cov),
+        }
+        ds = xr.Dataset(
+            data,
+            coords={
+                "x": ("location", x),
+                "y": ("location", np.asarray(y, dtype=float).reshape(n_loc)),
+            },
+        )
+        ds.attrs.update({"format": "cliffmap", "format_version": FORMAT_VERSION})
+        ds.attrs.update(attrs or {})
+        _describe(ds)
+        return cls(ds)
+
+    # ------------------------------------------------------------- accessors
+    @property
+    def n_locations(self) -> int:
+        """Number of locations."""
+        return int(self.dataset.sizes["location"])
+
+    @property
+    def x(self) -> NDArray[np.float64]:
+        """Location x, m."""
+        return self.dataset["x"].to_numpy()
+
+    @property
+    def y(self) -> NDArray[np.float64]:
+        """Location y, m."""
+        return self.dataset["y"].to_numpy()
+
+    @property
+    def grid_shape(self) -> tuple[int, int] | None:
+        """``(ny, nx)`` for a regular grid, else None."""
+        attrs = self.dataset.attrs
+        if "grid_nx" in attrs and "grid_ny" in attrs:
+            return int(attrs["grid_ny"]), int(attrs["grid_nx"])
+        return None
+
+    def mixture(
+        self, location: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """``(weights (J,), means (J, 2), covariances (J, 2, 2))`` of one location."""
+        ds = self.dataset.isel(location=location)
+        size = int(ds["n_components"])
+        means = np.column_stack(
+            [ds["mean_theta"].to_numpy()[:size], ds["mean_speed"].to_numpy()[:size]]
+        )
+        return ds["weight"].to_numpy()[:size], means, ds["covariance"].to_numpy()[:size]
+
+    def logpdf(self, location: int, X: Any) -> NDArray[np.float64]:
+        """Log-density of velocities ``X`` (n, 2) under one location's SWGMM."""
+        weights, means, covs = self.mixture(location)
+        if weights.size == 0:
+            raise ValueError(f"location {location} has no fitted distribution")
+        return swgmm.logpdf(X, weights, means, covs)
+
+    # ----------------------------------------------------------------- files
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the map as netCDF-4, atomically (temporary file, then rename).
+
+        An existing file of the same name is replaced only once the new one is
+        complete, so an interrupted save never leaves a half-written map.
+        """
+        target = Path(path)
+        encoding = {
+            name: {"zlib": True, "complevel": 4}
+            for name, var in self.dataset.data_vars.items()
+            if var.dtype.kind == "f" and var.ndim > 1
+        }
+        with atomic_path(target) as tmp:
+            self.dataset.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+        return target
+
+    def equals(self, other: CliffMap) -> bool:
+        """Whether both maps hold identical values and attributes."""
+        return bool(self.dataset.identical(other.dataset))
+
+    def __repr__(self) -> str:
+        fitted = int((self.dataset["n_components"] > 0).sum())
+        return f"<CliffMap: {self.n_locations} locations, {fitted} with a distribution>"
+
+
+def _describe(ds: xr.Dataset) -> None:
+    """Attach units and long names (CF style) to the variables."""
+    meta = {
+        "x": ("m", "location x (right)"),
+        "y": ("m", "location y (up)"),
+        "motion_probability": ("1", "motion probability p = T_m / T_o (Kucner 2017 eq. 6)"),
+        "observation_ratio": ("1", "observation ratio q = T_o / T_t (Kucner 2017 eq. 7)"),
+        "trust": ("1", "trust factor of the distribution (1 where measured)"),
+        "n_observations": ("1", "observations within the radius, moving or not"),
+        "n_moving": ("1", "observations within the radius with speed > 0"),
+        "observed_time": ("s", "T_o, time the location was observed"),
+        "motion_time": ("s", "T_m, time motion was observed at the location"),
+        "n_components": ("1", "number of mixture components"),
+        "weight": ("1", "mixing factor"),
+        "mean_theta": ("rad", "mean orientation, counter-clockwise from +x, [0, 2pi)"),
+        "mean_speed": ("m s-1", "mean speed"),
+        "covariance": ("", "covariance of (orientation [rad], speed [m/s])"),
+    }
+    for name, (units, long_name) in meta.items():
+        if name in ds.variables:
+            ds[name].attrs.update({"units": units, "long_name": long_name})
+
+
+def load(path: str | os.PathLike[str]) -> CliffMap:
+    """Read a map written by :meth:`CliffMap.save`.
+
+    Raises
+    ------
+    MapFormatError
+        The file is missing, not netCDF, not a cliffmap file, corrupt, or of a
+        newer format version than this release reads.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MapFormatError("no such map file", path)
+    try:
+        with xr.open_dataset(path, engine="h5netcdf") as opened:
+            ds = opened.load()
+    except Exception as exc:  # h5py/h5netcdf raise many types on corrupt files
+        raise MapFormatError(f"not a readable netCDF map ({type(exc).__name__}: {exc})", path)
+    if ds.attrs.get("format") != "cliffmap":
+        raise MapFormatError("not a cliffmap file (no format='cliffmap' attribute)", path)
+    version = int(ds.attrs.get("format_version", -1))
+    if version > FORMAT_VERSION:
+        raise MapFormatError(
+            f"map format version {version} is newer than this cliffmap reads "
+            f"({FORMAT_VERSION}); upgrade cliffmap",
+            path,
+        )
+    missing = {"weight", "mean_theta", "mean_speed", "covariance", "n_components"} - set(
+        ds.data_vars
+    )
+    if missing:
+        raise MapFormatError(f"map file lacks variable(s) {', '.join(sorted(missing))}", path)
+    return CliffMap(ds)

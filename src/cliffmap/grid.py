@@ -1,0 +1,224 @@
+r"""Map locations, the association of observations to them, and p̄, q̄.
+
+Paper Sec. III-B: every observation within ``radius`` of a location
+:math:`l_j` is treated as observed at :math:`l_j` (Fig. 2), so with
+``radius > step / 2`` an observation belongs to several locations.
+
+Motion probability and observation ratio (eqs. 6–7):
+:math:`\bar p_j = T_m / T_o` and :math:`\bar q_j = T_o / T_t`.  Durations are
+counted in sensor periods: time is cut into bins of one ``period`` and
+
+* :math:`T_m` is the time during which motion was seen at :math:`l_j`:
+  the number of bins holding at least one moving observation (speed > 0)
+  within ``radius``, times ``period``;
+* :math:`T_o` is how long :math:`l_j` was observed.  The *observation-time
+  model* says what that is: for a ``"fixed"`` sensor (a camera or a lidar that
+  sees the whole area for the whole recording, the default for tracks) it is
+  the whole recording, first to last bin; for ``"stations"`` (a robot that
+  stops at way-points, an anemometer network) it is the number of bins with
+  any measurement, moving or not, within ``radius``;
+* :math:`T_t` is the length of the experiment: the recording for a fixed
+  sensor, the longest :math:`T_o` of any location for stations (the paper:
+  "the duration of the whole experiment or the longest observation time").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from cliffmap.errors import InputError
+
+__all__ = ["Grid", "MotionTimes", "associate", "motion_times"]
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The map's locations.
+
+    Attributes
+    ----------
+    x, y : ndarray, shape (L,)
+        Location coordinates, m.  For a regular grid, row-major from the
+        lower-left corner (x varies fastest).
+    step : float or None
+        Spacing of a regular grid.
+    shape : tuple (ny, nx) or None
+        Shape of a regular grid.
+    """
+
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    step: float | None = None
+    shape: tuple[int, int] | None = None
+
+    @classmethod
+    def regular(cls, bounds: tuple[float, float, float, float], step: float) -> Grid:
+        """Locations every ``step`` m over ``bounds = (x_min, x_max, y_min, y_max)``.
+
+        The first location is at ``(x_min, y_min)``; the last ones are the last
+        multiples of ``step`` not beyond ``x_max`` and ``y_max``.
+        """
+        x_min, x_max, y_min, y_max = (float(b) for b in bounds)
+        if not step > 0:
+            raise InputError(f"step must be positive, got {step}", column="step")
+        if not (x_max >= x_min and y_max >= y_min):
+            raise InputError(f"bounds must be x_min,x_max,y_min,y_max with min <= max: {bounds}")
+        nx = int(np.floor((x_max - x_min) / step + 1e-9)) + 1
+        ny = int(np.floor((y_max - y_min) / step + 1e-9)) + 1
+        xs = x_min + step * np.arange(nx)
+        ys = y_min + step * np.arange(ny)
+        gx, gy = np.meshgrid(xs, ys)
+        return cls(gx.ravel(), gy.ravel(), float(step), (ny, nx))
+
+    @classmethod
+    def covering(cls, x: NDArray[np.float64], y: NDArray[np.float64], step: float) -> Grid:
+        """Regular grid on multiples of ``step`` covering the points ``(x, y)``."""
+        bounds = (
+            np.floor(x.min() / step) * step,
+            np.ceil(x.max() / step) * step,
+            np.floor(y.min() / step) * step,
+            np.ceil(y.max() / step) * step,
+        )
+        return cls.regular(bounds, step)
+
+    @classmethod
+    def points(cls, x: NDArray[np.float64], y: NDArray[np.float64]) -> Grid:
+        """Arbitrary locations (e.g. the way-points of a robot)."""
+        return cls(np.asarray(x, dtype=float).ravel(), np.asarray(y, dtype=float).ravel())
+
+    def __len__(self) -> int:
+        return int(self.x.size)
+
+
+def associate(
+    grid: Grid, x: NDArray[np.float64], y: NDArray[np.float64], radius: float
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Pairs (location, observation) with the observation within ``radius`` (inclusive).
+
+    For a regular grid each observation is compared with the few grid nodes
+    that can be within reach (vectorised, O(n)); for arbitrary locations a
+    k-d tree is used.
+
+    Returns
+    -------
+    location, observation : ndarray of int
+        Equal-length index arrays, sorted by location, then observation.
+    """
+    if not radius > 0:
+        raise InputError(f"radius must be positive, got {radius}", column="radius")
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if grid.shape is not None and grid.step is not None:
+        loc, obs = _associate_regular(grid, x, y, radius)
+    else:
+        tree = cKDTree(np.column_stack([x, y]))
+        hits = tree.query_ball_point(np.column_stack([grid.x, grid.y]), radius * (1 + 1e-12))
+        loc = np.repeat(np.arange(len(grid)), [len(h) for h in hits])
+        obs = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits] or [np.empty(0, int)])
+    order = np.lexsort((obs, loc))
+    return loc[order], obs[order]
+
+
+def _associate_regular(
+    grid: Grid, x: NDArray[np.float64], y: NDArray[np.float64], radius: float
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    ny, nx = grid.shape  # type: ignore[misc]
+    step = float(grid.step)  # type: ignore[arg-type]
+    x0, y0 = grid.x[0], grid.y[0]
+    reach = int(np.ceil(radius / step))
+    ix = np.rint((x - x0) / step).astype(np.int64)
+    iy = np.rint((y - y0) / step).astype(np.int64)
+    locs, obss = [], []
+    index = np.arange(x.size)
+    for di in range(-reach, reach + 1):
+        for dj in range(-reach, reach + 1):
+            cx, cy = ix + di, iy + dj
+            inside = (cx >= 0) & (cx < nx) & (cy >= 0) & (cy < ny)
+            dx = x - (x0 + cx * step)
+            dy = y - (y0 + cy * step)
+            near = inside & (dx * dx + dy * dy <= radius * radius * (1 + 1e-12))
+            locs.append(cy[near] * nx + cx[near])
+            obss.append(index[near])
+    return np.concatenate(locs), np.concatenate(obss)
+
+
+@dataclass(frozen=True)
+class MotionTimes:
+    """Durations behind p̄ and q̄ (eqs. 6–7), per location, in s."""
+
+    observed: NDArray[np.float64]
+    moving: NDArray[np.float64]
+    total: float
+
+    @property
+    def motion_probability(self) -> NDArray[np.float64]:
+        """:math:`\\bar p = T_m / T_o` (0 where the location was never observed)."""
+        return np.divide(
+            self.moving, self.observed, out=np.zeros_like(self.moving), where=self.observed > 0
+        )
+
+    @property
+    def observation_ratio(self) -> NDArray[np.float64]:
+        """:math:`\\bar q = T_o / T_t`."""
+        return self.observed / self.total if self.total > 0 else np.zeros_like(self.observed)
+
+
+def _distinct_bins(loc: NDArray[np.int64], bins: NDArray[np.int64], n_loc: int) -> NDArray:
+    """Number of distinct time bins per location."""
+    if loc.size == 0:
+        return np.zeros(n_loc)
+    key = np.unique(loc * (int(bins.max()) + 1) + bins)
+    return np.bincount(key // (int(bins.max()) + 1), minlength=n_loc).astype(float)
+
+
+def motion_times(
+    loc: NDArray[np.int64],
+    time: NDArray[np.float64],
+    moving: NDArray[np.bool_],
+    n_locations: int,
+    *,
+    period: float,
+    sensor: str = "fixed",
+    span: tuple[float, float] | None = None,
+) -> MotionTimes:
+    """T_o, T_m and T_t of every location from the associated observations.
+
+    Parameters
+    ----------
+    loc : ndarray of int
+        Location of each (location, observation) pair.
+    time : ndarray
+        Time of the observation of each pair, s.
+    moving : ndarray of bool
+        Whether the observation of each pair has speed > 0.
+    n_locations : int
+    period : float
+        Sensor period, s: the time bin.
+    sensor : {"fixed", "stations"}
+        Observation-time model (see the module docstring).
+    span : (float, float), optional
+        First and last time of the whole recording (all observations, not
+        only those near a location); default the range of ``time``.
+    """
+    if sensor not in ("fixed", "stations"):
+        raise InputError(f"sensor must be 'fixed' or 'stations', not {sensor!r}", column="sensor")
+    if not period > 0:
+        raise InputError(f"period must be positive, got {period}", column="period")
+    if span is None:
+        if time.size == 0:
+            zeros = np.zeros(n_locations)
+            return MotionTimes(zeros, zeros, 0.0)
+        span = (float(time.min()), float(time.max()))
+    bins = np.floor((time - span[0]) / period + 1e-9).astype(np.int64)
+    t_moving = period * _distinct_bins(loc[moving], bins[moving], n_locations)
+    if sensor == "fixed":
+        total = period * (np.floor((span[1] - span[0]) / period + 1e-9) + 1.0)
+        observed = np.full(n_locations, total)
+    else:
+        observed = period * _distinct_bins(loc, bins, n_locations)
+        total = float(observed.max())
+    return MotionTimes(observed, t_moving, total)

@@ -1,0 +1,249 @@
+"""Figures of observations and maps (matplotlib), after the paper's Figs. 1 and 10.
+
+* :func:`plot_observations` — raw velocities as arrows coloured by
+  orientation (Fig. 10a);
+* :func:`plot_modes` — the map: one arrow per component with mixing factor
+  above a threshold, coloured by orientation, length proportional to speed
+  (Fig. 10b);
+* :func:`plot_motion` — motion probability p̄ as a heat map (Fig. 10c);
+* :func:`plot_location` — one location's SWGMM on the cylinder, with its data
+  (Fig. 1).
+
+Orientation colours use the cyclic ``hsv`` colour map, so that θ = 0 and
+θ = 2π get the same colour.  Every function takes an optional
+``ax`` and returns it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib as mpl
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from numpy.typing import NDArray
+
+from cliffmap import swgmm
+from cliffmap.circular import TWO_PI
+from cliffmap.cliffmap import CliffMap
+from cliffmap.fileutil import atomic_path
+
+__all__ = [
+    "ORIENTATION_CMAP",
+    "mode_table",
+    "plot_location",
+    "plot_modes",
+    "plot_motion",
+    "plot_observations",
+    "save_figure",
+]
+
+ORIENTATION_CMAP = "hsv"
+
+
+def _axes(ax: Axes | None) -> Axes:
+    if ax is None:
+        _, ax = plt.subplots(figsize=(8, 6), layout="constrained")
+    return ax
+
+
+def _orientation_colorbar(ax: Axes, mappable: Any) -> None:
+    bar = ax.figure.colorbar(mappable, ax=ax, shrink=0.8)
+    bar.set_ticks([0, np.pi / 2, np.pi, 3 * np.pi / 2, TWO_PI])
+    bar.set_ticklabels(["0", "π/2", "π", "3π/2", "2π"])
+    bar.set_label("orientation θ [rad]")
+
+
+def _frame(ax: Axes, title: str) -> None:
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+
+
+def plot_observations(
+    observations: pd.DataFrame,
+    ax: Axes | None = None,
+    *,
+    max_arrows: int = 20000,
+    scale: float = 0.3,
+    random_state: int = 0,
+) -> Axes:
+    """Velocity observations as arrows coloured by orientation (paper Fig. 10a).
+
+    Parameters
+    ----------
+    observations : pandas.DataFrame
+        Observations table; zero-speed rows are not drawn.
+    max_arrows : int
+        At most this many arrows, a seeded random subset.
+    scale : float
+        Arrow length per unit speed, m per (m/s).
+    """
+    ax = _axes(ax)
+    moving = observations[observations["speed"] > 0]
+    if len(moving) > max_arrows:
+        moving = moving.sample(max_arrows, random_state=random_state)
+    theta = moving["theta"].to_numpy()
+    speed = moving["speed"].to_numpy()
+    quiver = ax.quiver(
+        moving["x"].to_numpy(),
+        moving["y"].to_numpy(),
+        scale * speed * np.cos(theta),
+        scale * speed * np.sin(theta),
+        theta,
+        cmap=ORIENTATION_CMAP,
+        norm=mpl.colors.Normalize(0, TWO_PI),
+        angles="xy",
+        scale_units="xy",
+        scale=1.0,
+        width=0.0015,
+    )
+    _orientation_colorbar(ax, quiver)
+    _frame(ax, f"velocity observations ({len(moving)} drawn)")
+    return ax
+
+
+def mode_table(cliffmap: CliffMap, min_weight: float = 0.05) -> pd.DataFrame:
+    """One row per component with mixing factor above ``min_weight``."""
+    ds = cliffmap.dataset
+    weight = ds["weight"].to_numpy()
+    loc, comp = np.nonzero(weight > min_weight)
+    return pd.DataFrame(
+        {
+            "x": ds["x"].to_numpy()[loc],
+            "y": ds["y"].to_numpy()[loc],
+            "theta": ds["mean_theta"].to_numpy()[loc, comp],
+            "speed": ds["mean_speed"].to_numpy()[loc, comp],
+            "weight": weight[loc, comp],
+        }
+    )
+
+
+def plot_modes(
+    cliffmap: CliffMap,
+    ax: Axes | None = None,
+    *,
+    min_weight: float = 0.05,
+    scale: float | None = None,
+) -> Axes:
+    """The map's modes as arrows (paper Fig. 10b).
+
+    One arrow per component with mixing factor above ``min_weight``, from the
+    location, coloured by mean orientation, length proportional to mean speed
+    (``scale`` m per m/s; default: a mode at the 95th percentile of speed
+    spans 0.9 grid steps).
+    """
+    ax = _axes(ax)
+    modes = mode_table(cliffmap, min_weight)
+    step = cliffmap.dataset.attrs.get("step", np.nan)
+    if scale is None:
+        reach = step if np.isfinite(step) and step > 0 else 1.0
+        typical = float(np.quantile(modes["speed"], 0.95)) if len(modes) else 1.0
+        scale = 0.9 * reach / max(typical, 1e-9)
+    u = scale * modes["speed"] * np.cos(modes["theta"])
+    v = scale * modes["speed"] * np.sin(modes["theta"])
+    quiver = ax.quiver(
+        modes["x"], modes["y"], u, v, modes["theta"],
+        cmap=ORIENTATION_CMAP, norm=mpl.colors.Normalize(0, TWO_PI),
+        angles="xy", scale_units="xy", scale=1.0, width=0.0035, headwidth=3.5,
+    )  # fmt: skip
+    _orientation_colorbar(ax, quiver)
+    fitted = int((cliffmap.dataset["n_components"] > 0).sum())
+    _frame(ax, f"CLiFF-map modes, mixing factor > {min_weight:g} ({fitted} locations)")
+    pad = np.nan_to_num(step, nan=0.5)
+    ax.set_xlim(cliffmap.x.min() - pad, cliffmap.x.max() + pad)
+    ax.set_ylim(cliffmap.y.min() - pad, cliffmap.y.max() + pad)
+    return ax
+
+
+def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "inferno") -> Axes:
+    """Motion probability p̄ as a heat map (paper Fig. 10c).
+
+    A regular grid is drawn cell by cell; arbitrary locations as coloured dots.
+    """
+    ax = _axes(ax)
+    p = cliffmap.dataset["motion_probability"].to_numpy()
+    shape = cliffmap.grid_shape
+    if shape is not None:
+        mesh = ax.pcolormesh(
+            cliffmap.x.reshape(shape), cliffmap.y.reshape(shape), p.reshape(shape),
+            cmap=cmap, shading="nearest",
+        )  # fmt: skip
+    else:
+        mesh = ax.scatter(cliffmap.x, cliffmap.y, c=p, cmap=cmap, s=60)
+    ax.figure.colorbar(mesh, ax=ax, shrink=0.8, label="motion probability p̄ = T_m / T_o")
+    _frame(ax, "motion probability")
+    return ax
+
+
+def plot_location(
+    cliffmap: CliffMap,
+    location: int,
+    observations: NDArray[np.float64] | None = None,
+    fig: Figure | None = None,
+    *,
+    resolution: int = 120,
+) -> Figure:
+    """One location's SWGMM on the cylinder, with its data (paper Fig. 1).
+
+    Left: the density unrolled over (θ, ρ) with the observations on top;
+    right: the same density on the cylinder surface (θ around, ρ up).
+
+    Parameters
+    ----------
+    observations : ndarray, shape (n, 2), optional
+        The location's (θ, ρ) observations.
+    """
+    weights, means, covs = cliffmap.mixture(location)
+    if weights.size == 0:
+        raise ValueError(f"location {location} has no fitted distribution")
+    if fig is None:
+        fig = plt.figure(figsize=(11, 4.5), layout="constrained")
+    top = float(np.max(means[:, 1] + 3.5 * np.sqrt(covs[:, 1, 1])))
+    if observations is not None and len(observations):
+        top = max(top, float(np.max(observations[:, 1])))
+    bottom = 0.0
+    theta = np.linspace(0, TWO_PI, resolution)
+    rho = np.linspace(bottom, top, resolution)
+    tt, rr = np.meshgrid(theta, rho)
+    density = swgmm.pdf(np.column_stack([tt.ravel(), rr.ravel()]), weights, means, covs)
+    density = density.reshape(tt.shape)
+
+    flat = fig.add_subplot(1, 2, 1)
+    filled = flat.contourf(tt, rr, density, levels=20, cmap="viridis")
+    if observations is not None:
+        flat.scatter(observations[:, 0], observations[:, 1], s=3, c="w", alpha=0.5, lw=0)
+    flat.scatter(means[:, 0], means[:, 1], marker="x", c="r", s=60, label="component means")
+    flat.set_xlabel("orientation θ [rad]")
+    flat.set_ylabel("speed ρ [m/s]")
+    flat.set_xlim(0, TWO_PI)
+    flat.legend(loc="upper right", fontsize="small")
+    fig.colorbar(filled, ax=flat, label="density")
+    x, y = float(cliffmap.x[location]), float(cliffmap.y[location])
+    flat.set_title(f"location {location} at ({x:.2f}, {y:.2f}) m: {weights.size} component(s)")
+
+    cyl = fig.add_subplot(1, 2, 2, projection="3d")
+    colours = mpl.colormaps["viridis"](density / density.max())
+    cyl.plot_surface(np.cos(tt), np.sin(tt), rr, facecolors=colours, shade=False,
+                     rstride=2, cstride=2, linewidth=0)  # fmt: skip
+    if observations is not None:
+        cyl.scatter(1.02 * np.cos(observations[:, 0]), 1.02 * np.sin(observations[:, 0]),
+                    observations[:, 1], s=2, c="k", alpha=0.4)  # fmt: skip
+    cyl.set_zlabel("speed ρ [m/s]")
+    cyl.set_xticks([])
+    cyl.set_yticks([])
+    cyl.set_title("on the cylinder (θ around, ρ up)")
+    return fig
+
+
+def save_figure(figure: Figure, path: Any, dpi: int = 150) -> None:
+    """Save ``figure`` atomically (no half-written image on error) and close it."""
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        figure.savefig(tmp, dpi=dpi, format=target.suffix.lstrip(".") or "png")
+    plt.close(figure)

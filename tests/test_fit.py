@@ -1,0 +1,231 @@
+"""Fitting one location: mean shift, EM, the SWGMM estimator, the paper's toy examples."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.base import clone
+
+from cliffmap import SWGMM
+from cliffmap.circular import angle_difference
+from cliffmap.fit import expectation_maximisation, mean_shift, silverman_bandwidth
+from cliffmap.fit.selection import merge_groups, ridgeline_unimodal
+from conftest import TWO_PI, flow
+from reference import em_probability_space, mean_shift_per_point, modes_of
+
+
+def _sorted_means(model):
+    return model.means_[np.argsort(model.means_[:, 0])]
+
+
+# --------------------------------------------------------------- toy examples
+def test_two_crossing_flows_give_two_modes_in_the_right_directions(rng):
+    """Paper Fig. 3: same speed, orthogonal directions."""
+    X = np.vstack([flow(rng, 400, np.pi / 4, 1.0), flow(rng, 400, 3 * np.pi / 4, 1.0)])
+    model = SWGMM().fit(X)
+    assert model.n_components_ == 2
+    means = _sorted_means(model)
+    np.testing.assert_allclose(means[:, 0], [np.pi / 4, 3 * np.pi / 4], atol=0.03)
+    np.testing.assert_allclose(means[:, 1], [1.0, 1.0], atol=0.03)
+    np.testing.assert_allclose(model.weights_, [0.5, 0.5], atol=0.05)
+
+
+def test_two_speeds_along_one_line_give_two_modes_at_the_right_speeds(rng):
+    """Paper Fig. 4: same direction, walking and running."""
+    X = np.vstack([flow(rng, 400, 1.0, 0.6, sd_speed=0.08), flow(rng, 400, 1.0, 1.8, sd_speed=0.08)])
+    model = SWGMM().fit(X)
+    assert model.n_components_ == 2
+    speeds = np.sort(model.means_[:, 1])
+    np.testing.assert_allclose(speeds, [0.6, 1.8], atol=0.03)
+    np.testing.assert_allclose(model.means_[:, 0], [1.0, 1.0], atol=0.03)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_one_flow_straddling_the_cut_gives_one_mode(seed):
+    X = flow(np.random.default_rng(seed), 1000, 0.0, 1.0, sd_theta=0.2)
+    assert (X[:, 0] < 1).mean() > 0.4 and (X[:, 0] > 5).mean() > 0.4  # it does straddle 0/2π
+    model = SWGMM().fit(X)
+    assert model.n_components_ == 1
+    assert abs(angle_difference(model.means_[0, 0], 0.0)) < 0.03
+    assert model.covariances_[0, 0, 0] == pytest.approx(0.04, rel=0.15)
+
+
+@pytest.mark.parametrize("c", [0.7, np.pi, 5.9])
+def test_rotating_every_angle_rotates_every_mean(rng, c):
+    X = np.vstack([flow(rng, 300, 0.2, 1.0), flow(rng, 300, 2.5, 0.7), flow(rng, 200, 4.4, 1.4)])
+    a = SWGMM().fit(X)
+    rotated = X.copy()
+    rotated[:, 0] = (rotated[:, 0] + c) % TWO_PI
+    b = SWGMM().fit(rotated)
+    assert a.n_components_ == b.n_components_ == 3
+    order_a, order_b = np.argsort(a.weights_), np.argsort(b.weights_)
+    np.testing.assert_allclose(
+        angle_difference(b.means_[order_b, 0], a.means_[order_a, 0] + c), 0.0, atol=1e-3
+    )
+    np.testing.assert_allclose(b.means_[order_b, 1], a.means_[order_a, 1], atol=1e-3)
+    np.testing.assert_allclose(b.covariances_[order_b], a.covariances_[order_a], atol=1e-3)
+
+
+def test_known_mixture_is_recovered(rng):
+    """Correlated components, one across the cut: weights, means, covariances."""
+    true_w = np.array([0.6, 0.4])
+    true_mu = np.array([[6.1, 1.2], [2.0, 0.5]])
+    true_cov = np.array([[[0.09, 0.02], [0.02, 0.04]], [[0.04, -0.01], [-0.01, 0.01]]])
+    from cliffmap import swgmm
+
+    X, _ = swgmm.sample(6000, true_w, true_mu, true_cov, random_state=3)
+    model = SWGMM().fit(X)
+    assert model.n_components_ == 2
+    np.testing.assert_allclose(model.weights_, true_w, atol=0.02)
+    np.testing.assert_allclose(angle_difference(model.means_[:, 0], true_mu[:, 0]), 0, atol=0.02)
+    np.testing.assert_allclose(model.means_[:, 1], true_mu[:, 1], atol=0.02)
+    np.testing.assert_allclose(model.covariances_, true_cov, atol=0.01)
+
+
+# ------------------------------------------------------------------------ EM
+def test_em_log_likelihood_never_decreases(rng):
+    X = np.vstack([flow(rng, 300, 0.1, 1.0, 0.4, 0.2), flow(rng, 300, 5.8, 1.3, 0.3, 0.2)])
+    start_w = np.array([0.5, 0.5])
+    start_mu = np.array([[1.0, 0.8], [5.0, 1.5]])
+    start_cov = np.array([np.diag([0.5, 0.1])] * 2)
+    result = expectation_maximisation(
+        X[:, 0], X[:, 1], start_w, start_mu, start_cov, tol=1e-10, max_iter=300, min_weight=0
+    )
+    history = np.asarray(result.history)
+    assert not result.removals
+    assert len(history) > 10
+    assert np.all(np.diff(history) >= -1e-10)
+    assert history[-1] > history[0] + 0.1
+
+
+def test_em_matches_probability_space_reference(rng):
+    X = np.vstack([flow(rng, 200, 0.3, 1.0, 0.3, 0.2), flow(rng, 200, 3.0, 0.6, 0.4, 0.1)])
+    w0, mu0, cov0 = np.array([0.5, 0.5]), np.array([[0.5, 0.9], [2.5, 0.7]]), np.array(
+        [np.diag([0.2, 0.05])] * 2
+    )
+    ours = expectation_maximisation(
+        X[:, 0], X[:, 1], w0, mu0, cov0, max_iter=30, tol=0, reg_covar=0, min_weight=0
+    )
+    w, mu, cov = em_probability_space(X, w0, mu0, cov0, n_iter=30)
+    np.testing.assert_allclose(ours.weights, w, atol=1e-8)
+    np.testing.assert_allclose(ours.means, mu, atol=1e-8)
+    np.testing.assert_allclose(ours.covariances, cov, atol=1e-8)
+
+
+def test_em_does_not_underflow_far_from_a_component(rng):
+    """A point 60σ from every component has responsibility 0 in probability space."""
+    X = np.vstack([flow(rng, 200, 1.0, 1.0, 0.05, 0.02), [[1.0, 3.0]]])
+    result = expectation_maximisation(
+        X[:, 0], X[:, 1], np.array([1.0]), np.array([[1.0, 1.0]]), np.array([np.diag([0.0025, 4e-4])])
+    )
+    assert np.isfinite(result.log_likelihood)
+    assert np.all(np.isfinite(result.covariances))
+
+
+def test_collapsing_component_is_removed(rng):
+    X = np.vstack([flow(rng, 300, 1.0, 1.0), [[4.0, 0.5], [4.0, 0.5]]])
+    result = expectation_maximisation(
+        X[:, 0], X[:, 1],
+        np.array([0.9, 0.1]), np.array([[1.0, 1.0], [4.0, 0.5]]),
+        np.array([np.diag([0.02, 0.01]), np.diag([0.01, 0.01])]),
+    )  # fmt: skip
+    assert result.weights.size == 1 and result.removals
+
+
+# ---------------------------------------------------------------- mean shift
+def test_silverman_bandwidth_uses_the_standard_deviation(rng):
+    X = flow(rng, 5000, 2.0, 1.0, sd_theta=0.3, sd_speed=0.2)
+    h = silverman_bandwidth(X[:, 0], X[:, 1])
+    factor = (4 / (3 * 5000)) ** 0.2
+    np.testing.assert_allclose(h, [0.3 * factor, 0.2 * factor], rtol=0.05)
+
+
+def test_binned_mean_shift_agrees_with_per_point_reference(rng):
+    X = np.vstack([flow(rng, 150, 0.1, 1.0, 0.25, 0.15), flow(rng, 120, 2.2, 0.5, 0.3, 0.1),
+                   flow(rng, 90, 4.5, 1.5, 0.2, 0.2)])  # fmt: skip
+    h = silverman_bandwidth(X[:, 0], X[:, 1])
+    fast = mean_shift(X[:, 0], X[:, 1], h)
+    exact_positions = mean_shift_per_point(X[:, 0], X[:, 1], h, windings=3)
+    exact = modes_of(exact_positions, h)
+    assert len(fast.modes) == len(exact) == 3
+    for mode in exact:
+        d = np.hypot(angle_difference(fast.modes[:, 0], mode[0]) / h[0],
+                     (fast.modes[:, 1] - mode[1]) / h[1])  # fmt: skip
+        assert d.min() < 0.05  # within 5 % of a bandwidth
+    # every observation climbs to the mode the exact version takes it to
+    climbed = fast.modes[fast.labels]
+    agree = np.hypot(angle_difference(climbed[:, 0], exact_positions[:, 0]) / h[0],
+                     (climbed[:, 1] - exact_positions[:, 1]) / h[1]) < 0.5  # fmt: skip
+    assert agree.mean() > 0.98
+
+
+def test_mean_shift_wraps_its_kernel(rng):
+    X = flow(rng, 500, 0.0, 1.0, sd_theta=0.1)
+    result = mean_shift(X[:, 0], X[:, 1])
+    main = result.modes[0]
+    assert abs(angle_difference(main[0], 0.0)) < 0.03
+
+
+# --------------------------------------------------------- merging, selection
+def test_ridgeline_unimodality():
+    covs = np.array([np.diag([0.04, 0.01])] * 2)
+    close = np.array([[1.0, 1.0], [1.1, 1.0]])
+    far = np.array([[1.0, 1.0], [2.0, 1.0]])
+    w = np.array([0.5, 0.5])
+    assert ridgeline_unimodal(w, close, covs, 0, 1)
+    assert not ridgeline_unimodal(w, far, covs, 0, 1)
+    across = np.array([[6.25, 1.0], [0.05, 1.0]])  # 0.08 rad apart across the cut
+    assert ridgeline_unimodal(w, across, covs, 0, 1)
+
+
+def test_merge_matches_moments_across_the_cut():
+    w = np.array([0.25, 0.75])
+    mu = np.array([[TWO_PI - 0.1, 1.0], [0.1, 2.0]])
+    cov = np.array([np.eye(2) * 0.01] * 2)
+    mw, mmu, mcov = merge_groups(w, mu, cov, [[0, 1]])
+    assert mw[0] == pytest.approx(1.0)
+    np.testing.assert_allclose(mmu[0], [0.05, 1.75])
+    np.testing.assert_allclose(mcov[0], [[0.01 + 0.0075, 0.0375], [0.0375, 0.01 + 0.1875]])
+
+
+def test_bic_selection_never_keeps_more_components(rng):
+    X = np.vstack([flow(rng, 500, 1.0, 1.0, 0.35, 0.25), flow(rng, 300, 4.0, 0.8)])
+    ridge = SWGMM(selection="ridgeline").fit(X)
+    bic = SWGMM(selection="bic").fit(X)
+    assert bic.n_components_ <= ridge.n_components_
+    assert bic.n_components_ == 2
+
+
+# --------------------------------------------------------- estimator contract
+def test_sklearn_contract(rng):
+    X = flow(rng, 200, 1.0, 1.0)
+    model = SWGMM(tol=1e-4, random_state=3)
+    assert model.get_params()["tol"] == 1e-4
+    copy = clone(model)
+    assert copy.get_params() == model.get_params()
+    assert model.fit(X) is model
+    assert model.score(X) == pytest.approx(model.score_samples(X).mean())
+    samples, labels = model.sample(50)
+    again, _ = model.sample(50)
+    assert samples.shape == (50, 2) and labels.shape == (50,)
+    np.testing.assert_array_equal(samples, again)  # random_state makes sampling repeatable
+    assert model.lower_bound_ == pytest.approx(model.score(X), abs=1e-4)
+
+
+def test_fit_refuses_bad_input():
+    with pytest.raises(ValueError, match="shape"):
+        SWGMM().fit(np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="NaN"):
+        SWGMM().fit(np.array([[0.0, 1.0], [np.nan, 1.0]]))
+    with pytest.raises(ValueError, match="at least 2"):
+        SWGMM().fit(np.array([[0.0, 1.0]]))
+    with pytest.raises(ValueError, match="selection"):
+        SWGMM(selection="magic").fit(np.array([[0.0, 1.0], [0.1, 1.1], [0.2, 0.9]]))
+
+
+def test_identical_observations_give_one_finite_component():
+    X = np.tile([[1.0, 0.8]], (50, 1))
+    model = SWGMM().fit(X)
+    assert model.n_components_ == 1
+    np.testing.assert_allclose(model.means_[0], [1.0, 0.8])
+    assert np.all(np.isfinite(model.covariances_)) and np.linalg.det(model.covariances_[0]) > 0

@@ -1,0 +1,107 @@
+"""The semi-wrapped normal mixture: density, normalisation, windings, sampling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import integrate, stats
+
+from cliffmap import swgmm
+from reference import swgmm_pdf_loop
+
+TWO_PI = 2 * np.pi
+
+
+def _mixture():
+    weights = np.array([0.5, 0.3, 0.2])
+    means = np.array([[0.1, 1.0], [3.0, 0.6], [6.1, 1.4]])
+    covs = np.array(
+        [[[0.2, 0.03], [0.03, 0.05]], [[1.5, -0.1], [-0.1, 0.08]], [[0.05, 0.0], [0.0, 0.02]]]
+    )
+    return weights, means, covs
+
+
+def test_pdf_matches_definition():
+    weights, means, covs = _mixture()
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(-7, 13, 200), rng.uniform(-0.5, 2.5, 200)])
+    np.testing.assert_allclose(
+        swgmm.pdf(X, weights, means, covs), swgmm_pdf_loop(X, weights, means, covs), rtol=1e-10, atol=1e-15
+    )
+
+
+def test_pdf_is_periodic_in_theta():
+    weights, means, covs = _mixture()
+    X = np.array([[0.3, 1.0], [5.0, 0.7], [3.1, 1.2]])
+    shifted = X + np.array([TWO_PI * 3, 0.0])
+    np.testing.assert_allclose(
+        swgmm.logpdf(X, weights, means, covs), swgmm.logpdf(shifted, weights, means, covs)
+    )
+
+
+@pytest.mark.parametrize("sigma_theta", [0.05, 0.5, 2.0, 6.0, 15.0])
+def test_pdf_integrates_to_one_over_the_cylinder(sigma_theta):
+    cov = np.array([[sigma_theta**2, 0.3 * sigma_theta * 0.2], [0.3 * sigma_theta * 0.2, 0.04]])
+    mean = np.array([[6.0, 1.0]])
+
+    def density(rho, theta):
+        return swgmm.pdf([[theta, rho]], [1.0], mean, [cov])[0]
+
+    total, _ = integrate.dblquad(density, 0, TWO_PI, 1.0 - 2.0, 1.0 + 2.0, epsabs=1e-11)
+    # the speed range ±10σ holds all but 1e-23 of the mass
+    assert total == pytest.approx(1.0, abs=1e-7)
+
+
+def test_winding_range_grows_with_sigma_theta():
+    w = swgmm.winding_range([0.01, 0.4, 1.0, 3.0, 10.0])
+    assert list(w) == sorted(w)
+    assert w[0] == 0 and w[-1] > w[2]
+    # the mass left out by the chosen range is below the tolerance
+    for sigma, k in zip([0.4, 1.0, 3.0, 10.0], w[1:], strict=True):
+        assert 2 * stats.norm.sf((2 * k + 1) * np.pi / sigma) < 1e-12
+
+
+def test_one_winding_is_not_enough_for_diffuse_components():
+    """A hard-coded W = 1 (the reference code's default) loses mass at σθ = 6."""
+    cov = np.diag([36.0, 0.04])
+    theta = np.linspace(0, TWO_PI, 2001)
+    X = np.column_stack([theta, np.ones_like(theta)])
+    full = swgmm.pdf(X, [1.0], [[1.0, 1.0]], [cov])
+    w1 = swgmm_pdf_loop(X, [1.0], [[1.0, 1.0]], [cov], windings=1)
+    marginal_full = integrate.trapezoid(full, theta)
+    marginal_w1 = integrate.trapezoid(w1, theta)
+    assert marginal_full == pytest.approx(stats.norm.pdf(0, scale=0.2), rel=1e-6)
+    assert marginal_w1 < 0.9 * marginal_full  # 14 % of the mass lost
+
+
+def test_samples_match_the_pdf():
+    """Goodness of fit: the pdf of the samples' θ and ρ marginals (KS tests)."""
+    weights, means, covs = _mixture()
+    X, labels = swgmm.sample(20000, weights, means, covs, random_state=7)
+    assert X[:, 0].min() >= 0 and X[:, 0].max() < TWO_PI
+    np.testing.assert_allclose(np.bincount(labels) / len(labels), weights, atol=0.015)
+
+    # θ marginal: the CDF by integrating the density over ρ and θ on a fine grid
+    theta = np.linspace(0, TWO_PI, 721)
+    rho = np.linspace(-1.5, 3.5, 401)
+    tt, rr = np.meshgrid(theta, rho, indexing="ij")
+    dens = swgmm.pdf(np.column_stack([tt.ravel(), rr.ravel()]), weights, means, covs)
+    dens = dens.reshape(tt.shape)
+    marginal = integrate.trapezoid(dens, rho, axis=1)
+    cdf = integrate.cumulative_trapezoid(marginal, theta, initial=0)
+    assert cdf[-1] == pytest.approx(1.0, abs=1e-4)
+    ks = stats.kstest(X[:, 0], lambda t: np.interp(t, theta, cdf / cdf[-1]))
+    assert ks.pvalue > 0.01
+    # ρ marginal is an ordinary normal mixture
+    def rho_cdf(r):
+        return sum(
+            w * stats.norm.cdf(r, m[1], np.sqrt(c[1, 1]))
+            for w, m, c in zip(weights, means, covs, strict=True)
+        )
+
+    assert stats.kstest(X[:, 1], rho_cdf).pvalue > 0.01
+
+
+def test_mismatched_parameters_are_refused():
+    with pytest.raises(ValueError, match="number of components"):
+        swgmm.logpdf([[0, 1]], [0.5, 0.5], [[0, 1]], [np.eye(2)])
