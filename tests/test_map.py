@@ -1,0 +1,135 @@
+"""Building maps, the map file, and the paper's toy examples at map level (Figs. 3–4)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cliffmap.build import build_map
+from cliffmap.circular import angle_difference
+from cliffmap.cliffmap import FORMAT_VERSION, CliffMap, load
+from cliffmap.errors import InputError, MapFormatError
+from cliffmap.observations import velocities_from_tracks
+
+TWO_PI = 2 * np.pi
+
+
+def _track(rng, start, direction, speed, n=200, rate=10.0, noise=0.01, track_id=0):
+    t = np.arange(n) / rate
+    pos = np.asarray(start) + np.outer(t, speed * np.array([np.cos(direction), np.sin(direction)]))
+    pos += rng.normal(0, noise, pos.shape)
+    return pd.DataFrame({"track_id": track_id, "time": t, "x": pos[:, 0], "y": pos[:, 1]})
+
+
+def _observations(tracks):
+    frame = pd.concat(tracks, ignore_index=True)
+    frame.index = pd.RangeIndex(1, len(frame) + 1, name="row")
+    obs = velocities_from_tracks(frame)
+    obs.attrs.update(sensor="fixed", period=0.1)
+    return obs
+
+
+def _crossing(rng, people=20):
+    """Many walkers along two crossing lines through (5, 5)."""
+    tracks = []
+    for k in range(people):
+        tracks.append(_track(rng, (0, 0), np.pi / 4, 1.0, n=150, track_id=2 * k))
+        tracks.append(_track(rng, (10, 0), 3 * np.pi / 4, 1.0, n=150, track_id=2 * k + 1))
+    return _observations(tracks)
+
+
+def test_two_crossing_tracks_give_two_modes_where_they_cross(rng):
+    """Paper Fig. 3: at the crossing, two modes in the two directions; elsewhere one."""
+    m = build_map(_crossing(rng), step=1.0, radius=0.75, bounds=(0, 10, 0, 10))
+    ds = m.dataset
+    centre = int(np.flatnonzero((m.x == 5) & (m.y == 5))[0])
+    weights, means, _ = m.mixture(centre)
+    big = means[weights > 0.2]
+    assert len(big) == 2
+    np.testing.assert_allclose(np.sort(big[:, 0]), [np.pi / 4, 3 * np.pi / 4], atol=0.05)
+    np.testing.assert_allclose(big[:, 1], 1.0, atol=0.05)
+    on_one_line = int(np.flatnonzero((m.x == 2) & (m.y == 2))[0])
+    weights, means, _ = m.mixture(on_one_line)
+    assert means[weights > 0.2].shape[0] == 1
+    assert abs(angle_difference(means[np.argmax(weights), 0], np.pi / 4)) < 0.05
+    off = int(np.flatnonzero((m.x == 5) & (m.y == 9))[0])
+    assert ds["n_components"][off] == 0 and ds["motion_probability"][off] == 0
+
+
+def test_two_speeds_along_one_line(rng):
+    """Paper Fig. 4: one line, walkers at 0.6 and 1.6 m/s: two modes by speed."""
+    tracks = [_track(rng, (0, 5), 0.0, 0.6, n=300, track_id=k) for k in range(10)]
+    tracks += [_track(rng, (0, 5), 0.0, 1.6, n=120, track_id=100 + k) for k in range(10)]
+    m = build_map(_observations(tracks), step=1.0, radius=0.5, bounds=(0, 10, 4, 6))
+    middle = int(np.flatnonzero((m.x == 5) & (m.y == 5))[0])
+    weights, means, _ = m.mixture(middle)
+    assert weights.size == 2
+    np.testing.assert_allclose(np.sort(means[:, 1]), [0.6, 1.6], atol=0.05)
+    np.testing.assert_allclose(angle_difference(means[:, 0], 0.0), 0.0, atol=0.05)
+
+
+def test_map_is_identical_for_any_number_of_jobs(rng):
+    obs = _crossing(rng, people=6)
+    one = build_map(obs, step=1.0, radius=0.75, jobs=1)
+    two = build_map(obs, step=1.0, radius=0.75, jobs=2)
+    assert one.equals(two)
+
+
+def test_locations_without_enough_observations_keep_counts_but_no_mixture(rng):
+    obs = _crossing(rng, people=2)
+    m = build_map(obs, step=1.0, radius=0.75, min_observations=50)
+    ds = m.dataset
+    low = (ds["n_moving"] < 50).to_numpy()
+    assert low.any() and (ds["n_components"].to_numpy()[low] == 0).all()
+    assert (ds["motion_probability"].to_numpy()[low & (ds["n_moving"].to_numpy() > 0)] > 0).all()
+
+
+def test_no_observation_in_bounds_is_a_user_error(rng):
+    with pytest.raises(InputError, match="radius of any map location"):
+        build_map(_crossing(rng, people=1), bounds=(100, 110, 100, 110))
+
+
+# ------------------------------------------------------------------ the file
+def test_netcdf_round_trip_is_exact(rng, tmp_path):
+    m = build_map(_crossing(rng, people=4), step=1.0, radius=0.75)
+    path = m.save(tmp_path / "map.nc")
+    loaded = load(path)
+    assert loaded.equals(m)
+    for name in ("weight", "mean_theta", "mean_speed", "covariance", "motion_probability"):
+        np.testing.assert_array_equal(loaded.dataset[name].to_numpy(), m.dataset[name].to_numpy())
+    assert loaded.dataset.attrs["format_version"] == FORMAT_VERSION
+
+
+def test_save_replaces_atomically_and_leaves_no_temporary(rng, tmp_path, monkeypatch):
+    m = build_map(_crossing(rng, people=2), step=1.0, radius=0.75)
+    target = tmp_path / "map.nc"
+    target.write_bytes(b"previous map")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(type(m.dataset), "to_netcdf", broken)
+    with pytest.raises(RuntimeError):
+        m.save(target)
+    assert target.read_bytes() == b"previous map"
+    assert [p.name for p in tmp_path.iterdir()] == ["map.nc"]
+
+
+def test_load_refuses_future_versions_and_corrupt_files(tmp_path):
+    m = CliffMap.from_components([0.0], [0.0], [[1.0]], [[[0.1, 1.0]]], [[np.eye(2) * 0.1]],
+                                 [0.5], [1.0])  # fmt: skip
+    m.dataset.attrs["format_version"] = FORMAT_VERSION + 1
+    m.save(tmp_path / "future.nc")
+    with pytest.raises(MapFormatError, match="newer"):
+        load(tmp_path / "future.nc")
+    m.dataset.attrs["format_version"] = FORMAT_VERSION
+    good = m.save(tmp_path / "good.nc")
+    (tmp_path / "truncated.nc").write_bytes(good.read_bytes()[:500])
+    with pytest.raises(MapFormatError, match="truncated.nc"):
+        load(tmp_path / "truncated.nc")
+    (tmp_path / "text.nc").write_text("not a map")
+    with pytest.raises(MapFormatError):
+        load(tmp_path / "text.nc")
+    with pytest.raises(MapFormatError, match="no such"):
+        load(tmp_path / "missing.nc")
