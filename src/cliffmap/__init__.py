@@ -1,8 +1,27 @@
-"""cliffmap: Circular-Linear Flow Field maps (CLiFF-map, Kucner et al., RA-L 2017)."""
+"""cliffmap: Circular-Linear Flow Field maps (CLiFF-map, Kucner et al., RA-L 2017).
 
+>>> import cliffmap
+>>> observations = cliffmap.read(cliffmap.example_path(), format="edinburgh")  # doctest: +SKIP
+>>> flow_map = cliffmap.build_map(observations, step=0.5, radius=0.5)        # doctest: +SKIP
+>>> flow_map.save("forum.nc")                                                # doctest: +SKIP
+"""
+
+from cliffmap._version import __version__
+from cliffmap.build import build_map
+from cliffmap.cliffmap import CliffMap, load
+from cliffmap.datasets import example_path
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.fit import SWGMM
+from cliffmap.io import read
 
-__version__ = "0.1.0"
-
-__all__ = ["SWGMM", "InputError", "MapFormatError", "__version__"]
+__all__ = [
+    "SWGMM",
+    "CliffMap",
+    "InputError",
+    "MapFormatError",
+    "__version__",
+    "build_map",
+    "example_path",
+    "load",
+    "read",
+]

@@ -19,7 +19,7 @@ import click
 import numpy as np
 import pandas as pd
 
-from cliffmap import __version__
+from cliffmap._version import __version__
 from cliffmap.errors import InputError
 
 __all__ = ["main"]
@@ -75,21 +75,49 @@ def _parse_bounds(text: str | None) -> tuple[float, float, float, float] | None:
     return values  # type: ignore[return-value]
 
 
-def _reader_options(fmt: str, path: str, **given: Any) -> dict[str, Any]:
-    """The options that the reader of ``fmt`` (or of the detected format) accepts."""
+def _parse_reader_options(pairs: tuple[str, ...]) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs of ``--option``; numbers become floats."""
+    options: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise InputError(f"--option must be KEY=VALUE, got {pair!r}")
+        try:
+            options[key.strip().replace("-", "_")] = float(value)
+        except ValueError:
+            options[key.strip().replace("-", "_")] = value
+    return options
+
+
+def _reader_options(fmt: str, path: str, given: dict[str, Any], explicit: dict[str, Any]) -> dict:
+    """The options for the reader of ``fmt`` (or of the detected format).
+
+    ``given`` are the common command-line options, passed where the reader
+    takes them; ``explicit`` are the user's ``--option KEY=VALUE``, which must
+    all be known to the reader.
+    """
     from cliffmap.io import FORMATS, detect_format
 
     name = detect_format(path) if fmt == "auto" else fmt
     accepted = inspect.signature(FORMATS[name]).parameters
-    return {k: v for k, v in given.items() if v is not None and k in accepted}
+    unknown = sorted(set(explicit) - set(accepted))
+    if unknown:
+        known = ", ".join(p for p in accepted if p != "path") or "none"
+        raise InputError(f"the {name} reader has no option {', '.join(unknown)} (options: {known})")
+    options = {k: v for k, v in given.items() if v is not None and k in accepted}
+    options.update(explicit)
+    return options
 
 
-def read_inputs(paths: tuple[str, ...], fmt: str, **options: Any) -> pd.DataFrame:
+def read_inputs(
+    paths: tuple[str, ...], fmt: str, explicit: dict[str, Any] | None = None, **given: Any
+) -> pd.DataFrame:
     """Read and concatenate every input file (sessions placed one after another)."""
     from cliffmap.io import read
     from cliffmap.observations import concatenate
 
-    frames = [read(p, format=fmt, **_reader_options(fmt, p, **options)) for p in paths]
+    explicit = explicit or {}
+    frames = [read(p, format=fmt, **_reader_options(fmt, p, given, explicit)) for p in paths]
     return concatenate(frames)
 
 
@@ -116,6 +144,9 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
                          help="Do not dither whole-pixel positions before differencing."),
             click.option("--seed", type=int, default=0, show_default=True,
                          help="Seed of the dithering of whole-pixel positions."),
+            click.option("--option", "reader_options", multiple=True, metavar="KEY=VALUE",
+                         help="Reader option, repeatable: e.g. for --format csv "
+                              "--option vx=u --option vy=v --option time_unit=ms."),
         ]
     ):  # fmt: skip
         command = option(command)
@@ -146,6 +177,7 @@ def build(
     frame_rate: float | None,
     no_dequantize: bool,
     seed: int,
+    reader_options: tuple[str, ...],
     step: float,
     radius: float,
     bounds: str | None,
@@ -160,9 +192,9 @@ def build(
     from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, build_map
 
     out = _output_path(output)
-    observations = read_inputs(
-        inputs, fmt, frame_rate=frame_rate, dequantize=not no_dequantize, random_state=seed
-    )
+    explicit = _parse_reader_options(reader_options)
+    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
+    observations = read_inputs(inputs, fmt, explicit, **common)
     cliffmap = build_map(
         observations,
         step=step,
@@ -174,6 +206,7 @@ def build(
         progress=not quiet,
         selection=selection,
     )
+    cliffmap.dataset.attrs["reader_options"] = json.dumps({**common, **explicit}, sort_keys=True)
     cliffmap.save(out)
     click.echo(f"{out}: {summary_line(cliffmap)}", err=True)
 
@@ -238,7 +271,12 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
     paths = data or tuple(p for p in str(map_ds.attrs.get("source", "")).split(";") if p)
     if not paths:
         raise InputError("the map does not name its input; pass it with --data")
-    return read_inputs(paths, fmt or str(map_ds.attrs.get("input_format") or "auto"))
+    if data:
+        return read_inputs(paths, fmt or "auto")
+    options = json.loads(str(map_ds.attrs.get("reader_options", "{}")))
+    explicit = {k: v for k, v in options.items() if k not in ("frame_rate", "dequantize", "random_state")}
+    common = {k: v for k, v in options.items() if k not in explicit}
+    return read_inputs(paths, str(map_ds.attrs.get("input_format") or "auto"), explicit, **common)
 
 
 @cli.command()

@@ -1,0 +1,486 @@
+r"""CLiFF-maps as the XML of the MATLAB CLiFF-map code and of ROS ``cliffmap_ros``.
+
+The layout (DESIGN.md §4; MATLAB ``@DynamicMap/SaveXML.m``)::
+
+    <map version="0.1">
+      <parameters>
+        <x_min/> <x_max/> <y_min/> <y_max/> <step/> <radious/> <wind/>
+      </parameters>
+      <locations>
+        <location>
+          <id/> <pose><x/><y/></pose> <p/> <q/>
+          <distribution>                      (one per mixture component)
+            <P/>                              mixing factor
+            <M><th/><r/></M>                  mean: θ rad, ρ m/s
+            <Cov><e_11/><e_12/><e_21/><e_22/></Cov>   Σ in (θ, ρ) order
+          </distribution> ...
+        </location> ...
+      </locations>
+    </map>
+
+What ``cliffmap_server`` reads, from ``CLiFFMap::readFromXML`` in
+``OrebroUniversity/mod_ros``, ``cliffmap_ros/src/cliffmap.cpp`` (commit
+6edfe4f, ≈ l. 48–118; boost ``property_tree``), and so what we write:
+
+* ``parameters``: ``x_min``, ``y_min``, ``x_max``, ``y_max``, ``radious`` and
+  ``step`` are read with ``get<double>`` and are required; ``wind`` is not
+  read.  ``organizeAsGrid`` (same file) uses ``columns = round((x_max -
+  x_min) / step) + 1`` and ``round((x - x_min) / step)`` as the column of a
+  location, so the bounds are the extreme location coordinates and ``step``
+  the grid spacing.
+* Every child of ``<locations>`` is taken as a location and must have an
+  ``<id>`` (``get<size_t>``).  So nothing else goes there: no attribute (ptree
+  makes it an ``<xmlattr>`` child) and no comment (kept as ``<xmlcomment>``).
+  ``atId(id)`` returns ``locations_[id - 1]``: ids are 1-based positions.
+* ``p`` and ``q`` are per location.  The current reader takes them when
+  present and substitutes 1.0 (with a warning) for an empty or unparsable
+  one; an older one (``src/cliffmap.cpp`` in the same repository) ignores
+  them.  MATLAB's ``SaveXML`` writes none; the maps shipped with
+  ``cliffmap_rviz_plugin`` have empty ``<p/>`` and ``<q/>``, ``<p/>`` twice.
+* ``pose/x``, ``pose/y`` and ``distribution/P`` are required; ``M/th``,
+  ``M/r`` and ``Cov/e_11..e_22`` are read into ``mean[0..1]`` and
+  ``covariance[0..3]``, and ``getLikelihood`` builds ``Sigma(0,0)=e_11,
+  Sigma(0,1)=e_12, Sigma(1,0)=e_21, Sigma(1,1)=e_22`` against
+  ``V = [heading, speed]``: the (θ, ρ) order, as ours.  The heading enters
+  through ``atan2(sin th, cos th)``.  Other elements (MATLAB's ``<Cluster>``)
+  are ignored.
+* Numbers are parsed by ``std::istream >> double``, which refuses ``nan``
+  and ``inf``: those never appear where the ROS reader looks.
+
+We write numbers with :func:`repr` (read back as the same doubles).  An
+unknown p̄ or q̄ is written as an empty element (ROS then assumes 1).  Our own
+extra information goes into attributes, which the ROS reader ignores: on
+``<map>``, ``generator`` and ``pq_semantics`` (what p and q mean); on
+``<location>``, ``trust``, ``n_observations``, ``n_moving``,
+``observed_time``, ``motion_time``; and ``assumed="true"`` on a ``step`` or
+``radious`` that the map did not record (a map read from CSV): ``step`` is
+then the smallest spacing of the coordinates and ``radious`` equals it.
+``wind`` is ``attrs["wind"]`` if the map has one, else the largest winding
+range our density uses for the widest component
+(:func:`cliffmap.swgmm.winding_range`), else 1 as in the MATLAB code.
+
+Reading is tolerant of MATLAB's ``<Cluster>`` and ``<locations_sparse>``
+(ignored; their number goes to ``attrs["ignored_sparse_locations"]``), of
+missing or empty ``<p>``/``<q>`` (NaN) and of a repeated ``<p>`` (the first
+counts, as in ROS).  It is safe: a document with a DOCTYPE or ENTITY
+declaration is refused before anything is expanded (no "billion laughs",
+no external entities).  Malformed XML, a missing element and a value that is
+not a number raise :class:`~cliffmap.errors.MapFormatError` with the file,
+the line and the element.  Component checks, ``invalid`` and ``normalize``
+are as in :func:`cliffmap.io.map_csv.read_csv`.
+"""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from xml.parsers import expat
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cliffmap import __version__
+from cliffmap.cliffmap import CliffMap
+from cliffmap.errors import MapFormatError
+from cliffmap.fileutil import atomic_path
+from cliffmap.io.map_csv import (
+    PQ_PAPER,
+    PQ_RANGE_MESSAGE,
+    Components,
+    assemble_map,
+    exportable_components,
+    format_number,
+    pq_out_of_range,
+)
+from cliffmap.swgmm import winding_range
+
+__all__ = ["read_xml", "write_xml"]
+
+#: Where each component parameter lives inside ``<distribution>``.
+_ELEMENT = {
+    "weight": "P",
+    "theta": "M/th",
+    "rho": "M/r",
+    "cov_tt": "Cov/e_11",
+    "cov_tr": "Cov/e_12",
+    "cov_rt": "Cov/e_21",
+    "cov_rr": "Cov/e_22",
+    "cov": "Cov",
+}
+
+#: Per-location variables kept as attributes of ``<location>``, and their type.
+_LOCATION_ATTRIBUTES = {
+    "trust": float,
+    "n_observations": int,
+    "n_moving": int,
+    "observed_time": float,
+    "motion_time": float,
+}
+_DEFAULTS = {"trust": 1.0, "n_observations": -1, "n_moving": -1}
+
+_PQ_FOREIGN = (
+    "XML not written by cliffmap: p and q as the producing tool wrote them (MATLAB SaveXML "
+    "writes none, NaN here; cliffmap_ros substitutes 1 for a missing or empty p or q)"
+)
+
+
+# ------------------------------------------------------------------- writing
+def _text(parent: ET.Element, tag: str, text: str) -> ET.Element:
+    element = ET.SubElement(parent, tag)
+    element.text = text
+    return element
+
+
+def _finite(value: Any) -> float | None:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        return None
+    return value if np.isfinite(value) else None
+
+
+def _grid_step(x: NDArray[np.float64], y: NDArray[np.float64]) -> float | None:
+    """The smallest positive spacing of the x and y coordinates."""
+    gaps = np.concatenate([np.diff(np.unique(x)), np.diff(np.unique(y))])
+    return float(gaps.min()) if gaps.size else None
+
+
+def _wind(attrs: dict[str, Any], comps: Components) -> int:
+    known = _finite(attrs.get("wind"))
+    if known is not None:
+        return int(known)
+    if comps.weight.size == 0:
+        return 1
+    return int(winding_range(np.sqrt(comps.cov[:, 0, 0].max())))
+
+
+def _parameters_element(cliffmap: CliffMap, comps: Components) -> ET.Element:
+    attrs = cliffmap.dataset.attrs
+    x, y = cliffmap.x, cliffmap.y
+    bounds = [x.min(), x.max(), y.min(), y.max()] if x.size else [0.0] * 4
+    step = _finite(attrs.get("step"))
+    radius = _finite(attrs.get("radius"))
+    assumed = {name for name, value in (("step", step), ("radious", radius)) if value is None}
+    step = step if step is not None else (_grid_step(x, y) or 1.0)
+    values = dict(zip(("x_min", "x_max", "y_min", "y_max"), bounds, strict=True))
+    values.update({"step": step, "radious": radius if radius is not None else step})
+    element = ET.Element("parameters")
+    for tag, value in values.items():
+        child = _text(element, tag, format_number(value))
+        if tag in assumed:
+            child.set("assumed", "true")
+    _text(element, "wind", str(_wind(attrs, comps)))
+    return element
+
+
+def _distribution_element(comps: Components, k: int) -> ET.Element:
+    element = ET.Element("distribution")
+    _text(element, "P", format_number(comps.weight[k]))
+    mean = ET.SubElement(element, "M")
+    for tag, value in zip(("th", "r"), comps.mean[k], strict=True):
+        _text(mean, tag, format_number(value))
+    cov = ET.SubElement(element, "Cov")
+    for tag, value in zip(("e_11", "e_12", "e_21", "e_22"), comps.cov[k].ravel(), strict=True):
+        _text(cov, tag, format_number(value))
+    return element
+
+
+def _location_element(
+    per_loc: dict[str, NDArray], i: int, comps: Components, ks: range
+) -> ET.Element:
+    attributes = {
+        name: (str(int(per_loc[name][i])) if kind is int else format_number(per_loc[name][i]))
+        for name, kind in _LOCATION_ATTRIBUTES.items()
+    }
+    element = ET.Element("location", attributes)
+    _text(element, "id", str(i + 1))
+    pose = ET.SubElement(element, "pose")
+    _text(pose, "x", format_number(per_loc["x"][i]))
+    _text(pose, "y", format_number(per_loc["y"][i]))
+    for tag, name in (("p", "motion_probability"), ("q", "observation_ratio")):
+        value = per_loc[name][i]
+        _text(element, tag, "" if np.isnan(value) else format_number(value))
+    element.extend(_distribution_element(comps, k) for k in ks)
+    return element
+
+
+def _map_element(cliffmap: CliffMap, comps: Components) -> ET.Element:
+    ds = cliffmap.dataset
+    root = ET.Element(
+        "map",
+        {
+            "version": "0.1",
+            "generator": f"cliffmap {__version__}",
+            "pq_semantics": str(ds.attrs.get("pq_semantics", PQ_PAPER)),
+        },
+    )
+    root.append(_parameters_element(cliffmap, comps))
+    locations = ET.SubElement(root, "locations")
+    names = ["x", "y", "motion_probability", "observation_ratio", *_LOCATION_ATTRIBUTES]
+    per_loc = {name: ds[name].to_numpy() for name in names}
+    bounds = np.searchsorted(comps.owner, np.arange(cliffmap.n_locations + 1))
+    for i in range(cliffmap.n_locations):
+        ks = range(bounds[i], bounds[i + 1])
+        locations.append(_location_element(per_loc, i, comps, ks))
+    return root
+
+
+def write_xml(cliffmap: CliffMap, path: str | os.PathLike[str]) -> Path:
+    """Write a map as CLiFF-map XML (module docstring), atomically.
+
+    Every location is written, with one ``<distribution>`` per component (none
+    for a location without a mixture).
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+    path : str or os.PathLike
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    InputError
+        A component is not valid (non-finite, negative weight, covariance not
+        symmetric positive definite); nothing is written.
+    """
+    comps, _ = exportable_components(cliffmap)
+    target = Path(path)
+    with atomic_path(target) as tmp:
+        root = _map_element(cliffmap, comps)
+        ET.indent(root, space="  ")
+        ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
+    return target
+
+
+# ------------------------------------------------------------------- reading
+@dataclass
+class _Document:
+    """A parsed XML file that can say where an element is."""
+
+    path: Path
+    root: ET.Element
+    lines: dict[ET.Element, int]
+
+    def error(self, element: ET.Element, message: str) -> MapFormatError:
+        return MapFormatError(message, self.path, self.lines.get(element))
+
+    def child(self, parent: ET.Element, tag: str, where: str) -> ET.Element:
+        found = parent.find(tag)
+        if found is None:
+            raise self.error(parent, f"missing element <{tag}> in {where}")
+        return found
+
+    def value(self, element: ET.Element, where: str, kind: type = float) -> Any:
+        text = (element.text or "").strip()
+        try:
+            return kind(text)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise self.error(
+                element, f"<{element.tag}> in {where} is not {what}: {text!r}"
+            ) from None
+
+    def number(self, parent: ET.Element, tag: str, where: str, kind: type = float) -> Any:
+        return self.value(self.child(parent, tag, where), where, kind)
+
+    def optional_number(self, parent: ET.Element, tag: str, where: str) -> float:
+        found = parent.find(tag)
+        if found is None or not (found.text or "").strip():
+            return float("nan")
+        return self.value(found, where)
+
+
+def _parse(path: Path) -> _Document:
+    """Parse with expat, refusing DOCTYPE and ENTITY declarations, recording lines."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise MapFormatError("no such file", path) from None
+    except OSError as exc:
+        raise MapFormatError(f"cannot read the file ({exc.strerror})", path) from None
+    builder = ET.TreeBuilder()
+    lines: dict[ET.Element, int] = {}
+    parser = expat.ParserCreate()
+
+    def start(tag: str, attrib: dict[str, str]) -> None:
+        lines[builder.start(tag, attrib)] = parser.CurrentLineNumber
+
+    def refuse(*_: Any) -> None:
+        raise MapFormatError(
+            "DOCTYPE and ENTITY declarations are refused (entity expansion, external entities)",
+            path,
+            parser.CurrentLineNumber,
+        )
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = builder.end
+    parser.CharacterDataHandler = builder.data
+    parser.StartDoctypeDeclHandler = refuse
+    parser.EntityDeclHandler = refuse
+    try:
+        parser.Parse(data, True)
+    except expat.ExpatError as exc:
+        message = f"malformed XML: {expat.errors.messages[exc.code]}"
+        raise MapFormatError(message, path, exc.lineno, str(exc.offset + 1)) from None
+    return _Document(path, builder.close(), lines)
+
+
+def _read_parameters(doc: _Document, root: ET.Element) -> dict[str, Any]:
+    """Map attributes from ``<parameters>``: the ones cliffmap_ros requires must be there."""
+    params = doc.child(root, "parameters", "<map>")
+    for tag in ("x_min", "x_max", "y_min", "y_max"):
+        doc.number(params, tag, "<parameters>")
+    attrs: dict[str, Any] = {}
+    for tag, key in (("step", "step"), ("radious", "radius")):
+        value = doc.number(params, tag, "<parameters>")
+        if params.find(tag).get("assumed") != "true":
+            attrs[key] = value
+    if params.find("wind") is not None:
+        attrs["wind"] = doc.number(params, "wind", "<parameters>", int)
+    return attrs
+
+
+def _location_attributes(doc: _Document, element: ET.Element, where: str) -> dict[str, Any]:
+    out = {}
+    for name, kind in _LOCATION_ATTRIBUTES.items():
+        text = element.get(name)
+        try:
+            out[name] = _DEFAULTS.get(name, float("nan")) if text is None else kind(text)
+        except ValueError:
+            raise doc.error(
+                element, f"attribute {name} of {where} is not valid: {text!r}"
+            ) from None
+    return out
+
+
+def _read_component(doc: _Document, element: ET.Element, where: str) -> list[float]:
+    """``[P, th, r, e_11, e_12, e_21, e_22]`` of one ``<distribution>``."""
+    mean = doc.child(element, "M", where)
+    cov = doc.child(element, "Cov", where)
+    return [
+        doc.number(element, "P", where),
+        *(doc.number(mean, tag, where) for tag in ("th", "r")),
+        *(doc.number(cov, tag, where) for tag in ("e_11", "e_12", "e_21", "e_22")),
+    ]
+
+
+_PER_LOCATION = ("x", "y", "motion_probability", "observation_ratio", *_LOCATION_ATTRIBUTES)
+
+
+@dataclass
+class _Parsed:
+    """What the locations of a file hold, gathered in file order."""
+
+    locations: dict[str, list[Any]] = field(
+        default_factory=lambda: {key: [] for key in _PER_LOCATION}
+    )
+    owner: list[int] = field(default_factory=list)
+    values: list[list[float]] = field(default_factory=list)  # P, th, r, e_11..e_22
+    elements: list[ET.Element] = field(default_factory=list)  # each component's <distribution>
+    where: list[str] = field(default_factory=list)
+
+    def components(self) -> Components:
+        values = np.array(self.values, dtype=float).reshape(-1, 7)
+        owner = np.array(self.owner, dtype=np.int64)
+        return Components(owner, values[:, 0], values[:, 1:3], values[:, 3:].reshape(-1, 2, 2))
+
+
+def _read_location(doc: _Document, element: ET.Element, i: int, out: _Parsed) -> None:
+    where = f"location {i + 1}"
+    doc.number(element, "id", where, int)
+    pose = doc.child(element, "pose", where)
+    for tag in ("x", "y"):
+        value = doc.number(pose, tag, where)
+        if not np.isfinite(value):
+            raise doc.error(pose.find(tag), f"<{tag}> in {where} is not a finite number")
+        out.locations[tag].append(value)
+    for tag, key in (("p", "motion_probability"), ("q", "observation_ratio")):
+        value = doc.optional_number(element, tag, where)
+        if pq_out_of_range(np.array([value]))[0]:
+            raise doc.error(element.find(tag), f"<{tag}> in {where} {PQ_RANGE_MESSAGE}")
+        out.locations[key].append(value)
+    for name, value in _location_attributes(doc, element, where).items():
+        out.locations[name].append(value)
+    for j, dist in enumerate(element.findall("distribution")):
+        dist_where = f"distribution {j + 1} of {where}"
+        out.values.append(_read_component(doc, dist, dist_where))
+        out.owner.append(i)
+        out.elements.append(dist)
+        out.where.append(dist_where)
+
+
+def _pq_semantics(root: ET.Element) -> str:
+    if root.get("generator", "").startswith("cliffmap"):
+        return root.get("pq_semantics", PQ_PAPER)
+    return _PQ_FOREIGN
+
+
+def read_xml(
+    path: str | os.PathLike[str], *, invalid: str = "raise", normalize: bool = True
+) -> CliffMap:
+    """Read a CLiFF-map XML file (ours, MATLAB's or one made for cliffmap_ros).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    invalid : {"raise", "drop"}
+        What to do with a component with a non-finite parameter, a negative
+        mixing factor or a covariance that is not symmetric positive definite.
+    normalize : bool
+        Rescale each location's weights to sum to 1 where the sum is off by
+        more than 1e-9 (MATLAB maps pruned components without doing so).
+
+    Returns
+    -------
+    CliffMap
+        Locations in file order, θ wrapped to [0, 2π).  ``attrs`` has
+        ``step``, ``radius`` (unless marked assumed), ``wind``,
+        ``input_format`` (``"xml"``), ``source``, ``pq_semantics``,
+        ``dropped_components``, ``renormalized_locations`` and, for MATLAB
+        files, ``ignored_sparse_locations``.
+
+    Raises
+    ------
+    MapFormatError
+        Naming the file, the line and the element of the first problem; also
+        for any DOCTYPE or ENTITY declaration.
+    """
+    doc = _parse(Path(path))
+    root = doc.root
+    if root.tag != "map":
+        raise doc.error(root, f"the root element is <{root.tag}>, not <map>")
+    attrs = _read_parameters(doc, root)
+    parsed = _Parsed()
+    for i, element in enumerate(doc.child(root, "locations", "<map>").findall("location")):
+        _read_location(doc, element, i, parsed)
+
+    def error_at(k: int, field: str, message: str) -> MapFormatError:
+        element = parsed.elements[k].find(_ELEMENT[field])
+        element = parsed.elements[k] if element is None else element
+        return doc.error(element, f"<{element.tag}> in {parsed.where[k]}: {message}")
+
+    sparse = root.find("locations_sparse")
+    attrs.update(
+        {
+            "input_format": "xml",
+            "source": str(doc.path),
+            "pq_semantics": _pq_semantics(root),
+            "ignored_sparse_locations": 0 if sparse is None else len(sparse.findall("location")),
+        }
+    )
+    locations = {key: np.asarray(value) for key, value in parsed.locations.items()}
+    return assemble_map(
+        locations,
+        parsed.components(),
+        error_at=error_at,
+        invalid=invalid,
+        normalize=normalize,
+        attrs=attrs,
+    )
