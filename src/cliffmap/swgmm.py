@@ -33,6 +33,8 @@ Observable Environments", IEEE RA-L 2(2), 2017, eqs. 2–3.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtri
@@ -85,7 +87,14 @@ def winding_range(sigma_theta: ArrayLike, tol: float = 1e-12) -> NDArray[np.int6
 def windings(covariances: ArrayLike, tol: float = 1e-12) -> NDArray[np.float64]:
     """The offsets :math:`2\\pi k`, ``k = -W..W``, for the widest of ``covariances``."""
     covs = np.asarray(covariances, dtype=float)
-    w = int(winding_range(np.sqrt(np.max(covs[..., 0, 0])), tol)) if covs.size else 0
+    if covs.size == 0:
+        return np.zeros(1)
+    sigma = math.sqrt(max(float(covs[..., 0, 0].max()), 0.0))
+    if not math.isfinite(sigma):
+        w = MAX_WINDING
+    else:  # winding_range() in scalar arithmetic: EM calls this every iteration
+        z = float(-ndtri(0.5 * tol))
+        w = min(max(math.ceil((z * sigma / math.pi - 1.0) / 2.0), 0), MAX_WINDING)
     return TWO_PI * np.arange(-w, w + 1, dtype=float)
 
 

@@ -8,6 +8,7 @@ learned attributes end in ``_``, ``score_samples`` is the log-density.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -22,6 +23,10 @@ from cliffmap.fit.mean_shift import mean_shift
 from cliffmap.fit.selection import merge_groups, ridgeline_unimodal
 
 __all__ = ["SWGMM", "initial_parameters"]
+
+#: EM tolerance while components are being merged or eliminated; the chosen
+#: mixture is then refined to the estimator's ``tol``.
+COARSE_TOL = 1e-3
 
 
 def initial_parameters(
@@ -243,7 +248,7 @@ class SWGMM(DensityMixin, BaseEstimator):
         if self.selection not in ("ridgeline", "bic", "none"):
             raise ValueError(f"selection must be 'ridgeline', 'bic' or 'none', not {self.selection!r}")
 
-        def refine(w: NDArray, mu: NDArray, cov: NDArray) -> EMResult:
+        def refine(w: NDArray, mu: NDArray, cov: NDArray, tol: float = self.tol) -> EMResult:
             return expectation_maximisation(
                 theta,
                 rho,
@@ -252,16 +257,20 @@ class SWGMM(DensityMixin, BaseEstimator):
                 cov,
                 sample_weight=sw,
                 max_iter=self.max_iter,
-                tol=self.tol,
+                tol=tol,
                 reg_covar=self.reg_covar,
                 min_weight=self.min_weight,
             )
 
-        em = refine(w0, mu0, cov0)
-        if self.selection != "none":
-            em = _merge_unimodal(em, refine)
-        if self.selection == "bic":
-            em = _eliminate_by_bic(em, refine, float(sw.sum()))
+        if self.selection == "none":
+            em = refine(w0, mu0, cov0)
+        else:
+            # choose the components with a coarse EM, then polish the survivors
+            coarse = functools.partial(refine, tol=max(self.tol, COARSE_TOL))
+            em = _merge_unimodal(coarse(w0, mu0, cov0), coarse)
+            if self.selection == "bic":
+                em = _eliminate_by_bic(em, coarse, float(sw.sum()))
+            em = refine(em.weights, em.means, em.covariances)
         order = np.argsort(-em.weights, kind="stable")
         self.weights_ = em.weights[order]
         self.means_ = em.means[order]

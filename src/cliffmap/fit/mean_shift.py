@@ -187,7 +187,7 @@ def mean_shift(
     *,
     weights: NDArray[np.float64] | None = None,
     max_iter: int = 500,
-    tol: float = 1e-3,
+    tol: float = 1e-2,
     merge_radius: float = 1.0,
 ) -> MeanShiftResult:
     """Find the modes of a sample on the cylinder by (binned) mean shift.
