@@ -261,7 +261,7 @@ def info(map_file: str, as_json: bool) -> None:
 
     facts = describe(load(map_file))
     if as_json:
-        click.echo(json.dumps(facts, indent=2))
+        click.echo(json.dumps(facts, indent=2, default=lambda v: v.item()))
         return
     for key, value in facts.items():
         click.echo(f"{key.replace('_', ' ')}: {value}")

@@ -1,0 +1,326 @@
+"""Readers of the fixed-layout observation files, and :func:`read`, which picks one.
+
+Every reader returns a validated observations table (see
+:mod:`cliffmap.observations`): ``time [s], x, y [m], theta [rad, [0, 2π) ccw
+from +x], speed [m/s]`` plus ``track_id`` or ``station_id``, indexed by the
+1-based line of the file (``"row"``), with ``attrs`` ``sensor``, ``period``
+[s], ``dequantized``, ``format`` and ``source``.  Every problem with the file
+is an :class:`~cliffmap.errors.InputError` naming the file, row and column.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from cliffmap.errors import InputError
+from cliffmap.io._common import choice, finish, positive
+from cliffmap.io.detect import detect_format, refuse_map
+from cliffmap.io.edinburgh import read_edinburgh
+from cliffmap.io.generic import read_generic_csv
+from cliffmap.io.tables import (
+    column_namer,
+    first_line,
+    pick_layout,
+    read_table,
+    require,
+    whole_numbers,
+)
+from cliffmap.io.text import read_text
+from cliffmap.observations import estimate_period, from_velocity_components
+
+__all__ = [
+    "FORMATS",
+    "read",
+    "read_atc",
+    "read_eth_ucy",
+    "read_station",
+    "read_thor",
+    "read_thor_magni",
+]
+
+SPEED_ANGLE = ("time", "person_id", "x", "y", "speed", "motion_angle")
+"""ATC 1 Hz and THÖR / CLiFF-LHMP: s, integer id, m, m, m/s, rad."""
+
+ATC_FULL = ("time", "person_id", "x", "y", "z", "velocity", "motion_angle", "facing_angle")
+"""Original ATC files: s, integer id, mm, mm, mm, mm/s, rad, rad."""
+
+OBSMAT = ("frame", "pedestrian_id", "pos_x", "pos_z", "pos_y", "v_x", "v_z", "v_y")
+"""ETH/UCY ``obsmat.txt``: frame, id, m, m, m, m/s, m/s, m/s (z is height, unused)."""
+
+STATION = ("time", "x", "y", "u", "v", "location_id")
+"""Wind stations (Wada et al. 2010): time, m, m, m/s, m/s, integer id."""
+
+MAGNI = ("Time", "ag_id", "x", "y", "speed", "x_speed", "y_speed")
+"""The THÖR-MAGNI columns used (of its header): s, id, m, m, m/s, m/s, m/s."""
+
+ANNOTATION_STEP = 0.4
+"""ETH/UCY annotation interval in s (2.5 fps, per the datasets' ``info.txt``)."""
+
+
+def _headerless(
+    path: str | Path, layouts: Sequence[Sequence[str]], delimiter: str | None = ","
+) -> pd.DataFrame:
+    """A headerless table whose layout is chosen by the field count of its first line."""
+    text = read_text(path, column_namer(delimiter, layouts))
+    names = pick_layout(first_line(text), layouts, delimiter)
+    return read_table(text, path, names=names, delimiter=delimiter)
+
+
+def _from_speed_angle(
+    table: pd.DataFrame,
+    path: object,
+    fmt: str,
+    *,
+    speed: str = "speed",
+    metres_per_unit: float = 1.0,
+) -> pd.DataFrame:
+    """Observations from a table with the file's own speed and motion angle columns."""
+    angle = table["motion_angle"].to_numpy()
+    require(
+        np.abs(angle) <= 2 * np.pi,
+        table,
+        path,
+        "motion_angle",
+        "angle outside [-2π, 2π] rad (degrees?)",
+    )
+    require(table[speed].to_numpy() >= 0, table, path, speed, "negative speed")
+    frame = pd.DataFrame(
+        {
+            "time": table["time"],
+            "x": table["x"] * metres_per_unit,
+            "y": table["y"] * metres_per_unit,
+            "theta": angle,
+            "speed": table[speed] * metres_per_unit,
+            "track_id": whole_numbers(table, "person_id", path),
+        },
+        index=table.index,
+    )
+    return finish(frame, path, fmt)
+
+
+def read_atc(path: str | Path) -> pd.DataFrame:
+    """Read an ATC shopping-centre tracking file (Brščić et al. 2013), headerless CSV.
+
+    Two layouts, told apart by the number of fields of the first line:
+
+    * 6 fields, the 1 Hz subsets: ``time [s], person_id, x [m], y [m],
+      speed [m/s], motion_angle [rad]``;
+    * 8 fields, the original files: ``time [s], person_id, x, y, z [mm],
+      velocity [mm/s], motion_angle, facing_angle [rad]``.
+
+    The file's own speed and motion angle are used (no differencing); the
+    angle (``atan2`` convention, counter-clockwise from +x) is wrapped to
+    ``[0, 2π)``.  ``track_id`` is the person id, ``period`` the median time
+    step within a track.
+
+    Raises
+    ------
+    InputError
+        Bad line, non-number, non-finite value, negative speed, an angle outside
+        ``[-2π, 2π]`` (degrees) or a non-integer id, naming file, row and column.
+    """
+    table = _headerless(path, (SPEED_ANGLE, ATC_FULL))
+    if "velocity" in table:
+        return _from_speed_angle(table, path, "atc", speed="velocity", metres_per_unit=1e-3)
+    return _from_speed_angle(table, path, "atc")
+
+
+def read_thor(path: str | Path) -> pd.DataFrame:
+    """Read a THÖR trajectory file as pre-processed by CLiFF-LHMP, headerless CSV.
+
+    Columns ``time [s from run start], person_id, x [m], y [m], speed [m/s],
+    motion_angle [rad]`` (the layout of the ATC 1 Hz files; rows may be
+    grouped by person rather than sorted by time).  Zero speed rows ("standing
+    still") are kept.  Errors as :func:`read_atc`.
+    """
+    return _from_speed_angle(_headerless(path, (SPEED_ANGLE,)), path, "thor")
+
+
+def read_thor_magni(path: str | Path) -> pd.DataFrame:
+    """Read a THÖR-MAGNI CSV (Schreiter et al. 2024) with a header.
+
+    Uses the columns ``Time [s], ag_id, x, y [m], speed, x_speed, y_speed
+    [m/s]``; others (``theta_delta``, ``data_label``) are ignored.  ``theta =
+    atan2(y_speed, x_speed)``, ``speed`` is the file's speed column,
+    ``track_id`` the agent id as text (e.g. ``"Helmet_1"``; recordings of
+    several days share ids).
+
+    Raises
+    ------
+    InputError
+        A missing column, bad line, non-number, non-finite value or negative
+        speed, naming file, row and column.
+    """
+    text = read_text(path, column_namer(","))
+    numeric = [name for name in MAGNI if name != "ag_id"]
+    table = read_table(text, path, required=MAGNI, numeric=numeric)
+    require(table["speed"].to_numpy() >= 0, table, path, "speed", "negative speed")
+    theta, _ = from_velocity_components(table["x_speed"], table["y_speed"])
+    frame = pd.DataFrame(
+        {
+            "time": table["Time"],
+            "x": table["x"],
+            "y": table["y"],
+            "theta": theta,
+            "speed": table["speed"],
+            "track_id": table["ag_id"],
+        },
+        index=table.index,
+    )
+    return finish(frame, path, "thor-magni")
+
+
+def read_eth_ucy(path: str | Path, *, frame_rate: float | None = None) -> pd.DataFrame:
+    """Read an ETH/UCY ``obsmat.txt`` (whitespace separated, metres, m/s).
+
+    Columns ``frame, pedestrian_id, pos_x, pos_z, pos_y, v_x, v_z, v_y``;
+    ``x = pos_x``, ``y = pos_y``, velocity ``(v_x, v_y)`` (z is the height,
+    unused).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file.
+    frame_rate : float, optional
+        Video frames per second; ``time = frame / frame_rate``.  Default:
+        inferred so that the median frame step within a pedestrian is the
+        0.4 s annotation interval (15 fps for ``seq_eth``, 25 elsewhere).
+
+    Raises
+    ------
+    InputError
+        Bad line, non-number, non-finite value or non-integer id, naming file,
+        row and column; or a bad ``frame_rate``.
+    """
+    table = _headerless(path, (OBSMAT,), delimiter=None)
+    pedestrian = whole_numbers(table, "pedestrian_id", path)
+    frames = table["frame"].to_numpy()
+    if frame_rate is None:
+        frame_rate = estimate_period(frames, pedestrian) / ANNOTATION_STEP
+    frame_rate = positive("frame_rate", frame_rate, path)
+    theta, speed = from_velocity_components(table["v_x"], table["v_y"])
+    frame = pd.DataFrame(
+        {
+            "time": frames / frame_rate,
+            "x": table["pos_x"],
+            "y": table["pos_y"],
+            "theta": theta,
+            "speed": speed,
+            "track_id": pedestrian,
+        },
+        index=table.index,
+    )
+    return finish(frame, path, "eth-ucy")
+
+
+def read_station(path: str | Path, *, time_unit: str = "ms") -> pd.DataFrame:
+    """Read wind measurements at fixed stations (Wada et al. 2010), headerless CSV.
+
+    Columns ``time, x [m], y [m], u [m/s], v [m/s], location_id``; ``theta``,
+    ``speed`` from ``(u, v)``; ``station_id`` is the location id;
+    ``attrs["sensor"] = "stations"`` (each station is observed only while it
+    is measured), ``period`` the median time step within a station.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file.
+    time_unit : {"ms", "s"}
+        Unit of the time column.
+
+    Raises
+    ------
+    InputError
+        Bad line, non-number, non-finite value or non-integer id, naming file,
+        row and column; or an unknown ``time_unit``.
+    """
+    seconds = choice("time_unit", time_unit, {"s": 1.0, "ms": 1e-3}, path)
+    table = _headerless(path, (STATION,))
+    theta, speed = from_velocity_components(table["u"], table["v"])
+    frame = pd.DataFrame(
+        {
+            "time": table["time"] * seconds,
+            "x": table["x"],
+            "y": table["y"],
+            "theta": theta,
+            "speed": speed,
+            "station_id": whole_numbers(table, "location_id", path),
+        },
+        index=table.index,
+    )
+    return finish(frame, path, "station", sensor="stations")
+
+
+_READERS = {
+    "csv": read_generic_csv,
+    "edinburgh": read_edinburgh,
+    "atc": read_atc,
+    "thor": read_thor,
+    "thor-magni": read_thor_magni,
+    "lhmp": read_thor,
+    "eth-ucy": read_eth_ucy,
+    "station": read_station,
+}
+
+
+def read(path: str | Path, format: str = "auto", **options: object) -> pd.DataFrame:
+    """Read an observations file.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file (``.gz`` is decompressed transparently).
+    format : str
+        A key of :data:`FORMATS`; ``"auto"`` detects it (:func:`detect_format`).
+    **options
+        Options of the format's reader, e.g. ``frame_rate`` for
+        ``"edinburgh"`` and ``"eth-ucy"``, the column names and units for
+        ``"csv"``, ``time_unit`` for ``"station"``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        A validated observations table (:mod:`cliffmap.observations`), index
+        = source line (``"row"``), ``attrs["format"]`` the format used.
+
+    Raises
+    ------
+    InputError
+        Unknown format or option, a map file instead of observations, an
+        undetectable format, or any problem in the file.
+    """
+    if format == "auto":
+        format = detect_format(path)
+    elif format in _READERS:
+        refuse_map(path)
+    else:
+        raise InputError(f"unknown format {format!r}; choose one of {', '.join(FORMATS)}", path)
+    reader = _READERS[format]
+    allowed = [
+        name
+        for name, parameter in inspect.signature(reader).parameters.items()
+        if parameter.kind is inspect.Parameter.KEYWORD_ONLY
+    ]
+    unknown = sorted(set(options) - set(allowed))
+    if unknown:
+        raise InputError(
+            f"format {format!r} has no option {', '.join(unknown)}; "
+            f"its options are: {', '.join(allowed) or 'none'}",
+            path,
+        )
+    observations = reader(path, **options)
+    observations.attrs["format"] = format
+    return observations
+
+
+FORMATS = {"auto": read, **_READERS}
+"""Format name → reader (``"auto"``: :func:`read` itself, which detects it).
+
+``"lhmp"`` is another name for ``"thor"``.  The readers' keyword-only
+parameters are the options :func:`read` accepts for that format.
+"""

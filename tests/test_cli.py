@@ -1,0 +1,153 @@
+"""The command line: every command, its help, and user errors (exit 2, no output)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from cliffmap.cli import cli
+from cliffmap.cliffmap import load
+
+COMMANDS = ["build", "info", "plot", "export", "demo"]
+
+
+@pytest.fixture
+def runner():
+    return CliRunner()
+
+
+@pytest.fixture
+def csv_input(tmp_path):
+    """Two crossing flows as a generic CSV with velocity components."""
+    rng = np.random.default_rng(4)
+    n = 1500
+    theta = np.where(rng.random(n) < 0.5, np.pi / 4, 3 * np.pi / 4) + rng.normal(0, 0.1, n)
+    speed = rng.normal(1.0, 0.1, n)
+    frame = pd.DataFrame(
+        {
+            "t": np.sort(rng.uniform(0, 300, n)),
+            "x": rng.uniform(0, 4, n),
+            "y": rng.uniform(0, 3, n),
+            "vx": speed * np.cos(theta),
+            "vy": speed * np.sin(theta),
+        }
+    )
+    path = tmp_path / "flows.csv"
+    frame.to_csv(path, index=False)
+    return path
+
+
+def _build(runner, csv_input, out, *extra):
+    args = ["build", str(csv_input), "--format", "csv", "--option", "vx=vx", "--option", "vy=vy",
+            "--step", "1", "--radius", "1", "-q", "-o", str(out), *extra]  # fmt: skip
+    return runner.invoke(cli, args)
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_has_help(runner, command):
+    result = runner.invoke(cli, [command, "--help"])
+    assert result.exit_code == 0
+    assert "Usage:" in result.output
+
+
+def test_python_dash_m_runs_the_cli():
+    result = subprocess.run([sys.executable, "-m", "cliffmap", "--help"], capture_output=True, text=True)
+    assert result.returncode == 0
+    assert all(c in result.stdout for c in COMMANDS)
+
+
+def test_build_info_plot_export(runner, csv_input, tmp_path):
+    out = tmp_path / "map.nc"
+    result = _build(runner, csv_input, out)
+    assert result.exit_code == 0, result.output
+    m = load(out)
+    assert m.grid_shape == (4, 5)
+    weights, means, _ = m.mixture(int(np.argmax(m.dataset["n_moving"].to_numpy())))
+    np.testing.assert_allclose(np.sort(means[weights > 0.2, 0]), [np.pi / 4, 3 * np.pi / 4], atol=0.1)
+
+    info = runner.invoke(cli, ["info", str(out), "--json"])
+    assert info.exit_code == 0
+    facts = json.loads(info.output)
+    assert facts["locations"] == 20 and facts["fitted_locations"] == 20
+    assert facts["grid"] == "5 x 4"
+    text = runner.invoke(cli, ["info", str(out)])
+    assert "fitted locations: 20" in text.output
+
+    for layer in ("modes", "motion", "observations", "location"):
+        png = tmp_path / f"{layer}.png"
+        result = runner.invoke(cli, ["plot", str(out), "-o", str(png), "--layer", layer, "--dpi", "40"])
+        assert result.exit_code == 0, result.output
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    for target in ("xml", "csv"):
+        dest = tmp_path / f"map.{target}"
+        result = runner.invoke(cli, ["export", str(out), "--to", target, "-o", str(dest)])
+        assert result.exit_code == 0, result.output
+        assert dest.stat().st_size > 0
+
+
+def _one_line_error(result, *fragments):
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("cliffmap: error:"), result.output
+    assert "Traceback" not in result.output
+    for fragment in fragments:
+        assert fragment in lines[0]
+
+
+def test_bad_rows_give_one_line_exit_2_and_no_output(runner, csv_input, tmp_path):
+    lines = csv_input.read_text().splitlines()
+    lines[7] = "1.0,2.0,nan,0.5,0.5"
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "never.nc"
+    result = _build(runner, bad, out)
+    _one_line_error(result, "bad.csv", "row 8", "column y")
+    assert not out.exists()
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_a_failed_build_keeps_the_previous_map(runner, csv_input, tmp_path):
+    out = tmp_path / "map.nc"
+    assert _build(runner, csv_input, out).exit_code == 0
+    before = out.read_bytes()
+    result = _build(runner, csv_input, out, "--bounds", "100,110,100,110")
+    _one_line_error(result, "radius")
+    assert out.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["build", "missing.csv", "-o", "x.nc"], "missing.csv"),
+        (["info", "missing.nc"], "missing.nc"),
+        (["build", "{csv}", "--format", "csv", "--option", "vx=vx", "--option", "vy=vy",
+          "--bounds", "1,2", "-o", "{tmp}/x.nc"], "--bounds"),  # fmt: skip
+        (["build", "{csv}", "--format", "csv", "--option", "nonsense=1", "-o", "{tmp}/x.nc"],
+         "nonsense"),  # fmt: skip
+        (["build", "{csv}", "--format", "csv", "-o", "{tmp}/no/such/dir/x.nc"], "directory"),
+    ],
+)
+def test_user_errors(runner, csv_input, tmp_path, monkeypatch, args, fragment):
+    monkeypatch.chdir(tmp_path)
+    args = [a.format(csv=csv_input, tmp=tmp_path) for a in args]
+    _one_line_error(runner.invoke(cli, args), fragment)
+
+
+def test_empty_file(runner, tmp_path):
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    result = runner.invoke(cli, ["build", str(empty), "--format", "csv", "-o", str(tmp_path / "m.nc")])
+    _one_line_error(result, "empty.csv")
+
+
+def test_info_on_a_corrupt_map(runner, tmp_path):
+    bad = tmp_path / "bad.nc"
+    bad.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)
+    _one_line_error(runner.invoke(cli, ["info", str(bad)]), "bad.nc")
