@@ -13,7 +13,10 @@ TWO_PI = 2 * np.pi
 
 def data_root() -> Path | None:
     """The shared real data folder (``../shared/data`` or $CLIFFMAP_DATA)."""
-    candidates = [os.environ.get("CLIFFMAP_DATA"), Path(__file__).resolve().parents[2] / "shared" / "data"]
+    candidates = [
+        os.environ.get("CLIFFMAP_DATA"),
+        Path(__file__).resolve().parents[2] / "shared" / "data",
+    ]
     for candidate in candidates:
         if candidate and Path(candidate).is_dir():
             return Path(candidate)

@@ -44,8 +44,24 @@ def csv_input(tmp_path):
 
 
 def _build(runner, csv_input, out, *extra):
-    args = ["build", str(csv_input), "--format", "csv", "--option", "vx=vx", "--option", "vy=vy",
-            "--step", "1", "--radius", "1", "-q", "-o", str(out), *extra]  # fmt: skip
+    args = [
+        "build",
+        str(csv_input),
+        "--format",
+        "csv",
+        "--option",
+        "vx=vx",
+        "--option",
+        "vy=vy",
+        "--step",
+        "1",
+        "--radius",
+        "1",
+        "-q",
+        "-o",
+        str(out),
+        *extra,
+    ]
     return runner.invoke(cli, args)
 
 
@@ -57,7 +73,9 @@ def test_every_command_has_help(runner, command):
 
 
 def test_python_dash_m_runs_the_cli():
-    result = subprocess.run([sys.executable, "-m", "cliffmap", "--help"], capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-m", "cliffmap", "--help"], capture_output=True, text=True
+    )
     assert result.returncode == 0
     assert all(c in result.stdout for c in COMMANDS)
 
@@ -69,19 +87,24 @@ def test_build_info_plot_export(runner, csv_input, tmp_path):
     m = load(out)
     assert m.grid_shape == (4, 5)
     weights, means, _ = m.mixture(int(np.argmax(m.dataset["n_moving"].to_numpy())))
-    np.testing.assert_allclose(np.sort(means[weights > 0.2, 0]), [np.pi / 4, 3 * np.pi / 4], atol=0.1)
+    np.testing.assert_allclose(
+        np.sort(means[weights > 0.2, 0]), [np.pi / 4, 3 * np.pi / 4], atol=0.1
+    )
 
     info = runner.invoke(cli, ["info", str(out), "--json"])
     assert info.exit_code == 0
     facts = json.loads(info.output)
-    assert facts["locations"] == 20 and facts["fitted_locations"] == 20
+    assert facts["locations"] == 20
+    assert facts["fitted_locations"] == 20
     assert facts["grid"] == "5 x 4"
     text = runner.invoke(cli, ["info", str(out)])
     assert "fitted locations: 20" in text.output
 
     for layer in ("modes", "motion", "observations", "location"):
         png = tmp_path / f"{layer}.png"
-        result = runner.invoke(cli, ["plot", str(out), "-o", str(png), "--layer", layer, "--dpi", "40"])
+        result = runner.invoke(
+            cli, ["plot", str(out), "-o", str(png), "--layer", layer, "--dpi", "40"]
+        )
         assert result.exit_code == 0, result.output
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -95,7 +118,8 @@ def test_build_info_plot_export(runner, csv_input, tmp_path):
 def _one_line_error(result, *fragments):
     assert result.exit_code == 2, result.output
     lines = [line for line in result.output.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("cliffmap: error:"), result.output
+    assert len(lines) == 1, result.output
+    assert lines[0].startswith("cliffmap: error:"), result.output
     assert "Traceback" not in result.output
     for fragment in fragments:
         assert fragment in lines[0]
@@ -127,10 +151,27 @@ def test_a_failed_build_keeps_the_previous_map(runner, csv_input, tmp_path):
     [
         (["build", "missing.csv", "-o", "x.nc"], "missing.csv"),
         (["info", "missing.nc"], "missing.nc"),
-        (["build", "{csv}", "--format", "csv", "--option", "vx=vx", "--option", "vy=vy",
-          "--bounds", "1,2", "-o", "{tmp}/x.nc"], "--bounds"),  # fmt: skip
-        (["build", "{csv}", "--format", "csv", "--option", "nonsense=1", "-o", "{tmp}/x.nc"],
-         "nonsense"),  # fmt: skip
+        (
+            [
+                "build",
+                "{csv}",
+                "--format",
+                "csv",
+                "--option",
+                "vx=vx",
+                "--option",
+                "vy=vy",
+                "--bounds",
+                "1,2",
+                "-o",
+                "{tmp}/x.nc",
+            ],
+            "--bounds",
+        ),
+        (
+            ["build", "{csv}", "--format", "csv", "--option", "nonsense=1", "-o", "{tmp}/x.nc"],
+            "nonsense",
+        ),
         (["build", "{csv}", "--format", "csv", "-o", "{tmp}/no/such/dir/x.nc"], "directory"),
     ],
 )
@@ -143,7 +184,9 @@ def test_user_errors(runner, csv_input, tmp_path, monkeypatch, args, fragment):
 def test_empty_file(runner, tmp_path):
     empty = tmp_path / "empty.csv"
     empty.write_text("")
-    result = runner.invoke(cli, ["build", str(empty), "--format", "csv", "-o", str(tmp_path / "m.nc")])
+    result = runner.invoke(
+        cli, ["build", str(empty), "--format", "csv", "-o", str(tmp_path / "m.nc")]
+    )
     _one_line_error(result, "empty.csv")
 
 

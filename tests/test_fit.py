@@ -32,7 +32,9 @@ def test_two_crossing_flows_give_two_modes_in_the_right_directions(rng):
 
 def test_two_speeds_along_one_line_give_two_modes_at_the_right_speeds(rng):
     """Paper Fig. 4: same direction, walking and running."""
-    X = np.vstack([flow(rng, 400, 1.0, 0.6, sd_speed=0.08), flow(rng, 400, 1.0, 1.8, sd_speed=0.08)])
+    X = np.vstack(
+        [flow(rng, 400, 1.0, 0.6, sd_speed=0.08), flow(rng, 400, 1.0, 1.8, sd_speed=0.08)]
+    )
     model = SWGMM().fit(X)
     assert model.n_components_ == 2
     speeds = np.sort(model.means_[:, 1])
@@ -43,7 +45,8 @@ def test_two_speeds_along_one_line_give_two_modes_at_the_right_speeds(rng):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_one_flow_straddling_the_cut_gives_one_mode(seed):
     X = flow(np.random.default_rng(seed), 1000, 0.0, 1.0, sd_theta=0.2)
-    assert (X[:, 0] < 1).mean() > 0.4 and (X[:, 0] > 5).mean() > 0.4  # it does straddle 0/2π
+    assert (X[:, 0] < 1).mean() > 0.4
+    assert (X[:, 0] > 5).mean() > 0.4
     model = SWGMM().fit(X)
     assert model.n_components_ == 1
     assert abs(angle_difference(model.means_[0, 0], 0.0)) < 0.03
@@ -100,8 +103,10 @@ def test_em_log_likelihood_never_decreases(rng):
 
 def test_em_matches_probability_space_reference(rng):
     X = np.vstack([flow(rng, 200, 0.3, 1.0, 0.3, 0.2), flow(rng, 200, 3.0, 0.6, 0.4, 0.1)])
-    w0, mu0, cov0 = np.array([0.5, 0.5]), np.array([[0.5, 0.9], [2.5, 0.7]]), np.array(
-        [np.diag([0.2, 0.05])] * 2
+    w0, mu0, cov0 = (
+        np.array([0.5, 0.5]),
+        np.array([[0.5, 0.9], [2.5, 0.7]]),
+        np.array([np.diag([0.2, 0.05])] * 2),
     )
     ours = expectation_maximisation(
         X[:, 0], X[:, 1], w0, mu0, cov0, max_iter=30, tol=0, reg_covar=0, min_weight=0
@@ -116,7 +121,11 @@ def test_em_does_not_underflow_far_from_a_component(rng):
     """A point 60σ from every component has responsibility 0 in probability space."""
     X = np.vstack([flow(rng, 200, 1.0, 1.0, 0.05, 0.02), [[1.0, 3.0]]])
     result = expectation_maximisation(
-        X[:, 0], X[:, 1], np.array([1.0]), np.array([[1.0, 1.0]]), np.array([np.diag([0.0025, 4e-4])])
+        X[:, 0],
+        X[:, 1],
+        np.array([1.0]),
+        np.array([[1.0, 1.0]]),
+        np.array([np.diag([0.0025, 4e-4])]),
     )
     assert np.isfinite(result.log_likelihood)
     assert np.all(np.isfinite(result.covariances))
@@ -125,11 +134,14 @@ def test_em_does_not_underflow_far_from_a_component(rng):
 def test_collapsing_component_is_removed(rng):
     X = np.vstack([flow(rng, 300, 1.0, 1.0), [[4.0, 0.5], [4.0, 0.5]]])
     result = expectation_maximisation(
-        X[:, 0], X[:, 1],
-        np.array([0.9, 0.1]), np.array([[1.0, 1.0], [4.0, 0.5]]),
+        X[:, 0],
+        X[:, 1],
+        np.array([0.9, 0.1]),
+        np.array([[1.0, 1.0], [4.0, 0.5]]),
         np.array([np.diag([0.02, 0.01]), np.diag([0.01, 0.01])]),
-    )  # fmt: skip
-    assert result.weights.size == 1 and result.removals
+    )
+    assert result.weights.size == 1
+    assert result.removals
 
 
 # ---------------------------------------------------------------- mean shift
@@ -141,21 +153,32 @@ def test_silverman_bandwidth_uses_the_standard_deviation(rng):
 
 
 def test_binned_mean_shift_agrees_with_per_point_reference(rng):
-    X = np.vstack([flow(rng, 150, 0.1, 1.0, 0.25, 0.15), flow(rng, 120, 2.2, 0.5, 0.3, 0.1),
-                   flow(rng, 90, 4.5, 1.5, 0.2, 0.2)])  # fmt: skip
+    X = np.vstack(
+        [
+            flow(rng, 150, 0.1, 1.0, 0.25, 0.15),
+            flow(rng, 120, 2.2, 0.5, 0.3, 0.1),
+            flow(rng, 90, 4.5, 1.5, 0.2, 0.2),
+        ]
+    )
     h = silverman_bandwidth(X[:, 0], X[:, 1])
     fast = mean_shift(X[:, 0], X[:, 1], h)
     exact_positions = mean_shift_per_point(X[:, 0], X[:, 1], h, windings=3)
     exact = modes_of(exact_positions, h)
     assert len(fast.modes) == len(exact) == 3
     for mode in exact:
-        d = np.hypot(angle_difference(fast.modes[:, 0], mode[0]) / h[0],
-                     (fast.modes[:, 1] - mode[1]) / h[1])  # fmt: skip
+        d = np.hypot(
+            angle_difference(fast.modes[:, 0], mode[0]) / h[0], (fast.modes[:, 1] - mode[1]) / h[1]
+        )
         assert d.min() < 0.05  # within 5 % of a bandwidth
     # every observation climbs to the mode the exact version takes it to
     climbed = fast.modes[fast.labels]
-    agree = np.hypot(angle_difference(climbed[:, 0], exact_positions[:, 0]) / h[0],
-                     (climbed[:, 1] - exact_positions[:, 1]) / h[1]) < 0.5  # fmt: skip
+    agree = (
+        np.hypot(
+            angle_difference(climbed[:, 0], exact_positions[:, 0]) / h[0],
+            (climbed[:, 1] - exact_positions[:, 1]) / h[1],
+        )
+        < 0.5
+    )
     assert agree.mean() > 0.98
 
 
@@ -207,7 +230,8 @@ def test_sklearn_contract(rng):
     assert model.score(X) == pytest.approx(model.score_samples(X).mean())
     samples, labels = model.sample(50)
     again, _ = model.sample(50)
-    assert samples.shape == (50, 2) and labels.shape == (50,)
+    assert samples.shape == (50, 2)
+    assert labels.shape == (50,)
     np.testing.assert_array_equal(samples, again)  # random_state makes sampling repeatable
     assert model.lower_bound_ == pytest.approx(model.score(X), abs=1e-4)
 
@@ -228,4 +252,5 @@ def test_identical_observations_give_one_finite_component():
     model = SWGMM().fit(X)
     assert model.n_components_ == 1
     np.testing.assert_allclose(model.means_[0], [1.0, 0.8])
-    assert np.all(np.isfinite(model.covariances_)) and np.linalg.det(model.covariances_[0]) > 0
+    assert np.all(np.isfinite(model.covariances_))
+    assert np.linalg.det(model.covariances_[0]) > 0

@@ -48,7 +48,7 @@ def test_association_matches_brute_force(rng, radius):
 def test_an_observation_belongs_to_every_location_within_the_radius():
     """Fig. 2: with radius > step/2 an observation is shared by neighbours."""
     grid = Grid.regular((0, 2, 0, 2), 1.0)
-    loc, obs = associate(grid, np.array([0.5]), np.array([0.5]), 0.75)
+    loc, _obs = associate(grid, np.array([0.5]), np.array([0.5]), 0.75)
     assert sorted(loc) == [0, 1, 3, 4]
     loc, _ = associate(grid, np.array([0.5]), np.array([0.5]), 0.5)
     assert loc.size == 0  # the nearest nodes are 0.707 m away

@@ -54,7 +54,8 @@ def test_two_crossing_tracks_give_two_modes_where_they_cross(rng):
     assert means[weights > 0.2].shape[0] == 1
     assert abs(angle_difference(means[np.argmax(weights), 0], np.pi / 4)) < 0.05
     off = int(np.flatnonzero((m.x == 5) & (m.y == 9))[0])
-    assert ds["n_components"][off] == 0 and ds["motion_probability"][off] == 0
+    assert ds["n_components"][off] == 0
+    assert ds["motion_probability"][off] == 0
 
 
 def test_two_speeds_along_one_line(rng):
@@ -81,7 +82,8 @@ def test_locations_without_enough_observations_keep_counts_but_no_mixture(rng):
     m = build_map(obs, step=1.0, radius=0.75, min_observations=50)
     ds = m.dataset
     low = (ds["n_moving"] < 50).to_numpy()
-    assert low.any() and (ds["n_components"].to_numpy()[low] == 0).all()
+    assert low.any()
+    assert (ds["n_components"].to_numpy()[low] == 0).all()
     assert (ds["motion_probability"].to_numpy()[low & (ds["n_moving"].to_numpy() > 0)] > 0).all()
 
 
@@ -117,8 +119,9 @@ def test_save_replaces_atomically_and_leaves_no_temporary(rng, tmp_path, monkeyp
 
 
 def test_load_refuses_future_versions_and_corrupt_files(tmp_path):
-    m = CliffMap.from_components([0.0], [0.0], [[1.0]], [[[0.1, 1.0]]], [[np.eye(2) * 0.1]],
-                                 [0.5], [1.0])  # fmt: skip
+    m = CliffMap.from_components(
+        [0.0], [0.0], [[1.0]], [[[0.1, 1.0]]], [[np.eye(2) * 0.1]], [0.5], [1.0]
+    )
     m.dataset.attrs["format_version"] = FORMAT_VERSION + 1
     m.save(tmp_path / "future.nc")
     with pytest.raises(MapFormatError, match="newer"):
@@ -126,7 +129,7 @@ def test_load_refuses_future_versions_and_corrupt_files(tmp_path):
     m.dataset.attrs["format_version"] = FORMAT_VERSION
     good = m.save(tmp_path / "good.nc")
     (tmp_path / "truncated.nc").write_bytes(good.read_bytes()[:500])
-    with pytest.raises(MapFormatError, match="truncated.nc"):
+    with pytest.raises(MapFormatError, match=r"truncated\.nc"):
         load(tmp_path / "truncated.nc")
     (tmp_path / "text.nc").write_text("not a map")
     with pytest.raises(MapFormatError):

@@ -26,7 +26,10 @@ def test_pdf_matches_definition():
     rng = np.random.default_rng(0)
     X = np.column_stack([rng.uniform(-7, 13, 200), rng.uniform(-0.5, 2.5, 200)])
     np.testing.assert_allclose(
-        swgmm.pdf(X, weights, means, covs), swgmm_pdf_loop(X, weights, means, covs), rtol=1e-10, atol=1e-15
+        swgmm.pdf(X, weights, means, covs),
+        swgmm_pdf_loop(X, weights, means, covs),
+        rtol=1e-10,
+        atol=1e-15,
     )
 
 
@@ -55,7 +58,8 @@ def test_pdf_integrates_to_one_over_the_cylinder(sigma_theta):
 def test_winding_range_grows_with_sigma_theta():
     w = swgmm.winding_range([0.01, 0.4, 1.0, 3.0, 10.0])
     assert list(w) == sorted(w)
-    assert w[0] == 0 and w[-1] > w[2]
+    assert w[0] == 0
+    assert w[-1] > w[2]
     # the mass left out by the chosen range is below the tolerance
     for sigma, k in zip([0.4, 1.0, 3.0, 10.0], w[1:], strict=True):
         assert 2 * stats.norm.sf((2 * k + 1) * np.pi / sigma) < 1e-12
@@ -78,7 +82,8 @@ def test_samples_match_the_pdf():
     """Goodness of fit: the pdf of the samples' θ and ρ marginals (KS tests)."""
     weights, means, covs = _mixture()
     X, labels = swgmm.sample(20000, weights, means, covs, random_state=7)
-    assert X[:, 0].min() >= 0 and X[:, 0].max() < TWO_PI
+    assert X[:, 0].min() >= 0
+    assert X[:, 0].max() < TWO_PI
     np.testing.assert_allclose(np.bincount(labels) / len(labels), weights, atol=0.015)
 
     # θ marginal: the CDF by integrating the density over ρ and θ on a fine grid
@@ -92,6 +97,7 @@ def test_samples_match_the_pdf():
     assert cdf[-1] == pytest.approx(1.0, abs=1e-4)
     ks = stats.kstest(X[:, 0], lambda t: np.interp(t, theta, cdf / cdf[-1]))
     assert ks.pvalue > 0.01
+
     # ρ marginal is an ordinary normal mixture
     def rho_cdf(r):
         return sum(

@@ -140,13 +140,20 @@ def build_map(
         grid = Grid.covering(x, y, step)
     loc, idx = associate(grid, x, y, radius)
     if loc.size == 0:
-        raise InputError("no observation lies within the radius of any map location", column="bounds")
+        raise InputError(
+            "no observation lies within the radius of any map location", column="bounds"
+        )
 
     speed = obs["speed"].to_numpy()
     moving = speed[idx] > 0
     t = obs["time"].to_numpy()
     times = motion_times(
-        loc, t[idx], moving, len(grid), period=float(period), sensor=sensor,
+        loc,
+        t[idx],
+        moving,
+        len(grid),
+        period=float(period),
+        sensor=sensor,
         span=(float(t.min()), float(t.max())),
     )
     n_obs = np.bincount(loc, minlength=len(grid))

@@ -136,19 +136,42 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
 
     for option in reversed(
         [
-            click.option("--format", "fmt", type=click.Choice(sorted(FORMATS)), default="auto",
-                         show_default=True, help="Input format."),
-            click.option("--frame-rate", type=float, default=None,
-                         help="Frames per second for frame-indexed formats (Edinburgh: 9)."),
-            click.option("--no-dequantize", is_flag=True,
-                         help="Do not dither whole-pixel positions before differencing."),
-            click.option("--seed", type=int, default=0, show_default=True,
-                         help="Seed of the dithering of whole-pixel positions."),
-            click.option("--option", "reader_options", multiple=True, metavar="KEY=VALUE",
-                         help="Reader option, repeatable: e.g. for --format csv "
-                              "--option vx=u --option vy=v --option time_unit=ms."),
+            click.option(
+                "--format",
+                "fmt",
+                type=click.Choice(sorted(FORMATS)),
+                default="auto",
+                show_default=True,
+                help="Input format.",
+            ),
+            click.option(
+                "--frame-rate",
+                type=float,
+                default=None,
+                help="Frames per second for frame-indexed formats (Edinburgh: 9).",
+            ),
+            click.option(
+                "--no-dequantize",
+                is_flag=True,
+                help="Do not dither whole-pixel positions before differencing.",
+            ),
+            click.option(
+                "--seed",
+                type=int,
+                default=0,
+                show_default=True,
+                help="Seed of the dithering of whole-pixel positions.",
+            ),
+            click.option(
+                "--option",
+                "reader_options",
+                multiple=True,
+                metavar="KEY=VALUE",
+                help="Reader option, repeatable: e.g. for --format csv "
+                "--option vx=u --option vy=v --option time_unit=ms.",
+            ),
         ]
-    ):  # fmt: skip
+    ):
         command = option(command)
     return command
 
@@ -157,17 +180,41 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @_input_options
 @click.option("--step", type=float, default=0.5, show_default=True, help="Grid spacing [m].")
-@click.option("--radius", type=float, default=0.5, show_default=True,
-              help="Observations within this distance [m] belong to a location.")  # fmt: skip
+@click.option(
+    "--radius",
+    type=float,
+    default=0.5,
+    show_default=True,
+    help="Observations within this distance [m] belong to a location.",
+)
 @click.option("--bounds", default=None, help="Grid extent x_min,x_max,y_min,y_max [m].")
-@click.option("--min-observations", type=int, default=None,
-              help="Fewest moving observations to fit a location (default 10).")  # fmt: skip
-@click.option("--selection", type=click.Choice(["ridgeline", "bic", "none"]), default="ridgeline",
-              show_default=True, help="How the number of components is decided.")  # fmt: skip
-@click.option("--sensor", type=click.Choice(["fixed", "stations"]), default=None,
-              help="Observation-time model for p and q (default: from the input format).")  # fmt: skip
-@click.option("--jobs", "-j", type=int, default=1, show_default=True,
-              help="Parallel processes (-1: all cores).")  # fmt: skip
+@click.option(
+    "--min-observations",
+    type=int,
+    default=None,
+    help="Fewest moving observations to fit a location (default 10).",
+)
+@click.option(
+    "--selection",
+    type=click.Choice(["ridgeline", "bic", "none"]),
+    default="ridgeline",
+    show_default=True,
+    help="How the number of components is decided.",
+)
+@click.option(
+    "--sensor",
+    type=click.Choice(["fixed", "stations"]),
+    default=None,
+    help="Observation-time model for p and q (default: from the input format).",
+)
+@click.option(
+    "--jobs",
+    "-j",
+    type=int,
+    default=1,
+    show_default=True,
+    help="Parallel processes (-1: all cores).",
+)
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 @click.option("-o", "--output", required=True, type=click.Path(), help="Map file (.nc).")
 @_user_errors
@@ -274,23 +321,45 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
     if data:
         return read_inputs(paths, fmt or "auto")
     options = json.loads(str(map_ds.attrs.get("reader_options", "{}")))
-    explicit = {k: v for k, v in options.items() if k not in ("frame_rate", "dequantize", "random_state")}
+    explicit = {
+        k: v for k, v in options.items() if k not in ("frame_rate", "dequantize", "random_state")
+    }
     common = {k: v for k, v in options.items() if k not in explicit}
     return read_inputs(paths, str(map_ds.attrs.get("input_format") or "auto"), explicit, **common)
 
 
 @cli.command()
 @click.argument("map_file", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(), help="Figure file (.png, .pdf, .svg).")
-@click.option("--layer", type=click.Choice(LAYERS), default="modes", show_default=True,
-              help="What to draw (paper Fig. 10a-c, Fig. 1).")  # fmt: skip
-@click.option("--min-weight", type=float, default=0.05, show_default=True,
-              help="Modes layer: smallest mixing factor drawn.")  # fmt: skip
-@click.option("--location", "location", type=int, default=None,
-              help="Location layer: index of the location (default: the busiest).")  # fmt: skip
-@click.option("--data", multiple=True, type=click.Path(dir_okay=False),
-              help="Observation file(s) for the observations/location layers "
-                   "(default: the map's own input).")  # fmt: skip
+@click.option(
+    "-o", "--output", required=True, type=click.Path(), help="Figure file (.png, .pdf, .svg)."
+)
+@click.option(
+    "--layer",
+    type=click.Choice(LAYERS),
+    default="modes",
+    show_default=True,
+    help="What to draw (paper Fig. 10a-c, Fig. 1).",
+)
+@click.option(
+    "--min-weight",
+    type=float,
+    default=0.05,
+    show_default=True,
+    help="Modes layer: smallest mixing factor drawn.",
+)
+@click.option(
+    "--location",
+    "location",
+    type=int,
+    default=None,
+    help="Location layer: index of the location (default: the busiest).",
+)
+@click.option(
+    "--data",
+    multiple=True,
+    type=click.Path(dir_okay=False),
+    help="Observation file(s) for the observations/location layers (default: the map's own input).",
+)
 @click.option("--format", "fmt", default=None, help="Format of --data (default: as built).")
 @click.option("--dpi", type=int, default=150, show_default=True)
 @_user_errors
@@ -325,8 +394,12 @@ def plot(
         if data or cliffmap.dataset.attrs.get("source"):
             obs = _observations_for(cliffmap.dataset, data, fmt)
             here = Grid.points(cliffmap.x[[index]], cliffmap.y[[index]])
-            _, idx = associate(here, obs["x"].to_numpy(), obs["y"].to_numpy(),
-                               float(cliffmap.dataset.attrs["radius"]))  # fmt: skip
+            _, idx = associate(
+                here,
+                obs["x"].to_numpy(),
+                obs["y"].to_numpy(),
+                float(cliffmap.dataset.attrs["radius"]),
+            )
             moving = obs.iloc[idx]
             moving = moving[moving["speed"] > 0]
             samples = moving[["theta", "speed"]].to_numpy()
@@ -345,8 +418,13 @@ def plot(
 
 @cli.command()
 @click.argument("map_file", type=click.Path(dir_okay=False))
-@click.option("--to", "target", type=click.Choice(MAP_EXPORTS), required=True,
-              help="xml: CLiFF-map MATLAB / ROS cliffmap_ros; csv: 11 columns of CLiFF-LHMP.")  # fmt: skip
+@click.option(
+    "--to",
+    "target",
+    type=click.Choice(MAP_EXPORTS),
+    required=True,
+    help="xml: CLiFF-map MATLAB / ROS cliffmap_ros; csv: 11 columns of CLiFF-LHMP.",
+)
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
 @_user_errors
 def export(map_file: str, target: str, output: str) -> None:
@@ -361,8 +439,15 @@ def export(map_file: str, target: str, output: str) -> None:
 
 
 @cli.command()
-@click.option("-o", "--output", "directory", type=click.Path(file_okay=False),
-              default="cliffmap-demo", show_default=True, help="Folder for the results.")  # fmt: skip
+@click.option(
+    "-o",
+    "--output",
+    "directory",
+    type=click.Path(file_okay=False),
+    default="cliffmap-demo",
+    show_default=True,
+    help="Folder for the results.",
+)
 @click.option("--jobs", "-j", type=int, default=1, show_default=True)
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 @_user_errors

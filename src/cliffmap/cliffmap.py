@@ -245,7 +245,9 @@ def load(path: str | os.PathLike[str]) -> CliffMap:
         with xr.open_dataset(path, engine="h5netcdf") as opened:
             ds = opened.load()
     except Exception as exc:  # h5py/h5netcdf raise many types on corrupt files
-        raise MapFormatError(f"not a readable netCDF map ({type(exc).__name__}: {exc})", path)
+        raise MapFormatError(
+            f"not a readable netCDF map ({type(exc).__name__}: {exc})", path
+        ) from None
     if ds.attrs.get("format") != "cliffmap":
         raise MapFormatError("not a cliffmap file (no format='cliffmap' attribute)", path)
     version = int(ds.attrs.get("format_version", -1))

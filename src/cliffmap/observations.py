@@ -258,7 +258,6 @@ def velocities_from_tracks(
     return out
 
 
-
 def concatenate(frames: list[pd.DataFrame]) -> pd.DataFrame:
     """Join observation tables of several recordings (sessions) into one.
 

@@ -148,10 +148,19 @@ def plot_modes(
     u = scale * modes["speed"] * np.cos(modes["theta"])
     v = scale * modes["speed"] * np.sin(modes["theta"])
     quiver = ax.quiver(
-        modes["x"], modes["y"], u, v, modes["theta"],
-        cmap=ORIENTATION_CMAP, norm=mpl.colors.Normalize(0, TWO_PI),
-        angles="xy", scale_units="xy", scale=1.0, width=0.0035, headwidth=3.5,
-    )  # fmt: skip
+        modes["x"],
+        modes["y"],
+        u,
+        v,
+        modes["theta"],
+        cmap=ORIENTATION_CMAP,
+        norm=mpl.colors.Normalize(0, TWO_PI),
+        angles="xy",
+        scale_units="xy",
+        scale=1.0,
+        width=0.0035,
+        headwidth=3.5,
+    )
     _orientation_colorbar(ax, quiver)
     fitted = int((cliffmap.dataset["n_components"] > 0).sum())
     _frame(ax, f"CLiFF-map modes, mixing factor > {min_weight:g} ({fitted} locations)")
@@ -171,9 +180,12 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
     shape = cliffmap.grid_shape
     if shape is not None:
         mesh = ax.pcolormesh(
-            cliffmap.x.reshape(shape), cliffmap.y.reshape(shape), p.reshape(shape),
-            cmap=cmap, shading="nearest",
-        )  # fmt: skip
+            cliffmap.x.reshape(shape),
+            cliffmap.y.reshape(shape),
+            p.reshape(shape),
+            cmap=cmap,
+            shading="nearest",
+        )
     else:
         mesh = ax.scatter(cliffmap.x, cliffmap.y, c=p, cmap=cmap, s=60)
     ax.figure.colorbar(mesh, ax=ax, shrink=0.8, label="motion probability p̄ = T_m / T_o")
@@ -229,11 +241,25 @@ def plot_location(
 
     cyl = fig.add_subplot(1, 2, 2, projection="3d")
     colours = mpl.colormaps["viridis"](density / density.max())
-    cyl.plot_surface(np.cos(tt), np.sin(tt), rr, facecolors=colours, shade=False,
-                     rstride=2, cstride=2, linewidth=0)  # fmt: skip
+    cyl.plot_surface(
+        np.cos(tt),
+        np.sin(tt),
+        rr,
+        facecolors=colours,
+        shade=False,
+        rstride=2,
+        cstride=2,
+        linewidth=0,
+    )
     if observations is not None:
-        cyl.scatter(1.02 * np.cos(observations[:, 0]), 1.02 * np.sin(observations[:, 0]),
-                    observations[:, 1], s=2, c="k", alpha=0.4)  # fmt: skip
+        cyl.scatter(
+            1.02 * np.cos(observations[:, 0]),
+            1.02 * np.sin(observations[:, 0]),
+            observations[:, 1],
+            s=2,
+            c="k",
+            alpha=0.4,
+        )
     cyl.set_zlabel("speed ρ [m/s]")
     cyl.set_xticks([])
     cyl.set_yticks([])

@@ -246,7 +246,9 @@ class SWGMM(DensityMixin, BaseEstimator):
             theta, rho, ms.labels, sw, ms.bandwidth, self.min_cluster_size, self.min_weight
         )
         if self.selection not in ("ridgeline", "bic", "none"):
-            raise ValueError(f"selection must be 'ridgeline', 'bic' or 'none', not {self.selection!r}")
+            raise ValueError(
+                f"selection must be 'ridgeline', 'bic' or 'none', not {self.selection!r}"
+            )
 
         def refine(w: NDArray, mu: NDArray, cov: NDArray, tol: float = self.tol) -> EMResult:
             return expectation_maximisation(

@@ -156,18 +156,49 @@ LAYOUTS = {
     "lhmp": Layout(
         "lhmp",
         ("x", "y", "theta", "rho", "cov_tt", "cov_tr", "cov_rt", "cov_rr", "weight", "p", "q"),
-        {"x": 0, "y": 1, "theta": 2, "rho": 3, "cov_tt": 4, "cov_tr": 5, "cov_rt": 6,
-         "cov_rr": 7, "weight": 8, "p": 9, "q": 10},
+        {
+            "x": 0,
+            "y": 1,
+            "theta": 2,
+            "rho": 3,
+            "cov_tt": 4,
+            "cov_tr": 5,
+            "cov_rt": 6,
+            "cov_rr": 7,
+            "weight": 8,
+            "p": 9,
+            "q": 10,
+        },
     ),
     "online": Layout(
         "online",
-        ("x", "y", "velocity", "motion_angle", "cov1", "cov2", "cov3", "cov4", "weight",
-         "motion_ratio"),
+        (
+            "x",
+            "y",
+            "velocity",
+            "motion_angle",
+            "cov1",
+            "cov2",
+            "cov3",
+            "cov4",
+            "weight",
+            "motion_ratio",
+        ),
         # (speed, angle) order in the file: cov1 = Σρρ, cov2 = Σρθ, cov3 = Σθρ, cov4 = Σθθ
-        {"x": 0, "y": 1, "rho": 2, "theta": 3, "cov_rr": 4, "cov_rt": 5, "cov_tr": 6,
-         "cov_tt": 7, "weight": 8, "count": 9},
+        {
+            "x": 0,
+            "y": 1,
+            "rho": 2,
+            "theta": 3,
+            "cov_rr": 4,
+            "cov_rt": 5,
+            "cov_tr": 6,
+            "cov_tt": 7,
+            "weight": 8,
+            "count": 9,
+        },
     ),
-}  # fmt: skip
+}
 
 
 # ------------------------------------------------------------ shared helpers
@@ -223,11 +254,17 @@ def component_problems(comps: Components) -> tuple[NDArray[np.int64], list[tuple
                 (name, ~np.isfinite(c[:, i]), "covariance entry is not a finite number")
                 for i, name in enumerate(_COV_FIELDS)
             ),
-            ("cov", ~np.isclose(c[:, 1], c[:, 2], rtol=1e-9, atol=0.0),
-             "covariance is not symmetric"),
-            ("cov", ~((c[:, 0] > 0) & (c[:, 3] > 0) & (det > 0)),
-             "covariance is not positive definite"),
-        ]  # fmt: skip
+            (
+                "cov",
+                ~np.isclose(c[:, 1], c[:, 2], rtol=1e-9, atol=0.0),
+                "covariance is not symmetric",
+            ),
+            (
+                "cov",
+                ~((c[:, 0] > 0) & (c[:, 3] > 0) & (det > 0)),
+                "covariance is not positive definite",
+            ),
+        ]
     problem = np.full(comps.weight.shape[0], -1, dtype=np.int64)
     for i in range(len(tests) - 1, -1, -1):  # last assignment wins: the first failed check
         problem[tests[i][1]] = i

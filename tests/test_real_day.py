@@ -1,0 +1,72 @@
+"""A real day end to end: the bundled Edinburgh day through ``cliffmap demo`` (paper Fig. 10)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import cliffmap
+from cliffmap.cli import cli
+from cliffmap.io import map_csv, map_xml
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    result = CliRunner().invoke(cli, ["demo", "-o", str(out), "-q", "-j", "2"])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def _dominant_orientation(flow_map, x0, x1, y0, y1):
+    x, y = flow_map.x, flow_map.y
+    angles = []
+    for location in np.flatnonzero((x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)):
+        weights, means, _ = flow_map.mixture(location)
+        if weights.size:
+            angles.append(means[np.argmax(weights), 0])
+    return np.asarray(angles)
+
+
+def test_demo_writes_every_output(demo):
+    for name in ("map.nc", "map.xml", "map.csv", "map.png"):
+        assert (demo / name).stat().st_size > 0
+    flow_map = cliffmap.load(demo / "map.nc")
+    ds = flow_map.dataset
+    assert flow_map.grid_shape == (24, 33)
+    fitted = int((ds["n_components"] > 0).sum())
+    assert 600 < fitted < 792
+    assert ds.attrs["dequantized"] == 1
+    assert ds.attrs["sensor"] == "fixed"
+    p = ds["motion_probability"].to_numpy()
+    assert p.min() >= 0
+    assert p.max() < 0.1
+    np.testing.assert_allclose(ds["observation_ratio"], 1.0)  # a fixed camera sees everywhere
+
+
+def test_the_forums_dominant_flows_appear(demo):
+    """Paper Fig. 10: vertical flows along the left and right sides, a diagonal between."""
+    flow_map = cliffmap.load(demo / "map.nc")
+    left = _dominant_orientation(flow_map, 3.0, 4.5, 2.0, 6.0)  # front door to the stairs
+    right = _dominant_orientation(flow_map, 15.0, 16.0, 3.0, 8.0)  # labs to the lift
+    assert np.mean(np.abs(np.cos(left)) < 0.5) > 0.7
+    assert np.mean(np.abs(np.cos(right)) < 0.5) > 0.7
+    diagonal = np.degrees(_dominant_orientation(flow_map, 9.0, 13.0, 4.0, 7.0)) % 180
+    assert np.mean((diagonal > 120) & (diagonal < 175)) > 0.6  # top left <-> bottom right
+
+
+@pytest.mark.parametrize("name", ["map.xml", "map.csv"])
+def test_exports_of_a_real_map_read_back_exactly(demo, name):
+    """Every fitted location, in order, with bit-identical parameters (CSV drops empty ones)."""
+    flow_map = cliffmap.load(demo / "map.nc")
+    again = (map_xml.read_xml if name.endswith("xml") else map_csv.read_csv)(demo / name)
+    fitted = [i for i in range(flow_map.n_locations) if flow_map.dataset["n_components"][i] > 0]
+    back = [i for i in range(again.n_locations) if again.dataset["n_components"][i] > 0]
+    assert len(fitted) == len(back)
+    for i, j in zip(fitted, back, strict=True):
+        assert (flow_map.x[i], flow_map.y[i]) == (again.x[j], again.y[j])
+        for ours, theirs in zip(flow_map.mixture(i), again.mixture(j), strict=True):
+            np.testing.assert_array_equal(ours, theirs)
