@@ -6,9 +6,10 @@ component *j* and the winding *k* of each observation.  With
 orientation residual and :math:`v_{ij} = \rho_i - \mu_{j\rho}`:
 
 * E-step (eq. 8): :math:`\log\eta_{ijk} = \log\pi_j
-  + \log\mathcal{N}([u_{ijk}, v_{ij}]; 0, \Sigma_j) - \operatorname{logsumexp}_{j,k}(\cdot)`,
-  never leaving log space, so no responsibility underflows (the public MATLAB code works in probabilities and
-  zeroes those below ``eps``).
+  + \log\mathcal{N}([u_{ijk}, v_{ij}]; 0, \Sigma_j)
+  - \operatorname{logsumexp}_{j,k}(\cdot)`,
+  never leaving log space, so no responsibility underflows (the public
+  MATLAB code works in probabilities and zeroes those below ``eps``).
 * M-step: :math:`\pi_j = \frac1N\sum_{ik}\eta_{ijk}` (eq. 9); the mean moves by the
   responsibility-weighted mean residual, :math:`\mu_{j\theta} \leftarrow
   \mathrm{wrap}(\mu_{j\theta} + \sum_{ik}\eta_{ijk}u_{ijk} / N_j)` (eq. 10 written
