@@ -117,7 +117,7 @@ def expectation_maximisation(
     *,
     sample_weight: NDArray[np.float64] | None = None,
     max_iter: int = 200,
-    tol: float = 1e-5,
+    tol: float = 1e-4,
     reg_covar: float = 1e-6,
     min_weight: float = 1e-3,
     min_count: float = 3.0,

@@ -139,7 +139,7 @@ class SWGMM(DensityMixin, BaseEstimator):
         the circular standard deviation for θ (paper Sec. III-A-2).
     max_iter : int, default 200
         Largest number of EM iterations.
-    tol : float, default 1e-5
+    tol : float, default 1e-4
         EM stops when the mean log-likelihood changes by less than this
         (nats per observation).
     reg_covar : float, default 1e-6
@@ -195,7 +195,7 @@ class SWGMM(DensityMixin, BaseEstimator):
         self,
         bandwidth: tuple[float, float] | None = None,
         max_iter: int = 200,
-        tol: float = 1e-5,
+        tol: float = 1e-4,
         reg_covar: float = 1e-6,
         min_weight: float = 0.01,
         min_cluster_size: float = 2,
