@@ -136,3 +136,27 @@ def test_load_refuses_future_versions_and_corrupt_files(tmp_path):
         load(tmp_path / "text.nc")
     with pytest.raises(MapFormatError, match="no such"):
         load(tmp_path / "missing.nc")
+
+
+def test_maps_at_stations_use_their_dwell_time(rng):
+    """Two anemometer stops: 40 s (30 s of wind) and 20 s (all wind), at 1 Hz."""
+    t = np.r_[np.arange(40.0), 100 + np.arange(20.0)]
+    speed = np.r_[np.where(np.arange(40) < 30, 0.5, 0.0), np.full(20, 0.3)]
+    obs = pd.DataFrame(
+        {
+            "time": t,
+            "x": np.r_[np.zeros(40), np.full(20, 3.0)] + rng.normal(0, 0.01, 60),
+            "y": np.zeros(60),
+            "theta": rng.normal(1.0, 0.2, 60) % TWO_PI,
+            "speed": speed * (1 + rng.normal(0, 0.05, 60)),
+            "station_id": np.r_[np.ones(40, int), np.full(20, 2)],
+        }
+    )
+    obs.attrs.update(sensor="stations", period=1.0)
+    m = build_map(obs, radius=0.2, locations="stations")
+    ds = m.dataset
+    np.testing.assert_allclose(m.x, [0.0, 3.0], atol=0.01)
+    np.testing.assert_allclose(ds["observed_time"], [40.0, 20.0])
+    np.testing.assert_allclose(ds["motion_probability"], [0.75, 1.0])
+    np.testing.assert_allclose(ds["observation_ratio"], [1.0, 0.5])
+    assert (ds["n_components"] > 0).all()

@@ -73,13 +73,22 @@ def fit_locations(
     return results
 
 
+def _station_locations(obs: pd.DataFrame, name: str) -> NDArray[np.float64]:
+    """Mean position of each station, in order of station id."""
+    if name != "stations":
+        raise InputError(f"locations must be an array or 'stations', not {name!r}")
+    if "station_id" not in obs:
+        raise InputError("locations='stations' needs observations with a station_id column")
+    return obs.groupby("station_id", sort=True)[["x", "y"]].mean().to_numpy()
+
+
 def build_map(
     observations: pd.DataFrame,
     step: float = 0.5,
     radius: float = 0.5,
     *,
     bounds: tuple[float, float, float, float] | None = None,
-    locations: NDArray[np.float64] | None = None,
+    locations: NDArray[np.float64] | str | None = None,
     min_observations: int = DEFAULT_MIN_OBSERVATIONS,
     sensor: str | None = None,
     period: float | None = None,
@@ -100,8 +109,10 @@ def build_map(
         Observations within this distance (m) of a location belong to it.
     bounds : (x_min, x_max, y_min, y_max), optional
         Extent of the grid; default the data extent rounded out to ``step``.
-    locations : ndarray, shape (L, 2), optional
-        Explicit locations instead of a grid (e.g. robot way-points).
+    locations : ndarray of shape (L, 2), or "stations", optional
+        Explicit locations instead of a grid (e.g. robot way-points);
+        ``"stations"`` puts one location at the mean position of each
+        ``station_id`` (the sparse case of fixed measurement points).
     min_observations : int
         Fewest moving observations for a location to get an SWGMM.
     sensor : {"fixed", "stations"}, optional
@@ -131,6 +142,8 @@ def build_map(
     SWGMM(**fit_params).get_params()  # unknown parameter names fail here, before any work
 
     x, y = obs["x"].to_numpy(), obs["y"].to_numpy()
+    if isinstance(locations, str):
+        locations = _station_locations(obs, locations)
     if locations is not None:
         locs = np.asarray(locations, dtype=float).reshape(-1, 2)
         grid = Grid.points(locs[:, 0], locs[:, 1])

@@ -189,6 +189,11 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
 )
 @click.option("--bounds", default=None, help="Grid extent x_min,x_max,y_min,y_max [m].")
 @click.option(
+    "--at-stations",
+    is_flag=True,
+    help="One location per measurement station (its mean position) instead of a grid.",
+)
+@click.option(
     "--min-observations",
     type=int,
     default=None,
@@ -228,6 +233,7 @@ def build(
     step: float,
     radius: float,
     bounds: str | None,
+    at_stations: bool,
     min_observations: int | None,
     selection: str,
     sensor: str | None,
@@ -247,6 +253,7 @@ def build(
         step=step,
         radius=radius,
         bounds=_parse_bounds(bounds),
+        locations="stations" if at_stations else None,
         min_observations=DEFAULT_MIN_OBSERVATIONS if min_observations is None else min_observations,
         sensor=sensor,
         jobs=jobs,

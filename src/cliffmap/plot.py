@@ -26,6 +26,7 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from cliffmap import swgmm
 from cliffmap.circular import TWO_PI
@@ -124,6 +125,14 @@ def mode_table(cliffmap: CliffMap, min_weight: float = 0.05) -> pd.DataFrame:
     )
 
 
+def _spacing(x: NDArray[np.float64], y: NDArray[np.float64]) -> float:
+    """Median distance from a location to its nearest neighbour (1 m for one location)."""
+    if x.size < 2:
+        return 1.0
+    distance, _ = cKDTree(np.column_stack([x, y])).query(np.column_stack([x, y]), k=2)
+    return float(np.median(distance[:, 1])) or 1.0
+
+
 def plot_modes(
     cliffmap: CliffMap,
     ax: Axes | None = None,
@@ -136,13 +145,16 @@ def plot_modes(
     One arrow per component with mixing factor above ``min_weight``, from the
     location, coloured by mean orientation, length proportional to mean speed
     (``scale`` m per m/s; default: a mode at the 95th percentile of speed
-    spans 0.9 grid steps).
+    spans 0.9 grid steps, or 0.45 of the typical distance between arbitrary
+    locations).
     """
     ax = _axes(ax)
     modes = mode_table(cliffmap, min_weight)
-    step = cliffmap.dataset.attrs.get("step", np.nan)
+    step = float(cliffmap.dataset.attrs.get("step", np.nan))
+    if not (np.isfinite(step) and step > 0):
+        step = _spacing(cliffmap.x, cliffmap.y) / 2
     if scale is None:
-        reach = step if np.isfinite(step) and step > 0 else 1.0
+        reach = step
         typical = float(np.quantile(modes["speed"], 0.95)) if len(modes) else 1.0
         scale = 0.9 * reach / max(typical, 1e-9)
     u = scale * modes["speed"] * np.cos(modes["theta"])
@@ -164,7 +176,7 @@ def plot_modes(
     _orientation_colorbar(ax, quiver)
     fitted = int((cliffmap.dataset["n_components"] > 0).sum())
     _frame(ax, f"CLiFF-map modes, mixing factor > {min_weight:g} ({fitted} locations)")
-    pad = np.nan_to_num(step, nan=0.5)
+    pad = step
     ax.set_xlim(cliffmap.x.min() - pad, cliffmap.x.max() + pad)
     ax.set_ylim(cliffmap.y.min() - pad, cliffmap.y.max() + pad)
     return ax
