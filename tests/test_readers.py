@@ -213,12 +213,25 @@ def test_thor_magni():
     frame = read(path, "thor-magni")
     check_table(frame, "thor-magni", path)
     raw = pd.read_csv(path)
-    assert len(frame) == len(raw) == 33520
-    assert frame.index[0] == 2  # line 1 is the header
-    assert frame.loc[2, "track_id"] == "Helmet_1"
-    expected = np.mod(np.arctan2(raw["y_speed"], raw["x_speed"]), 2 * np.pi)
-    assert np.allclose(frame["theta"], expected)
-    assert np.allclose(frame["speed"], raw["speed"])
+    raw.index = raw.index + 2  # line 1 is the header
+    # one velocity per step of an agent: not at its first row, not across a gap or a jump
+    first_rows = raw.sort_values(["ag_id", "Time"]).groupby("ag_id").head(1).index
+    assert not set(first_rows) & set(frame.index)
+    assert 0.98 * len(raw) < len(frame) < len(raw)
+    later = raw.loc[frame.index]
+    # the file's velocity is the backward difference at the later row: the same numbers,
+    # except after a skipped sample, where the file says 0
+    regular = (later["speed"] > 0).to_numpy()
+    assert regular.mean() > 0.95
+    np.testing.assert_allclose(frame["speed"][regular], later["speed"][regular], atol=2e-5)
+    expected = np.mod(np.arctan2(later["y_speed"], later["x_speed"]), 2 * np.pi)
+    moving = regular & (frame["speed"] > 1e-3).to_numpy()
+    np.testing.assert_allclose(
+        np.angle(np.exp(1j * (frame["theta"][moving] - expected[moving]))), 0, atol=1e-3
+    )
+    assert (frame["x"] != later["x"]).mean() > 0.5  # placed at the step's midpoint
+    assert frame["speed"].max() <= 4.5
+    assert frame["track_id"].iloc[0].startswith("Helmet_")
     assert frame.attrs["period"] == pytest.approx(0.4, abs=1e-6)
 
 
@@ -245,11 +258,23 @@ def test_station():
     assert "station_id" in frame
     assert "track_id" not in frame
     # line 1: 74752,0.45,0.42,-0.02,-0.05,1
-    first = frame.loc[1]
+    first = read(path, "station", dequantize=False).loc[1]
     assert first["time"] == pytest.approx(74.752)
     assert first["speed"] == pytest.approx(np.hypot(-0.02, -0.05))
     assert first["theta"] == pytest.approx(np.arctan2(-0.05, -0.02) + 2 * np.pi)
     assert first["station_id"] == 1
+    # dithered: within ±0.005 m/s of the reading in u and v, calm stays calm
+    dithered = frame.loc[1]
+    u, v = (
+        dithered["speed"] * np.cos(dithered["theta"]),
+        dithered["speed"] * np.sin(dithered["theta"]),
+    )
+    assert abs(u + 0.02) <= 0.005
+    assert abs(v + 0.05) <= 0.005
+    assert frame.attrs["dequantized"]
+    raw = read(path, "station", dequantize=False)
+    assert ((raw["speed"] == 0) == (frame["speed"] == 0)).all()
+    assert raw["speed"].nunique() < 200 < frame["speed"].nunique()
     assert frame["station_id"].nunique() == 30
     assert frame.attrs["period"] == pytest.approx(0.25, abs=0.01)
     assert read(path, time_unit="s")["time"].iloc[0] == 74752.0
@@ -465,10 +490,17 @@ def test_thor_magni_non_utf8_id(tmp_path):
 
 
 def test_thor_magni_valid(tmp_path):
-    path = write(tmp_path, f"{MAGNI_HEADER}\n{MAGNI_LINE}\n\n{MAGNI_LINE}\n")
+    """Velocities from the positions: (0.12, -0.16) m in 0.4 s, at the midpoint."""
+    second = "0.41,Helmet_1,-7.871089,-1.489348,0.5,0.3,-0.4,-0.927295,Visitors-Alone"
+    path = write(tmp_path, f"{MAGNI_HEADER}\n{MAGNI_LINE}\n\n{second}\n")
     frame = read(path)
-    assert list(frame.index) == [2, 4]
+    assert list(frame.index) == [4]
     assert frame["theta"].iloc[0] == pytest.approx(2 * np.pi - 0.927295, abs=1e-6)
+    assert frame["speed"].iloc[0] == pytest.approx(0.5)
+    assert frame["x"].iloc[0] == pytest.approx(-7.931089)
+    single = write(tmp_path, f"{MAGNI_HEADER}\n{MAGNI_LINE}\n")
+    with pytest.raises(InputError, match="no velocity"):
+        read(single)
 
 
 # --------------------------------------------------------------------------- generic csv

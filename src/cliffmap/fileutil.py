@@ -8,6 +8,8 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
+from cliffmap.errors import InputError
+
 __all__ = ["atomic_path"]
 
 
@@ -15,6 +17,9 @@ __all__ = ["atomic_path"]
 def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; rename it onto ``target`` on success.
 
+    A symbolic link is followed (the file it points to is replaced); a target
+    that exists but is not a regular file (a device such as ``/dev/null``, a
+    FIFO, a directory) is refused with :class:`~cliffmap.errors.InputError`.
     The temporary file lives in the same directory, so the final
     :func:`os.replace` is atomic on POSIX and Windows: readers see either the
     previous file or the complete new one.  On any exception (including
@@ -31,8 +36,13 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
     'complete'
     """
     target = Path(target)
+    if target.is_symlink():
+        target = target.resolve()  # write the file the link points to; keep the link
+    if target.exists() and not target.is_file():
+        raise InputError("output exists and is not a regular file; refusing to replace it", target)
     directory = target.parent if str(target.parent) else Path(".")
-    fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    prefix = f".{target.name[:200]}."
+    fd, name = tempfile.mkstemp(prefix=prefix, suffix=".tmp", dir=directory)
     os.close(fd)
     tmp = Path(name)
     try:

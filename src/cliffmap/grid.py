@@ -10,13 +10,18 @@ counted in sensor periods: time is cut into bins of one ``period`` and
 
 * :math:`T_m` is the time during which motion was seen at :math:`l_j`:
   the number of bins holding at least one moving observation (speed > 0)
-  within ``radius``, times ``period``;
+  within ``radius``, times ``period``.  For a fixed sensor a bin is one
+  period of the recording's clock (simultaneous people count once); for
+  stations a bin is one measurement time stamp, so that clock jitter
+  (samples 244–256 ms apart at a nominal 250 ms) neither merges nor skips
+  measurements;
 * :math:`T_o` is how long :math:`l_j` was observed.  The *observation-time
   model* says what that is: for a ``"fixed"`` sensor (a camera or a lidar that
   sees the whole area for the whole recording, the default for tracks) it is
   the whole recording, first to last bin; for ``"stations"`` (a robot that
-  stops at way-points, an anemometer network) it is the number of bins with
-  any measurement, moving or not, within ``radius``;
+  stops at way-points, an anemometer network) it is the number of
+  measurements, moving or not, within ``radius`` (distinct time stamps),
+  times ``period``;
 * :math:`T_t` is the length of the experiment: the recording for a fixed
   sensor, the longest :math:`T_o` of any location for stations (the paper:
   "the duration of the whole experiment or the longest observation time").
@@ -32,7 +37,11 @@ from scipy.spatial import cKDTree
 
 from cliffmap.errors import InputError
 
-__all__ = ["Grid", "MotionTimes", "associate", "motion_times"]
+__all__ = ["MAX_LOCATIONS", "Grid", "MotionTimes", "associate", "motion_times"]
+
+#: Largest regular grid accepted (a 0.1 m grid over 1 km², far beyond any
+#: real map, but small enough to fit in memory).
+MAX_LOCATIONS = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -63,12 +72,20 @@ class Grid:
         multiples of ``step`` not beyond ``x_max`` and ``y_max``.
         """
         x_min, x_max, y_min, y_max = (float(b) for b in bounds)
-        if not step > 0:
-            raise InputError(f"step must be positive, got {step}", column="step")
+        if not (np.isfinite(step) and step > 0):
+            raise InputError(f"step must be positive and finite, got {step}", column="step")
+        if not np.all(np.isfinite([x_min, x_max, y_min, y_max])):
+            raise InputError(f"bounds must be finite, got {bounds}", column="bounds")
         if not (x_max >= x_min and y_max >= y_min):
             raise InputError(f"bounds must be x_min,x_max,y_min,y_max with min <= max: {bounds}")
         nx = int(np.floor((x_max - x_min) / step + 1e-9)) + 1
         ny = int(np.floor((y_max - y_min) / step + 1e-9)) + 1
+        if nx * ny > MAX_LOCATIONS:
+            raise InputError(
+                f"a {nx} x {ny} grid has more than {MAX_LOCATIONS} locations; "
+                "use a larger step or smaller bounds",
+                column="step",
+            )
         xs = x_min + step * np.arange(nx)
         ys = y_min + step * np.arange(ny)
         gx, gy = np.meshgrid(xs, ys)
@@ -99,21 +116,23 @@ def associate(
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Pairs (location, observation) with the observation within ``radius`` (inclusive).
 
-    For a regular grid each observation is compared with the few grid nodes
-    that can be within reach (vectorised, O(n)); for arbitrary locations a
-    k-d tree is used.
+    For a regular grid and a radius of at most three steps, each observation
+    is compared with the few grid nodes within reach (vectorised, O(n));
+    otherwise a k-d tree over the observations answers one ball query per
+    location.
 
     Returns
     -------
     location, observation : ndarray of int
         Equal-length index arrays, sorted by location, then observation.
     """
-    if not radius > 0:
-        raise InputError(f"radius must be positive, got {radius}", column="radius")
+    if not (np.isfinite(radius) and radius > 0):
+        raise InputError(f"radius must be positive and finite, got {radius}", column="radius")
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
-    if grid.shape is not None and grid.step is not None:
-        loc, obs = _associate_regular(grid, x, y, radius)
+    reach = np.ceil(radius / grid.step) if grid.step else np.inf
+    if grid.shape is not None and reach <= 3:
+        loc, obs = _associate_regular(grid, x, y, radius, int(reach))
     else:
         tree = cKDTree(np.column_stack([x, y]))
         hits = tree.query_ball_point(np.column_stack([grid.x, grid.y]), radius * (1 + 1e-12))
@@ -124,14 +143,15 @@ def associate(
 
 
 def _associate_regular(
-    grid: Grid, x: NDArray[np.float64], y: NDArray[np.float64], radius: float
+    grid: Grid, x: NDArray[np.float64], y: NDArray[np.float64], radius: float, reach: int
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Compare each observation with the (2 reach + 1)² grid nodes around it."""
     ny, nx = grid.shape  # type: ignore[misc]
     step = float(grid.step)  # type: ignore[arg-type]
     x0, y0 = grid.x[0], grid.y[0]
-    reach = int(np.ceil(radius / step))
-    ix = np.rint((x - x0) / step).astype(np.int64)
-    iy = np.rint((y - y0) / step).astype(np.int64)
+    # clipping keeps far-away points' indices small; they fail the distance test
+    ix = np.rint(np.clip((x - x0) / step, -reach - 1, nx + reach)).astype(np.int64)
+    iy = np.rint(np.clip((y - y0) / step, -reach - 1, ny + reach)).astype(np.int64)
     locs, obss = [], []
     index = np.arange(x.size)
     for di in range(-reach, reach + 1):
@@ -213,7 +233,10 @@ def motion_times(
             zeros = np.zeros(n_locations)
             return MotionTimes(zeros, zeros, 0.0)
         span = (float(time.min()), float(time.max()))
-    bins = np.floor((time - span[0]) / period + 1e-9).astype(np.int64)
+    if sensor == "fixed":
+        bins = np.floor((time - span[0]) / period + 1e-9).astype(np.int64)
+    else:  # each measurement is one period of observation, however its clock jitters
+        bins = np.unique(time, return_inverse=True)[1].astype(np.int64)
     t_moving = period * _distinct_bins(loc[moving], bins[moving], n_locations)
     if sensor == "fixed":
         total = period * (np.floor((span[1] - span[0]) / period + 1e-9) + 1.0)

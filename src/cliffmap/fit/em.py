@@ -144,9 +144,9 @@ def expectation_maximisation(
         Components with a smaller mixing factor are removed.
     min_count : float
         Components explaining fewer (weighted) observations are removed: a
-        2-D Gaussian needs three points not to collapse onto them.  So is a
-        component whose variance along an axis has shrunk to the
-        regularisation (it sits on identical values), unless it is the only one.
+        2-D Gaussian needs three points not to collapse onto them.  (Identical
+        values along one axis, e.g. a constant speed, are not a collapse:
+        ``reg_covar`` keeps that variance positive.)
     tol_wind : float
         Neglected mass of the winding sum.
 
@@ -167,9 +167,7 @@ def expectation_maximisation(
             break
         previous = ll
         new_w, new_mu, new_cov, n_j = _m_step(rho, sw, mu, eta, u, reg_covar)
-        variances = np.stack([new_cov[:, 0, 0], new_cov[:, 1, 1]], axis=1)
-        collapsed = variances.min(axis=1) < 2.0 * reg_covar
-        keep = (new_w >= min_weight) & (n_j >= min_count) & ~collapsed
+        keep = (new_w >= min_weight) & (n_j >= min_count)
         if not keep.any():
             keep[np.argmax(n_j)] = True
         if not keep.all():

@@ -70,7 +70,7 @@ def silverman_bandwidth(
     mean_rho = np.sum(w * rho) / n
     sigma_rho = float(np.sqrt(np.sum(w * (rho - mean_rho) ** 2) / n))
     sigma = np.array([sigma_theta, sigma_rho])
-    h = (4.0 * sigma**5 / (3.0 * n)) ** 0.2
+    h = sigma * (4.0 / (3.0 * n)) ** 0.2  # = (4σ⁵/3N)^(1/5), without overflowing σ⁵
     return np.maximum(h, MIN_BANDWIDTH)
 
 

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from cliffmap.errors import InputError
-from cliffmap.io._common import choice, finish, positive
+from cliffmap.io._common import choice, finish, flag, positive, seed
 from cliffmap.io.detect import detect_format, refuse_map
 from cliffmap.io.edinburgh import read_edinburgh
 from cliffmap.io.generic import read_generic_csv
@@ -31,7 +31,8 @@ from cliffmap.io.tables import (
     whole_numbers,
 )
 from cliffmap.io.text import read_text
-from cliffmap.observations import estimate_period, from_velocity_components
+from cliffmap.observations import dequantize as dequantize_values
+from cliffmap.observations import estimate_period, from_velocity_components, velocities_from_tracks
 
 __all__ = [
     "FORMATS",
@@ -141,14 +142,38 @@ def read_thor(path: str | Path) -> pd.DataFrame:
     return _from_speed_angle(_headerless(path, (SPEED_ANGLE,)), path, "thor")
 
 
-def read_thor_magni(path: str | Path) -> pd.DataFrame:
+MAGNI_MAX_SPEED = 4.5
+"""Default jump threshold of THÖR-MAGNI, m/s (as for Edinburgh: walking stays below)."""
+
+MAGNI_MAX_GAP = 1.0
+"""Default gap (s) that ends a THÖR-MAGNI track: 2.5 samples at 2.5 Hz."""
+
+
+def read_thor_magni(
+    path: str | Path, *, max_speed: float = MAGNI_MAX_SPEED, max_gap: float = MAGNI_MAX_GAP
+) -> pd.DataFrame:
     """Read a THÖR-MAGNI CSV (Schreiter et al. 2024) with a header.
 
-    Uses the columns ``Time [s], ag_id, x, y [m], speed, x_speed, y_speed
-    [m/s]``; others (``theta_delta``, ``data_label``) are ignored.  ``theta =
-    atan2(y_speed, x_speed)``, ``speed`` is the file's speed column,
-    ``track_id`` the agent id as text (e.g. ``"Helmet_1"``; recordings of
-    several days share ids).
+    Uses the columns ``Time [s], ag_id, x, y [m]``; the others (``speed``,
+    ``x_speed``, ``y_speed``, ``theta_delta``, ``data_label``) are checked
+    but not used.  The file's velocity is the backward difference
+    ``(p_i - p_{i-1}) / dt`` placed at ``p_i``, and each recording's first
+    row of an agent carries a made-up zero velocity; so velocities are
+    recomputed by :func:`~cliffmap.observations.velocities_from_tracks`
+    (the same differences, placed at the midpoint of the step as for every
+    other format), per agent and recording.  The recordings of several days
+    share one clock and the helmet ids, joined by steps of 0.01 s: a step
+    shorter than half the sampling period or longer than ``max_gap`` starts
+    a new track.  ``track_id`` is the agent id and the track's number
+    (e.g. ``"Helmet_1:3"``).
+
+    Parameters
+    ----------
+    max_speed : float
+        Steps faster than this (m/s) are tracking jumps and give no velocity
+        (the files hold steps of up to 14 m/s).
+    max_gap : float
+        Longer steps (s) end a track and give no velocity.
 
     Raises
     ------
@@ -160,19 +185,20 @@ def read_thor_magni(path: str | Path) -> pd.DataFrame:
     numeric = [name for name in MAGNI if name != "ag_id"]
     table = read_table(text, path, required=MAGNI, numeric=numeric)
     require(table["speed"].to_numpy() >= 0, table, path, "speed", "negative speed")
-    theta, _ = from_velocity_components(table["x_speed"], table["y_speed"])
-    frame = pd.DataFrame(
-        {
-            "time": table["Time"],
-            "x": table["x"],
-            "y": table["y"],
-            "theta": theta,
-            "speed": table["speed"],
-            "track_id": table["ag_id"],
-        },
+    tracks = pd.DataFrame(
+        {"track_id": table["ag_id"], "time": table["Time"], "x": table["x"], "y": table["y"]},
         index=table.index,
-    )
-    return finish(frame, path, "thor-magni")
+    ).sort_values(["track_id", "time"], kind="stable")
+    period = estimate_period(tracks["time"], tracks["track_id"])
+    step = tracks.groupby("track_id", sort=False)["time"].diff().to_numpy()
+    gap = positive("max_gap", max_gap, path)
+    new_segment = ~((step >= 0.5 * period) & (step <= gap))  # NaN (first row) starts one too
+    segment = np.cumsum(new_segment)
+    tracks["track_id"] = tracks["track_id"].astype(str) + ":" + segment.astype(str)
+    frame = velocities_from_tracks(tracks, max_speed=positive("max_speed", max_speed, path))
+    if len(frame) == 0:
+        raise InputError("no two consecutive rows of one agent: no velocity", path)
+    return finish(frame.sort_index(), path, "thor-magni", period=period)
 
 
 def read_eth_ucy(path: str | Path, *, frame_rate: float | None = None) -> pd.DataFrame:
@@ -218,7 +244,14 @@ def read_eth_ucy(path: str | Path, *, frame_rate: float | None = None) -> pd.Dat
     return finish(frame, path, "eth-ucy")
 
 
-def read_station(path: str | Path, *, time_unit: str = "ms") -> pd.DataFrame:
+def read_station(
+    path: str | Path,
+    *,
+    time_unit: str = "ms",
+    resolution: float = 0.01,
+    dequantize: bool = True,
+    random_state: int | np.random.Generator | None = 0,
+) -> pd.DataFrame:
     """Read wind measurements at fixed stations (Wada et al. 2010), headerless CSV.
 
     Columns ``time, x [m], y [m], u [m/s], v [m/s], location_id``; ``theta``,
@@ -226,12 +259,24 @@ def read_station(path: str | Path, *, time_unit: str = "ms") -> pd.DataFrame:
     ``attrs["sensor"] = "stations"`` (each station is observed only while it
     is measured), ``period`` the median time step within a station.
 
+    The anemometer reports u and v in steps of 0.01 m/s, with typical speeds
+    of 0.05 m/s: undithered, the (θ, ρ) pairs sit on a coarse polar lattice
+    and EM fits its points.  So u and v are dithered by uniform ±½
+    ``resolution`` (DESIGN.md §5, "Quantization"); a reading of exactly
+    (0, 0) stays "no motion".
+
     Parameters
     ----------
     path : str or pathlib.Path
         The file.
     time_unit : {"ms", "s"}
         Unit of the time column.
+    resolution : float
+        Step of the u and v readings, m/s.
+    dequantize : bool
+        Dither u and v (``attrs["dequantized"]`` records it).
+    random_state : int or numpy.random.Generator
+        Seed of the dithering.
 
     Raises
     ------
@@ -240,8 +285,16 @@ def read_station(path: str | Path, *, time_unit: str = "ms") -> pd.DataFrame:
         row and column; or an unknown ``time_unit``.
     """
     seconds = choice("time_unit", time_unit, {"s": 1.0, "ms": 1e-3}, path)
+    step = positive("resolution", resolution, path)
+    dither = flag("dequantize", dequantize, path)
     table = _headerless(path, (STATION,))
-    theta, speed = from_velocity_components(table["u"], table["v"])
+    u, v = table["u"].to_numpy(dtype=float), table["v"].to_numpy(dtype=float)
+    if dither:
+        calm = (u == 0) & (v == 0)
+        rng = np.random.default_rng(seed("random_state", random_state, path))
+        u, v = dequantize_values(u, step, rng), dequantize_values(v, step, rng)
+        u[calm] = v[calm] = 0.0
+    theta, speed = from_velocity_components(u, v)
     frame = pd.DataFrame(
         {
             "time": table["time"] * seconds,
@@ -253,7 +306,7 @@ def read_station(path: str | Path, *, time_unit: str = "ms") -> pd.DataFrame:
         },
         index=table.index,
     )
-    return finish(frame, path, "station", sensor="stations")
+    return finish(frame, path, "station", sensor="stations", dequantized=dither)
 
 
 _READERS = {
