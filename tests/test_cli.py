@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -194,3 +195,62 @@ def test_info_on_a_corrupt_map(runner, tmp_path):
     bad = tmp_path / "bad.nc"
     bad.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)
     _one_line_error(runner.invoke(cli, ["info", str(bad)]), "bad.nc")
+
+
+@pytest.mark.parametrize(
+    ("extra", "fragment"),
+    [
+        (["--jobs", "0"], "jobs"),
+        (["--jobs", "-3"], "--jobs"),
+        (["--min-observations", "-5"], "--min-observations"),
+        (["--frame-rate", "0"], "--frame-rate"),
+        (["--radius", "inf"], "radius"),
+        (["--step", "1e-7"], "grid"),
+        (["--bounds", "0,inf,0,1"], "bounds"),
+    ],
+)
+def test_bad_build_options(runner, csv_input, tmp_path, extra, fragment):
+    out = tmp_path / "m.nc"
+    _one_line_error(_build(runner, csv_input, out, *extra), fragment)
+    assert not out.exists()
+
+
+def test_outputs_that_are_not_regular_files_are_refused(runner, csv_input, tmp_path):
+    fifo = tmp_path / "pipe.nc"
+    os.mkfifo(fifo)
+    _one_line_error(_build(runner, csv_input, fifo), "not a regular file")
+    assert fifo.is_fifo()
+
+
+def test_plot_refuses_unknown_figure_types_and_bad_dpi(runner, csv_input, tmp_path):
+    out = tmp_path / "map.nc"
+    assert _build(runner, csv_input, out).exit_code == 0
+    _one_line_error(runner.invoke(cli, ["plot", str(out), "-o", str(tmp_path / "f.xyz")]), "xyz")
+    result = runner.invoke(cli, ["plot", str(out), "-o", str(tmp_path / "f.png"), "--dpi", "0"])
+    _one_line_error(result, "--dpi")
+
+
+@pytest.mark.parametrize(
+    ("damage", "fragment"),
+    [
+        (lambda ds: ds.attrs.update(format_version="abc"), "format_version"),
+        (lambda ds: ds.attrs.update(grid_nx=7), "grid"),
+        (lambda ds: ds.__setitem__("n_components", ds["n_components"] * 0 - 1), "n_components"),
+        (lambda ds: ds.__delitem__("motion_probability"), "motion_probability"),
+    ],
+)
+def test_damaged_maps_are_refused(runner, csv_input, tmp_path, damage, fragment):
+    out = tmp_path / "map.nc"
+    assert _build(runner, csv_input, out).exit_code == 0
+    flow_map = load(out)
+    damage(flow_map.dataset)
+    flow_map.save(tmp_path / "damaged.nc")
+    for command in (["info"], ["export", "--to", "xml", "-o", str(tmp_path / "x.xml")]):
+        result = runner.invoke(cli, [command[0], str(tmp_path / "damaged.nc"), *command[1:]])
+        _one_line_error(result, fragment)
+
+
+def test_no_arguments_prints_help(runner):
+    result = runner.invoke(cli, [])
+    assert result.exit_code == 0
+    assert "Usage:" in result.output

@@ -132,6 +132,10 @@ def build_map(
     -------
     CliffMap
     """
+    if jobs == 0 or jobs < -1:
+        raise InputError(f"jobs must be a positive number of processes or -1 (all), not {jobs}")
+    if min_observations < 0:
+        raise InputError(f"min_observations must be >= 0, not {min_observations}")
     obs = validate(observations)
     sensor = sensor or obs.attrs.get("sensor", "fixed")
     if period is None:

@@ -21,10 +21,13 @@ import pandas as pd
 
 from cliffmap._version import __version__
 from cliffmap.errors import InputError
+from cliffmap.io import FORMATS
 
 __all__ = ["main"]
 
 MAP_EXPORTS = ("xml", "csv")
+FIGURE_TYPES = ("png", "pdf", "svg", "jpg", "jpeg", "eps", "tif", "tiff", "webp")
+JOBS = click.IntRange(min=-1)  # -1 = all cores; 0 is refused in _jobs
 LAYERS = ("modes", "motion", "observations", "location")
 
 
@@ -42,8 +45,9 @@ def _user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
             return command(*args, **kwargs)
         except InputError as exc:
             _fail(str(exc))
-        except (FileNotFoundError, PermissionError, IsADirectoryError) as exc:
-            _fail(f"{exc.filename}: {exc.strerror}")
+        except OSError as exc:  # a file the user named cannot be read or written
+            where = f"{exc.filename}: " if exc.filename else ""
+            _fail(f"{where}{exc.strerror or exc}")
         except KeyboardInterrupt:
             click.echo("cliffmap: interrupted; no output written", err=True)
             sys.exit(130)
@@ -96,7 +100,7 @@ def _reader_options(fmt: str, path: str, given: dict[str, Any], explicit: dict[s
     takes them; ``explicit`` are the user's ``--option KEY=VALUE``, which must
     all be known to the reader.
     """
-    from cliffmap.io import FORMATS, detect_format
+    from cliffmap.io import detect_format
 
     name = detect_format(path) if fmt == "auto" else fmt
     accepted = inspect.signature(FORMATS[name]).parameters
@@ -121,19 +125,41 @@ def read_inputs(
     return concatenate(frames)
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _Commands(click.Group):
+    """A click group whose usage errors are one line and exit status 2, like ours."""
+
+    def main(self, *args: Any, **kwargs: Any) -> Any:
+        kwargs["standalone_mode"] = False
+        try:
+            code = super().main(*args, **kwargs)
+        except click.ClickException as exc:
+            _fail(exc.format_message().replace("\n", " "))
+        except click.Abort:
+            click.echo("cliffmap: interrupted; no output written", err=True)
+            sys.exit(130)
+        if isinstance(code, int) and code:
+            sys.exit(code)
+        return code
+
+
+@click.group(
+    cls=_Commands,
+    context_settings={"help_option_names": ["-h", "--help"]},
+    invoke_without_command=True,
+)
 @click.version_option(__version__, prog_name="cliffmap")
-def cli() -> None:
+@click.pass_context
+def cli(ctx: click.Context) -> None:
     """CLiFF-map: probabilistic flow maps from people tracks and wind measurements.
 
     Build a map from observations, inspect it, draw it, export it.  Run
     `cliffmap demo` for a first map from the bundled example.
     """
+    if ctx.invoked_subcommand is None:
+        click.echo(ctx.get_help())
 
 
 def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
-    from cliffmap.io import FORMATS
-
     for option in reversed(
         [
             click.option(
@@ -146,7 +172,7 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
             ),
             click.option(
                 "--frame-rate",
-                type=float,
+                type=click.FloatRange(min=0, min_open=True),
                 default=None,
                 help="Frames per second for frame-indexed formats (Edinburgh: 9).",
             ),
@@ -195,7 +221,7 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
 )
 @click.option(
     "--min-observations",
-    type=int,
+    type=click.IntRange(min=0),
     default=None,
     help="Fewest moving observations to fit a location (default 10).",
 )
@@ -215,7 +241,7 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
 @click.option(
     "--jobs",
     "-j",
-    type=int,
+    type=JOBS,
     default=1,
     show_default=True,
     help="Parallel processes (-1: all cores).",
@@ -327,12 +353,18 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
         raise InputError("the map does not name its input; pass it with --data")
     if data:
         return read_inputs(paths, fmt or "auto")
-    options = json.loads(str(map_ds.attrs.get("reader_options", "{}")))
+    built_with = str(map_ds.attrs.get("input_format") or "auto")
+    try:
+        options = json.loads(str(map_ds.attrs.get("reader_options", "{}")))
+    except json.JSONDecodeError:
+        options = None
+    if not isinstance(options, dict) or built_with not in FORMATS:
+        raise InputError("the map's record of its input is damaged; pass the input with --data")
     explicit = {
         k: v for k, v in options.items() if k not in ("frame_rate", "dequantize", "random_state")
     }
     common = {k: v for k, v in options.items() if k not in explicit}
-    return read_inputs(paths, str(map_ds.attrs.get("input_format") or "auto"), explicit, **common)
+    return read_inputs(paths, built_with, explicit, **common)
 
 
 @cli.command()
@@ -349,7 +381,7 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
 )
 @click.option(
     "--min-weight",
-    type=float,
+    type=click.FloatRange(0, 1),
     default=0.05,
     show_default=True,
     help="Modes layer: smallest mixing factor drawn.",
@@ -367,8 +399,14 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
     type=click.Path(dir_okay=False),
     help="Observation file(s) for the observations/location layers (default: the map's own input).",
 )
-@click.option("--format", "fmt", default=None, help="Format of --data (default: as built).")
-@click.option("--dpi", type=int, default=150, show_default=True)
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(sorted(FORMATS)),
+    default=None,
+    help="Format of --data (default: as built).",
+)
+@click.option("--dpi", type=click.IntRange(10, 1200), default=150, show_default=True)
 @_user_errors
 def plot(
     map_file: str,
@@ -391,6 +429,8 @@ def plot(
     from cliffmap.grid import Grid, associate
 
     out = _output_path(output)
+    if out.suffix.lower().lstrip(".") not in FIGURE_TYPES:
+        raise InputError(f"figure type must be one of {', '.join(FIGURE_TYPES)}", out)
     cliffmap = load(map_file)
     if layer == "location":
         n_moving = cliffmap.dataset["n_moving"].to_numpy()
@@ -405,7 +445,7 @@ def plot(
                 here,
                 obs["x"].to_numpy(),
                 obs["y"].to_numpy(),
-                float(cliffmap.dataset.attrs["radius"]),
+                float(cliffmap.dataset.attrs.get("radius", np.nan)),
             )
             moving = obs.iloc[idx]
             moving = moving[moving["speed"] > 0]
@@ -455,7 +495,7 @@ def export(map_file: str, target: str, output: str) -> None:
     show_default=True,
     help="Folder for the results.",
 )
-@click.option("--jobs", "-j", type=int, default=1, show_default=True)
+@click.option("--jobs", "-j", type=JOBS, default=1, show_default=True)
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 @_user_errors
 def demo(directory: str, jobs: int, quiet: bool) -> None:

@@ -248,18 +248,75 @@ def load(path: str | os.PathLike[str]) -> CliffMap:
         raise MapFormatError(
             f"not a readable netCDF map ({type(exc).__name__}: {exc})", path
         ) from None
+    _check_layout(ds, path)
+    return CliffMap(ds)
+
+
+_VARIABLES = {
+    "motion_probability": ("location",),
+    "observation_ratio": ("location",),
+    "trust": ("location",),
+    "n_observations": ("location",),
+    "n_moving": ("location",),
+    "observed_time": ("location",),
+    "motion_time": ("location",),
+    "n_components": ("location",),
+    "weight": ("location", "component"),
+    "mean_theta": ("location", "component"),
+    "mean_speed": ("location", "component"),
+    "covariance": ("location", "component", "i", "j"),
+    "x": ("location",),
+    "y": ("location",),
+}
+
+
+def _check_layout(ds: xr.Dataset, path: Path) -> None:
+    """Refuse a file that is not a complete, consistent map of a version we read."""
     if ds.attrs.get("format") != "cliffmap":
         raise MapFormatError("not a cliffmap file (no format='cliffmap' attribute)", path)
-    version = int(ds.attrs.get("format_version", -1))
+    try:
+        version = int(ds.attrs.get("format_version", ""))
+    except (TypeError, ValueError):
+        raise MapFormatError("the format_version attribute is not a number", path) from None
     if version > FORMAT_VERSION:
         raise MapFormatError(
             f"map format version {version} is newer than this cliffmap reads "
             f"({FORMAT_VERSION}); upgrade cliffmap",
             path,
         )
-    missing = {"weight", "mean_theta", "mean_speed", "covariance", "n_components"} - set(
-        ds.data_vars
-    )
-    if missing:
-        raise MapFormatError(f"map file lacks variable(s) {', '.join(sorted(missing))}", path)
-    return CliffMap(ds)
+    for name, dims in _VARIABLES.items():
+        if name not in ds.variables:
+            raise MapFormatError(f"map file lacks the variable {name}", path)
+        if ds[name].dims != dims:
+            raise MapFormatError(
+                f"variable {name} has dimensions {ds[name].dims}, not {dims}", path
+            )
+    if ds.sizes["location"] == 0:
+        raise MapFormatError("map has no locations", path)
+    if ds.sizes["i"] != 2 or ds.sizes["j"] != 2:
+        raise MapFormatError("covariances are not 2 x 2", path)
+    n = ds["n_components"].to_numpy()
+    if n.min() < 0 or n.max() > ds.sizes["component"]:
+        raise MapFormatError("n_components is outside 0..number of components", path)
+    used = np.arange(ds.sizes["component"])[None, :] < n[:, None]
+    for name in ("weight", "mean_theta", "mean_speed"):
+        values = ds[name].to_numpy()[used]
+        if not np.all(np.isfinite(values)):
+            raise MapFormatError(f"variable {name} has non-finite values in used components", path)
+    if np.any(ds["weight"].to_numpy()[used] < 0):
+        raise MapFormatError("negative mixing factors", path)
+    if "grid_nx" in ds.attrs or "grid_ny" in ds.attrs:
+        try:
+            nx, ny = int(ds.attrs["grid_nx"]), int(ds.attrs["grid_ny"])
+        except (KeyError, TypeError, ValueError):
+            raise MapFormatError("grid_nx and grid_ny must both be whole numbers", path) from None
+        if nx * ny != ds.sizes["location"]:
+            raise MapFormatError(
+                f"a {nx} x {ny} grid does not hold {ds.sizes['location']} locations", path
+            )
+    for name in ("step", "radius"):
+        if name in ds.attrs:
+            try:
+                float(ds.attrs[name])
+            except (TypeError, ValueError):
+                raise MapFormatError(f"attribute {name} is not a number", path) from None
