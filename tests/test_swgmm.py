@@ -111,3 +111,35 @@ def test_samples_match_the_pdf():
 def test_mismatched_parameters_are_refused():
     with pytest.raises(ValueError, match="number of components"):
         swgmm.logpdf([[0, 1]], [0.5, 0.5], [[0, 1]], [np.eye(2)])
+
+
+def test_samples_match_the_joint_pdf_chi_square():
+    """2-D goodness of fit: counts in (θ, ρ) cells against the pdf integrated over them.
+
+    The marginal tests cannot see the θ–ρ correlation; this one can.
+    """
+    weights, means, covs = _mixture()
+    X, _ = swgmm.sample(40000, weights, means, covs, random_state=11)
+    t_edges = np.linspace(0, TWO_PI, 13)
+    r_edges = np.linspace(0.0, 2.2, 12)
+    counts, _, _ = np.histogram2d(X[:, 0], X[:, 1], bins=[t_edges, r_edges])
+    # expected mass per cell by a 10 x 10 midpoint rule inside each cell
+    sub_t = t_edges[:-1, None] + (np.arange(10) + 0.5)[None, :] * np.diff(t_edges)[:, None] / 10
+    sub_r = r_edges[:-1, None] + (np.arange(10) + 0.5)[None, :] * np.diff(r_edges)[:, None] / 10
+    tt, rr = np.meshgrid(sub_t.ravel(), sub_r.ravel(), indexing="ij")
+    dens = swgmm.pdf(np.column_stack([tt.ravel(), rr.ravel()]), weights, means, covs)
+    cell_area = np.diff(t_edges)[0] / 10 * np.diff(r_edges)[0] / 10
+    mass = dens.reshape(12, 10, 11, 10).sum(axis=(1, 3)) * cell_area
+    expected = mass * len(X)
+    keep = expected > 20
+    assert keep.sum() > 40
+    chi2 = np.sum((counts[keep] - expected[keep]) ** 2 / expected[keep])
+    p_value = stats.chi2.sf(chi2, df=int(keep.sum()) - 1)
+    assert p_value > 1e-3
+    # and the same test does reject a wrong correlation
+    wrong = covs.copy()
+    wrong[0, 0, 1] = wrong[0, 1, 0] = -0.03
+    dens_wrong = swgmm.pdf(np.column_stack([tt.ravel(), rr.ravel()]), weights, means, wrong)
+    expected_wrong = dens_wrong.reshape(12, 10, 11, 10).sum(axis=(1, 3)) * cell_area * len(X)
+    chi2_wrong = np.sum((counts[keep] - expected_wrong[keep]) ** 2 / expected_wrong[keep])
+    assert stats.chi2.sf(chi2_wrong, df=int(keep.sum()) - 1) < 1e-6
