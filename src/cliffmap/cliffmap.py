@@ -37,7 +37,7 @@ import numpy as np
 import xarray as xr
 from numpy.typing import NDArray
 
-from cliffmap import swgmm
+from cliffmap import query
 from cliffmap.errors import MapFormatError
 from cliffmap.fileutil import atomic_path
 
@@ -173,12 +173,50 @@ class CliffMap:
         )
         return ds["weight"].to_numpy()[:size], means, ds["covariance"].to_numpy()[:size]
 
-    def logpdf(self, location: int, X: Any) -> NDArray[np.float64]:
-        """Log-density of velocities ``X`` (n, 2) under one location's SWGMM."""
-        weights, means, covs = self.mixture(location)
-        if weights.size == 0:
-            raise ValueError(f"location {location} has no fitted distribution")
-        return swgmm.logpdf(X, weights, means, covs)
+    # --------------------------------------------------------------- queries
+    def nearest(self, x: Any, y: Any) -> NDArray[np.int64]:
+        """Index of the location nearest to each point (:func:`cliffmap.query.nearest_location`)."""
+        return query.nearest_location(self, x, y)
+
+    def logpdf(
+        self,
+        x: Any,
+        y: Any,
+        theta: Any,
+        speed: Any,
+        interpolation: str = "nearest",
+        bandwidth: float | None = None,
+    ) -> NDArray[np.float64]:
+        """Log-density of velocities at points, broadcast (:func:`cliffmap.query.logpdf`)."""
+        return query.logpdf(
+            self, x, y, theta, speed, interpolation=interpolation, bandwidth=bandwidth
+        )
+
+    def pdf(
+        self,
+        x: Any,
+        y: Any,
+        theta: Any,
+        speed: Any,
+        interpolation: str = "nearest",
+        bandwidth: float | None = None,
+    ) -> NDArray[np.float64]:
+        """Density of velocities at points: ``exp`` of :meth:`logpdf`."""
+        return np.exp(self.logpdf(x, y, theta, speed, interpolation, bandwidth))
+
+    def sample(
+        self, x: float, y: float, n: int, random_state: int | np.random.Generator | None = None
+    ) -> NDArray[np.float64]:
+        """``n`` velocities (θ, ρ) drawn at the point (:func:`cliffmap.query.sample`)."""
+        return query.sample(self, x, y, n, random_state)
+
+    def modes(self, x: float, y: float, min_weight: float = 0.05) -> Any:
+        """Components at the point above ``min_weight`` (:func:`cliffmap.query.modes`)."""
+        return query.modes(self, x, y, min_weight)
+
+    def dominant_flow(self, x: Any, y: Any) -> tuple[NDArray, NDArray, NDArray]:
+        """(θ, ρ, weight) of the heaviest component at points (:mod:`cliffmap.query`)."""
+        return query.dominant_flow(self, x, y)
 
     # ----------------------------------------------------------------- files
     def save(self, path: str | os.PathLike[str]) -> Path:

@@ -1,0 +1,183 @@
+r"""Questions a planner or a motion predictor asks a map, vectorised over points.
+
+* :func:`nearest_location` — which location answers for a point;
+* :func:`logpdf` — the density of velocities at points, from the nearest
+  location, or from a kernel-weighted blend of the locations around them:
+  :math:`p(V \mid x) = \sum_l w_l\, p_l(V) / \sum_l w_l` with
+  :math:`w_l = \bar q_l\, \mathcal{N}(\lVert x - l \rVert; 0, \sigma)` over the
+  fitted locations within :math:`3\sigma` (the weighting of Monte Carlo
+  imputation, paper eq. 13);
+* :func:`sample` — velocities drawn at a point;
+* :func:`modes` and :func:`dominant_flow` — the components at a point.
+
+Points where no fitted location answers get NaN.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from cliffmap import swgmm
+
+if TYPE_CHECKING:
+    from cliffmap.cliffmap import CliffMap
+
+__all__ = ["dominant_flow", "logpdf", "modes", "nearest_location", "sample"]
+
+
+def nearest_location(cliffmap: CliffMap, x: ArrayLike, y: ArrayLike) -> NDArray[np.int64]:
+    """Index of the location nearest to each point (any shape; broadcast)."""
+    px, py = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+    tree = cKDTree(np.column_stack([cliffmap.x, cliffmap.y]))
+    _, index = tree.query(np.column_stack([px.ravel(), py.ravel()]))
+    return np.asarray(index, dtype=np.int64).reshape(px.shape)
+
+
+def _per_location_logpdf(
+    cliffmap: CliffMap, location: NDArray[np.int64], X: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """log p_l(X_i) for pairs (location[i], X[i]); NaN where l has no mixture."""
+    out = np.full(location.size, np.nan)
+    order = np.argsort(location, kind="stable")
+    bounds = np.flatnonzero(np.diff(location[order])) + 1
+    for group in np.split(order, bounds):
+        if group.size == 0:
+            continue
+        weights, means, covs = cliffmap.mixture(int(location[group[0]]))
+        if weights.size:
+            out[group] = swgmm.logpdf(X[group], weights, means, covs)
+    return out
+
+
+def logpdf(
+    cliffmap: CliffMap,
+    x: ArrayLike,
+    y: ArrayLike,
+    theta: ArrayLike,
+    speed: ArrayLike,
+    *,
+    interpolation: str = "nearest",
+    bandwidth: float | None = None,
+) -> NDArray[np.float64]:
+    """Log-density of the velocity ``(theta, speed)`` at the point ``(x, y)``.
+
+    Parameters
+    ----------
+    x, y, theta, speed : array_like
+        Broadcast against each other.
+    interpolation : {"nearest", "kernel"}
+        The nearest location's SWGMM, or the kernel blend of the module
+        docstring.
+    bandwidth : float, optional
+        σ of the kernel, m; default the map's radius.
+
+    Returns
+    -------
+    numpy.ndarray
+        The broadcast shape; NaN where no fitted location answers.
+    """
+    px, py, t, s = (a.ravel() for a in np.broadcast_arrays(*map(np.asarray, (x, y, theta, speed))))
+    shape = np.broadcast_shapes(*(np.shape(a) for a in (x, y, theta, speed)))
+    X = np.column_stack([t.astype(float), s.astype(float)])
+    if interpolation == "nearest":
+        return _per_location_logpdf(cliffmap, nearest_location(cliffmap, px, py), X).reshape(shape)
+    if interpolation != "kernel":
+        raise ValueError(f"interpolation must be 'nearest' or 'kernel', not {interpolation!r}")
+    sigma = float(bandwidth if bandwidth is not None else cliffmap.dataset.attrs["radius"])
+    fitted = np.flatnonzero(cliffmap.dataset["n_components"].to_numpy() > 0)
+    tree = cKDTree(np.column_stack([cliffmap.x[fitted], cliffmap.y[fitted]]))
+    hits = tree.query_ball_point(np.column_stack([px, py]), 3.0 * sigma)
+    counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=px.size)
+    point = np.repeat(np.arange(px.size), counts)
+    location = fitted[np.fromiter(itertools.chain.from_iterable(hits), np.int64, counts.sum())]
+    distance = np.hypot(px[point] - cliffmap.x[location], py[point] - cliffmap.y[location])
+    q = np.nan_to_num(cliffmap.dataset["observation_ratio"].to_numpy()[location], nan=1.0)
+    with np.errstate(divide="ignore"):
+        log_w = np.log(q) - 0.5 * (distance / sigma) ** 2
+    log_terms = log_w + _per_location_logpdf(cliffmap, location, X[point])
+    out = np.full(px.size, np.nan)
+    has = counts > 0
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])[has]
+    out[has] = _group_logsumexp(log_terms, starts) - _group_logsumexp(log_w, starts)
+    return out.reshape(shape)
+
+
+def _group_logsumexp(values: NDArray[np.float64], starts: NDArray[np.int64]) -> NDArray:
+    """``log Σ exp`` over consecutive groups of ``values`` beginning at ``starts``."""
+    peak = np.maximum.reduceat(values, starts)
+    peak = np.where(np.isfinite(peak), peak, 0.0)
+    sizes = np.diff(np.append(starts, values.size))
+    return peak + np.log(np.add.reduceat(np.exp(values - np.repeat(peak, sizes)), starts))
+
+
+def sample(
+    cliffmap: CliffMap,
+    x: float,
+    y: float,
+    n: int,
+    random_state: int | np.random.Generator | None = None,
+) -> NDArray[np.float64]:
+    """``n`` velocities (θ, ρ), shape (n, 2), from the SWGMM nearest to ``(x, y)``.
+
+    Raises
+    ------
+    ValueError
+        The nearest location has no distribution.
+    """
+    location = int(nearest_location(cliffmap, x, y))
+    weights, means, covs = cliffmap.mixture(location)
+    if weights.size == 0:
+        raise ValueError(f"the location nearest to ({x}, {y}) has no fitted distribution")
+    X, _ = swgmm.sample(n, weights, means, covs, random_state)
+    return X
+
+
+def modes(cliffmap: CliffMap, x: float, y: float, min_weight: float = 0.05) -> pd.DataFrame:
+    """Components of the location nearest to ``(x, y)`` with mixing factor ≥ ``min_weight``.
+
+    Returns a table with columns ``weight, theta, speed, var_theta,
+    cov_theta_speed, var_speed``, heaviest first.
+    """
+    weights, means, covs = cliffmap.mixture(int(nearest_location(cliffmap, x, y)))
+    keep = weights >= min_weight
+    table = pd.DataFrame(
+        {
+            "weight": weights[keep],
+            "theta": means[keep, 0],
+            "speed": means[keep, 1],
+            "var_theta": covs[keep, 0, 0],
+            "cov_theta_speed": covs[keep, 0, 1],
+            "var_speed": covs[keep, 1, 1],
+        }
+    )
+    return table.sort_values("weight", ascending=False, ignore_index=True)
+
+
+def dominant_flow(
+    cliffmap: CliffMap, x: ArrayLike, y: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Orientation, speed and weight of the heaviest component at each point.
+
+    Arrays of the broadcast shape of ``x`` and ``y``; NaN where the nearest
+    location has no distribution.
+    """
+    location = nearest_location(cliffmap, x, y)
+    ds = cliffmap.dataset
+    weight = ds["weight"].to_numpy()
+    if weight.shape[1] == 0:
+        nan = np.full(location.shape, np.nan)
+        return nan, nan.copy(), nan.copy()
+    best = np.argmax(weight, axis=1)
+    rows = np.arange(weight.shape[0])
+    theta = ds["mean_theta"].to_numpy()[rows, best]
+    speed = ds["mean_speed"].to_numpy()[rows, best]
+    top = np.where(ds["n_components"].to_numpy() > 0, weight[rows, best], np.nan)
+    none = np.isnan(top)
+    theta, speed = np.where(none, np.nan, theta), np.where(none, np.nan, speed)
+    return theta[location], speed[location], top[location]
