@@ -5,13 +5,15 @@ or given points), associates every observation within ``radius`` (paper
 Sec. III-B), computes p̄ and q̄ (eqs. 6–7, :mod:`cliffmap.grid`), and fits an
 :class:`~cliffmap.fit.SWGMM` at every location with enough moving
 observations.  Locations are independent, so they are fitted in parallel
-(``jobs``) in fixed chunks; every fit is deterministic, so the map is the same
+(``jobs``) in fixed tiles; every fit is deterministic, so the map is the same
 for every number of jobs.
 """
 
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,13 +23,17 @@ from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
 from cliffmap._version import __version__
+from cliffmap.checkpoint import Checkpoint, fingerprint
 from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
 from cliffmap.grid import Grid, associate, motion_times
 from cliffmap.observations import estimate_period, validate
 
-__all__ = ["DEFAULT_MIN_OBSERVATIONS", "build_map", "fit_locations"]
+__all__ = ["DEFAULT_MIN_OBSERVATIONS", "TILE", "build_map", "fit_locations"]
+
+#: Locations per tile: the unit of parallel work and of checkpoints.
+TILE = 16
 
 #: Fewest moving observations for a location to get an SWGMM.  A 2-D mixture
 #: component has 5 free parameters; below ~10 observations its covariance is
@@ -37,7 +43,7 @@ DEFAULT_MIN_OBSERVATIONS = 10
 _Mixture = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
 
-def _fit_chunk(samples: list[NDArray[np.float64]], params: dict[str, Any]) -> list[_Mixture]:
+def _fit_tile(samples: list[NDArray[np.float64]], params: dict[str, Any]) -> list[_Mixture]:
     """Fit one SWGMM per array of (θ, ρ) samples."""
     out = []
     for X in samples:
@@ -52,25 +58,35 @@ def fit_locations(
     *,
     jobs: int = 1,
     progress: bool = False,
-    chunk_size: int = 16,
+    checkpoint: Checkpoint | None = None,
 ) -> list[_Mixture]:
-    """Fit every array of samples, in parallel chunks, keeping the input order."""
-    chunks = [samples[i : i + chunk_size] for i in range(0, len(samples), chunk_size)]
+    """Fit every array of samples, in tiles of :data:`TILE` locations, keeping the order.
+
+    Tiles already in ``checkpoint`` are read instead of fitted; every newly
+    fitted tile is written there as soon as it is done.
+    """
+    tiles = [samples[i : i + TILE] for i in range(0, len(samples), TILE)]
+    done: dict[int, list[_Mixture]] = {}
+    if checkpoint is not None:
+        for t, tile in enumerate(tiles):
+            loaded = checkpoint.load(t, len(tile))
+            if loaded is not None:
+                done[t] = loaded
+    todo = [t for t in range(len(tiles)) if t not in done]
     bar = tqdm(total=len(samples), desc="fitting", unit="loc", disable=not progress, leave=False)
-    results: list[_Mixture] = []
     with bar:
+        bar.update(sum(len(tiles[t]) for t in done))
         if jobs == 1:
-            for chunk in chunks:
-                results.extend(_fit_chunk(chunk, params))
-                bar.update(len(chunk))
+            fitted = (_fit_tile(tiles[t], params) for t in todo)
         else:
             parallel = Parallel(n_jobs=jobs, return_as="generator")
-            for chunk, fitted in zip(
-                chunks, parallel(delayed(_fit_chunk)(c, params) for c in chunks), strict=True
-            ):
-                results.extend(fitted)
-                bar.update(len(chunk))
-    return results
+            fitted = parallel(delayed(_fit_tile)(tiles[t], params) for t in todo)
+        for t, result in zip(todo, fitted, strict=True):
+            done[t] = result
+            if checkpoint is not None:
+                checkpoint.save(t, result)
+            bar.update(len(result))
+    return [mixture for t in range(len(tiles)) for mixture in done[t]]
 
 
 def _station_locations(obs: pd.DataFrame, name: str) -> NDArray[np.float64]:
@@ -94,6 +110,8 @@ def build_map(
     period: float | None = None,
     jobs: int = 1,
     progress: bool = False,
+    checkpoint: str | os.PathLike[str] | None = None,
+    resume: bool = False,
     **fit_params: Any,
 ) -> CliffMap:
     """Build a CLiFF-map from velocity observations.
@@ -125,6 +143,12 @@ def build_map(
         Parallel processes for the fits (``-1``: all cores).
     progress : bool
         Show a progress bar on stderr.
+    checkpoint : path, optional
+        Folder for per-tile checkpoints (:mod:`cliffmap.checkpoint`); the
+        caller removes it once the map is saved.
+    resume : bool
+        Reuse the tiles already in ``checkpoint`` (an interrupted run of the
+        same build); without it the folder is cleared first.
     **fit_params
         Passed to :class:`~cliffmap.fit.SWGMM` (e.g. ``selection="bic"``).
 
@@ -186,7 +210,11 @@ def build_map(
         )
         for i in fitted_locations
     ]
-    mixtures = fit_locations(samples, fit_params, jobs=jobs, progress=progress)
+    saved = None
+    if checkpoint is not None:
+        key = fingerprint(samples, SWGMM(**fit_params).get_params(), TILE)
+        saved = Checkpoint(Path(checkpoint), key, resume=resume)
+    mixtures = fit_locations(samples, fit_params, jobs=jobs, progress=progress, checkpoint=saved)
 
     empty: _Mixture = (np.empty(0), np.empty((0, 2)), np.empty((0, 2, 2)))
     per_location = [empty] * len(grid)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import inspect
 import json
+import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -247,6 +248,11 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
     help="Parallel processes (-1: all cores).",
 )
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Continue an interrupted build of the same inputs and options from its checkpoint.",
+)
 @click.option("-o", "--output", required=True, type=click.Path(), help="Map file (.nc).")
 @_user_errors
 def build(
@@ -265,9 +271,15 @@ def build(
     sensor: str | None,
     jobs: int,
     quiet: bool,
+    resume: bool,
     output: str,
 ) -> None:
-    """Build a CLiFF-map from observation files INPUTS and save it as netCDF."""
+    """Build a CLiFF-map from observation files INPUTS and save it as netCDF.
+
+    Finished tiles of locations are kept in a hidden folder beside the output
+    (.MAP.nc.checkpoint) until the map is written; after an interruption,
+    the same command with --resume fits only what is left.
+    """
     from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, build_map
 
     out = _output_path(output)
@@ -284,11 +296,19 @@ def build(
         sensor=sensor,
         jobs=jobs,
         progress=not quiet,
+        checkpoint=checkpoint_dir(out),
+        resume=resume,
         selection=selection,
     )
     cliffmap.dataset.attrs["reader_options"] = json.dumps({**common, **explicit}, sort_keys=True)
     cliffmap.save(out)
+    shutil.rmtree(checkpoint_dir(out), ignore_errors=True)
     click.echo(f"{out}: {summary_line(cliffmap)}", err=True)
+
+
+def checkpoint_dir(output: Path) -> Path:
+    """The hidden checkpoint folder of a build writing ``output``."""
+    return output.parent / f".{output.name}.checkpoint"
 
 
 def summary_line(cliffmap: Any) -> str:

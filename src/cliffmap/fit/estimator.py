@@ -19,7 +19,7 @@ from sklearn.utils.validation import check_is_fitted
 from cliffmap import swgmm
 from cliffmap.circular import angle_difference, circular_mean, wrap_angle
 from cliffmap.fit.em import EMResult, expectation_maximisation
-from cliffmap.fit.mean_shift import mean_shift
+from cliffmap.fit.mean_shift import mean_shift, summarise
 from cliffmap.fit.selection import merge_groups, ridgeline_unimodal
 
 __all__ = ["SWGMM", "initial_parameters"]
@@ -160,6 +160,12 @@ class SWGMM(DensityMixin, BaseEstimator):
         whose pair is unimodal, as the reference code does; ``"bic"`` also
         drops components while the BIC decreases; ``"none"`` keeps every
         mean-shift cluster.
+    max_points : int, default 50000
+        EM runs on at most about this many points: a larger sample is first
+        summarised on cells of a quarter of the mean-shift bandwidth in each
+        axis (weighted cell means), which changes a component's variance by
+        about ``h²/192`` — far below its own — and keeps time and memory
+        linear and bounded for 10⁶ observations in one location.
     random_state : int, Generator or None
         Seed for :meth:`sample`.  The fit itself is deterministic.
 
@@ -201,6 +207,7 @@ class SWGMM(DensityMixin, BaseEstimator):
         min_cluster_size: float = 2,
         merge_radius: float = 1.0,
         selection: str = "ridgeline",
+        max_points: int = 50_000,
         random_state: int | np.random.Generator | None = None,
     ) -> None:
         self.bandwidth = bandwidth
@@ -211,6 +218,7 @@ class SWGMM(DensityMixin, BaseEstimator):
         self.min_cluster_size = min_cluster_size
         self.merge_radius = merge_radius
         self.selection = selection
+        self.max_points = max_points
         self.random_state = random_state
 
     def fit(self, X: ArrayLike, y: object = None, sample_weight: ArrayLike | None = None) -> SWGMM:
@@ -245,6 +253,8 @@ class SWGMM(DensityMixin, BaseEstimator):
         w0, mu0, cov0 = initial_parameters(
             theta, rho, ms.labels, sw, ms.bandwidth, self.min_cluster_size, self.min_weight
         )
+        if theta.size > self.max_points:
+            _, theta, rho, sw = summarise(theta, rho, sw, 0.25 * ms.bandwidth)
         if self.selection not in ("ridgeline", "bic", "none"):
             raise ValueError(
                 f"selection must be 'ridgeline', 'bic' or 'none', not {self.selection!r}"

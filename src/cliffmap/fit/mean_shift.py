@@ -39,7 +39,13 @@ from scipy.ndimage import gaussian_filter
 
 from cliffmap.circular import TWO_PI, angle_difference, circular_std, wrap_angle
 
-__all__ = ["MeanShiftResult", "circular_mean_by", "mean_shift", "silverman_bandwidth"]
+__all__ = [
+    "MeanShiftResult",
+    "circular_mean_by",
+    "mean_shift",
+    "silverman_bandwidth",
+    "summarise",
+]
 
 #: Smallest bandwidth (rad, m/s): keeps identical observations from giving h = 0.
 MIN_BANDWIDTH = (1e-3, 1e-3)
@@ -220,14 +226,7 @@ def mean_shift(
     fields = _kernel_sums(theta, rho, w, h, grid)
 
     # one window per occupied quarter-bandwidth cell, started at its members' mean
-    n_theta = int(np.ceil(TWO_PI / (0.25 * h[0])))
-    key = np.minimum((theta * (n_theta / TWO_PI)).astype(np.int64), n_theta - 1) + n_theta * (
-        np.floor((rho - rho.min()) / (0.25 * h[1])).astype(np.int64)
-    )
-    _, cell = np.unique(key, return_inverse=True)
-    count = np.bincount(cell, weights=w)
-    s_theta = circular_mean_by(theta, w, cell, count)
-    s_rho = np.bincount(cell, weights=w * rho) / count
+    cell, s_theta, s_rho, _ = summarise(theta, rho, w, 0.25 * h)
 
     active = np.arange(s_theta.size)
     n_iter = 0
@@ -250,6 +249,27 @@ def mean_shift(
         bandwidth=h,
         n_iter=n_iter,
     )
+
+
+def summarise(
+    theta: NDArray[np.float64],
+    rho: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    cell: NDArray[np.float64],
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Group observations by cells of size ``cell = (c_θ, c_ρ)`` on the cylinder.
+
+    Returns the cell of each observation, and for each occupied cell the
+    weighted mean position (circular in θ) and the total weight.
+    """
+    n_theta = int(np.ceil(TWO_PI / cell[0]))
+    i_theta = np.minimum((theta * (n_theta / TWO_PI)).astype(np.int64), n_theta - 1)
+    i_rho = np.floor((rho - rho.min()) / cell[1]).astype(np.int64)
+    _, member = np.unique(i_theta + n_theta * i_rho, return_inverse=True)
+    total = np.bincount(member, weights=weights)
+    mean_theta = circular_mean_by(theta, weights, member, total)
+    mean_rho = np.bincount(member, weights=weights * rho) / total
+    return member, mean_theta, mean_rho, total
 
 
 def circular_mean_by(

@@ -1,0 +1,119 @@
+"""Per-tile checkpoints, so that an interrupted long build can be resumed.
+
+A build fits its locations in tiles (fixed runs of consecutive locations).
+Each finished tile is written to its own small file in a checkpoint folder
+beside the output; ``--resume`` reuses the tiles already there and fits the
+rest.  Fits are deterministic, so a resumed build gives the identical map.
+
+The folder holds ``manifest.json`` (the format, and a fingerprint of
+everything the fits depend on: the samples of every location, the fit
+parameters and the tiling) and ``tile-NNNNNN.npz`` files of plain numeric
+arrays, read with ``allow_pickle=False``: nothing in a checkpoint can run
+code.  A checkpoint of a different build is refused rather than mixed in;
+an unreadable tile file is fitted again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cliffmap.errors import InputError
+from cliffmap.fileutil import atomic_path
+
+__all__ = ["Checkpoint", "fingerprint"]
+
+Mixture = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+_FORMAT = "cliffmap-checkpoint-1"
+
+
+def fingerprint(samples: Sequence[NDArray[np.float64]], params: dict[str, Any], tile: int) -> str:
+    """SHA-256 over every location's samples, the fit parameters and the tile size."""
+    digest = hashlib.sha256()
+    digest.update(json.dumps(params, sort_keys=True, default=str).encode())
+    digest.update(f"tile={tile};locations={len(samples)}".encode())
+    for X in samples:
+        block = np.ascontiguousarray(X, dtype=np.float64)
+        digest.update(np.int64(block.shape[0]).tobytes())
+        digest.update(block.tobytes())
+    return digest.hexdigest()
+
+
+class Checkpoint:
+    """The checkpoint folder of one build.
+
+    Parameters
+    ----------
+    directory : pathlib.Path
+        Where the tiles go (created if needed).
+    key : str
+        :func:`fingerprint` of the build.
+    resume : bool
+        Reuse the tiles of an earlier, interrupted run of the same build.
+        Without it, an existing folder is cleared first.
+
+    Raises
+    ------
+    InputError
+        ``resume`` is asked for, but the folder belongs to a different build
+        (other data or parameters).
+    """
+
+    def __init__(self, directory: Path, key: str, *, resume: bool) -> None:
+        self.directory = Path(directory)
+        manifest = self.directory / "manifest.json"
+        if resume and manifest.is_file():
+            try:
+                found = json.loads(manifest.read_text())
+            except (OSError, ValueError):
+                found = {}
+            if found != {"format": _FORMAT, "fingerprint": key}:
+                raise InputError(
+                    "the checkpoint is of a different build (other data or options); "
+                    "rerun without --resume to start afresh",
+                    self.directory,
+                )
+        elif self.directory.exists():
+            self.remove()
+        self.directory.mkdir(parents=True, exist_ok=True)
+        with atomic_path(manifest) as tmp:
+            tmp.write_text(json.dumps({"format": _FORMAT, "fingerprint": key}))
+
+    def _path(self, tile: int) -> Path:
+        return self.directory / f"tile-{tile:06d}.npz"
+
+    def load(self, tile: int, size: int) -> list[Mixture] | None:
+        """The fitted mixtures of ``tile`` (``size`` locations), or None if not done."""
+        try:
+            with np.load(self._path(tile), allow_pickle=False) as data:
+                counts, w, mu, cov = (data[k] for k in ("counts", "weights", "means", "covs"))
+        except (OSError, ValueError, KeyError):
+            return None
+        if counts.shape != (size,) or counts.sum() != w.size or mu.shape != (w.size, 2):
+            return None
+        bounds = np.concatenate([[0], np.cumsum(counts)])
+        return [(w[a:b], mu[a:b], cov[a:b]) for a, b in itertools.pairwise(bounds)]
+
+    def save(self, tile: int, mixtures: Sequence[Mixture]) -> None:
+        """Store the mixtures of a finished tile (atomically)."""
+        with atomic_path(self._path(tile)) as tmp, tmp.open("wb") as handle:
+            np.savez(
+                handle,
+                counts=np.array([m[0].size for m in mixtures], dtype=np.int64),
+                weights=np.concatenate([m[0] for m in mixtures] or [np.empty(0)]),
+                means=np.concatenate([m[1] for m in mixtures] or [np.empty((0, 2))]),
+                covs=np.concatenate([m[2] for m in mixtures] or [np.empty((0, 2, 2))]),
+            )
+
+    def remove(self) -> None:
+        """Delete the folder (after the map is safely written)."""
+        shutil.rmtree(self.directory, ignore_errors=True)
