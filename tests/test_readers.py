@@ -208,6 +208,15 @@ def test_thor_and_lhmp():
     assert read(path, "lhmp").attrs["format"] == "lhmp"
 
 
+def test_tracker_glitches_in_given_speeds_are_dropped_and_counted():
+    path = data("thor-cliff-lhmp/trajectories/thor3_exp-3-run-2.csv")
+    frame = read(path, "thor")
+    assert frame.attrs["dropped"] == {"speeds above 10 m/s": 2}  # rows at 432 and 189 m/s
+    assert 1614 not in frame.index
+    assert 2131 not in frame.index
+    assert len(read(path, "thor", max_speed=1000)) == len(frame) + 2
+
+
 def test_thor_magni():
     path = data("thor-magni-sc1/A.csv")
     frame = read(path, "thor-magni")

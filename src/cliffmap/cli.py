@@ -123,6 +123,11 @@ def read_inputs(
 
     explicit = explicit or {}
     frames = [read(p, format=fmt, **_reader_options(fmt, p, given, explicit)) for p in paths]
+    for path, frame in zip(paths, frames, strict=True):
+        left_out = {k: v for k, v in frame.attrs.get("dropped", {}).items() if v}
+        if left_out:
+            what = ", ".join(f"{v} {k}" for k, v in left_out.items())
+            click.echo(f"cliffmap: note: {path}: left out {what}", err=True)
     return concatenate(frames)
 
 

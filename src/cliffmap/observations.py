@@ -38,6 +38,7 @@ from cliffmap.circular import wrap_angle
 from cliffmap.errors import InputError
 
 __all__ = [
+    "ABSURD_SPEED",
     "COLUMNS",
     "OPTIONAL_COLUMNS",
     "concatenate",
@@ -49,6 +50,10 @@ __all__ = [
 ]
 
 COLUMNS = ("time", "x", "y", "theta", "speed")
+
+#: Speeds above this (m/s) are refused by every reader as a unit mistake
+#: (mm/s read as m/s, say): nothing this library maps moves that fast.
+ABSURD_SPEED = 100.0
 OPTIONAL_COLUMNS = ("track_id", "station_id")
 
 
@@ -109,7 +114,7 @@ def validate(
     if max_speed is not None:
         row = _first_bad(out["speed"].to_numpy() > max_speed, frame)
         if row is not None:
-            raise InputError(f"speed above the maximum of {max_speed} m/s", path, row, "speed")
+            raise InputError(f"speed above {max_speed:g} m/s (wrong units?)", path, row, "speed")
     out["theta"] = wrap_angle(out["theta"].to_numpy())
     for name in OPTIONAL_COLUMNS:
         if name in frame.columns:

@@ -9,9 +9,14 @@ import numpy as np
 import pandas as pd
 
 from cliffmap.errors import InputError
-from cliffmap.observations import estimate_period, validate
+from cliffmap.observations import ABSURD_SPEED, estimate_period, validate
 
-__all__ = ["choice", "finish", "flag", "positive", "seed"]
+__all__ = ["PEDESTRIAN_MAX_SPEED", "choice", "finish", "flag", "positive", "seed"]
+
+PEDESTRIAN_MAX_SPEED = 10.0
+"""Default speed (m/s) above which a tracker's own speed is a glitch (a sprint is 10 m/s).
+
+The THÖR3 run of CLiFF-LHMP has rows at 432 and 189 m/s."""
 
 T = TypeVar("T")
 
@@ -68,13 +73,23 @@ def finish(
     sensor: str = "fixed",
     period: float | None = None,
     dequantized: bool = False,
+    max_speed: float | None = None,
 ) -> pd.DataFrame:
     """Validate an observations table and set its ``attrs``.
 
     ``period`` (s) defaults to :func:`estimate_period` of the times within each
-    track or station.
+    track or station.  Rows faster than ``max_speed`` (m/s; tracker glitches
+    in files that carry their own speeds) are dropped and counted in
+    ``attrs["dropped"]``; a speed above :data:`ABSURD_SPEED` that is left is
+    refused as a unit mistake.
     """
-    out = validate(frame, path)
+    dropped = dict(frame.attrs.get("dropped", {}))
+    if max_speed is not None:
+        fast = pd.to_numeric(frame["speed"], errors="coerce").to_numpy(dtype=float) > max_speed
+        if fast.any():
+            dropped[f"speeds above {max_speed:g} m/s"] = int(fast.sum())
+            frame = frame.loc[~fast]
+    out = validate(frame, path, max_speed=ABSURD_SPEED)
     if period is None:
         group = next((out[c].to_numpy() for c in ("track_id", "station_id") if c in out), None)
         period = estimate_period(out["time"].to_numpy(), group)
@@ -84,5 +99,6 @@ def finish(
         dequantized=bool(dequantized),
         format=fmt,
         source=str(path),
+        dropped=dropped,
     )
     return out

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from cliffmap.errors import InputError
-from cliffmap.io._common import choice, finish, flag, positive, seed
+from cliffmap.io._common import PEDESTRIAN_MAX_SPEED, choice, finish, flag, positive, seed
 from cliffmap.io.detect import detect_format, refuse_map
 from cliffmap.io.edinburgh import read_edinburgh
 from cliffmap.io.generic import read_generic_csv
@@ -79,6 +79,7 @@ def _from_speed_angle(
     *,
     speed: str = "speed",
     metres_per_unit: float = 1.0,
+    max_speed: object = PEDESTRIAN_MAX_SPEED,
 ) -> pd.DataFrame:
     """Observations from a table with the file's own speed and motion angle columns."""
     angle = table["motion_angle"].to_numpy()
@@ -101,10 +102,10 @@ def _from_speed_angle(
         },
         index=table.index,
     )
-    return finish(frame, path, fmt)
+    return finish(frame, path, fmt, max_speed=positive("max_speed", max_speed, path))
 
 
-def read_atc(path: str | Path) -> pd.DataFrame:
+def read_atc(path: str | Path, *, max_speed: float = PEDESTRIAN_MAX_SPEED) -> pd.DataFrame:
     """Read an ATC shopping-centre tracking file (Brščić et al. 2013), headerless CSV.
 
     Two layouts, told apart by the number of fields of the first line:
@@ -117,7 +118,8 @@ def read_atc(path: str | Path) -> pd.DataFrame:
     The file's own speed and motion angle are used (no differencing); the
     angle (``atan2`` convention, counter-clockwise from +x) is wrapped to
     ``[0, 2π)``.  ``track_id`` is the person id, ``period`` the median time
-    step within a track.
+    step within a track.  Rows faster than ``max_speed`` (m/s) are tracker
+    glitches: dropped, and counted in ``attrs["dropped"]``.
 
     Raises
     ------
@@ -127,19 +129,24 @@ def read_atc(path: str | Path) -> pd.DataFrame:
     """
     table = _headerless(path, (SPEED_ANGLE, ATC_FULL))
     if "velocity" in table:
-        return _from_speed_angle(table, path, "atc", speed="velocity", metres_per_unit=1e-3)
-    return _from_speed_angle(table, path, "atc")
+        return _from_speed_angle(
+            table, path, "atc", speed="velocity", metres_per_unit=1e-3, max_speed=max_speed
+        )
+    return _from_speed_angle(table, path, "atc", max_speed=max_speed)
 
 
-def read_thor(path: str | Path) -> pd.DataFrame:
+def read_thor(path: str | Path, *, max_speed: float = PEDESTRIAN_MAX_SPEED) -> pd.DataFrame:
     """Read a THÖR trajectory file as pre-processed by CLiFF-LHMP, headerless CSV.
 
     Columns ``time [s from run start], person_id, x [m], y [m], speed [m/s],
     motion_angle [rad]`` (the layout of the ATC 1 Hz files; rows may be
     grouped by person rather than sorted by time).  Zero speed rows ("standing
-    still") are kept.  Errors as :func:`read_atc`.
+    still") are kept; rows faster than ``max_speed`` are dropped, as in
+    :func:`read_atc` (the THÖR3 run has two, at 432 and 189 m/s).  Errors as
+    :func:`read_atc`.
     """
-    return _from_speed_angle(_headerless(path, (SPEED_ANGLE,)), path, "thor")
+    table = _headerless(path, (SPEED_ANGLE,))
+    return _from_speed_angle(table, path, "thor", max_speed=max_speed)
 
 
 MAGNI_MAX_SPEED = 4.5
