@@ -214,7 +214,10 @@ def test_tracker_glitches_in_given_speeds_are_dropped_and_counted():
     assert frame.attrs["dropped"] == {"speeds above 10 m/s": 2}  # rows at 432 and 189 m/s
     assert 1614 not in frame.index
     assert 2131 not in frame.index
-    assert len(read(path, "thor", max_speed=1000)) == len(frame) + 2
+    stricter = read(path, "thor", max_speed=5)
+    assert stricter.attrs["dropped"]["speeds above 5 m/s"] > 2
+    with pytest.raises(InputError, match="row 1614, column speed.*wrong units"):
+        read(path, "thor", max_speed=1000)  # what is left above 100 m/s is refused
 
 
 def test_thor_magni():
