@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from cliffmap.cli import cli
 from cliffmap.cliffmap import load
 
-COMMANDS = ["build", "info", "plot", "export", "demo"]
+COMMANDS = ["build", "info", "plot", "export", "demo", "impute"]
 
 
 @pytest.fixture
@@ -108,6 +108,33 @@ def test_build_info_plot_export(runner, csv_input, tmp_path):
         )
         assert result.exit_code == 0, result.output
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    dense = tmp_path / "dense.nc"
+    result = runner.invoke(
+        cli,
+        [
+            "impute",
+            str(out),
+            "--sparse",
+            "2",
+            "--step",
+            "1",
+            "--kernel",
+            "1",
+            "--samples",
+            "100",
+            "-q",
+            "-o",
+            str(dense),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    imputed = load(dense)
+    assert imputed.grid_shape == (3, 5)
+    assert (imputed.dataset["trust"] < 1).any()
+    trust = tmp_path / "trust.png"
+    result = runner.invoke(cli, ["plot", str(dense), "--layer", "trust", "-o", str(trust)])
+    assert result.exit_code == 0, result.output
 
     for target in ("xml", "csv"):
         dest = tmp_path / f"map.{target}"

@@ -216,7 +216,7 @@ def test_tracker_glitches_in_given_speeds_are_dropped_and_counted():
     assert 2131 not in frame.index
     stricter = read(path, "thor", max_speed=5)
     assert stricter.attrs["dropped"]["speeds above 5 m/s"] > 2
-    with pytest.raises(InputError, match="row 1614, column speed.*wrong units"):
+    with pytest.raises(InputError, match=r"row 1614, column speed.*wrong units"):
         read(path, "thor", max_speed=1000)  # what is left above 100 m/s is refused
 
 

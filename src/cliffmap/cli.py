@@ -29,7 +29,7 @@ __all__ = ["main"]
 MAP_EXPORTS = ("xml", "csv")
 FIGURE_TYPES = ("png", "pdf", "svg", "jpg", "jpeg", "eps", "tif", "tiff", "webp")
 JOBS = click.IntRange(min=-1)  # -1 = all cores; 0 is refused in _jobs
-LAYERS = ("modes", "motion", "observations", "location")
+LAYERS = ("modes", "motion", "trust", "observations", "location")
 
 
 def _fail(message: str) -> None:
@@ -482,6 +482,8 @@ def plot(
             plots.plot_modes(cliffmap, ax, min_weight=min_weight)
         elif layer == "motion":
             plots.plot_motion(cliffmap, ax)
+        elif layer == "trust":
+            plots.plot_trust(cliffmap, ax)
         else:
             plots.plot_observations(_observations_for(cliffmap.dataset, data, fmt), ax)
     plots.save_figure(figure, out, dpi=dpi)
@@ -508,6 +510,82 @@ def export(map_file: str, target: str, output: str) -> None:
     cliffmap = load(map_file)
     (map_xml.write_xml if target == "xml" else map_csv.write_csv)(cliffmap, out)
     click.echo(f"{out}: {target}", err=True)
+
+
+@cli.command()
+@click.argument("sparse_file", type=click.Path(dir_okay=False))
+@click.option(
+    "--method",
+    type=click.Choice(["mc", "nw"]),
+    default="mc",
+    show_default=True,
+    help="Monte Carlo (keeps several flows) or Nadaraya-Watson (averages them).",
+)
+@click.option(
+    "--kernel",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.5,
+    show_default=True,
+    help="Gaussian kernel size sigma [m].",
+)
+@click.option(
+    "--step",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Dense grid spacing [m] (default: the step of the map the sparse one came from).",
+)
+@click.option(
+    "--sparse",
+    "spacing",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="First keep only the locations on this sub-grid [m] (the paper: 1 and 4).",
+)
+@click.option(
+    "--samples",
+    type=click.IntRange(min=10),
+    default=500,
+    show_default=True,
+    help="Virtual velocities fitted at each imputed location.",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--jobs", "-j", type=JOBS, default=1, show_default=True)
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Dense map file (.nc).")
+@_user_errors
+def impute(
+    sparse_file: str,
+    method: str,
+    kernel: float,
+    step: float | None,
+    spacing: float | None,
+    samples: int,
+    seed: int,
+    jobs: int,
+    quiet: bool,
+    output: str,
+) -> None:
+    """Rebuild a dense map from a sparse one (paper Sec. III-D), with trust factors."""
+    from cliffmap.cliffmap import load
+    from cliffmap.impute import impute as impute_map
+    from cliffmap.impute import sparse_map
+
+    out = _output_path(output)
+    sparse = load(sparse_file)
+    if spacing is not None:
+        sparse = sparse_map(sparse, spacing)
+    dense = impute_map(
+        sparse,
+        method,
+        kernel,
+        step=step,
+        n_samples=samples,
+        random_state=seed,
+        jobs=jobs,
+        progress=not quiet,
+    )
+    dense.save(out)
+    click.echo(f"{out}: {summary_line(dense)}", err=True)
 
 
 @cli.command()

@@ -40,6 +40,7 @@ __all__ = [
     "plot_modes",
     "plot_motion",
     "plot_observations",
+    "plot_trust",
     "save_figure",
 ]
 
@@ -187,8 +188,24 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
 
     A regular grid is drawn cell by cell; arbitrary locations as coloured dots.
     """
+    return _heat_map(
+        cliffmap, "motion_probability", ax, cmap, "motion probability p̄ = T_m / T_o",
+        "motion probability",
+    )  # fmt: skip
+
+
+def plot_trust(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "viridis") -> Axes:
+    """Trust factor of each location's distribution (paper Figs. 13b, 14b)."""
+    title = f"trust ({cliffmap.dataset.attrs.get('imputation', 'measured')})"
+    return _heat_map(cliffmap, "trust", ax, cmap, "trust factor", title)
+
+
+def _heat_map(
+    cliffmap: CliffMap, name: str, ax: Axes | None, cmap: str, label: str, title: str
+) -> Axes:
+    """A per-location variable as cells of a regular grid, or dots elsewhere."""
     ax = _axes(ax)
-    p = cliffmap.dataset["motion_probability"].to_numpy()
+    p = cliffmap.dataset[name].to_numpy()
     shape = cliffmap.grid_shape
     if shape is not None:
         mesh = ax.pcolormesh(
@@ -200,8 +217,8 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
         )
     else:
         mesh = ax.scatter(cliffmap.x, cliffmap.y, c=p, cmap=cmap, s=60)
-    ax.figure.colorbar(mesh, ax=ax, shrink=0.8, label="motion probability p̄ = T_m / T_o")
-    _frame(ax, "motion probability")
+    ax.figure.colorbar(mesh, ax=ax, shrink=0.8, label=label)
+    _frame(ax, title)
     return ax
 
 

@@ -1,0 +1,267 @@
+r"""Dense maps from sparse ones: Monte Carlo and Nadaraya–Watson imputation (paper Sec. III-D).
+
+Both methods fill every target location from the measured locations around
+it, weighted by a Gaussian kernel of the distance :math:`R_i = |l^A - l_i|`,
+and refit an SWGMM to *virtual observations*:
+
+**Monte Carlo** (Sec. III-D-1).  A source location is drawn with probability
+:math:`\propto \bar q_i K(R_i)`, :math:`K(R) = \mathcal{N}(R; 0, \sigma)`
+(eq. 13); with probability :math:`\bar p_i` it yields a velocity drawn from
+its SWGMM (eq. 14), otherwise an *empty* observation (no motion).  Draws
+continue until ``n_samples`` velocities are collected; the imputed
+:math:`\bar p` is the share of non-empty draws.  Trust (eq. 15):
+:math:`\hat t = M / \sum_{i=1}^{M} (R_i + 1)` over the ``M`` draws.
+
+**Nadaraya–Watson** (Sec. III-D-2).  One observation is drawn from every
+source (empty with probability :math:`1 - \bar p_i`, and discarded); their
+kernel-weighted mean (eq. 16), weights :math:`K(R_i / \bar q_i)`, is one
+virtual observation — the weighted *circular* mean for θ, the weighted
+arithmetic mean for ρ.  Repeating that ``n_samples`` times gives the sample
+the SWGMM is fitted to.  Trust (eqs. 17–18): with :math:`I_i = [R_i < 3\sigma]`,
+:math:`\hat t = \sum_i I_i / \sum_i I_i (R_i + 1)`.
+
+Sources are the locations with a distribution; locations that were observed
+but saw no motion (p̄ = 0) contribute empty observations to MC.  Measured
+locations keep their own model and trust 1.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cliffmap import swgmm
+from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, fit_locations
+from cliffmap.circular import wrap_angle
+from cliffmap.cliffmap import CliffMap
+from cliffmap.errors import InputError
+from cliffmap.grid import Grid
+
+__all__ = ["impute", "sparse_map", "trust_mc", "trust_nw"]
+
+
+def sparse_map(cliffmap: CliffMap, spacing: float) -> CliffMap:
+    """Keep the locations of a regular map that lie on a ``spacing``-metre sub-grid.
+
+    The sub-grid starts at the map's first location (the lower-left corner);
+    ``spacing`` must be a whole multiple of the map's step.
+    """
+    step = float(cliffmap.dataset.attrs.get("step", np.nan))
+    if cliffmap.grid_shape is None or not np.isfinite(step):
+        raise InputError("sparse_map needs a map on a regular grid")
+    ratio = spacing / step
+    if not (ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
+        raise InputError(f"spacing {spacing} m is not a whole multiple of the step {step} m")
+    every = round(ratio)
+    ny, nx = cliffmap.grid_shape
+    rows, cols = np.arange(0, ny, every), np.arange(0, nx, every)
+    keep = (rows[:, None] * nx + cols[None, :]).ravel()
+    ds = cliffmap.dataset.isel(location=keep)
+    ds.attrs.update(
+        {
+            "step": float(spacing),
+            "dense_step": step,
+            "grid_ny": int(rows.size),
+            "grid_nx": int(cols.size),
+        }
+    )
+    return CliffMap(ds)
+
+
+def _kernel_log_weights(distance: NDArray[np.float64], sigma: float) -> NDArray[np.float64]:
+    """``log N(R; 0, σ)`` up to a constant (the constant cancels in every use)."""
+    return -0.5 * (distance / sigma) ** 2
+
+
+def trust_mc(distances: NDArray[np.float64]) -> float:
+    """Eq. 15: ``M / Σ (R_i + 1)`` over the distances of the ``M`` draws."""
+    return float(distances.size / np.sum(distances + 1.0))
+
+
+def trust_nw(distances: NDArray[np.float64], sigma: float) -> float:
+    """Eqs. 17–18: ``Σ I_i / Σ I_i (R_i + 1)`` with ``I_i = [R_i < 3σ]`` (0 if none)."""
+    near = distances < 3.0 * sigma
+    return float(near.sum() / np.sum(distances[near] + 1.0)) if near.any() else 0.0
+
+
+class _Sources:
+    """The measured locations, ready for drawing."""
+
+    def __init__(self, cliffmap: CliffMap) -> None:
+        ds = cliffmap.dataset
+        observed = np.isfinite(ds["motion_probability"].to_numpy())
+        self.index = np.flatnonzero(observed)
+        self.x, self.y = cliffmap.x[self.index], cliffmap.y[self.index]
+        n = ds["n_components"].to_numpy()[self.index]
+        self.p = np.where(n > 0, ds["motion_probability"].to_numpy()[self.index], 0.0)
+        self.q = np.nan_to_num(ds["observation_ratio"].to_numpy()[self.index], nan=1.0)
+        self.mixtures = [cliffmap.mixture(int(i)) for i in self.index]
+
+    def draw(self, which: NDArray[np.int64], rng: np.random.Generator) -> NDArray[np.float64]:
+        """One velocity from each listed source's SWGMM, shape (len(which), 2)."""
+        out = np.empty((which.size, 2))
+        for source in np.unique(which):
+            rows = np.flatnonzero(which == source)
+            out[rows], _ = swgmm.sample(rows.size, *self.mixtures[source], random_state=rng)
+        return out
+
+
+def _monte_carlo(
+    sources: _Sources, x: float, y: float, sigma: float, n_samples: int, rng: np.random.Generator
+) -> tuple[NDArray[np.float64], float, float]:
+    """Virtual velocities, p̄ and trust at one target."""
+    distance = np.hypot(sources.x - x, sources.y - y)
+    with np.errstate(divide="ignore"):
+        log_w = np.log(sources.q) + _kernel_log_weights(distance, sigma)
+    prob = np.exp(log_w - log_w.max())
+    prob /= prob.sum()
+    velocities, drawn, distances = [], 0, []
+    moving_so_far = 0
+    while moving_so_far < n_samples and drawn < 1000 * n_samples:
+        batch = max(n_samples, 2 * (n_samples - moving_so_far))
+        which = rng.choice(sources.index.size, size=batch, p=prob)
+        moving = rng.random(batch) < sources.p[which]
+        velocities.append(sources.draw(which[moving], rng))
+        distances.append(distance[which])
+        drawn += batch
+        moving_so_far += int(moving.sum())
+    all_distances = np.concatenate(distances)
+    X = np.concatenate(velocities)
+    return X, moving_so_far / drawn, trust_mc(all_distances)
+
+
+def _nadaraya_watson(
+    sources: _Sources, x: float, y: float, sigma: float, n_samples: int, rng: np.random.Generator
+) -> tuple[NDArray[np.float64], float, float]:
+    """Virtual velocities (kernel-weighted means of one draw per source), p̄ and trust."""
+    distance = np.hypot(sources.x - x, sources.y - y)
+    with np.errstate(divide="ignore"):
+        log_k = _kernel_log_weights(distance / np.maximum(sources.q, 1e-12), sigma)
+    k = np.exp(log_k - log_k.max())
+    active = np.flatnonzero((k > 1e-12) & (sources.p > 0))
+    if active.size == 0:
+        return np.empty((0, 2)), 0.0, trust_nw(distance, sigma)
+    which = np.tile(active, n_samples)
+    moving = (rng.random(which.size) < sources.p[which]).reshape(n_samples, active.size)
+    draws = sources.draw(which, rng).reshape(n_samples, active.size, 2)
+    w = k[active][None, :] * moving
+    total = w.sum(axis=1)
+    keep = total > 0
+    theta = np.arctan2((w * np.sin(draws[..., 0])).sum(1), (w * np.cos(draws[..., 0])).sum(1))
+    speed = (w * draws[..., 1]).sum(1) / np.where(keep, total, 1.0)
+    X = np.column_stack([wrap_angle(theta[keep]), speed[keep]])
+    p_bar = float(np.sum(k[active] * sources.p[active]) / np.sum(k[active]))
+    return X, p_bar, trust_nw(distance, sigma)
+
+
+def impute(
+    sparse: CliffMap,
+    method: str = "mc",
+    kernel: float = 0.5,
+    *,
+    step: float | None = None,
+    bounds: tuple[float, float, float, float] | None = None,
+    n_samples: int = 500,
+    random_state: int = 0,
+    jobs: int = 1,
+    progress: bool = False,
+    **fit_params: Any,
+) -> CliffMap:
+    """A dense map from a sparse one, by Monte Carlo or Nadaraya–Watson imputation.
+
+    Parameters
+    ----------
+    sparse : CliffMap
+        The measured map (e.g. :func:`sparse_map` of a dense one, or a map
+        at robot way-points).
+    method : {"mc", "nw"}
+    kernel : float
+        σ of the Gaussian kernel, m.
+    step, bounds : optional
+        The dense grid; default the sparse map's extent with the step of the
+        map it came from (``attrs["dense_step"]``), else half the sparse step.
+    n_samples : int
+        Virtual velocities fitted at each target.
+    random_state : int
+        Seed; target ``t`` uses its own stream ``(random_state, t)``, so the
+        result does not depend on ``jobs``.
+    **fit_params
+        For :class:`~cliffmap.fit.SWGMM`.
+
+    Returns
+    -------
+    CliffMap
+        Measured locations keep their model and trust 1; the others get the
+        imputed SWGMM, p̄, trust, and q̄ = NaN (not observed).
+    """
+    if method not in ("mc", "nw"):
+        raise InputError(f"method must be 'mc' or 'nw', not {method!r}", column="method")
+    if not (np.isfinite(kernel) and kernel > 0):
+        raise InputError(f"kernel must be a positive size in metres, not {kernel}", column="kernel")
+    sources = _Sources(sparse)
+    if sources.index.size == 0 or not (sources.p > 0).any():
+        raise InputError("the sparse map has no location with a distribution to impute from")
+    sparse_step = float(sparse.dataset.attrs.get("step", np.nan))
+    if step is None:
+        step = float(sparse.dataset.attrs.get("dense_step", sparse_step / 2))
+    if not (np.isfinite(step) and step > 0):
+        raise InputError("give the dense grid's step", column="step")
+    if bounds is None:
+        bounds = (sparse.x.min(), sparse.x.max(), sparse.y.min(), sparse.y.max())
+    grid = Grid.regular(bounds, step)
+    measured = {
+        (round(float(x), 9), round(float(y), 9)): i
+        for i, x, y in zip(range(sparse.n_locations), sparse.x, sparse.y, strict=True)
+    }
+    draw = _monte_carlo if method == "mc" else _nadaraya_watson
+    targets = [
+        t for t in range(len(grid)) if (round(grid.x[t], 9), round(grid.y[t], 9)) not in measured
+    ]
+    virtual, p_bar, trust = [], {}, {}
+    for t in targets:
+        rng = np.random.default_rng([random_state, t])
+        X, p_bar[t], trust[t] = draw(sources, grid.x[t], grid.y[t], kernel, n_samples, rng)
+        virtual.append(X)
+    enough = [i for i, X in enumerate(virtual) if len(X) >= DEFAULT_MIN_OBSERVATIONS]
+    fitted = fit_locations([virtual[i] for i in enough], fit_params, jobs=jobs, progress=progress)
+    mixture_of = {targets[i]: m for i, m in zip(enough, fitted, strict=True)}
+    empty = (np.empty(0), np.empty((0, 2)), np.empty((0, 2, 2)))
+    ds = sparse.dataset
+    per_location, p, q, tr = [], [], [], []
+    for t in range(len(grid)):
+        key = (round(grid.x[t], 9), round(grid.y[t], 9))
+        if key in measured:
+            i = measured[key]
+            per_location.append(sparse.mixture(i))
+            p.append(float(ds["motion_probability"][i]))
+            q.append(float(ds["observation_ratio"][i]))
+            tr.append(1.0)
+        else:
+            per_location.append(mixture_of.get(t, empty))
+            p.append(p_bar[t])
+            q.append(np.nan)
+            tr.append(trust[t])
+    attrs = {k: v for k, v in ds.attrs.items() if k not in ("grid_nx", "grid_ny")}
+    attrs.update(
+        step=float(step),
+        grid_ny=grid.shape[0],
+        grid_nx=grid.shape[1],
+        imputation=method,
+        kernel=float(kernel),
+        virtual_samples=int(n_samples),
+        imputation_seed=int(random_state),
+        sparse_step=sparse_step,
+    )
+    return CliffMap.from_components(
+        grid.x,
+        grid.y,
+        [m[0] for m in per_location],
+        [m[1] for m in per_location],
+        [m[2] for m in per_location],
+        p,
+        q,
+        trust=tr,
+        attrs=attrs,
+    )
