@@ -130,7 +130,7 @@ def test_build_info_plot_export(runner, csv_input, tmp_path):
     )
     assert result.exit_code == 0, result.output
     imputed = load(dense)
-    assert imputed.grid_shape == (3, 5)
+    assert imputed.grid_shape == (4, 5)  # the extent of the map the sparse one came from
     assert (imputed.dataset["trust"] < 1).any()
     trust = tmp_path / "trust.png"
     result = runner.invoke(cli, ["plot", str(dense), "--layer", "trust", "-o", str(trust)])

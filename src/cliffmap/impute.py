@@ -63,6 +63,12 @@ def sparse_map(cliffmap: CliffMap, spacing: float) -> CliffMap:
         {
             "step": float(spacing),
             "dense_step": step,
+            "dense_bounds": [
+                float(cliffmap.x.min()),
+                float(cliffmap.x.max()),
+                float(cliffmap.y.min()),
+                float(cliffmap.y.max()),
+            ],
             "grid_ny": int(rows.size),
             "grid_nx": int(cols.size),
         }
@@ -180,8 +186,9 @@ def impute(
     kernel : float
         σ of the Gaussian kernel, m.
     step, bounds : optional
-        The dense grid; default the sparse map's extent with the step of the
-        map it came from (``attrs["dense_step"]``), else half the sparse step.
+        The dense grid; default the step and extent of the map the sparse one
+        came from (``attrs["dense_step"]``, ``attrs["dense_bounds"]``), else
+        half the sparse step over the sparse map's extent.
     n_samples : int
         Virtual velocities fitted at each target.
     random_state : int
@@ -209,7 +216,12 @@ def impute(
     if not (np.isfinite(step) and step > 0):
         raise InputError("give the dense grid's step", column="step")
     if bounds is None:
-        bounds = (sparse.x.min(), sparse.x.max(), sparse.y.min(), sparse.y.max())
+        known = sparse.dataset.attrs.get("dense_bounds")
+        bounds = (
+            tuple(float(b) for b in known)
+            if known is not None and len(known) == 4
+            else (sparse.x.min(), sparse.x.max(), sparse.y.min(), sparse.y.max())
+        )
     grid = Grid.regular(bounds, step)
     measured = {
         (round(float(x), 9), round(float(y), 9)): i
@@ -243,7 +255,9 @@ def impute(
             p.append(p_bar[t])
             q.append(np.nan)
             tr.append(trust[t])
-    attrs = {k: v for k, v in ds.attrs.items() if k not in ("grid_nx", "grid_ny")}
+    attrs = {
+        k: v for k, v in ds.attrs.items() if k not in ("grid_nx", "grid_ny", "dense_bounds")
+    }
     attrs.update(
         step=float(step),
         grid_ny=grid.shape[0],
