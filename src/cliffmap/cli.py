@@ -589,6 +589,70 @@ def impute(
 
 
 @cli.command()
+@click.argument("map_files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(), help="Figure file (.png, ...).")
+@click.option(
+    "--theta-bin",
+    type=click.FloatRange(min=0, min_open=True),
+    default=float(np.pi / 8),
+    show_default="π/8",
+    help="Orientation bin of the state space [rad].",
+)
+@click.option(
+    "--speed-bin",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.05,
+    show_default=True,
+    help="Speed bin of the state space [m/s].",
+)
+@click.option(
+    "--csv", "table", type=click.Path(), default=None, help="Also write x, y, I per location."
+)
+@click.option("--dpi", type=click.IntRange(10, 1200), default=150, show_default=True)
+@_user_errors
+def stability(
+    map_files: tuple[str, ...],
+    output: str,
+    theta_bin: float,
+    speed_bin: float,
+    table: str | None,
+    dpi: int,
+) -> None:
+    """Stability map of several sessions' maps on one grid (paper eqs. 20-22): lower is steadier."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cliffmap import plot as plots
+    from cliffmap.cliffmap import load
+    from cliffmap.evaluate.stability import stability as stability_of
+    from cliffmap.fileutil import atomic_path
+
+    out = _output_path(output)
+    if out.suffix.lower().lstrip(".") not in FIGURE_TYPES:
+        raise InputError(f"figure type must be one of {', '.join(FIGURE_TYPES)}", out)
+    csv_out = _output_path(table) if table else None
+    maps = [load(path) for path in map_files]
+    values = stability_of(maps, theta_bin=theta_bin, speed_bin=speed_bin)
+    figure, ax = plt.subplots(figsize=(9, 6.5), layout="constrained")
+    plots.plot_values(
+        maps[0],
+        values,
+        ax,
+        cmap="magma_r",
+        label="summed pairwise sKLD [nats]",
+        title=f"stability over {len(maps)} sessions (lower is steadier)",
+    )
+    plots.save_figure(figure, out, dpi=dpi)
+    if csv_out is not None:
+        frame = pd.DataFrame({"x": maps[0].x, "y": maps[0].y, "stability": values})
+        with atomic_path(csv_out) as tmp:
+            frame.to_csv(tmp, index=False)
+    click.echo(f"{out}: stability of {len(maps)} maps", err=True)
+
+
+@cli.command()
 @click.option(
     "-o",
     "--output",

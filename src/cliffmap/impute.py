@@ -255,9 +255,7 @@ def impute(
             p.append(p_bar[t])
             q.append(np.nan)
             tr.append(trust[t])
-    attrs = {
-        k: v for k, v in ds.attrs.items() if k not in ("grid_nx", "grid_ny", "dense_bounds")
-    }
+    attrs = {k: v for k, v in ds.attrs.items() if k not in ("grid_nx", "grid_ny", "dense_bounds")}
     attrs.update(
         step=float(step),
         grid_ny=grid.shape[0],

@@ -41,6 +41,7 @@ __all__ = [
     "plot_motion",
     "plot_observations",
     "plot_trust",
+    "plot_values",
     "save_figure",
 ]
 
@@ -188,24 +189,33 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
 
     A regular grid is drawn cell by cell; arbitrary locations as coloured dots.
     """
-    return _heat_map(
-        cliffmap, "motion_probability", ax, cmap, "motion probability p̄ = T_m / T_o",
-        "motion probability",
-    )  # fmt: skip
+    p = cliffmap.dataset["motion_probability"].to_numpy()
+    return plot_values(cliffmap, p, ax, cmap=cmap, label="motion probability p̄ = T_m / T_o",
+                       title="motion probability")  # fmt: skip
 
 
 def plot_trust(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "viridis") -> Axes:
     """Trust factor of each location's distribution (paper Figs. 13b, 14b)."""
     title = f"trust ({cliffmap.dataset.attrs.get('imputation', 'measured')})"
-    return _heat_map(cliffmap, "trust", ax, cmap, "trust factor", title)
+    trust = cliffmap.dataset["trust"].to_numpy()
+    return plot_values(cliffmap, trust, ax, cmap=cmap, label="trust factor", title=title)
 
 
-def _heat_map(
-    cliffmap: CliffMap, name: str, ax: Axes | None, cmap: str, label: str, title: str
+def plot_values(
+    cliffmap: CliffMap,
+    values: NDArray[np.float64],
+    ax: Axes | None = None,
+    *,
+    cmap: str = "viridis",
+    label: str = "",
+    title: str = "",
 ) -> Axes:
-    """A per-location variable as cells of a regular grid, or dots elsewhere."""
+    """One value per location as a heat map: cells of a regular grid, or dots elsewhere.
+
+    NaN values are left blank (e.g. stability where a session has no distribution).
+    """
     ax = _axes(ax)
-    p = cliffmap.dataset[name].to_numpy()
+    p = np.asarray(values, dtype=float)
     shape = cliffmap.grid_shape
     if shape is not None:
         mesh = ax.pcolormesh(

@@ -1,0 +1,104 @@
+r"""Stability maps: how much a location's flow changes between sessions (paper eqs. 20–22).
+
+Each location's SWGMM is discretised on a state space
+:math:`\Gamma = \{(\Theta, P)\}` of orientation bins (width ΔΘ over [0, 2π))
+and speed bins (width ΔP over [0, P_max]): :math:`x_\gamma` is the density
+at the bin centre times the bin area, normalised over Γ.  For maps ``a`` and
+``b`` of the same locations (eq. 21–22)
+
+.. math:: \mathrm{KLD}(x^a \| x^b) = \sum_\gamma x^a_\gamma \log \frac{x^a_\gamma}{x^b_\gamma},
+          \qquad \mathrm{sKLD} = \mathrm{KLD}(x^a \| x^b) + \mathrm{KLD}(x^b \| x^a),
+
+and the stability of location ``k`` over ``n`` sessions is the sum over all
+pairs (eq. 20), :math:`I(k) = \sum_{i<j} \mathrm{sKLD}(k)_{i,j}` (each unordered
+pair once).  Lower is more stable.  A floor of ``eps`` on every
+:math:`x_\gamma` (then renormalised) keeps the divergence finite where one map
+puts no mass; locations without a distribution in any session are NaN.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cliffmap import swgmm
+from cliffmap.circular import TWO_PI
+from cliffmap.cliffmap import CliffMap
+from cliffmap.errors import InputError
+
+__all__ = ["discretised", "stability", "symmetric_kl"]
+
+
+def discretised(
+    cliffmap: CliffMap,
+    theta_bin: float = np.pi / 8,
+    speed_bin: float = 0.05,
+    max_speed: float | None = None,
+    eps: float = 1e-9,
+) -> NDArray[np.float64]:
+    """Every location's SWGMM on the (Θ, P) state space, shape (L, nΘ · nP).
+
+    Rows of locations without a distribution are NaN.  ``max_speed`` defaults
+    to the largest mean speed plus three standard deviations over the map.
+    """
+    if max_speed is None:
+        max_speed = _speed_reach(cliffmap)
+    n_theta = max(1, round(TWO_PI / theta_bin))
+    n_speed = max(1, int(np.ceil(max_speed / speed_bin)))
+    t = (np.arange(n_theta) + 0.5) * TWO_PI / n_theta
+    s = (np.arange(n_speed) + 0.5) * speed_bin
+    tt, ss = np.meshgrid(t, s, indexing="ij")
+    states = np.column_stack([tt.ravel(), ss.ravel()])
+    out = np.full((cliffmap.n_locations, states.shape[0]), np.nan)
+    for location in range(cliffmap.n_locations):
+        weights, means, covs = cliffmap.mixture(location)
+        if weights.size:
+            x = swgmm.pdf(states, weights, means, covs) + eps
+            out[location] = x / x.sum()
+    return out
+
+
+def _speed_reach(cliffmap: CliffMap) -> float:
+    """Largest mean speed plus three standard deviations over the map (1 m/s if empty)."""
+    ds = cliffmap.dataset
+    reach = (ds["mean_speed"] + 3 * np.sqrt(ds["covariance"].isel(i=1, j=1))).to_numpy()
+    return float(np.nanmax(reach)) if np.isfinite(reach).any() else 1.0
+
+
+def symmetric_kl(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Eq. 22 row by row: ``Σ (a - b) log(a / b)`` (= KLD(a‖b) + KLD(b‖a)), in nats."""
+    return np.sum((a - b) * np.log(a / b), axis=-1)
+
+
+def stability(
+    maps: Sequence[CliffMap],
+    theta_bin: float = np.pi / 8,
+    speed_bin: float = 0.05,
+    max_speed: float | None = None,
+) -> NDArray[np.float64]:
+    """Eq. 20 for every location: summed pairwise sKLD over the sessions' maps.
+
+    Raises
+    ------
+    InputError
+        Fewer than two maps, or maps whose locations differ.
+    """
+    if len(maps) < 2:
+        raise InputError("a stability map needs at least two maps")
+    first = maps[0]
+    for other in maps[1:]:
+        same = other.n_locations == first.n_locations and np.allclose(
+            [other.x, other.y], [first.x, first.y], atol=1e-6
+        )
+        if not same:
+            raise InputError("the maps do not share their locations (build them on one grid)")
+    if max_speed is None:
+        max_speed = max(_speed_reach(m) for m in maps)
+    states = [discretised(m, theta_bin, speed_bin, max_speed) for m in maps]
+    total = np.zeros(first.n_locations)
+    for a, b in itertools.combinations(states, 2):
+        total += symmetric_kl(a, b)
+    return total

@@ -1,0 +1,67 @@
+"""Stability maps (paper eqs. 20–22)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from cliffmap.cli import cli
+from cliffmap.cliffmap import CliffMap
+from cliffmap.errors import InputError
+from cliffmap.evaluate.stability import discretised, stability, symmetric_kl
+
+
+def _map(thetas, x=None):
+    n = len(thetas)
+    x = np.arange(n, dtype=float) if x is None else np.asarray(x, dtype=float)
+    weights = [[1.0] if t is not None else [] for t in thetas]
+    means = [[[t, 1.0]] if t is not None else [] for t in thetas]
+    covs = [[np.diag([0.05, 0.01])] if t is not None else [] for t in thetas]
+    return CliffMap.from_components(x, np.zeros(n), weights, means, covs, np.ones(n), np.ones(n),
+                                    attrs={"step": 1.0, "radius": 0.5})  # fmt: skip
+
+
+def test_discretised_distributions_sum_to_one():
+    states = discretised(_map([0.3, 6.2, None]))
+    np.testing.assert_allclose(states[:2].sum(axis=1), 1.0)
+    assert np.isnan(states[2]).all()
+
+
+def test_symmetric_kl_matches_its_definition():
+    rng = np.random.default_rng(0)
+    a, b = rng.dirichlet(np.ones(20)), rng.dirichlet(np.ones(20))
+    expected = np.sum(a * np.log(a / b)) + np.sum(b * np.log(b / a))
+    np.testing.assert_allclose(symmetric_kl(a, b), expected)
+
+
+def test_stability_is_zero_for_identical_sessions_and_grows_with_change():
+    one = _map([0.3, 1.0, 2.0, None])
+    same = _map([0.3, 1.0, 2.0, None])
+    turned = _map([0.3, 1.4, 4.0, None])
+    values = stability([one, same, turned])
+    np.testing.assert_allclose(values[0], 0.0, atol=1e-12)
+    assert 0 < values[1] < values[2]
+    assert np.isnan(values[3])
+    # each unordered pair counted once: two identical maps and one changed give twice one pair
+    pair = stability([one, turned])
+    np.testing.assert_allclose(values[1:3], 2 * pair[1:3])
+
+
+def test_stability_refuses_other_grids():
+    with pytest.raises(InputError, match="share their locations"):
+        stability([_map([0.3, 1.0]), _map([0.3, 1.0], x=[0.0, 2.0])])
+    with pytest.raises(InputError, match="two maps"):
+        stability([_map([0.3])])
+
+
+def test_stability_command(tmp_path):
+    paths = []
+    for k, thetas in enumerate(([0.3, 1.0], [0.3, 2.0], [0.4, 1.0])):
+        paths.append(_map(thetas).save(tmp_path / f"s{k}.nc"))
+    out, table = tmp_path / "stability.png", tmp_path / "stability.csv"
+    result = CliRunner().invoke(cli, ["stability", *map(str, paths), "-o", str(out), "--csv",
+                                      str(table)])  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert out.read_bytes()[:4] == b"\x89PNG"
+    assert table.read_text().splitlines()[0] == "x,y,stability"
