@@ -541,6 +541,7 @@ def export(map_file: str, target: str, output: str) -> None:
     default=None,
     help="First keep only the locations on this sub-grid [m] (the paper: 1 and 4).",
 )
+@click.option("--bounds", default=None, help="Dense grid extent x_min,x_max,y_min,y_max [m].")
 @click.option(
     "--samples",
     type=click.IntRange(min=10),
@@ -559,6 +560,7 @@ def impute(
     kernel: float,
     step: float | None,
     spacing: float | None,
+    bounds: str | None,
     samples: int,
     seed: int,
     jobs: int,
@@ -579,6 +581,7 @@ def impute(
         method,
         kernel,
         step=step,
+        bounds=_parse_bounds(bounds),
         n_samples=samples,
         random_state=seed,
         jobs=jobs,
