@@ -8,8 +8,9 @@ and refit an SWGMM to *virtual observations*:
 :math:`\propto \bar q_i K(R_i)`, :math:`K(R) = \mathcal{N}(R; 0, \sigma)`
 (eq. 13); with probability :math:`\bar p_i` it yields a velocity drawn from
 its SWGMM (eq. 14), otherwise an *empty* observation (no motion).  Draws
-continue until ``n_samples`` velocities are collected; the imputed
-:math:`\bar p` is the share of non-empty draws.  Trust (eq. 15):
+continue until ``n_samples`` velocities are collected (sampled directly in
+distribution, see :func:`_monte_carlo`); the imputed :math:`\bar p` is the
+share of non-empty draws.  Trust (eq. 15):
 :math:`\hat t = M / \sum_{i=1}^{M} (R_i + 1)` over the ``M`` draws.
 
 **Nadaraya–Watson** (Sec. III-D-2).  One observation is drawn from every
@@ -117,25 +118,36 @@ class _Sources:
 def _monte_carlo(
     sources: _Sources, x: float, y: float, sigma: float, n_samples: int, rng: np.random.Generator
 ) -> tuple[NDArray[np.float64], float, float]:
-    """Virtual velocities, p̄ and trust at one target."""
+    """Virtual velocities, p̄ and trust at one target.
+
+    Drawing sources one at a time until ``n_samples`` are moving is, in
+    distribution, the same as: the moving draws' sources i.i.d. with
+    probability ∝ prob_i p̄_i; the number of empty draws before the
+    ``n_samples``-th moving one negative binomial with success probability
+    P = Σ prob_i p̄_i; their sources multinomial ∝ prob_i (1 − p̄_i).  That is
+    what is done: O(n_samples + sources) instead of O(n_samples / P) draws
+    (P is about 0.001 on an Edinburgh day).
+    """
     distance = np.hypot(sources.x - x, sources.y - y)
     with np.errstate(divide="ignore"):
         log_w = np.log(sources.q) + _kernel_log_weights(distance, sigma)
     prob = np.exp(log_w - log_w.max())
     prob /= prob.sum()
-    velocities, drawn, distances = [], 0, []
-    moving_so_far = 0
-    while moving_so_far < n_samples and drawn < 1000 * n_samples:
-        batch = max(n_samples, 2 * (n_samples - moving_so_far))
-        which = rng.choice(sources.index.size, size=batch, p=prob)
-        moving = rng.random(batch) < sources.p[which]
-        velocities.append(sources.draw(which[moving], rng))
-        distances.append(distance[which])
-        drawn += batch
-        moving_so_far += int(moving.sum())
-    all_distances = np.concatenate(distances)
-    X = np.concatenate(velocities)
-    return X, moving_so_far / drawn, trust_mc(all_distances)
+    moving_mass = prob * sources.p
+    p_move = float(moving_mass.sum())
+    if p_move <= 0:
+        return np.empty((0, 2)), 0.0, trust_mc(distance[prob > 0])
+    which = rng.choice(sources.index.size, size=n_samples, p=moving_mass / p_move)
+    n_empty = int(rng.negative_binomial(n_samples, p_move)) if p_move < 1 else 0
+    empty_mass = prob * (1.0 - sources.p)
+    empty_from = (
+        rng.multinomial(n_empty, empty_mass / empty_mass.sum())
+        if n_empty
+        else np.zeros(prob.size, dtype=np.int64)
+    )
+    drawn = n_samples + n_empty
+    total_distance = distance[which].sum() + float(empty_from @ distance)
+    return sources.draw(which, rng), n_samples / drawn, drawn / (total_distance + drawn)
 
 
 def _nadaraya_watson(
