@@ -236,12 +236,10 @@ def build_map(
     }
     if grid.shape is not None:
         attrs.update({"grid_ny": grid.shape[0], "grid_nx": grid.shape[1]})
-    return CliffMap.from_components(
+    return CliffMap.from_mixtures(
         grid.x,
         grid.y,
-        [m[0] for m in per_location],
-        [m[1] for m in per_location],
-        [m[2] for m in per_location],
+        per_location,
         times.motion_probability,
         times.observation_ratio,
         n_observations=n_obs,

@@ -68,6 +68,20 @@ def _output_path(path: str) -> Path:
     return out
 
 
+def _figure_path(path: str) -> Path:
+    """An output path for a figure: checked like any output, of a type matplotlib writes.
+
+    Also selects matplotlib's file-only backend (no display is needed or used).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    out = _output_path(path)
+    if out.suffix.lower().lstrip(".") not in FIGURE_TYPES:
+        raise InputError(f"figure type must be one of {', '.join(FIGURE_TYPES)}", out)
+    return out
+
+
 def _parse_bounds(text: str | None) -> tuple[float, float, float, float] | None:
     if text is None:
         return None
@@ -444,18 +458,13 @@ def plot(
     dpi: int,
 ) -> None:
     """Draw a map layer to a figure file."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from cliffmap import plot as plots
     from cliffmap.cliffmap import load
     from cliffmap.grid import Grid, associate
 
-    out = _output_path(output)
-    if out.suffix.lower().lstrip(".") not in FIGURE_TYPES:
-        raise InputError(f"figure type must be one of {', '.join(FIGURE_TYPES)}", out)
+    out = _figure_path(output)
     cliffmap = load(map_file)
     if layer == "location":
         n_moving = cliffmap.dataset["n_moving"].to_numpy()
@@ -622,9 +631,6 @@ def stability(
     dpi: int,
 ) -> None:
     """Stability map of several sessions' maps on one grid (paper eqs. 20-22): lower is steadier."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from cliffmap import plot as plots
@@ -632,9 +638,7 @@ def stability(
     from cliffmap.evaluate.stability import stability as stability_of
     from cliffmap.fileutil import atomic_path
 
-    out = _output_path(output)
-    if out.suffix.lower().lstrip(".") not in FIGURE_TYPES:
-        raise InputError(f"figure type must be one of {', '.join(FIGURE_TYPES)}", out)
+    out = _figure_path(output)
     csv_out = _output_path(table) if table else None
     maps = [load(path) for path in map_files]
     values = stability_of(maps, theta_bin=theta_bin, speed_bin=speed_bin)
@@ -670,9 +674,9 @@ def stability(
 @_user_errors
 def demo(directory: str, jobs: int, quiet: bool) -> None:
     """Build, draw and export a map of the bundled Edinburgh example day."""
-    import matplotlib
-
-    matplotlib.use("Agg")
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    figure_path = _figure_path(str(out / "map.png"))
     import matplotlib.pyplot as plt
 
     from cliffmap import plot as plots
@@ -680,8 +684,6 @@ def demo(directory: str, jobs: int, quiet: bool) -> None:
     from cliffmap.datasets import example_path
     from cliffmap.io import map_csv, map_xml, read
 
-    out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
     source = example_path()
     click.echo(f"reading {source.name} (Edinburgh Informatics Forum, Majecka 2009)", err=True)
     observations = read(source, format="edinburgh")
@@ -693,7 +695,7 @@ def demo(directory: str, jobs: int, quiet: bool) -> None:
     plots.plot_observations(observations, axes[0])
     plots.plot_modes(cliffmap, axes[1])
     plots.plot_motion(cliffmap, axes[2])
-    plots.save_figure(figure, out / "map.png", dpi=110)
+    plots.save_figure(figure, figure_path, dpi=110)
     click.echo(f"{out / 'map.nc'}: {summary_line(cliffmap)}", err=True)
     for name in ("map.nc", "map.xml", "map.csv", "map.png"):
         click.echo(str(out / name))

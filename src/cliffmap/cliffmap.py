@@ -138,6 +138,28 @@ class CliffMap:
         _describe(ds)
         return cls(ds)
 
+    @classmethod
+    def from_mixtures(
+        cls,
+        x: Any,
+        y: Any,
+        mixtures: list[tuple[NDArray, NDArray, NDArray]],
+        motion_probability: Any,
+        observation_ratio: Any,
+        **kwargs: Any,
+    ) -> CliffMap:
+        """:meth:`from_components` with one ``(weights, means, covariances)`` per location."""
+        return cls.from_components(
+            x,
+            y,
+            [m[0] for m in mixtures],
+            [m[1] for m in mixtures],
+            [m[2] for m in mixtures],
+            motion_probability,
+            observation_ratio,
+            **kwargs,
+        )
+
     # ------------------------------------------------------------- accessors
     @property
     def n_locations(self) -> int:

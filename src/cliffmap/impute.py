@@ -278,12 +278,10 @@ def impute(
         imputation_seed=int(random_state),
         sparse_step=sparse_step,
     )
-    return CliffMap.from_components(
+    return CliffMap.from_mixtures(
         grid.x,
         grid.y,
-        [m[0] for m in per_location],
-        [m[1] for m in per_location],
-        [m[2] for m in per_location],
+        per_location,
         p,
         q,
         trust=tr,
