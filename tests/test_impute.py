@@ -91,3 +91,43 @@ def test_bad_arguments():
         impute(sparse, "magic")
     with pytest.raises(InputError, match="kernel"):
         impute(sparse, "mc", kernel=0)
+
+
+def test_targets_far_from_any_motion_and_rare_motion():
+    """p̄ ≈ 0.001 (Edinburgh) and targets 30 kernels away from any moving source."""
+    sparse = _map([(0, 0), (8, 0)], [0.2, 1.4], p=0.001, step=8.0)
+    sparse.dataset["motion_probability"][1] = 0.0  # observed, never moving
+    for method in ("mc", "nw"):
+        dense = impute(sparse, method, kernel=0.25, step=1.0, n_samples=100, random_state=2)
+        ds = dense.dataset
+        near = int(np.flatnonzero(dense.x == 1)[0])
+        far = int(np.flatnonzero(dense.x == 7)[0])
+        assert ds["n_components"][near] > 0  # rare motion is still modelled where it happens
+        assert ds["motion_probability"][near] < 0.01
+        assert ds["motion_probability"][far] < 1e-6
+        assert np.isfinite(ds["trust"]).all()
+
+
+def test_a_damaged_checkpoint_tile_is_fitted_again(tmp_path, rng):
+    import pandas as pd
+
+    from cliffmap import build_map
+    from conftest import flow
+
+    X = np.vstack([flow(rng, 3000, 0.5, 1.0), flow(rng, 3000, 3.5, 1.0)])
+    obs = pd.DataFrame(
+        {
+            "time": np.arange(6000.0),
+            "x": rng.uniform(0, 8, 6000),
+            "y": rng.uniform(0, 4, 6000),
+            "theta": X[:, 0],
+            "speed": X[:, 1],
+        }
+    )
+    obs.attrs.update(sensor="fixed", period=1.0)
+    fresh = build_map(obs, step=0.5, radius=0.5, checkpoint=tmp_path / "ck")
+    tiles = sorted((tmp_path / "ck").glob("tile-*.npz"))
+    tiles[0].write_bytes(tiles[0].read_bytes()[:300])
+    tiles[1].write_bytes(b"")
+    again = build_map(obs, step=0.5, radius=0.5, checkpoint=tmp_path / "ck", resume=True)
+    assert again.equals(fresh)

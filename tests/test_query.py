@@ -100,3 +100,19 @@ def test_sample_modes_and_dominant_flow(flow_map):
     np.testing.assert_allclose([theta[0], speed[0], weight[0]], [mu[best, 0], mu[best, 1], w[best]])
     assert np.isnan(theta[1])
     assert np.isnan(weight[1])
+
+
+def test_points_that_are_not_finite_give_nan(flow_map):
+    x = np.array([1.0, np.nan, np.inf])
+    assert list(flow_map.nearest(x, 0.0)) == [1, -1, -1]
+    for interpolation in ("nearest", "kernel"):
+        values = flow_map.logpdf(x, 0.0, 0.5, 1.0, interpolation=interpolation)
+        assert np.isfinite(values[0])
+        assert np.isnan(values[1:]).all()
+    theta, _, _ = flow_map.dominant_flow(x, 0.0)
+    assert np.isfinite(theta[0])
+    assert np.isnan(theta[1:]).all()
+    with pytest.raises(ValueError, match="not finite"):
+        flow_map.sample(np.nan, 0.0, 3)
+    with pytest.raises(ValueError, match="bandwidth"):
+        flow_map.logpdf(1.0, 0.0, 0.5, 1.0, interpolation="kernel", bandwidth=0)

@@ -94,11 +94,20 @@ class Checkpoint:
     def load(self, tile: int, size: int) -> list[Mixture] | None:
         """The fitted mixtures of ``tile`` (``size`` locations), or None if not done."""
         try:
-            with np.load(self._path(tile), allow_pickle=False) as data:
+            with self._path(tile).open("rb") as handle, np.load(handle, allow_pickle=False) as data:
                 counts, w, mu, cov = (data[k] for k in ("counts", "weights", "means", "covs"))
-        except (OSError, ValueError, KeyError):
+        except Exception:  # any damage (truncated zip, empty file, not an npz): fit it again
             return None
-        if counts.shape != (size,) or counts.sum() != w.size or mu.shape != (w.size, 2):
+        shapes_ok = (
+            counts.shape == (size,)
+            and bool(np.all(counts >= 0))
+            and counts.sum() == w.shape[0]
+            and w.shape == (w.size,)
+            and mu.shape == (w.size, 2)
+            and cov.shape == (w.size, 2, 2)
+        )
+        values_ok = shapes_ok and all(np.isfinite(a).all() for a in (w, mu, cov)) and (w >= 0).all()
+        if not values_ok:
             return None
         bounds = np.concatenate([[0], np.cumsum(counts)])
         return [(w[a:b], mu[a:b], cov[a:b]) for a, b in itertools.pairwise(bounds)]

@@ -558,7 +558,7 @@ def export(map_file: str, target: str, output: str) -> None:
     show_default=True,
     help="Virtual velocities fitted at each imputed location.",
 )
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--jobs", "-j", type=JOBS, default=1, show_default=True)
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 @click.option("-o", "--output", required=True, type=click.Path(), help="Dense map file (.nc).")

@@ -16,14 +16,17 @@ share of non-empty draws.  Trust (eq. 15):
 **Nadaraya–Watson** (Sec. III-D-2).  One observation is drawn from every
 source (empty with probability :math:`1 - \bar p_i`, and discarded); their
 kernel-weighted mean (eq. 16), weights :math:`K(R_i / \bar q_i)`, is one
-virtual observation — the weighted *circular* mean for θ, the weighted
+virtual observation (rounds with no moving source are skipped, sampled
+exactly as in :func:`_nadaraya_watson`); the imputed p̄ is the kernel-weighted
+mean of the sources' p̄ — the weighted *circular* mean for θ, the weighted
 arithmetic mean for ρ.  Repeating that ``n_samples`` times gives the sample
 the SWGMM is fitted to.  Trust (eqs. 17–18): with :math:`I_i = [R_i < 3\sigma]`,
 :math:`\hat t = \sum_i I_i / \sum_i I_i (R_i + 1)`.
 
 Sources are the locations with a distribution; locations that were observed
-but saw no motion (p̄ = 0) contribute empty observations to MC.  Measured
-locations keep their own model and trust 1.
+but saw no motion (p̄ = 0) contribute empty observations.  Measured locations
+that are nodes of the dense grid keep their own model and trust 1 (a robot's
+way-points usually are not: then every dense location is imputed).
 """
 
 from __future__ import annotations
@@ -40,7 +43,11 @@ from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.grid import Grid
 
-__all__ = ["impute", "sparse_map", "trust_mc", "trust_nw"]
+__all__ = ["MIN_MOVING", "impute", "sparse_map", "trust_mc", "trust_nw"]
+
+#: A target whose draws move with a smaller probability gets no mixture: it
+#: would take more than 10¹² draws to collect its velocities.
+MIN_MOVING = 1e-12
 
 
 def sparse_map(cliffmap: CliffMap, spacing: float) -> CliffMap:
@@ -135,8 +142,8 @@ def _monte_carlo(
     prob /= prob.sum()
     moving_mass = prob * sources.p
     p_move = float(moving_mass.sum())
-    if p_move <= 0:
-        return np.empty((0, 2)), 0.0, trust_mc(distance[prob > 0])
+    if p_move < MIN_MOVING:  # (practically) never motion: the limits of p̄ and eq. 15
+        return np.empty((0, 2)), p_move, float(1.0 / np.sum(prob * (distance + 1.0)))
     which = rng.choice(sources.index.size, size=n_samples, p=moving_mass / p_move)
     n_empty = int(rng.negative_binomial(n_samples, p_move)) if p_move < 1 else 0
     empty_mass = prob * (1.0 - sources.p)
@@ -153,24 +160,42 @@ def _monte_carlo(
 def _nadaraya_watson(
     sources: _Sources, x: float, y: float, sigma: float, n_samples: int, rng: np.random.Generator
 ) -> tuple[NDArray[np.float64], float, float]:
-    """Virtual velocities (kernel-weighted means of one draw per source), p̄ and trust."""
+    """Virtual velocities (kernel-weighted means of one draw per source), p̄ and trust.
+
+    A round where every source draws "empty" gives no virtual observation, and
+    with Edinburgh's p̄ ≈ 0.001 almost all rounds are empty.  So rounds are
+    drawn *conditioned on at least one moving source*, exactly: the first
+    moving source ``J`` has probability ∝ p_j Π_{i<j} (1 − p_i); sources after
+    it move independently with their p̄.  ``n_samples`` rounds give
+    ``n_samples`` virtual observations.
+    """
     distance = np.hypot(sources.x - x, sources.y - y)
     with np.errstate(divide="ignore"):
         log_k = _kernel_log_weights(distance / np.maximum(sources.q, 1e-12), sigma)
     k = np.exp(log_k - log_k.max())
-    active = np.flatnonzero((k > 1e-12) & (sources.p > 0))
-    if active.size == 0:
-        return np.empty((0, 2)), 0.0, trust_nw(distance, sigma)
-    which = np.tile(active, n_samples)
-    moving = (rng.random(which.size) < sources.p[which]).reshape(n_samples, active.size)
-    draws = sources.draw(which, rng).reshape(n_samples, active.size, 2)
+    near = k > 1e-12
+    p_bar = float(np.sum(k[near] * sources.p[near]) / np.sum(k[near]))
+    active = np.flatnonzero(near & (sources.p > 0))
+    if active.size == 0 or p_bar < MIN_MOVING:
+        return np.empty((0, 2)), p_bar, trust_nw(distance, sigma)
+    p = sources.p[active]
+    survive = np.concatenate([[1.0], np.cumprod(1.0 - p)[:-1]])
+    first = np.cumsum(p * survive)
+    first_moving = np.minimum(
+        np.searchsorted(first / first[-1], rng.random(n_samples), side="right"), active.size - 1
+    )
+    column = np.arange(active.size)[None, :]
+    moving = (column == first_moving[:, None]) | (
+        (column > first_moving[:, None]) & (rng.random((n_samples, active.size)) < p[None, :])
+    )
+    rounds, slots = np.nonzero(moving)
+    draws = np.zeros((n_samples, active.size, 2))
+    draws[rounds, slots] = sources.draw(active[slots], rng)
     w = k[active][None, :] * moving
     total = w.sum(axis=1)
-    keep = total > 0
     theta = np.arctan2((w * np.sin(draws[..., 0])).sum(1), (w * np.cos(draws[..., 0])).sum(1))
-    speed = (w * draws[..., 1]).sum(1) / np.where(keep, total, 1.0)
-    X = np.column_stack([wrap_angle(theta[keep]), speed[keep]])
-    p_bar = float(np.sum(k[active] * sources.p[active]) / np.sum(k[active]))
+    speed = (w * draws[..., 1]).sum(1) / total
+    X = np.column_stack([wrap_angle(theta), speed])
     return X, p_bar, trust_nw(distance, sigma)
 
 
@@ -217,6 +242,8 @@ def impute(
     """
     if method not in ("mc", "nw"):
         raise InputError(f"method must be 'mc' or 'nw', not {method!r}", column="method")
+    if int(random_state) < 0:
+        raise InputError(f"the seed must be >= 0, not {random_state}", column="seed")
     if not (np.isfinite(kernel) and kernel > 0):
         raise InputError(f"kernel must be a positive size in metres, not {kernel}", column="kernel")
     sources = _Sources(sparse)

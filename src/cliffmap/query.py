@@ -32,19 +32,23 @@ __all__ = ["dominant_flow", "logpdf", "modes", "nearest_location", "sample"]
 
 
 def nearest_location(cliffmap: CliffMap, x: ArrayLike, y: ArrayLike) -> NDArray[np.int64]:
-    """Index of the location nearest to each point (any shape; broadcast)."""
+    """Index of the location nearest to each point (any shape; broadcast); -1 for NaN/inf points."""
     px, py = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+    px, py = px.ravel(), py.ravel()
+    finite = np.isfinite(px) & np.isfinite(py)
+    index = np.full(px.size, -1, dtype=np.int64)
     tree = cKDTree(np.column_stack([cliffmap.x, cliffmap.y]))
-    _, index = tree.query(np.column_stack([px.ravel(), py.ravel()]))
-    return np.asarray(index, dtype=np.int64).reshape(px.shape)
+    index[finite] = tree.query(np.column_stack([px[finite], py[finite]]))[1]
+    return index.reshape(np.broadcast_shapes(np.shape(x), np.shape(y)))
 
 
 def _per_location_logpdf(
     cliffmap: CliffMap, location: NDArray[np.int64], X: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """log p_l(X_i) for pairs (location[i], X[i]); NaN where l has no mixture."""
+    """log p_l(X_i) for pairs (location[i], X[i]); NaN where l has no mixture or is -1."""
     out = np.full(location.size, np.nan)
     order = np.argsort(location, kind="stable")
+    order = order[location[order] >= 0]
     bounds = np.flatnonzero(np.diff(location[order])) + 1
     for group in np.split(order, bounds):
         if group.size == 0:
@@ -90,9 +94,16 @@ def logpdf(
     if interpolation != "kernel":
         raise ValueError(f"interpolation must be 'nearest' or 'kernel', not {interpolation!r}")
     sigma = float(bandwidth if bandwidth is not None else cliffmap.dataset.attrs["radius"])
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise ValueError(f"bandwidth must be positive, not {sigma}")
+    finite = np.isfinite(px) & np.isfinite(py)
+    px, py = np.where(finite, px, np.inf), np.where(finite, py, np.inf)
     fitted = np.flatnonzero(cliffmap.dataset["n_components"].to_numpy() > 0)
     tree = cKDTree(np.column_stack([cliffmap.x[fitted], cliffmap.y[fitted]]))
-    hits = tree.query_ball_point(np.column_stack([px, py]), 3.0 * sigma)
+    hits = [
+        tree.query_ball_point(point, 3.0 * sigma) if ok else []
+        for point, ok in zip(np.column_stack([px, py]), finite, strict=True)
+    ]
     counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=px.size)
     point = np.repeat(np.arange(px.size), counts)
     location = fitted[np.fromiter(itertools.chain.from_iterable(hits), np.int64, counts.sum())]
@@ -131,6 +142,8 @@ def sample(
         The nearest location has no distribution.
     """
     location = int(nearest_location(cliffmap, x, y))
+    if location < 0:
+        raise ValueError(f"the point ({x}, {y}) is not finite")
     weights, means, covs = cliffmap.mixture(location)
     if weights.size == 0:
         raise ValueError(f"the location nearest to ({x}, {y}) has no fitted distribution")
@@ -144,7 +157,10 @@ def modes(cliffmap: CliffMap, x: float, y: float, min_weight: float = 0.05) -> p
     Returns a table with columns ``weight, theta, speed, var_theta,
     cov_theta_speed, var_speed``, heaviest first.
     """
-    weights, means, covs = cliffmap.mixture(int(nearest_location(cliffmap, x, y)))
+    location = int(nearest_location(cliffmap, x, y))
+    if location < 0:
+        raise ValueError(f"the point ({x}, {y}) is not finite")
+    weights, means, covs = cliffmap.mixture(location)
     keep = weights >= min_weight
     table = pd.DataFrame(
         {
@@ -180,4 +196,8 @@ def dominant_flow(
     top = np.where(ds["n_components"].to_numpy() > 0, weight[rows, best], np.nan)
     none = np.isnan(top)
     theta, speed = np.where(none, np.nan, theta), np.where(none, np.nan, speed)
-    return theta[location], speed[location], top[location]
+    outside = location < 0
+    pick = np.where(outside, 0, location)
+    return tuple(  # type: ignore[return-value]
+        np.where(outside, np.nan, values[pick]) for values in (theta, speed, top)
+    )

@@ -11,9 +11,10 @@ at the bin centre times the bin area, normalised over Γ.  For maps ``a`` and
 
 and the stability of location ``k`` over ``n`` sessions is the sum over all
 pairs (eq. 20), :math:`I(k) = \sum_{i<j} \mathrm{sKLD}(k)_{i,j}` (each unordered
-pair once).  Lower is more stable.  A floor of ``eps`` on every
-:math:`x_\gamma` (then renormalised) keeps the divergence finite where one map
-puts no mass; locations without a distribution in any session are NaN.
+pair once).  Lower is more stable.  ``eps`` is added to the density at every
+state before normalising, which keeps the divergence finite where one map
+puts no mass.  A location that has no distribution in one of the sessions is
+NaN: there is nothing to compare (its p̄ says how often it saw motion).
 """
 
 from __future__ import annotations
@@ -29,7 +30,10 @@ from cliffmap.circular import TWO_PI
 from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 
-__all__ = ["discretised", "stability", "symmetric_kl"]
+__all__ = ["MAX_STATES", "discretised", "stability", "symmetric_kl"]
+
+#: Largest discretised state space (orientation bins × speed bins).
+MAX_STATES = 100_000
 
 
 def discretised(
@@ -48,6 +52,10 @@ def discretised(
         max_speed = _speed_reach(cliffmap)
     n_theta = max(1, round(TWO_PI / theta_bin))
     n_speed = max(1, int(np.ceil(max_speed / speed_bin)))
+    if n_theta * n_speed > MAX_STATES:
+        raise InputError(
+            f"{n_theta} x {n_speed} states exceed {MAX_STATES}: use larger bins", column="bins"
+        )
     t = (np.arange(n_theta) + 0.5) * TWO_PI / n_theta
     s = (np.arange(n_speed) + 0.5) * speed_bin
     tt, ss = np.meshgrid(t, s, indexing="ij")
