@@ -76,8 +76,10 @@ def logpdf(
     x, y, theta, speed : array_like
         Broadcast against each other.
     interpolation : {"nearest", "kernel"}
-        The nearest location's SWGMM, or the kernel blend of the module
-        docstring.
+        The nearest location's SWGMM — however far the point is from it, so
+        check :func:`nearest_location` for points outside the map — or the
+        kernel blend of the module docstring (NaN beyond 3σ of every fitted
+        location).
     bandwidth : float, optional
         σ of the kernel, m; default the map's radius.
 
