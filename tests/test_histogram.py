@@ -65,3 +65,28 @@ def test_bilinear_weights():
     nodes, w = bilinear_weights(4.0, 8.0, 0.0, 0.0, 4.0)
     assert nodes[0] == (1, 2)
     np.testing.assert_allclose(w, [1, 0, 0, 0])
+
+
+def test_histogram_map_bins_each_locations_observations():
+    import pandas as pd
+
+    from cliffmap.evaluate.histogram import HistogramMap
+    from cliffmap.grid import Grid
+
+    grid = Grid.regular((0, 2, 0, 0), 1.0)
+    obs = pd.DataFrame(
+        {"x": [0.0, 0.1, 2.0, 2.0, 1.0], "y": 0.0, "theta": [0.1, 0.2, 3.2, 3.3, 1.0],
+         "speed": [0.5, 0.6, 1.5, 1.4, 0.0], "time": 0.0}
+    )  # fmt: skip
+    hmap = HistogramMap.from_observations(grid, obs, radius=0.4, theta_bin=0.12, speed_bin=1.0)
+    assert hmap.counts.shape == (3, 52, 2)
+    np.testing.assert_allclose(hmap.counts.sum(axis=(1, 2)), [2, 0, 2])  # the still one is out
+    assert hmap.counts[0, 0:2, 0].sum() == 2
+    assert hmap.counts[2, 26:28, 1].sum() == 2
+    # 4-nearest interpolation on the 2 m sub-grid: the middle is the average of both ends
+    filled = hmap.interpolate(np.array([True, False, True]), spacing=2.0)
+    np.testing.assert_allclose(filled.counts[1], 0.5 * (filled.counts[0] + filled.counts[2]))
+    np.testing.assert_allclose(filled.counts.sum(axis=(1, 2)), 1.0)
+    X = filled.sample(1, 2000, random_state=0)
+    assert ((X[:, 0] < 0.25).mean() > 0.4)
+    assert ((X[:, 1] > 1).mean() > 0.4)

@@ -9,6 +9,7 @@ from cliffmap.evaluate.divergence import (
 )
 from cliffmap.evaluate.histogram import (
     HistogramGrid,
+    HistogramMap,
     bilinear_weights,
     histogram,
     sample_histogram,
@@ -17,6 +18,7 @@ from cliffmap.evaluate.histogram import (
 __all__ = [
     "DivergenceResult",
     "HistogramGrid",
+    "HistogramMap",
     "bilinear_weights",
     "default_scale",
     "histogram",
