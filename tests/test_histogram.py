@@ -88,5 +88,5 @@ def test_histogram_map_bins_each_locations_observations():
     np.testing.assert_allclose(filled.counts[1], 0.5 * (filled.counts[0] + filled.counts[2]))
     np.testing.assert_allclose(filled.counts.sum(axis=(1, 2)), 1.0)
     X = filled.sample(1, 2000, random_state=0)
-    assert ((X[:, 0] < 0.25).mean() > 0.4)
-    assert ((X[:, 1] > 1).mean() > 0.4)
+    assert (X[:, 0] < 0.25).mean() > 0.4
+    assert (X[:, 1] > 1).mean() > 0.4

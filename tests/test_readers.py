@@ -73,7 +73,7 @@ def check_table(frame: pd.DataFrame, fmt: str, path: Path, *, sensor: str = "fix
     assert (frame["speed"] >= 0).all()
     assert frame.attrs["sensor"] == sensor
     assert frame.attrs["format"] == fmt
-    assert frame.attrs["source"] == str(path)
+    assert frame.attrs["source"] == str(Path(path).resolve())
     assert frame.attrs["period"] > 0
     assert isinstance(frame.attrs["dequantized"], bool)
 

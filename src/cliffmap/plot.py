@@ -256,8 +256,8 @@ def plot_location(
     if fig is None:
         fig = plt.figure(figsize=(11, 4.5), layout="constrained")
     top = float(np.max(means[:, 1] + 3.5 * np.sqrt(covs[:, 1, 1])))
-    if observations is not None and len(observations):
-        top = max(top, float(np.max(observations[:, 1])))
+    if observations is not None and len(observations):  # the data's bulk, not a stray fast one
+        top = 1.2 * float(np.quantile(observations[:, 1], 0.995))
     bottom = 0.0
     theta = np.linspace(0, TWO_PI, resolution)
     rho = np.linspace(bottom, top, resolution)

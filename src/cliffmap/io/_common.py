@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import TypeVar
 
 import numpy as np
@@ -98,7 +99,7 @@ def finish(
         period=float(period),
         dequantized=bool(dequantized),
         format=fmt,
-        source=str(path),
+        source=str(Path(str(path)).resolve()),  # absolute: a map must find it from anywhere
         dropped=dropped,
     )
     return out
