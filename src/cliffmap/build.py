@@ -167,7 +167,7 @@ def build_map(
     if period is None:
         group = next((obs[c].to_numpy() for c in ("track_id", "station_id") if c in obs), None)
         period = estimate_period(obs["time"].to_numpy(), group)
-    SWGMM(**fit_params).get_params()  # unknown parameter names fail here, before any work
+    params = SWGMM(**fit_params).get_params()  # unknown parameter names fail here, before any work
 
     x, y = obs["x"].to_numpy(), obs["y"].to_numpy()
     if isinstance(locations, str):
@@ -212,7 +212,7 @@ def build_map(
     ]
     saved = None
     if checkpoint is not None:
-        key = fingerprint(samples, SWGMM(**fit_params).get_params(), TILE)
+        key = fingerprint(samples, params, TILE)
         saved = Checkpoint(Path(checkpoint), key, resume=resume)
     mixtures = fit_locations(samples, fit_params, jobs=jobs, progress=progress, checkpoint=saved)
 
@@ -228,7 +228,7 @@ def build_map(
         "sensor": sensor,
         "period": float(period),
         "min_observations": int(min_observations),
-        "fit_parameters": json.dumps(SWGMM(**fit_params).get_params(), sort_keys=True),
+        "fit_parameters": json.dumps(params, sort_keys=True),
         "dequantized": int(bool(obs.attrs.get("dequantized", False))),
         "source": str(obs.attrs.get("source", "")),
         "input_format": str(obs.attrs.get("format", "")),

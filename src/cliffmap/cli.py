@@ -37,6 +37,11 @@ def _fail(message: str) -> None:
     sys.exit(2)
 
 
+def _interrupted() -> None:
+    click.echo("cliffmap: interrupted; no output written", err=True)
+    sys.exit(130)
+
+
 def _user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
     """Turn library errors a user caused into one line and exit status 2."""
 
@@ -50,8 +55,7 @@ def _user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
             where = f"{exc.filename}: " if exc.filename else ""
             _fail(f"{where}{exc.strerror or exc}")
         except KeyboardInterrupt:
-            click.echo("cliffmap: interrupted; no output written", err=True)
-            sys.exit(130)
+            _interrupted()
         return None
 
     return wrapper
@@ -154,9 +158,8 @@ class _Commands(click.Group):
             code = super().main(*args, **kwargs)
         except click.ClickException as exc:
             _fail(exc.format_message().replace("\n", " "))
-        except click.Abort:
-            click.echo("cliffmap: interrupted; no output written", err=True)
-            sys.exit(130)
+        except click.Abort:  # an interrupt while click parses, before any command runs
+            _interrupted()
         if isinstance(code, int) and code:
             sys.exit(code)
         return code
@@ -399,11 +402,8 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
         options = None
     if not isinstance(options, dict) or built_with not in FORMATS:
         raise InputError("the map's record of its input is damaged; pass the input with --data")
-    explicit = {
-        k: v for k, v in options.items() if k not in ("frame_rate", "dequantize", "random_state")
-    }
-    common = {k: v for k, v in options.items() if k not in explicit}
-    return read_inputs(paths, built_with, explicit, **common)
+    # the reader accepted these when the map was built; pass each where it is taken
+    return read_inputs(paths, built_with, **options)
 
 
 @cli.command()

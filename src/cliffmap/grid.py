@@ -191,8 +191,9 @@ def _distinct_bins(loc: NDArray[np.int64], bins: NDArray[np.int64], n_loc: int) 
     """Number of distinct time bins per location."""
     if loc.size == 0:
         return np.zeros(n_loc)
-    key = np.unique(loc * (int(bins.max()) + 1) + bins)
-    return np.bincount(key // (int(bins.max()) + 1), minlength=n_loc).astype(float)
+    n_bins = int(bins.max()) + 1
+    key = np.unique(loc * n_bins + bins)
+    return np.bincount(key // n_bins, minlength=n_loc).astype(float)
 
 
 def motion_times(

@@ -89,9 +89,14 @@ def _kernel_log_weights(distance: NDArray[np.float64], sigma: float) -> NDArray[
     return -0.5 * (distance / sigma) ** 2
 
 
-def trust_mc(distances: NDArray[np.float64]) -> float:
-    """Eq. 15: ``M / Σ (R_i + 1)`` over the distances of the ``M`` draws."""
-    return float(distances.size / np.sum(distances + 1.0))
+def trust_mc(distances: NDArray[np.float64], counts: NDArray[np.float64] | None = None) -> float:
+    """Eq. 15: ``M / Σ (R_i + 1)`` over the distances of the ``M`` draws.
+
+    With ``counts``, ``distances[j]`` stands for ``counts[j]`` draws (fractional
+    counts give the expectation).
+    """
+    n = np.ones_like(distances) if counts is None else np.asarray(counts, dtype=float)
+    return float(n.sum() / np.dot(n, distances + 1.0))
 
 
 def trust_nw(distances: NDArray[np.float64], sigma: float) -> float:
@@ -143,7 +148,7 @@ def _monte_carlo(
     moving_mass = prob * sources.p
     p_move = float(moving_mass.sum())
     if p_move < MIN_MOVING:  # (practically) never motion: the limits of p̄ and eq. 15
-        return np.empty((0, 2)), p_move, float(1.0 / np.sum(prob * (distance + 1.0)))
+        return np.empty((0, 2)), p_move, trust_mc(distance, prob)
     which = rng.choice(sources.index.size, size=n_samples, p=moving_mass / p_move)
     n_empty = int(rng.negative_binomial(n_samples, p_move)) if p_move < 1 else 0
     empty_mass = prob * (1.0 - sources.p)
@@ -152,9 +157,9 @@ def _monte_carlo(
         if n_empty
         else np.zeros(prob.size, dtype=np.int64)
     )
-    drawn = n_samples + n_empty
-    total_distance = distance[which].sum() + float(empty_from @ distance)
-    return sources.draw(which, rng), n_samples / drawn, drawn / (total_distance + drawn)
+    draws_from = np.bincount(which, minlength=prob.size) + empty_from
+    trust = trust_mc(distance, draws_from)
+    return sources.draw(which, rng), n_samples / (n_samples + n_empty), trust
 
 
 def _nadaraya_watson(

@@ -61,6 +61,26 @@ def _orientation_colorbar(ax: Axes, mappable: Any) -> None:
     bar.set_label("orientation θ [rad]")
 
 
+def _orientation_arrows(ax: Axes, table: pd.DataFrame, scale: float, **style: Any) -> None:
+    """Arrows from ``(x, y)`` along ``theta``, ``scale · speed`` m long, coloured by orientation."""
+    theta = table["theta"].to_numpy()
+    length = scale * table["speed"].to_numpy()
+    quiver = ax.quiver(
+        table["x"].to_numpy(),
+        table["y"].to_numpy(),
+        length * np.cos(theta),
+        length * np.sin(theta),
+        theta,
+        cmap=ORIENTATION_CMAP,
+        norm=mpl.colors.Normalize(0, TWO_PI),
+        angles="xy",
+        scale_units="xy",
+        scale=1.0,
+        **style,
+    )
+    _orientation_colorbar(ax, quiver)
+
+
 def _frame(ax: Axes, title: str) -> None:
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
@@ -91,22 +111,7 @@ def plot_observations(
     moving = observations[observations["speed"] > 0]
     if len(moving) > max_arrows:
         moving = moving.sample(max_arrows, random_state=random_state)
-    theta = moving["theta"].to_numpy()
-    speed = moving["speed"].to_numpy()
-    quiver = ax.quiver(
-        moving["x"].to_numpy(),
-        moving["y"].to_numpy(),
-        scale * speed * np.cos(theta),
-        scale * speed * np.sin(theta),
-        theta,
-        cmap=ORIENTATION_CMAP,
-        norm=mpl.colors.Normalize(0, TWO_PI),
-        angles="xy",
-        scale_units="xy",
-        scale=1.0,
-        width=0.0015,
-    )
-    _orientation_colorbar(ax, quiver)
+    _orientation_arrows(ax, moving, scale, width=0.0015)
     _frame(ax, f"velocity observations ({len(moving)} drawn)")
     return ax
 
@@ -159,23 +164,7 @@ def plot_modes(
         reach = step
         typical = float(np.quantile(modes["speed"], 0.95)) if len(modes) else 1.0
         scale = 0.9 * reach / max(typical, 1e-9)
-    u = scale * modes["speed"] * np.cos(modes["theta"])
-    v = scale * modes["speed"] * np.sin(modes["theta"])
-    quiver = ax.quiver(
-        modes["x"],
-        modes["y"],
-        u,
-        v,
-        modes["theta"],
-        cmap=ORIENTATION_CMAP,
-        norm=mpl.colors.Normalize(0, TWO_PI),
-        angles="xy",
-        scale_units="xy",
-        scale=1.0,
-        width=0.0035,
-        headwidth=3.5,
-    )
-    _orientation_colorbar(ax, quiver)
+    _orientation_arrows(ax, modes, scale, width=0.0035, headwidth=3.5)
     fitted = int((cliffmap.dataset["n_components"] > 0).sum())
     _frame(ax, f"CLiFF-map modes, mixing factor > {min_weight:g} ({fitted} locations)")
     pad = step

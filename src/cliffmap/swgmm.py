@@ -78,10 +78,17 @@ def winding_range(sigma_theta: ArrayLike, tol: float = 1e-12) -> NDArray[np.int6
     numpy.ndarray of int
         ``W >= 0`` for each σθ (at most :data:`MAX_WINDING`).
     """
-    z = -ndtri(0.5 * tol)
     sigma = np.asarray(sigma_theta, dtype=float)
-    w = np.ceil((z * sigma / np.pi - 1.0) / 2.0)
-    return np.clip(np.nan_to_num(w, nan=MAX_WINDING), 0, MAX_WINDING).astype(np.int64)
+    counts = [_winding_count(float(v), tol) for v in sigma.ravel()]
+    return np.asarray(counts, dtype=np.int64).reshape(sigma.shape)
+
+
+def _winding_count(sigma: float, tol: float) -> int:
+    """:func:`winding_range` of one σθ, in scalar arithmetic (EM asks every iteration)."""
+    if not math.isfinite(sigma):
+        return MAX_WINDING
+    z = float(-ndtri(0.5 * tol))
+    return min(max(math.ceil((z * sigma / math.pi - 1.0) / 2.0), 0), MAX_WINDING)
 
 
 def windings(covariances: ArrayLike, tol: float = 1e-12) -> NDArray[np.float64]:
@@ -89,12 +96,7 @@ def windings(covariances: ArrayLike, tol: float = 1e-12) -> NDArray[np.float64]:
     covs = np.asarray(covariances, dtype=float)
     if covs.size == 0:
         return np.zeros(1)
-    sigma = math.sqrt(max(float(covs[..., 0, 0].max()), 0.0))
-    if not math.isfinite(sigma):
-        w = MAX_WINDING
-    else:  # winding_range() in scalar arithmetic: EM calls this every iteration
-        z = float(-ndtri(0.5 * tol))
-        w = min(max(math.ceil((z * sigma / math.pi - 1.0) / 2.0), 0), MAX_WINDING)
+    w = _winding_count(math.sqrt(max(float(covs[..., 0, 0].max()), 0.0)), tol)
     return TWO_PI * np.arange(-w, w + 1, dtype=float)
 
 
