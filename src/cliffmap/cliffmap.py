@@ -19,6 +19,7 @@ variable                          dims                       meaning
 ``weight``                        location, component        mixing factor π
 ``mean_theta``, ``mean_speed``    location, component        μ = (θ rad in [0, 2π), ρ m/s)
 ``covariance``                    location, component, i, j  Σ, (θ, ρ) order
+``component_mass`` (optional)     location, component        N_j of online updates
 ================================  =========================  ====================================
 
 Attributes: ``format`` (``"cliffmap"``), ``format_version``, ``step``,
@@ -283,6 +284,7 @@ def _describe(ds: xr.Dataset) -> None:
         "mean_theta": ("rad", "mean orientation, counter-clockwise from +x, [0, 2pi)"),
         "mean_speed": ("m s-1", "mean speed"),
         "covariance": ("", "covariance of (orientation [rad], speed [m/s])"),
+        "component_mass": ("1", "responsibility mass N_j, decayed (cliffmap.online)"),
     }
     for name, (units, long_name) in meta.items():
         if name in ds.variables:
@@ -330,6 +332,10 @@ _VARIABLES = {
 }
 
 
+#: Variables a map may have: the sufficient statistic of online updates (:mod:`cliffmap.online`).
+_OPTIONAL_VARIABLES = {"component_mass": ("location", "component")}
+
+
 def _check_layout(ds: xr.Dataset, path: Path) -> None:
     """Refuse a file that is not a complete, consistent map of a version we read."""
     if ds.attrs.get("format") != "cliffmap":
@@ -344,6 +350,11 @@ def _check_layout(ds: xr.Dataset, path: Path) -> None:
             f"({FORMAT_VERSION}); upgrade cliffmap",
             path,
         )
+    for name, dims in _OPTIONAL_VARIABLES.items():
+        if name in ds.variables and ds[name].dims != dims:
+            raise MapFormatError(
+                f"variable {name} has dimensions {ds[name].dims}, not {dims}", path
+            )
     for name, dims in _VARIABLES.items():
         if name not in ds.variables:
             raise MapFormatError(f"map file lacks the variable {name}", path)

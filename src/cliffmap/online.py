@@ -1,0 +1,549 @@
+r"""Online update: fold a new batch of observations into an existing CLiFF-map.
+
+After Zhu et al. 2024 ("Fast online learning of CLiFF-maps in changing
+environments"): a map keeps, per location and component, the sufficient
+statistics of its SWGMM, and a batch is folded in by EM on the batch alone,
+with the old statistics standing in for the old data (stochastic EM with
+sufficient statistics, Cappé & Moulines 2009, in its decayed-sum form).
+
+Sufficient statistics.  The moments of component *j* of a location, about its
+mean, are its responsibility mass :math:`N_j = \sum_{ik}\eta_{ijk}`, mean
+:math:`\mu_j` and scatter :math:`\Sigma_j`; with them the raw sums
+:math:`s_0 = N_j`, :math:`s_1 = N_j\mu_j`, :math:`s_2 = N_j(\Sigma_j +
+\mu_j\mu_j^T)` of the unwrapped :math:`(\theta + 2\pi k, \rho)` are known in
+the frame of :math:`\mu_j` (paper eqs. 9–11 are ratios of these sums).  The
+map's ``weight``, ``mean_*`` and ``covariance`` already hold :math:`\mu_j,
+\Sigma_j`, so the only stored statistic is :math:`N_j`, the variable
+``component_mass`` (location, component).  A map without it (any map from
+:func:`cliffmap.build_map`) has :math:`N_j = \pi_j n_\text{moving}` exactly,
+the masses of its final EM.
+
+Update with decay :math:`\lambda \in [0, 1]`.  The old statistics are scaled by
+:math:`\lambda` (the anchor :math:`A_j = \lambda N_j`, mean :math:`a_j`,
+scatter :math:`S_j`), then EM iterates on the batch: the E-step is eq. 8 on the
+batch observations; the M-step pools anchor and batch moments about the
+current mean :math:`\mu_j^{(t)}`, with :math:`e_j = \mathrm{wrap}(a_j -
+\mu_j^{(t)})` and :math:`u_{ijk}, v_{ij}` the batch residuals (as in
+:mod:`cliffmap.fit.em`):
+
+.. math:: N_j = A_j + \sum_{ik}\eta_{ijk}, \quad
+          m_j = \big(A_j e_j + \textstyle\sum_{ik}\eta_{ijk}[u_{ijk}, v_{ij}]\big)/N_j,
+
+.. math:: \Sigma_j = \big(A_j(S_j + e_je_j^T) + \textstyle\sum_{ik}\eta_{ijk}
+          [u, v][u, v]^T\big)/N_j - m_jm_j^T, \quad
+          \mu_j \leftarrow \mu_j^{(t)} + m_j, \quad \pi_j = N_j / \textstyle\sum_c N_c.
+
+This is EM for the objective :math:`F = \log p(\text{batch}) + \sum_j A_j
+[\log\pi_j + \log\mathcal N(a_j; \mu_j, \Sigma_j) - \tfrac12
+\mathrm{tr}(\Sigma_j^{-1}S_j)]` (the old data's complete-data
+log-likelihood), so :math:`F` never decreases.  :math:`\lambda = 1` weighs
+every observation ever seen alike; :math:`\lambda < 1` forgets geometrically
+(an observation ``n`` batches old weighs :math:`\lambda^n`), so the map follows
+a flow that changed.
+
+New components.  A batch observation outside the ``novelty`` ellipse
+(Mahalanobis, χ² with 2 degrees of freedom) of every component of its
+location is not explained by the map.  Where a location has at least
+``min_observations`` more of them than its mixture leaves outside anyway
+(:math:`(1 - \text{novelty})` of its batch observations), an :class:`~cliffmap.fit.SWGMM` (mean shift,
+EM) is fitted to them alone and its components join the mixture with no
+anchor; this is also how a location without a mixture gets one.  After EM,
+components with a mixing factor below ``min_weight`` or a mass below
+``min_count`` are removed and the rest renormalised.
+
+p̄ and q̄.  The durations behind eqs. 6–7 are decayed alike:
+:math:`T \leftarrow \lambda T + T_\text{batch}` for :math:`T_o, T_m, T_t`,
+the batch's own durations from :func:`cliffmap.grid.motion_times` on the
+map's locations and radius.  ``n_observations`` and ``n_moving`` count every
+observation folded in, undecayed.
+
+All steps are vectorised over (location, observation) pairs: one EM runs for
+every touched location at once; only the new-component fits loop over
+locations.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from cliffmap.build import fit_locations
+from cliffmap.circular import TWO_PI, angle_difference, wrap_angle
+from cliffmap.cliffmap import CliffMap
+from cliffmap.errors import InputError
+from cliffmap.fit import SWGMM
+from cliffmap.grid import Grid, associate, motion_times
+from cliffmap.observations import validate
+from cliffmap.swgmm import _precision, logsumexp, windings
+
+__all__ = ["MASS", "UpdateResult", "component_mass", "update", "update_details"]
+
+#: Name of the stored sufficient statistic (responsibility mass per component).
+MASS = "component_mass"
+
+_COMPONENT_VARIABLES = ("weight", "mean_theta", "mean_speed", "covariance", MASS)
+
+
+def component_mass(cliffmap: CliffMap) -> NDArray[np.float64]:
+    r"""Responsibility mass :math:`N_j` of every (location, component), 0 on padding.
+
+    The stored ``component_mass`` if the map has it, else
+    :math:`\pi_j n_\text{moving}` (or :math:`\pi_j n_\text{observations}`
+    where the moving count is unknown, as in foreign maps).
+    """
+    ds = cliffmap.dataset
+    used = _used(ds)
+    if MASS in ds:
+        return np.where(used, ds[MASS].to_numpy(), 0.0)
+    count = ds["n_moving"].to_numpy().astype(float)
+    count = np.where(count < 0, ds["n_observations"].to_numpy(), count).clip(0)
+    return np.where(used, ds["weight"].to_numpy() * count[:, None], 0.0)
+
+
+def _used(ds: xr.Dataset) -> NDArray[np.bool_]:
+    return np.arange(ds.sizes["component"])[None, :] < ds["n_components"].to_numpy()[:, None]
+
+
+class UpdateResult:
+    """What :func:`update_details` did.
+
+    Attributes
+    ----------
+    map : CliffMap
+        The updated map.
+    objective : list of float
+        The objective :math:`F` of the module docstring, summed over the
+        touched locations and divided by the batch's moving pairs, at every
+        EM iteration (non-decreasing).
+    n_new_components : int
+        Components added from unexplained observations.
+    n_removed_components : int
+        Components removed after EM.
+    """
+
+    def __init__(
+        self, cliffmap: CliffMap, objective: list[float], n_new: int, n_removed: int
+    ) -> None:
+        self.map = cliffmap
+        self.objective = objective
+        self.n_new_components = n_new
+        self.n_removed_components = n_removed
+
+
+def update(cliffmap: CliffMap, observations: pd.DataFrame, **options: Any) -> CliffMap:
+    """Fold ``observations`` into ``cliffmap`` without refitting; see :func:`update_details`."""
+    return update_details(cliffmap, observations, **options).map
+
+
+def _fit_params(ds: xr.Dataset) -> dict[str, Any]:
+    """The SWGMM parameters the map was built with (defaults for foreign maps)."""
+    try:
+        params = json.loads(str(ds.attrs.get("fit_parameters", "{}")))
+    except json.JSONDecodeError:
+        params = {}
+    defaults = SWGMM().get_params()
+    return {k: v for k, v in params.items() if k in defaults} if isinstance(params, dict) else {}
+
+
+def _grid(cliffmap: CliffMap) -> Grid:
+    step = float(cliffmap.dataset.attrs.get("step", np.nan))
+    shape = cliffmap.grid_shape
+    if shape is not None and np.isfinite(step) and step > 0:
+        return Grid(cliffmap.x, cliffmap.y, step, shape)
+    return Grid.points(cliffmap.x, cliffmap.y)
+
+
+class _Mixtures:
+    """Padded per-location mixtures of the touched locations, shapes (L, K, ...)."""
+
+    def __init__(self, w: NDArray, mu: NDArray, cov: NDArray) -> None:
+        self.w, self.mu, self.cov = w, mu, cov
+
+    @property
+    def active(self) -> NDArray[np.bool_]:
+        return self.w > 0
+
+    def safe(self) -> tuple[NDArray, NDArray]:
+        """Means and covariances with padding replaced by harmless finite values."""
+        active = self.active
+        mu = np.where(active[..., None], self.mu, 0.0)
+        cov = np.where(active[..., None, None], self.cov, np.eye(2))
+        return mu, cov
+
+
+def _pair_terms(
+    theta: NDArray, rho: NDArray, pair_loc: NDArray, mix: _Mixtures
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    r"""Per (pair, component, winding): log π + log N, the residuals u, v and the quadratic form.
+
+    :math:`\log\pi_j + \log\mathcal N([u_{pjk}, v_{pj}]; 0, \Sigma_j)` of eq. 8, for
+    the components of each pair's own location (padding: ``-inf``).
+    """
+    mu, cov = mix.safe()
+    offsets = windings(cov[mix.active]) if mix.active.any() else np.zeros(1)
+    a, b, c, logdet = (t[pair_loc] for t in _precision(cov))
+    u = angle_difference(theta[:, None], mu[pair_loc, :, 0])[..., None] + offsets
+    v = rho[:, None] - mu[pair_loc, :, 1]
+    quad = a[..., None] * u * u + 2 * b[..., None] * u * v[..., None] + (c * v * v)[..., None]
+    with np.errstate(divide="ignore"):
+        log_w = np.log(mix.w)[pair_loc]
+    log_joint = log_w[..., None] - np.log(TWO_PI) - 0.5 * logdet[..., None] - 0.5 * quad
+    return log_joint, u, v, quad
+
+
+def _location_sums(values: NDArray, starts: NDArray) -> NDArray:
+    """Sum of ``values`` over each location's consecutive pairs (pairs sorted by location)."""
+    return np.add.reduceat(values, starts, axis=0)
+
+
+def _anchor_term(anchor: tuple[NDArray, NDArray, NDArray], mix: _Mixtures) -> NDArray:
+    r"""The anchors' complete-data log-likelihood per location.
+
+    :math:`\sum_j A_j[\log\pi_j + \log\mathcal N(a_j; \mu_j, \Sigma_j)
+    - \frac12\mathrm{tr}(\Sigma_j^{-1}S_j)]`.
+    """
+    mass, mean, scatter = anchor
+    mu, cov = mix.safe()
+    a, b, c, logdet = _precision(cov)
+    e = np.stack([angle_difference(mean[..., 0], mu[..., 0]), mean[..., 1] - mu[..., 1]], -1)
+    m2 = np.where((mass > 0)[..., None, None], scatter, 0.0) + e[..., :, None] * e[..., None, :]
+    trace = a * m2[..., 0, 0] + 2 * b * m2[..., 0, 1] + c * m2[..., 1, 1]
+    with np.errstate(divide="ignore"):
+        log_w = np.log(mix.w)
+    term = log_w - np.log(TWO_PI) - 0.5 * logdet - 0.5 * trace
+    return (mass * np.where(mass > 0, term, 0.0)).sum(axis=1)
+
+
+def _m_step(
+    eta: NDArray,
+    u: NDArray,
+    v: NDArray,
+    starts: NDArray,
+    anchor: tuple[NDArray, NDArray, NDArray],
+    mix: _Mixtures,
+    reg_covar: float,
+) -> tuple[_Mixtures, NDArray]:
+    """Pool anchor and batch moments about the current means (module docstring)."""
+    mass_a, mean_a, scatter_a = anchor
+    resp = eta.sum(axis=2)
+    n_b = _location_sums(resp, starts)
+    s_u = _location_sums((eta * u).sum(axis=2), starts)
+    s_v = _location_sums(resp * v, starts)
+    s_uu = _location_sums((eta * u * u).sum(axis=2), starts)
+    s_uv = _location_sums((eta * u).sum(axis=2) * v, starts)
+    s_vv = _location_sums(resp * v * v, starts)
+    mu, _ = mix.safe()
+    e_u = angle_difference(mean_a[..., 0], mu[..., 0])
+    e_v = mean_a[..., 1] - mu[..., 1]
+    scatter = np.where((mass_a > 0)[..., None, None], scatter_a, 0.0)
+    total = mass_a + n_b
+    ok = total > 0
+    n = np.where(ok, total, 1.0)
+    m_u = (mass_a * e_u + s_u) / n
+    m_v = (mass_a * e_v + s_v) / n
+    cov = np.empty_like(mix.cov)
+    cov[..., 0, 0] = (mass_a * (scatter[..., 0, 0] + e_u * e_u) + s_uu) / n - m_u * m_u
+    cov[..., 0, 1] = (mass_a * (scatter[..., 0, 1] + e_u * e_v) + s_uv) / n - m_u * m_v
+    cov[..., 1, 1] = (mass_a * (scatter[..., 1, 1] + e_v * e_v) + s_vv) / n - m_v * m_v
+    cov[..., 1, 0] = cov[..., 0, 1]
+    cov[..., 0, 0] += reg_covar
+    cov[..., 1, 1] += reg_covar
+    new_mu = np.stack([wrap_angle(mu[..., 0] + m_u), mu[..., 1] + m_v], axis=-1)
+    keep = ok & mix.active
+    w = np.where(keep, total, 0.0)
+    w = w / np.where(w.sum(axis=1, keepdims=True) > 0, w.sum(axis=1, keepdims=True), 1.0)
+    new = _Mixtures(
+        w,
+        np.where(keep[..., None], new_mu, mix.mu),
+        np.where(keep[..., None, None], cov, mix.cov),
+    )
+    return new, np.where(keep, total, 0.0)
+
+
+def _pad_components(values: NDArray, k: int, fill: float) -> NDArray:
+    """``values`` (L, K, ...) padded with ``fill`` to K = ``k`` components."""
+    widths = [(0, 0), (0, k - values.shape[1])] + [(0, 0)] * (values.ndim - 2)
+    return np.pad(values, widths, constant_values=fill)
+
+
+def _add_novel_components(
+    theta: NDArray,
+    rho: NDArray,
+    pair_loc: NDArray,
+    mix: _Mixtures,
+    anchor: tuple[NDArray, NDArray, NDArray],
+    novelty: float,
+    min_observations: int,
+    params: dict[str, Any],
+    jobs: int,
+) -> tuple[_Mixtures, tuple[NDArray, NDArray, NDArray], int]:
+    """Fit SWGMMs to the observations no component explains; add them with no anchor.
+
+    Start weights are proportional to the expected masses: a component's
+    anchor plus its share of the explained pairs, a new one's share of the
+    unexplained pairs.
+    """
+    _, _, _, quad = _pair_terms(theta, rho, pair_loc, mix)
+    quad = np.where(mix.active[pair_loc][..., None], quad, np.inf)
+    novel = quad.min(axis=(1, 2), initial=np.inf) > chi2.ppf(novelty, 2)
+    n_loc = mix.w.shape[0]
+    n_novel = np.bincount(pair_loc[novel], minlength=n_loc)
+    n_pairs = np.bincount(pair_loc, minlength=n_loc)
+    # a fitted mixture leaves (1 - novelty) of its own observations outside: only the excess counts
+    excess = n_novel - np.where(mix.active.any(axis=1), (1.0 - novelty) * n_pairs, 0.0)
+    rows = np.flatnonzero(excess >= min_observations)
+    if rows.size == 0:
+        return mix, anchor, 0
+    novel_loc = pair_loc[novel]
+    first, last = np.searchsorted(novel_loc, rows), np.searchsorted(novel_loc, rows, "right")
+    points = np.column_stack([theta[novel], rho[novel]])
+    fitted = fit_locations(
+        [points[i:j] for i, j in zip(first, last, strict=True)], params, jobs=jobs
+    )
+    k_old = mix.w.shape[1]
+    k = k_old + max(len(f[0]) for f in fitted)
+    explained = anchor[0].sum(axis=1) + n_pairs - n_novel
+    w = _pad_components(mix.w * explained[:, None], k, 0)
+    mu, cov = _pad_components(mix.mu, k, np.nan), _pad_components(mix.cov, k, np.nan)
+    for row, (weights, means, covs) in zip(rows, fitted, strict=True):
+        new = slice(k_old, k_old + weights.size)
+        w[row, new], mu[row, new], cov[row, new] = weights * n_novel[row], means, covs
+    w /= np.where(w.sum(axis=1, keepdims=True) > 0, w.sum(axis=1, keepdims=True), 1.0)
+    anchor = tuple(_pad_components(a, k, 0) for a in anchor)  # type: ignore[assignment]
+    return _Mixtures(w, mu, cov), anchor, sum(len(f[0]) for f in fitted)
+
+
+def _compact(
+    w: NDArray, mu: NDArray, cov: NDArray, mass: NDArray
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """Sort each location's components heaviest first, padding last, and trim the padding."""
+    order = np.argsort(-w, axis=1, kind="stable")
+    w, mass = np.take_along_axis(w, order, 1), np.take_along_axis(mass, order, 1)
+    mu = np.take_along_axis(mu, order[..., None], 1)
+    cov = np.take_along_axis(cov, order[..., None, None], 1)
+    n = (w > 0).sum(axis=1)
+    k = int(n.max(initial=0))
+    pad = np.arange(k)[None, :] >= n[:, None]
+    mu, cov = mu[:, :k].copy(), cov[:, :k].copy()
+    mu[pad], cov[pad] = np.nan, np.nan
+    return w[:, :k], mu, cov, np.where(pad, 0.0, mass[:, :k]), n
+
+
+def _em(
+    theta: NDArray,
+    rho: NDArray,
+    pair_loc: NDArray,
+    mix: _Mixtures,
+    anchor: tuple[NDArray, NDArray, NDArray],
+    *,
+    max_iter: int,
+    tol: float,
+    reg_covar: float,
+) -> tuple[_Mixtures, NDArray, list[float]]:
+    """EM of the module docstring on locations that all have pairs (sorted by location).
+
+    Returns the mixtures, their masses and the objective per pair at every iteration.
+    """
+    starts = np.searchsorted(pair_loc, np.arange(mix.w.shape[0]))
+    mass = anchor[0] * mix.active
+    objective: list[float] = []
+    for _ in range(max_iter + 1):
+        log_joint, u, v, _ = _pair_terms(theta, rho, pair_loc, mix)
+        log_point = logsumexp(log_joint, axis=(1, 2))
+        value = log_point.sum() + _anchor_term(anchor, mix).sum()
+        objective.append(float(value / theta.size))
+        converged = len(objective) > 1 and abs(objective[-1] - objective[-2]) < tol
+        if converged or len(objective) == max_iter + 1:
+            break
+        eta = np.exp(log_joint - log_point[:, None, None])
+        mix, mass = _m_step(eta, u, v, starts, anchor, mix, reg_covar)
+    return mix, mass, objective
+
+
+def update_details(
+    cliffmap: CliffMap,
+    observations: pd.DataFrame,
+    *,
+    decay: float = 1.0,
+    max_iter: int = 20,
+    tol: float = 1e-4,
+    novelty: float = 0.99,
+    min_observations: int | None = None,
+    min_count: float = 3.0,
+    jobs: int = 1,
+) -> UpdateResult:
+    r"""Fold a batch of observations into a map (module docstring).
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The current map; its locations and radius are kept.
+    observations : pandas.DataFrame
+        The new batch (:mod:`cliffmap.observations`); it may be empty.
+    decay : float
+        :math:`\lambda \in [0, 1]`, the weight of the old statistics.
+    max_iter, tol : int, float
+        EM stops after ``max_iter`` iterations or when the objective per
+        batch pair changes by less than ``tol`` nats.
+    novelty : float
+        Probability of the χ²₂ ellipse outside which an observation is
+        unexplained by a component.
+    min_observations : int, optional
+        Fewest unexplained moving observations for new components; default
+        the map's ``min_observations`` attribute, else 10.
+    min_count : float
+        Components with less (decayed) mass are removed.
+    jobs : int
+        Processes for the new-component fits.
+
+    Returns
+    -------
+    UpdateResult
+    """
+    if not 0.0 <= decay <= 1.0:
+        raise InputError(f"decay must be in [0, 1], not {decay}", column="decay")
+    if not 0.0 < novelty < 1.0:
+        raise InputError(f"novelty must be in (0, 1), not {novelty}", column="novelty")
+    ds = cliffmap.dataset
+    params = _fit_params(ds)
+    if min_observations is None:
+        min_observations = int(ds.attrs.get("min_observations", 10))
+    min_weight = float(params.get("min_weight", SWGMM().min_weight))
+    reg_covar = float(params.get("reg_covar", SWGMM().reg_covar))
+
+    obs = validate(observations)
+    mass = component_mass(cliffmap) * decay
+    w_all = np.where(_used(ds), ds["weight"].to_numpy(), 0.0)
+    mu_all = np.stack([ds["mean_theta"].to_numpy(), ds["mean_speed"].to_numpy()], -1)
+    cov_all = ds["covariance"].to_numpy()
+
+    grid = _grid(cliffmap)
+    loc, idx = associate(grid, obs["x"].to_numpy(), obs["y"].to_numpy(), float(ds.attrs["radius"]))
+    speed = obs["speed"].to_numpy()
+    moving = speed[idx] > 0
+    theta, rho = obs["theta"].to_numpy()[idx[moving]], speed[idx[moving]]
+    touched, pair_loc = np.unique(loc[moving], return_inverse=True)  # pairs stay sorted
+    objective: list[float] = []
+    n_new = 0
+    if touched.size:
+        mix = _Mixtures(w_all[touched], mu_all[touched], cov_all[touched])
+        anchor = (mass[touched], mu_all[touched], cov_all[touched])
+        mix, anchor, n_new = _add_novel_components(
+            theta, rho, pair_loc, mix, anchor, novelty, max(2, min_observations), params, jobs
+        )
+        new_mass = anchor[0] * mix.active
+        rows = np.flatnonzero(mix.active.any(axis=1))
+        if rows.size:
+            sel = np.flatnonzero(mix.active.any(axis=1)[pair_loc])
+            sub, sub_mass, objective = _em(
+                theta[sel],
+                rho[sel],
+                np.searchsorted(rows, pair_loc[sel]),
+                _Mixtures(mix.w[rows], mix.mu[rows], mix.cov[rows]),
+                tuple(a[rows] for a in anchor),
+                max_iter=max_iter,
+                tol=tol,
+                reg_covar=reg_covar,
+            )
+            mix.w[rows], mix.mu[rows], mix.cov[rows], new_mass[rows] = (
+                sub.w,
+                sub.mu,
+                sub.cov,
+                sub_mass,
+            )
+        k = max(mix.w.shape[1], w_all.shape[1])
+        w_all, mass, mu_all, cov_all = (
+            _pad_components(a, k, fill)
+            for a, fill in ((w_all, 0), (mass, 0), (mu_all, np.nan), (cov_all, np.nan))
+        )
+        w_all[touched], mass[touched] = (
+            _pad_components(mix.w, k, 0),
+            _pad_components(new_mass, k, 0),
+        )
+        mu_all[touched] = _pad_components(mix.mu, k, np.nan)
+        cov_all[touched] = _pad_components(mix.cov, k, np.nan)
+
+    before = int((w_all > 0).sum())
+    keep = (w_all >= min_weight) & (mass >= min_count)
+    w_all = np.where(keep, w_all, 0.0)
+    sums = w_all.sum(axis=1, keepdims=True)
+    w_all = w_all / np.where(sums > 0, sums, 1.0)
+    n_removed = before - int((w_all > 0).sum())
+    w_all, mu_all, cov_all, mass, n_comp = _compact(w_all, mu_all, cov_all, mass)
+
+    times = _batch_times(ds, loc, obs["time"].to_numpy()[idx], moving, len(grid), obs)
+    new_ds = _updated_dataset(ds, (w_all, mu_all, cov_all, mass, n_comp), times, decay, loc, moving)
+    return UpdateResult(CliffMap(new_ds), objective, n_new, n_removed)
+
+
+def _batch_times(
+    ds: xr.Dataset, loc: NDArray, time: NDArray, moving: NDArray, n_loc: int, obs: pd.DataFrame
+) -> tuple[NDArray, NDArray, float]:
+    """T_o, T_m and T_t of the batch on the map's locations (:func:`cliffmap.grid.motion_times`)."""
+    if len(obs) == 0:
+        return np.zeros(n_loc), np.zeros(n_loc), 0.0
+    t = obs["time"].to_numpy()
+    times = motion_times(
+        loc,
+        time,
+        moving,
+        n_loc,
+        period=float(ds.attrs.get("period", obs.attrs.get("period", 1.0))),
+        sensor=str(ds.attrs.get("sensor", "fixed")),
+        span=(float(t.min()), float(t.max())),
+    )
+    return times.observed, times.moving, float(times.total)
+
+
+def _updated_dataset(
+    ds: xr.Dataset,
+    mixtures: tuple[NDArray, NDArray, NDArray, NDArray, NDArray],
+    times: tuple[NDArray, NDArray, float],
+    decay: float,
+    loc: NDArray,
+    moving: NDArray,
+) -> xr.Dataset:
+    """The old dataset with new mixtures, decayed durations, p̄, q̄ and added counts."""
+    w, mu, cov, mass, n_comp = mixtures
+    observed_b, moving_b, total_b = times
+    n_loc = ds.sizes["location"]
+    observed = decay * np.nan_to_num(ds["observed_time"].to_numpy()) + observed_b
+    motion = decay * np.nan_to_num(ds["motion_time"].to_numpy()) + moving_b
+    total = decay * float(np.nan_to_num(ds.attrs.get("total_time", 0.0))) + total_b
+    counts = {
+        "n_observations": np.bincount(loc, minlength=n_loc),
+        "n_moving": np.bincount(loc[moving], minlength=n_loc),
+    }
+    out = ds.drop_vars([name for name in _COMPONENT_VARIABLES if name in ds])
+    out = out.drop_dims("component", errors="ignore")
+    for name, added in counts.items():
+        out[name] = ("location", ds[name].to_numpy().clip(0) + added)
+    p = np.divide(motion, observed, out=np.zeros(n_loc), where=observed > 0)
+    q = observed / total if total > 0 else np.zeros(n_loc)
+    out["observed_time"] = ("location", observed)
+    out["motion_time"] = ("location", motion)
+    out["motion_probability"] = ("location", p)
+    out["observation_ratio"] = ("location", q)
+    out["n_components"] = ("location", n_comp.astype(np.int64))
+    out["weight"] = (("location", "component"), w)
+    out["mean_theta"] = (("location", "component"), mu[..., 0])
+    out["mean_speed"] = (("location", "component"), mu[..., 1])
+    out["covariance"] = (("location", "component", "i", "j"), cov)
+    out[MASS] = (("location", "component"), mass)
+    for name in ds.data_vars:
+        out[name].attrs.update(ds[name].attrs)
+    out[MASS].attrs.update({"units": "1", "long_name": "responsibility mass N_j (decayed)"})
+    out.attrs.update(
+        {
+            "total_time": total,
+            "online_updates": int(ds.attrs.get("online_updates", 0)) + 1,
+            "decay": float(decay),
+        }
+    )
+    return out
