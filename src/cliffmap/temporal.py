@@ -1,0 +1,228 @@
+r"""Time-of-day maps: one CLiFF-map per clock window, queried at a time.
+
+Flow depends on the hour (a shopping centre at opening and at lunch).
+:class:`TimeOfDayMaps` cuts one observations table into windows of the clock
+and builds a map of each, all on one grid.
+
+Time base.  The time of day of an observation is
+:math:`\tau = (t + \text{utc\_offset}) \bmod 86400` s, with ``t`` the table's
+``time`` column: for Unix epoch times (ATC) ``utc_offset`` is the local
+offset from UTC (Osaka: +9 h = 32400 s) and τ is the local clock time; for
+times counted from the start of a recording, τ is time since the start
+(modulo a day).  Window ``w`` covers :math:`\tau \in [w\,\Delta, (w + 1)\Delta)`
+with Δ the window length, aligned to midnight; a last window shorter than Δ
+ends at midnight.  Only windows holding observations get a map.
+
+The maps live in one :class:`xarray.Dataset` with a leading ``window``
+dimension (coordinate ``window_start``, s of day), components padded to the
+widest window; each window's ``total_time`` becomes a variable.  The file is
+netCDF-4 with ``format = "cliffmap-timeofday"``, written atomically.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+from numpy.typing import ArrayLike, NDArray
+
+from cliffmap.build import build_map
+from cliffmap.cliffmap import CliffMap, _check_layout
+from cliffmap.errors import InputError, MapFormatError
+from cliffmap.fileutil import atomic_path
+from cliffmap.grid import Grid
+from cliffmap.observations import estimate_period, validate
+
+__all__ = ["DAY", "FORMAT", "TimeOfDayMaps", "time_of_day"]
+
+#: Seconds in a day.
+DAY = 86400.0
+
+#: ``format`` attribute of a time-of-day file.
+FORMAT = "cliffmap-timeofday"
+
+
+def time_of_day(time: ArrayLike, utc_offset: float = 0.0) -> NDArray[np.float64]:
+    r""":math:`\tau = (t + \text{utc\_offset}) \bmod 86400`, s (module docstring)."""
+    return np.mod(np.asarray(time, dtype=float) + utc_offset, DAY)
+
+
+class TimeOfDayMaps:
+    """One CLiFF-map per window of the clock (module docstring).
+
+    Parameters
+    ----------
+    dataset : xarray.Dataset
+        Maps stacked along ``window``, as built by :meth:`build`.
+    """
+
+    def __init__(self, dataset: xr.Dataset) -> None:
+        self.dataset = dataset
+
+    @classmethod
+    def build(
+        cls,
+        observations: pd.DataFrame,
+        window: float,
+        *,
+        utc_offset: float = 0.0,
+        step: float = 0.5,
+        radius: float = 0.5,
+        bounds: tuple[float, float, float, float] | None = None,
+        **build_options: Any,
+    ) -> TimeOfDayMaps:
+        """Build a map for every window of ``window`` seconds that holds observations.
+
+        Every map has the grid of the whole table (``bounds``, default its
+        extent) and the sensor period of the whole table; other options go to
+        :func:`cliffmap.build_map`.
+        """
+        if not (np.isfinite(window) and 0 < window <= DAY):
+            raise InputError(f"window must be in (0, 86400] s, not {window}", column="window")
+        obs = validate(observations)
+        if bounds is None:
+            grid = Grid.covering(obs["x"].to_numpy(), obs["y"].to_numpy(), step)
+            bounds = (grid.x.min(), grid.x.max(), grid.y.min(), grid.y.max())
+        period = build_options.pop("period", obs.attrs.get("period"))
+        if period is None:
+            group = next((obs[c].to_numpy() for c in ("track_id", "station_id") if c in obs), None)
+            period = estimate_period(obs["time"].to_numpy(), group)
+        index = np.floor(time_of_day(obs["time"].to_numpy(), utc_offset) / window).astype(int)
+        maps = {
+            int(w): build_map(
+                obs[index == w], step, radius, bounds=bounds, period=period, **build_options
+            )
+            for w in np.unique(index)
+        }
+        return cls.stack(maps, window, utc_offset)
+
+    @classmethod
+    def stack(cls, maps: dict[int, CliffMap], window: float, utc_offset: float) -> TimeOfDayMaps:
+        """Stack maps on one grid, keyed by window number, along ``window``."""
+        width = max(m.dataset.sizes["component"] for m in maps.values())
+        parts = []
+        for m in maps.values():
+            ds = m.dataset.copy()
+            ds["total_time"] = float(ds.attrs.pop("total_time"))
+            pad = width - ds.sizes["component"]
+            ds = ds.pad(component=(0, pad))
+            ds["weight"] = ds["weight"].fillna(0.0)
+            ds["n_components"] = ds["n_components"].astype(np.int64)
+            parts.append(ds)
+        stacked = xr.concat(parts, dim="window", combine_attrs="drop_conflicts")
+        stacked = stacked.assign_coords(
+            window_start=("window", window * np.asarray(list(maps), dtype=float))
+        )
+        stacked.attrs.update(
+            {
+                "format": FORMAT,
+                "window": float(window),
+                "utc_offset": float(utc_offset),
+                "time_base": "time of day = (time + utc_offset) mod 86400 s",
+            }
+        )
+        return cls(stacked)
+
+    # ------------------------------------------------------------- queries
+    @property
+    def window_starts(self) -> NDArray[np.float64]:
+        """Start of each window that has a map, s of day."""
+        return self.dataset["window_start"].to_numpy()
+
+    def window_index(self, time: ArrayLike) -> NDArray[np.int64]:
+        """Index along ``window`` of the map answering at each time; -1 where none does."""
+        window = float(self.dataset.attrs["window"])
+        tod = time_of_day(time, float(self.dataset.attrs["utc_offset"]))
+        number = np.floor(tod / window)
+        starts = np.round(self.window_starts / window)
+        where = np.searchsorted(starts, number).clip(0, starts.size - 1)
+        return np.where(starts[where] == number, where, -1)
+
+    def map_at_index(self, index: int) -> CliffMap:
+        """The map of the ``index``-th window, as a plain :class:`CliffMap`."""
+        ds = self.dataset.isel(window=index)
+        start = float(ds["window_start"])
+        ds = ds.drop_vars(["window_start", "total_time"])
+        width = int(ds["n_components"].max())
+        ds = ds.isel(component=slice(0, width))
+        ds.attrs = {k: v for k, v in self.dataset.attrs.items() if k != "time_base"}
+        ds.attrs.update(
+            {
+                "format": "cliffmap",
+                "total_time": float(self.dataset["total_time"][index]),
+                "window_start": start,
+            }
+        )
+        return CliffMap(ds)
+
+    def at(self, time: float) -> CliffMap:
+        """The map of the window holding ``time`` (same time base as the table).
+
+        Raises
+        ------
+        KeyError
+            No observations fell in that window.
+        """
+        index = int(self.window_index(time))
+        if index < 0:
+            raise KeyError(f"no map for the window of time {time}")
+        return self.map_at_index(index)
+
+    def logpdf(
+        self, time: ArrayLike, x: ArrayLike, y: ArrayLike, theta: ArrayLike, speed: ArrayLike
+    ) -> NDArray[np.float64]:
+        """Log-density of ``(theta, speed)`` at ``(x, y)`` under the map of each time's window.
+
+        Broadcast; NaN where the window has no map or the location no mixture
+        (:meth:`CliffMap.logpdf`, nearest location).
+        """
+        arrays = np.broadcast_arrays(*map(np.asarray, (time, x, y, theta, speed)))
+        t, px, py, th, sp = (a.ravel() for a in arrays)
+        index = self.window_index(t)
+        out = np.full(t.size, np.nan)
+        for k in np.unique(index[index >= 0]):
+            sel = index == k
+            out[sel] = self.map_at_index(int(k)).logpdf(px[sel], py[sel], th[sel], sp[sel])
+        return out.reshape(arrays[0].shape)
+
+    # --------------------------------------------------------------- files
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write all windows to one netCDF-4 file, atomically."""
+        target = Path(path)
+        encoding = {
+            name: {"zlib": True, "complevel": 4}
+            for name, var in self.dataset.data_vars.items()
+            if var.dtype.kind == "f" and var.ndim > 2
+        }
+        with atomic_path(target) as tmp:
+            self.dataset.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+        return target
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> TimeOfDayMaps:
+        """Read a file written by :meth:`save`; every window's map is checked like a map file."""
+        path = Path(path)
+        if not path.is_file():
+            raise MapFormatError("no such map file", path)
+        try:
+            with xr.open_dataset(path, engine="h5netcdf") as opened:
+                ds = opened.load()
+        except Exception as exc:  # h5py/h5netcdf raise many types on corrupt files
+            raise MapFormatError(
+                f"not a readable netCDF file ({type(exc).__name__})", path
+            ) from None
+        if ds.attrs.get("format") != FORMAT:
+            raise MapFormatError(f"not a time-of-day map file (no format='{FORMAT}')", path)
+        maps = cls(ds)
+        for index in range(ds.sizes.get("window", 0)):
+            _check_layout(maps.map_at_index(index).dataset, path)
+        return maps
+
+    def __repr__(self) -> str:
+        hours = ", ".join(f"{s / 3600:g}" for s in self.window_starts)
+        window = float(self.dataset.attrs["window"])
+        return f"<TimeOfDayMaps: {self.window_starts.size} windows of {window:g} s, at h {hours}>"
