@@ -275,6 +275,20 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
     is_flag=True,
     help="Continue an interrupted build of the same inputs and options from its checkpoint.",
 )
+@click.option(
+    "--window",
+    type=click.FloatRange(0, 86400, min_open=True),
+    default=None,
+    help="Time-of-day maps: one map per clock window of this many seconds, in one file.",
+)
+@click.option(
+    "--utc-offset",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="With --window: seconds added to the input's time before taking the time of day "
+    "(local time from Unix epoch times, e.g. 32400 for Osaka).",
+)
 @click.option("-o", "--output", required=True, type=click.Path(), help="Map file (.nc).")
 @_user_errors
 def build(
@@ -294,20 +308,48 @@ def build(
     jobs: int,
     quiet: bool,
     resume: bool,
+    window: float | None,
+    utc_offset: float,
     output: str,
 ) -> None:
     """Build a CLiFF-map from observation files INPUTS and save it as netCDF.
 
     Finished tiles of locations are kept in a hidden folder beside the output
     (.MAP.nc.checkpoint) until the map is written; after an interruption,
-    the same command with --resume fits only what is left.
+    the same command with --resume fits only what is left.  With --window,
+    one map per window of the clock is written (cliffmap.temporal), without
+    checkpoints.
     """
     from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, build_map
 
     out = _output_path(output)
+    if window is not None and resume:
+        raise InputError("--resume does not apply to --window builds (they keep no checkpoint)")
     explicit = _parse_reader_options(reader_options)
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
     observations = read_inputs(inputs, fmt, explicit, **common)
+    if window is not None:
+        from cliffmap.temporal import TimeOfDayMaps
+
+        maps = TimeOfDayMaps.build(
+            observations,
+            window,
+            utc_offset=utc_offset,
+            step=step,
+            radius=radius,
+            bounds=_parse_bounds(bounds),
+            locations="stations" if at_stations else None,
+            min_observations=DEFAULT_MIN_OBSERVATIONS
+            if min_observations is None
+            else min_observations,
+            sensor=sensor,
+            jobs=jobs,
+            progress=not quiet,
+            selection=selection,
+        )
+        maps.save(out)
+        click.echo(f"{out}: {maps!r}", err=True)
+        return
     cliffmap = build_map(
         observations,
         step=step,
@@ -371,6 +413,49 @@ def describe(cliffmap: Any) -> dict[str, Any]:
         "source": ds.attrs.get("source"),
         "format_version": ds.attrs.get("format_version"),
     }
+
+
+@cli.command()
+@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@_input_options
+@click.option(
+    "--decay",
+    type=click.FloatRange(0, 1),
+    default=1.0,
+    show_default=True,
+    help="Weight of the map's old statistics (1: all observations alike; <1: forget).",
+)
+@click.option("--jobs", "-j", type=JOBS, default=1, show_default=True)
+@click.option("-o", "--output", required=True, type=click.Path(), help="Updated map file (.nc).")
+@_user_errors
+def update(
+    map_file: str,
+    inputs: tuple[str, ...],
+    fmt: str,
+    frame_rate: float | None,
+    no_dequantize: bool,
+    seed: int,
+    reader_options: tuple[str, ...],
+    decay: float,
+    jobs: int,
+    output: str,
+) -> None:
+    """Fold the observations of INPUTS into MAP_FILE without refitting (cliffmap.online)."""
+    from cliffmap.cliffmap import load
+    from cliffmap.online import update_details
+
+    out = _output_path(output)
+    old = load(map_file)
+    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
+    observations = read_inputs(inputs, fmt, _parse_reader_options(reader_options), **common)
+    result = update_details(old, observations, decay=decay, jobs=jobs)
+    result.map.save(out)
+    click.echo(
+        f"{out}: {summary_line(result.map)}; {result.n_new_components} components added, "
+        f"{result.n_removed_components} removed",
+        err=True,
+    )
 
 
 @cli.command()

@@ -1,0 +1,129 @@
+"""Time-of-day maps (cliffmap.temporal) and the CLI of time: build --window, update."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+import cliffmap
+from cliffmap import online
+from cliffmap.cli import cli
+from cliffmap.errors import MapFormatError
+from cliffmap.temporal import TimeOfDayMaps, time_of_day
+
+TWO_PI = 2 * np.pi
+MIDNIGHT = 1_351_004_400.0  # 2012-10-24 00:00 in Osaka (UTC+9), Unix epoch s
+OSAKA = 9 * 3600.0
+
+
+def flow(rng, n, theta, start, length=3000.0):
+    """``n`` observations heading ``theta`` over [0, 2]², in [start, start + length) s."""
+    return pd.DataFrame(
+        {
+            "time": np.sort(rng.uniform(start, start + length, n)),
+            "x": rng.uniform(0, 2, n),
+            "y": rng.uniform(0, 2, n),
+            "theta": rng.normal(theta, 0.15, n) % TWO_PI,
+            "speed": np.abs(rng.normal(1.0, 0.1, n)),
+        }
+    )
+
+
+@pytest.fixture
+def morning_evening(rng):
+    """East-bound at 9 h, west-bound at 18 h local time (epoch times)."""
+    return pd.concat(
+        [flow(rng, 1500, 0.0, MIDNIGHT + 9 * 3600), flow(rng, 1500, np.pi, MIDNIGHT + 18 * 3600)],
+        ignore_index=True,
+    )
+
+
+def build(frame, **kwargs):
+    return TimeOfDayMaps.build(
+        frame, 3600, utc_offset=OSAKA, step=1.0, radius=1.0, period=1.0, **kwargs
+    )
+
+
+def test_time_of_day_is_the_local_clock():
+    np.testing.assert_allclose(
+        time_of_day(MIDNIGHT + np.array([0, 3600.5, 86400 + 60]), OSAKA), [0, 3600.5, 60]
+    )
+
+
+def test_each_window_holds_its_own_flow(morning_evening):
+    maps = build(morning_evening)
+    np.testing.assert_array_equal(maps.window_starts, [9 * 3600, 18 * 3600])
+    morning = maps.at(MIDNIGHT + 9.5 * 3600)
+    evening = maps.at(MIDNIGHT + 86400 + 18.2 * 3600)  # the next day, same clock window
+    assert abs(morning.dominant_flow(1.0, 1.0)[0]) < 0.05 or morning.dominant_flow(1, 1)[0] > 6.2
+    assert abs(evening.dominant_flow(1.0, 1.0)[0] - np.pi) < 0.05
+    # the window maps equal maps built from the window's observations alone
+    alone = cliffmap.build_map(
+        morning_evening.iloc[:1500], 1.0, 1.0, bounds=(0, 2, 0, 2), period=1.0
+    )
+    np.testing.assert_allclose(morning.dataset["weight"], alone.dataset["weight"])
+    with pytest.raises(KeyError):
+        maps.at(MIDNIGHT + 12 * 3600)
+
+
+def test_logpdf_picks_the_window_of_each_time(morning_evening):
+    maps = build(morning_evening)
+    t = MIDNIGHT + np.array([9.5, 18.5, 12.0]) * 3600
+    got = maps.logpdf(t, 1.0, 1.0, np.pi, 1.0)
+    assert got[1] > 0 > got[0] and np.isnan(got[2])
+    np.testing.assert_allclose(got[1], maps.at(t[1]).logpdf(1.0, 1.0, np.pi, 1.0))
+
+
+def test_round_trip(morning_evening, tmp_path):
+    maps = build(morning_evening)
+    back = TimeOfDayMaps.load(maps.save(tmp_path / "tod.nc"))
+    assert back.dataset.identical(maps.dataset)
+    with pytest.raises(MapFormatError, match="time-of-day"):
+        TimeOfDayMaps.load(maps.at(MIDNIGHT + 9.5 * 3600).save(tmp_path / "one.nc"))
+
+
+def write_atc(frame, path):
+    """The 6-column 1 Hz ATC layout: time, person id, x, y, speed, motion angle."""
+    table = frame.assign(person=np.arange(len(frame)) // 10)
+    table[["time", "person", "x", "y", "speed", "theta"]].to_csv(path, index=False, header=False)
+    return str(path)
+
+
+@pytest.mark.slow
+def test_cli_build_window_and_update(morning_evening, rng, tmp_path):
+    runner = CliRunner()
+    data = write_atc(morning_evening, tmp_path / "day.csv")
+    tod = tmp_path / "tod.nc"
+    args = ["build", data, "--format", "atc", "--step", "1", "--radius", "1", "-q"]
+    result = runner.invoke(
+        cli, [*args, "--window", "3600", "--utc-offset", "32400", "-o", str(tod)]
+    )
+    assert result.exit_code == 0, result.output
+    assert TimeOfDayMaps.load(tod).window_starts.size == 2
+
+    first, out = tmp_path / "first.nc", tmp_path / "updated.nc"
+    assert runner.invoke(cli, [*args, "-o", str(first)]).exit_code == 0
+    batch = write_atc(flow(rng, 1000, 2.0, MIDNIGHT + 86400), tmp_path / "batch.csv")
+    result = runner.invoke(
+        cli, ["update", str(first), batch, "--format", "atc", "--decay", "0.5", "-o", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    updated = cliffmap.load(out)
+    assert updated.dataset.attrs["online_updates"] == 1
+    assert updated.dataset["n_moving"].sum() > cliffmap.load(first).dataset["n_moving"].sum()
+    assert online.component_mass(updated).sum() > 0
+
+
+def test_cli_update_user_errors(morning_evening, tmp_path):
+    runner = CliRunner()
+    data = write_atc(morning_evening, tmp_path / "day.csv")
+    result = runner.invoke(cli, ["update", str(tmp_path / "none.nc"), data, "-o", "x.nc"])
+    assert result.exit_code == 2 and "no such map file" in result.output
+    m = tmp_path / "m.nc"
+    runner.invoke(cli, ["build", data, "--format", "atc", "-q", "-o", str(m)])
+    result = runner.invoke(
+        cli, ["update", str(m), data, "--decay", "2", "-o", str(tmp_path / "o.nc")]
+    )
+    assert result.exit_code == 2 and not (tmp_path / "o.nc").exists()
