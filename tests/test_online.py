@@ -53,8 +53,8 @@ def test_same_distribution_keeps_the_mixture(rng):
     updated = online.update(start, observations(rng, 3000, 6.1, 1.2, t0=200))
     assert np.array_equal(updated.dataset["n_components"], start.dataset["n_components"])
     for location in range(start.n_locations):
-        w0, mu0, cov0 = start.mixture(location)
-        w1, mu1, cov1 = updated.mixture(location)
+        _w0, mu0, cov0 = start.mixture(location)
+        _w1, mu1, cov1 = updated.mixture(location)
         assert np.abs(np.angle(np.exp(1j * (mu1[:, 0] - mu0[:, 0])))).max() < 0.03
         np.testing.assert_allclose(mu1[:, 1], mu0[:, 1], atol=0.02)
         np.testing.assert_allclose(cov1, cov0, rtol=0.2, atol=1e-3)
@@ -71,7 +71,9 @@ def test_decay_tracks_a_changed_flow(rng):
         m = online.update(m, observations(rng, 2000, 3.3, 1.5, t0=200 * (k + 1)), decay=0.3)
         scores.append(np.mean(m.logpdf(**held_out[["x", "y", "theta", "speed"]])))
     w, mu, _ = heaviest(m, 4)
-    assert abs(mu[0] - 3.3) < 0.05 and abs(mu[1] - 1.5) < 0.02 and w > 0.95
+    assert abs(mu[0] - 3.3) < 0.05
+    assert abs(mu[1] - 1.5) < 0.02
+    assert w > 0.95
     assert np.all(np.diff(scores) > 0)
     # without decay the old flow keeps its share: one old batch against four new ones
     kept = build(observations(rng, 2000, 0.2, 1.0))

@@ -72,7 +72,8 @@ def test_logpdf_picks_the_window_of_each_time(morning_evening):
     maps = build(morning_evening)
     t = MIDNIGHT + np.array([9.5, 18.5, 12.0]) * 3600
     got = maps.logpdf(t, 1.0, 1.0, np.pi, 1.0)
-    assert got[1] > 0 > got[0] and np.isnan(got[2])
+    assert got[1] > 0 > got[0]
+    assert np.isnan(got[2])
     np.testing.assert_allclose(got[1], maps.at(t[1]).logpdf(1.0, 1.0, np.pi, 1.0))
 
 
@@ -120,10 +121,12 @@ def test_cli_update_user_errors(morning_evening, tmp_path):
     runner = CliRunner()
     data = write_atc(morning_evening, tmp_path / "day.csv")
     result = runner.invoke(cli, ["update", str(tmp_path / "none.nc"), data, "-o", "x.nc"])
-    assert result.exit_code == 2 and "no such map file" in result.output
+    assert result.exit_code == 2
+    assert "no such map file" in result.output
     m = tmp_path / "m.nc"
     runner.invoke(cli, ["build", data, "--format", "atc", "-q", "-o", str(m)])
     result = runner.invoke(
         cli, ["update", str(m), data, "--decay", "2", "-o", str(tmp_path / "o.nc")]
     )
-    assert result.exit_code == 2 and not (tmp_path / "o.nc").exists()
+    assert result.exit_code == 2
+    assert not (tmp_path / "o.nc").exists()

@@ -45,11 +45,12 @@ New components.  A batch observation outside the ``novelty`` ellipse
 (Mahalanobis, χ² with 2 degrees of freedom) of every component of its
 location is not explained by the map.  Where a location has at least
 ``min_observations`` more of them than its mixture leaves outside anyway
-(:math:`(1 - \text{novelty})` of its batch observations), an :class:`~cliffmap.fit.SWGMM` (mean shift,
-EM) is fitted to them alone and its components join the mixture with no
-anchor; this is also how a location without a mixture gets one.  After EM,
-components with a mixing factor below ``min_weight`` or a mass below
-``min_count`` are removed and the rest renormalised.
+(:math:`(1 - \text{novelty})` of its batch observations), an
+:class:`~cliffmap.fit.SWGMM` (mean shift, EM) is fitted to them alone and its
+components join the mixture with no anchor; this is also how a location
+without a mixture gets one.  After EM, components with a mixing factor below
+``min_weight`` or a mass below ``min_count`` are removed and the rest
+renormalised.
 
 p̄ and q̄.  The durations behind eqs. 6–7 are decayed alike:
 :math:`T \leftarrow \lambda T + T_\text{batch}` for :math:`T_o, T_m, T_t`,
