@@ -66,6 +66,7 @@ locations.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -111,6 +112,7 @@ def _used(ds: xr.Dataset) -> NDArray[np.bool_]:
     return np.arange(ds.sizes["component"])[None, :] < ds["n_components"].to_numpy()[:, None]
 
 
+@dataclass
 class UpdateResult:
     """What :func:`update_details` did.
 
@@ -128,13 +130,10 @@ class UpdateResult:
         Components removed after EM.
     """
 
-    def __init__(
-        self, cliffmap: CliffMap, objective: list[float], n_new: int, n_removed: int
-    ) -> None:
-        self.map = cliffmap
-        self.objective = objective
-        self.n_new_components = n_new
-        self.n_removed_components = n_removed
+    map: CliffMap
+    objective: list[float]
+    n_new_components: int
+    n_removed_components: int
 
 
 def update(cliffmap: CliffMap, observations: pd.DataFrame, **options: Any) -> CliffMap:
@@ -386,7 +385,7 @@ def update_details(
     cliffmap : CliffMap
         The current map; its locations and radius are kept.
     observations : pandas.DataFrame
-        The new batch (:mod:`cliffmap.observations`); it may be empty.
+        The new batch (:mod:`cliffmap.observations`), not empty.
     decay : float
         :math:`\lambda \in [0, 1]`, the weight of the old statistics.
     max_iter, tol : int, float
