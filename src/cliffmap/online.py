@@ -82,7 +82,7 @@ from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
 from cliffmap.grid import Grid, associate, motion_times
 from cliffmap.observations import validate
-from cliffmap.swgmm import _precision, logsumexp, windings
+from cliffmap.swgmm import _precision, logsumexp, winding_range
 
 __all__ = ["MASS", "UpdateResult", "component_mass", "update", "update_details"]
 
@@ -177,8 +177,23 @@ class _Mixtures:
         return mu, cov
 
 
+def _winding_groups(pair_loc: NDArray, mix: _Mixtures) -> list[tuple[NDArray, NDArray]]:
+    """Pairs grouped by the windings their location needs: ``(pair indices, offsets 2πk)``.
+
+    Each location sums the windings its widest component needs
+    (:func:`cliffmap.swgmm.windings`), not the widest of the whole map.
+    """
+    _, cov = mix.safe()
+    var = np.where(mix.active, cov[..., 0, 0], 0.0).max(axis=1, initial=0.0)
+    count = winding_range(np.sqrt(var))[pair_loc]
+    return [
+        (np.flatnonzero(count == w), TWO_PI * np.arange(-w, w + 1, dtype=float))
+        for w in np.unique(count)
+    ]
+
+
 def _pair_terms(
-    theta: NDArray, rho: NDArray, pair_loc: NDArray, mix: _Mixtures
+    theta: NDArray, rho: NDArray, pair_loc: NDArray, mix: _Mixtures, offsets: NDArray
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     r"""Per (pair, component, winding): log π + log N, the residuals u, v and the quadratic form.
 
@@ -186,7 +201,6 @@ def _pair_terms(
     the components of each pair's own location (padding: ``-inf``).
     """
     mu, cov = mix.safe()
-    offsets = windings(cov[mix.active]) if mix.active.any() else np.zeros(1)
     a, b, c, logdet = (t[pair_loc] for t in _precision(cov))
     u = angle_difference(theta[:, None], mu[pair_loc, :, 0])[..., None] + offsets
     v = rho[:, None] - mu[pair_loc, :, 1]
@@ -195,6 +209,26 @@ def _pair_terms(
         log_w = np.log(mix.w)[pair_loc]
     log_joint = log_w[..., None] - np.log(TWO_PI) - 0.5 * logdet[..., None] - 0.5 * quad
     return log_joint, u, v, quad
+
+
+def _e_step(
+    theta: NDArray, rho: NDArray, pair_loc: NDArray, mix: _Mixtures
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    r"""Eq. 8 on the batch, summed over windings as soon as possible.
+
+    Returns the log-density of each pair, and per (pair, component) the
+    responsibility :math:`\sum_k\eta_{pjk}`, :math:`\sum_k\eta_{pjk}u_{pjk}`,
+    :math:`\sum_k\eta_{pjk}u_{pjk}^2` and the speed residual :math:`v_{pj}`.
+    """
+    shape = (theta.size, mix.w.shape[1])
+    log_point = np.empty(theta.size)
+    resp, eu, euu, v = (np.empty(shape) for _ in range(4))
+    for sel, offsets in _winding_groups(pair_loc, mix):
+        log_joint, u, v[sel], _ = _pair_terms(theta[sel], rho[sel], pair_loc[sel], mix, offsets)
+        log_point[sel] = logsumexp(log_joint, axis=(1, 2))
+        eta = np.exp(log_joint - log_point[sel, None, None])
+        resp[sel], eu[sel], euu[sel] = eta.sum(axis=2), (eta * u).sum(axis=2), (eta * u * u).sum(2)
+    return log_point, resp, eu, euu, v
 
 
 def _location_sums(values: NDArray, starts: NDArray) -> NDArray:
@@ -221,8 +255,9 @@ def _anchor_term(anchor: tuple[NDArray, NDArray, NDArray], mix: _Mixtures) -> ND
 
 
 def _m_step(
-    eta: NDArray,
-    u: NDArray,
+    resp: NDArray,
+    eu: NDArray,
+    euu: NDArray,
     v: NDArray,
     starts: NDArray,
     anchor: tuple[NDArray, NDArray, NDArray],
@@ -231,12 +266,11 @@ def _m_step(
 ) -> tuple[_Mixtures, NDArray]:
     """Pool anchor and batch moments about the current means (module docstring)."""
     mass_a, mean_a, scatter_a = anchor
-    resp = eta.sum(axis=2)
     n_b = _location_sums(resp, starts)
-    s_u = _location_sums((eta * u).sum(axis=2), starts)
+    s_u = _location_sums(eu, starts)
     s_v = _location_sums(resp * v, starts)
-    s_uu = _location_sums((eta * u * u).sum(axis=2), starts)
-    s_uv = _location_sums((eta * u).sum(axis=2) * v, starts)
+    s_uu = _location_sums(euu, starts)
+    s_uv = _location_sums(eu * v, starts)
     s_vv = _location_sums(resp * v * v, starts)
     mu, _ = mix.safe()
     e_u = angle_difference(mean_a[..., 0], mu[..., 0])
@@ -289,9 +323,12 @@ def _add_novel_components(
     anchor plus its share of the explained pairs, a new one's share of the
     unexplained pairs.
     """
-    _, _, _, quad = _pair_terms(theta, rho, pair_loc, mix)
-    quad = np.where(mix.active[pair_loc][..., None], quad, np.inf)
-    novel = quad.min(axis=(1, 2), initial=np.inf) > chi2.ppf(novelty, 2)
+    nearest = np.full(theta.size, np.inf)  # smallest Mahalanobis² to any component
+    for sel, offsets in _winding_groups(pair_loc, mix):
+        quad = _pair_terms(theta[sel], rho[sel], pair_loc[sel], mix, offsets)[3]
+        quad = np.where(mix.active[pair_loc[sel]][..., None], quad, np.inf)
+        nearest[sel] = quad.min(axis=(1, 2), initial=np.inf)
+    novel = nearest > chi2.ppf(novelty, 2)
     n_loc = mix.w.shape[0]
     n_novel = np.bincount(pair_loc[novel], minlength=n_loc)
     n_pairs = np.bincount(pair_loc, minlength=n_loc)
@@ -354,15 +391,13 @@ def _em(
     mass = anchor[0] * mix.active
     objective: list[float] = []
     for _ in range(max_iter + 1):
-        log_joint, u, v, _ = _pair_terms(theta, rho, pair_loc, mix)
-        log_point = logsumexp(log_joint, axis=(1, 2))
+        log_point, resp, eu, euu, v = _e_step(theta, rho, pair_loc, mix)
         value = log_point.sum() + _anchor_term(anchor, mix).sum()
         objective.append(float(value / theta.size))
         converged = len(objective) > 1 and abs(objective[-1] - objective[-2]) < tol
         if converged or len(objective) == max_iter + 1:
             break
-        eta = np.exp(log_joint - log_point[:, None, None])
-        mix, mass = _m_step(eta, u, v, starts, anchor, mix, reg_covar)
+        mix, mass = _m_step(resp, eu, euu, v, starts, anchor, mix, reg_covar)
     return mix, mass, objective
 
 
@@ -371,8 +406,8 @@ def update_details(
     observations: pd.DataFrame,
     *,
     decay: float = 1.0,
-    max_iter: int = 20,
-    tol: float = 1e-4,
+    max_iter: int = 5,
+    tol: float = 1e-3,
     novelty: float = 0.99,
     min_observations: int | None = None,
     min_count: float = 3.0,
@@ -390,7 +425,9 @@ def update_details(
         :math:`\lambda \in [0, 1]`, the weight of the old statistics.
     max_iter, tol : int, float
         EM stops after ``max_iter`` iterations or when the objective per
-        batch pair changes by less than ``tol`` nats.
+        batch pair changes by less than ``tol`` nats.  A few iterations
+        suffice: on ATC hour 10 folded into hour 9, the held-out NLL of hour
+        11 is 1.587 after 2, 1.582 after 5, 1.579 after 20 iterations.
     novelty : float
         Probability of the χ²₂ ellipse outside which an observation is
         unexplained by a component.
