@@ -1,6 +1,7 @@
 """Online update against batch refit on the hourly ATC splits: held-out NLL and time.
 
     python benchmarks/eval_online.py [--data DIR] [--decays 1.0,0.5] [--csv OUT.csv]
+    python benchmarks/eval_online.py --tables-from OUT.csv      # print the tables again
 
 For the hours 9..19 of 24 Oct 2012, in order, every model folds in that hour's train split
 and is scored on the *next* hour's test split (other people, split by person id):
@@ -70,7 +71,11 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=Path("/work/shared/data/atc-20121024-1hz"))
     parser.add_argument("--decays", default="1.0,0.5")
     parser.add_argument("--csv", type=Path, default=None)
+    parser.add_argument("--tables-from", type=Path, default=None, help="Only print the tables.")
     args = parser.parse_args()
+    if args.tables_from:
+        print_tables(pd.read_csv(args.tables_from))
+        return
     decays = [float(d) for d in args.decays.split(",")]
 
     train = {h: read_split(args.data, h, "train") for h in HOURS}
@@ -134,19 +139,26 @@ def main() -> None:
     table = pd.DataFrame(rows)
     if args.csv:
         table.to_csv(args.csv, index=False)
+    print_tables(table)
+
+
+def print_tables(table: pd.DataFrame) -> None:
+    """Per-hour NLL, median NLL and time; averages over the hours after the first."""
     nll = table.pivot(index="hour", columns="model", values="nll")
     seconds = table.pivot(index="hour", columns="model", values="seconds")
     print(markdown(nll, "{:.3f}", "NLL [nats] on the next hour's test split"))
     median = table.pivot(index="hour", columns="model", values="median_nll")
     print(markdown(median, "{:.3f}", "median NLL [nats]"))
     print(markdown(seconds, "{:.1f}", "wall time of the step [s]"))
-    summary = table.groupby("model").agg(
+    later = table[table.hour > HOURS[0]]  # at the first hour all our maps are the same fit
+    summary = later.groupby("model").agg(
         nll=("nll", "mean"),
         median_nll=("median_nll", "mean"),
         cover=("cover", "mean"),
-        seconds=("seconds", "sum"),
+        seconds=("seconds", lambda s: s.sum(min_count=1)),
     )
-    print(markdown(summary, "{:.3f}", "averages over the hours; total seconds"))
+    title = f"hours {HOURS[0] + 1}..{HOURS[-1]}: mean of the hourly values; total seconds"
+    print(markdown(summary, "{:.3f}", title))
 
 
 def markdown(frame: pd.DataFrame, number: str, title: str) -> str:
