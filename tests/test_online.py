@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 import cliffmap
+import cliffmap.io.map_csv
 from cliffmap import online
 from cliffmap.errors import InputError
 
@@ -146,3 +147,32 @@ def test_bad_decay_is_a_user_error(rng):
     m = build(observations(rng, 200, 0.2, 1.0))
     with pytest.raises(InputError, match="decay"):
         online.update(m, observations(rng, 10, 0.2, 1.0), decay=1.5)
+
+
+def test_atc_next_hour_improves_and_reference_maps_update(data_dir):
+    """Real data: folding hour 10 into an hour-9 map scores hour 11's people better."""
+    root = data_dir / "atc-20121024-1hz"
+    part = root / "split_data_random"
+
+    def crop(frame):  # a busy 12 m x 8 m hall keeps the test short
+        return frame[frame.x.between(18, 30) & frame.y.between(-20, -12)]
+
+    hour9 = crop(cliffmap.read(part / "atc-1024-9_train.csv"))
+    hour10 = crop(cliffmap.read(part / "atc-1024-10_train.csv"))
+    test = crop(cliffmap.read(part / "atc-1024-11_test.csv"))
+    test = test[test.speed > 0]
+    start = cliffmap.build_map(hour9, 1.0, 1.0, bounds=(18, 30, -20, -12))
+    result = online.update_details(start, hour10, decay=0.5)
+    assert np.all(np.diff(result.objective) >= -1e-9)
+    cols = test[["x", "y", "theta", "speed"]]
+    before, after = start.logpdf(**cols), result.map.logpdf(**cols)
+    both = np.isfinite(before) & np.isfinite(after)
+    assert both.sum() > 500
+    assert np.mean(after[both]) > np.mean(before[both]) + 0.1
+    # a foreign map (Zhu et al.'s online CSV: no moving count, no durations) can be updated
+    reference = cliffmap.io.map_csv.read_csv(
+        root / "reference_cliffmaps_online" / "atc_1024_9_10.csv", layout="online", invalid="drop"
+    )
+    with pytest.raises(InputError, match="radius"):
+        online.update(reference, hour10)
+    assert np.isfinite(online.update(reference, hour10, radius=1.0).logpdf(**cols)).mean() > 0.9

@@ -411,6 +411,7 @@ def update_details(
     novelty: float = 0.99,
     min_observations: int | None = None,
     min_count: float = 3.0,
+    radius: float | None = None,
     jobs: int = 1,
 ) -> UpdateResult:
     r"""Fold a batch of observations into a map (module docstring).
@@ -436,6 +437,9 @@ def update_details(
         the map's ``min_observations`` attribute, else 10.
     min_count : float
         Components with less (decayed) mass are removed.
+    radius : float, optional
+        Association radius, m; default the map's ``radius`` attribute (maps
+        read from foreign CSV files have none).
     jobs : int
         Processes for the new-component fits.
 
@@ -448,6 +452,9 @@ def update_details(
     if not 0.0 < novelty < 1.0:
         raise InputError(f"novelty must be in (0, 1), not {novelty}", column="novelty")
     ds = cliffmap.dataset
+    radius = radius if radius is not None else ds.attrs.get("radius")
+    if radius is None:
+        raise InputError("the map records no association radius; give radius", column="radius")
     params = _fit_params(ds)
     if min_observations is None:
         min_observations = int(ds.attrs.get("min_observations", 10))
@@ -461,7 +468,7 @@ def update_details(
     cov_all = ds["covariance"].to_numpy()
 
     grid = _grid(cliffmap)
-    loc, idx = associate(grid, obs["x"].to_numpy(), obs["y"].to_numpy(), float(ds.attrs["radius"]))
+    loc, idx = associate(grid, obs["x"].to_numpy(), obs["y"].to_numpy(), float(radius))
     speed = obs["speed"].to_numpy()
     moving = speed[idx] > 0
     theta, rho = obs["theta"].to_numpy()[idx[moving]], speed[idx[moving]]
@@ -516,6 +523,7 @@ def update_details(
 
     times = _batch_times(ds, loc, obs["time"].to_numpy()[idx], moving, len(grid), obs)
     new_ds = _updated_dataset(ds, (w_all, mu_all, cov_all, mass, n_comp), times, decay, loc, moving)
+    new_ds.attrs["radius"] = float(radius)
     return UpdateResult(CliffMap(new_ds), objective, n_new, n_removed)
 
 
