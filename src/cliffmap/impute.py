@@ -43,30 +43,37 @@ from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.grid import Grid
 
-__all__ = ["MIN_MOVING", "impute", "sparse_map", "trust_mc", "trust_nw"]
+__all__ = ["MIN_MOVING", "impute", "sparse_map", "subgrid", "trust_mc", "trust_nw"]
 
 #: A target whose draws move with a smaller probability gets no mixture: it
 #: would take more than 10¹² draws to collect its velocities.
 MIN_MOVING = 1e-12
 
 
-def sparse_map(cliffmap: CliffMap, spacing: float) -> CliffMap:
-    """Keep the locations of a regular map that lie on a ``spacing``-metre sub-grid.
+def subgrid(cliffmap: CliffMap, spacing: float) -> tuple[NDArray[np.int64], tuple[int, int]]:
+    """Indices of a regular map's locations on a ``spacing``-metre sub-grid, and its shape.
 
     The sub-grid starts at the map's first location (the lower-left corner);
     ``spacing`` must be a whole multiple of the map's step.
     """
     step = float(cliffmap.dataset.attrs.get("step", np.nan))
     if cliffmap.grid_shape is None or not np.isfinite(step):
-        raise InputError("sparse_map needs a map on a regular grid")
+        raise InputError("a sparse sub-grid needs a map on a regular grid")
     ratio = spacing / step
     if not (ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
         raise InputError(f"spacing {spacing} m is not a whole multiple of the step {step} m")
     every = round(ratio)
     ny, nx = cliffmap.grid_shape
     rows, cols = np.arange(0, ny, every), np.arange(0, nx, every)
-    keep = (rows[:, None] * nx + cols[None, :]).ravel()
+    return (rows[:, None] * nx + cols[None, :]).ravel(), (rows.size, cols.size)
+
+
+def sparse_map(cliffmap: CliffMap, spacing: float) -> CliffMap:
+    """Keep the locations of a regular map on a ``spacing``-metre sub-grid (:func:`subgrid`)."""
+    keep, (n_rows, n_cols) = subgrid(cliffmap, spacing)
+    step = float(cliffmap.dataset.attrs["step"])
     ds = cliffmap.dataset.isel(location=keep)
+    ds.attrs = dict(ds.attrs)  # isel shares the attrs dict with the dense map
     ds.attrs.update(
         {
             "step": float(spacing),
@@ -77,8 +84,8 @@ def sparse_map(cliffmap: CliffMap, spacing: float) -> CliffMap:
                 float(cliffmap.y.min()),
                 float(cliffmap.y.max()),
             ],
-            "grid_ny": int(rows.size),
-            "grid_nx": int(cols.size),
+            "grid_ny": int(n_rows),
+            "grid_nx": int(n_cols),
         }
     )
     return CliffMap(ds)

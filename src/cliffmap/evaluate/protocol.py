@@ -1,0 +1,436 @@
+r"""The paper's evaluation protocol (Kucner et al. 2017, Sec. IV-A, Table I; DESIGN.md §5).
+
+For one recording (a day), at every location of a dense map (0.5 m step,
+0.5 m radius) with at least ``min_observations`` observations, the k-NN
+divergence of eq. 19 (bits, d = 2, θ periodic) is measured between the
+observations there and ``m`` samples drawn from each model of that location:
+
+``cliff``
+    the dense CLiFF-map;
+``histogram``
+    the per-location histogram baseline (bins of ``theta_bin`` rad ×
+    ``speed_bin`` m/s, :mod:`cliffmap.evaluate.histogram`);
+``hist_interp``
+    the histograms of a sparse sub-grid, bilinearly interpolated to the other
+    locations (the 4-nearest-histogram reconstruction baseline);
+``mc``, ``nw``
+    the dense map rebuilt from its sparse sub-grid by Monte Carlo or
+    Nadaraya–Watson imputation (:mod:`cliffmap.impute`), for every kernel size
+    of the sweep (Fig. 9).
+
+Reconstructions (``hist_interp``, ``mc``, ``nw``) are scored at the locations
+*not* on the sub-grid — the ones that were rebuilt; the kept ones are the
+dense map itself.
+
+Two protocols:
+
+``in-sample`` (the paper's)
+    every model is fitted to all observations and compared with the same
+    observations;
+``held-out``
+    the tracks are split at random (seeded, by track id) into a fitting half
+    and a scoring half; the models are fitted to the first and compared with
+    the observations of the second at the same locations.  A model that
+    over-fits (a fine histogram) wins in-sample and loses here.
+
+Choices the paper leaves open, stated here:
+
+* ``m = max(n, min_samples)`` samples per location, for every model alike
+  (the estimator's :math:`\log(m/(n-1))` term corrects for ``m ≠ n``);
+* the axes are scaled once per location from its observations alone
+  (:func:`~cliffmap.evaluate.divergence.default_scale` of the observations),
+  so every model of a location is measured with the same metric;
+* *empty* (no-motion) observations: where a sensor samples time (``sensor ==
+  "stations"``), the observations include the zero-speed rows and every
+  model's sample is empty with probability :math:`1 - \bar p` (the dense
+  map's p̄ at that location), an empty observation being ρ = 0 at a uniform
+  θ; a fixed camera's track velocities are motion only, and so are the samples;
+* every draw uses its own seeded stream ``(seed, protocol, method, spacing,
+  kernel, location)``, so the result is deterministic and independent of
+  ``jobs``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+from tqdm.auto import tqdm
+
+from cliffmap import swgmm
+from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, build_map
+from cliffmap.circular import TWO_PI, wrap_angle
+from cliffmap.cliffmap import CliffMap
+from cliffmap.errors import InputError
+from cliffmap.evaluate.divergence import default_scale, knn_divergence
+from cliffmap.evaluate.histogram import HistogramMap
+from cliffmap.grid import Grid, associate
+from cliffmap.impute import impute, sparse_map, subgrid
+
+__all__ = [
+    "COLUMNS",
+    "METHODS",
+    "PROTOCOLS",
+    "DayEvaluation",
+    "Protocol",
+    "evaluate_day",
+    "location_observations",
+    "split_tracks",
+]
+
+#: Models compared, in the order of the paper's Table I.
+METHODS = ("cliff", "histogram", "hist_interp", "mc", "nw")
+
+#: ``in-sample`` is the paper's protocol; ``held-out`` scores on other tracks.
+PROTOCOLS = ("in-sample", "held-out")
+
+#: Columns of the per-location results.
+COLUMNS = [
+    "day",
+    "protocol",
+    "method",
+    "spacing_m",
+    "kernel_m",
+    "location",
+    "x",
+    "y",
+    "n_observations",
+    "n_samples",
+    "divergence_bits",
+]
+
+Sampler = Callable[[int, int, np.random.Generator], "NDArray[np.float64] | None"]
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """Every setting of an evaluation (defaults: the paper's where it gives them).
+
+    Attributes
+    ----------
+    step, radius : float
+        Dense map, m (paper: 0.5 and 0.5).
+    spacings : tuple of float
+        Sparse sub-grids, m (paper: 1 and 4).
+    kernels : tuple of float
+        Kernel sizes σ of the imputation sweep, m (paper Fig. 9).
+    theta_bin, speed_bin : float
+        Histogram bins, rad and m/s (paper: 0.12 rad, 1–2.25 m/s by day).
+    k : int
+        Neighbour order of the divergence estimator.
+    min_samples : int
+        Fewest samples drawn from a model at a location (``m = max(n, this)``).
+    virtual_samples : int
+        Virtual observations per imputed location.
+    min_observations : int
+        Fewest observations for a location to be fitted and scored.
+    test_fraction : float
+        Share of the tracks scored in the held-out protocol.
+    seed : int
+        Seed of every random choice.
+    protocols : tuple of str
+        Which of :data:`PROTOCOLS` to run.
+    """
+
+    step: float = 0.5
+    radius: float = 0.5
+    spacings: tuple[float, ...] = (1.0, 4.0)
+    kernels: tuple[float, ...] = (0.25, 0.5, 1.0, 2.0)
+    theta_bin: float = 0.12
+    speed_bin: float = 1.0
+    k: int = 1
+    min_samples: int = 500
+    virtual_samples: int = 500
+    min_observations: int = DEFAULT_MIN_OBSERVATIONS
+    test_fraction: float = 0.5
+    seed: int = 0
+    protocols: tuple[str, ...] = PROTOCOLS
+
+    def __post_init__(self) -> None:
+        unknown = set(self.protocols) - set(PROTOCOLS)
+        if unknown or not self.protocols:
+            raise InputError(f"protocols must be among {PROTOCOLS}, not {sorted(unknown)}")
+        if not 0 < self.test_fraction < 1:
+            raise InputError(f"test_fraction must be in (0, 1), not {self.test_fraction}")
+        for name in ("step", "radius", "theta_bin", "speed_bin"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"{name} must be positive, not {getattr(self, name)}")
+        if any(not s > 0 for s in (*self.spacings, *self.kernels)):
+            raise InputError("spacings and kernels must be positive sizes in metres")
+        if self.k < 1 or self.min_samples < 1 or self.virtual_samples < 1:
+            raise InputError("k, min_samples and virtual_samples must be >= 1")
+
+
+@dataclass
+class DayEvaluation:
+    """What :func:`evaluate_day` measured, and the maps behind its figures.
+
+    Attributes
+    ----------
+    results : pandas.DataFrame
+        One row per (protocol, method, spacing, kernel, location), columns
+        :data:`COLUMNS`; ``divergence_bits`` is NaN where the model has no
+        distribution at a location that has observations.
+    dense : dict
+        Protocol → the dense CLiFF-map fitted in it.
+    reconstructions : dict
+        ``(protocol, spacing, method, kernel)`` → the sparse input
+        (``method == "sparse"``, kernel None) or the imputed map.
+    seconds : float
+        Wall time of the whole evaluation.
+    """
+
+    results: pd.DataFrame
+    dense: dict[str, CliffMap] = field(default_factory=dict)
+    reconstructions: dict[tuple[str, float, str, float | None], CliffMap] = field(
+        default_factory=dict
+    )
+    seconds: float = 0.0
+
+
+def split_tracks(
+    observations: pd.DataFrame, test_fraction: float, seed: int
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Split the observations by track into a fitting and a scoring part.
+
+    Each track goes to the scoring part with probability ``test_fraction``
+    (a seeded permutation of the sorted track ids), so no person's velocities
+    are on both sides.
+    """
+    if "track_id" not in observations:
+        raise InputError(
+            "the held-out protocol splits by track: these observations have no track_id",
+            column="track_id",
+        )
+    tracks = np.unique(observations["track_id"].to_numpy())
+    if tracks.size < 2:
+        raise InputError("the held-out protocol needs at least two tracks", column="track_id")
+    order = np.random.default_rng([seed, 1]).permutation(tracks.size)
+    n_test = min(tracks.size - 1, max(1, round(test_fraction * tracks.size)))
+    test = np.isin(observations["track_id"].to_numpy(), tracks[order[:n_test]])
+    fit, score = observations[~test], observations[test]
+    fit.attrs, score.attrs = dict(observations.attrs), dict(observations.attrs)
+    return fit, score
+
+
+def location_observations(
+    cliffmap: CliffMap, observations: pd.DataFrame, radius: float, *, include_empty: bool
+) -> list[NDArray[np.float64]]:
+    """The (θ, ρ) observations within ``radius`` of every location of a map.
+
+    With ``include_empty`` the zero-speed rows are kept (as ρ = 0 and a
+    uniform θ, seeded by location, since an empty observation has no
+    direction); otherwise only moving observations.
+    """
+    speed = observations["speed"].to_numpy()
+    rows = np.ones(speed.size, dtype=bool) if include_empty else speed > 0
+    table = observations[rows]
+    loc, idx = associate(
+        Grid.points(cliffmap.x, cliffmap.y),
+        table["x"].to_numpy(),
+        table["y"].to_numpy(),
+        radius,
+    )
+    order = np.argsort(loc, kind="stable")
+    loc, idx = loc[order], idx[order]
+    X = np.column_stack([table["theta"].to_numpy()[idx], table["speed"].to_numpy()[idx]])
+    starts = np.searchsorted(loc, np.arange(cliffmap.n_locations + 1))
+    out = [X[starts[i] : starts[i + 1]] for i in range(cliffmap.n_locations)]
+    if include_empty:
+        for i, Xi in enumerate(out):
+            empty = Xi[:, 1] == 0
+            Xi[empty, 0] = np.random.default_rng([i, 2]).uniform(0, TWO_PI, empty.sum())
+    return out
+
+
+def _with_empties(
+    Y: NDArray[np.float64], p_bar: float, rng: np.random.Generator
+) -> NDArray[np.float64]:
+    """Make each sample empty (ρ = 0, uniform θ) with probability ``1 − p̄``."""
+    empty = rng.random(len(Y)) >= p_bar
+    Y[empty] = np.column_stack([rng.uniform(0, TWO_PI, empty.sum()), np.zeros(empty.sum())])
+    return Y
+
+
+def _map_sampler(cliffmap: CliffMap, p_bar: NDArray[np.float64] | None) -> Sampler:
+    def draw(location: int, m: int, rng: np.random.Generator) -> NDArray[np.float64] | None:
+        weights, means, covs = cliffmap.mixture(location)
+        if weights.size == 0:
+            return None
+        Y, _ = swgmm.sample(m, weights, means, covs, rng)
+        return Y if p_bar is None else _with_empties(Y, p_bar[location], rng)
+
+    return draw
+
+
+def _histogram_sampler(hist: HistogramMap, p_bar: NDArray[np.float64] | None) -> Sampler:
+    def draw(location: int, m: int, rng: np.random.Generator) -> NDArray[np.float64] | None:
+        if not hist.counts[location].sum() > 0:
+            return None
+        Y = hist.sample(location, m, rng)
+        return Y if p_bar is None else _with_empties(Y, p_bar[location], rng)
+
+    return draw
+
+
+def _score(
+    observed: list[NDArray[np.float64]],
+    locations: NDArray[np.int64],
+    draw: Sampler,
+    protocol: Protocol,
+    stream: tuple[int, ...],
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Sample sizes and divergences (bits) of one model at the listed locations."""
+    m_of = np.empty(locations.size, dtype=np.int64)
+    bits = np.full(locations.size, np.nan)
+    for j, location in enumerate(locations):
+        X = observed[location]
+        m_of[j] = m = max(len(X), protocol.min_samples)
+        rng = np.random.default_rng([protocol.seed, *stream, int(location)])
+        Y = draw(int(location), m, rng)
+        if Y is None:
+            continue
+        Y[:, 0] = wrap_angle(Y[:, 0])
+        bits[j] = knn_divergence(X, Y, protocol.k, scale=default_scale(X, X), random_state=rng)
+    return m_of, bits
+
+
+def _millimetres(value: float | None) -> int:
+    return 0 if value is None else round(1000 * value)
+
+
+@dataclass
+class _Scorer:
+    """Scores models against one protocol's observations and collects the rows."""
+
+    day: str
+    name: str
+    index: int
+    dense: CliffMap
+    observed: list[NDArray[np.float64]]
+    protocol: Protocol
+    bar: tqdm
+    frames: list[pd.DataFrame] = field(default_factory=list)
+
+    def __call__(
+        self,
+        method: str,
+        spacing: float,
+        kernel: float | None,
+        draw: Sampler,
+        at: NDArray[np.int64],
+    ) -> None:
+        stream = (self.index, METHODS.index(method), _millimetres(spacing), _millimetres(kernel))
+        m, bits = _score(self.observed, at, draw, self.protocol, stream)
+        n = np.array([len(self.observed[i]) for i in at], dtype=np.int64)
+        frame = {
+            "day": self.day,
+            "protocol": self.name,
+            "method": method,
+            "spacing_m": spacing,
+            "kernel_m": np.nan if kernel is None else kernel,
+            "location": at,
+            "x": self.dense.x[at],
+            "y": self.dense.y[at],
+            "n_observations": n,
+            "n_samples": m,
+            "divergence_bits": bits,
+        }
+        self.frames.append(pd.DataFrame(frame, columns=COLUMNS))
+        self.bar.update()
+
+
+def evaluate_day(
+    observations: pd.DataFrame,
+    protocol: Protocol | None = None,
+    *,
+    day: str = "",
+    jobs: int = 1,
+    progress: bool = False,
+) -> DayEvaluation:
+    """Run the evaluation of one recording (module docstring) and return every per-location score.
+
+    Parameters
+    ----------
+    observations : pandas.DataFrame
+        The day's observations (:func:`cliffmap.read`), dequantized where the
+        positions are whole pixels (DESIGN.md §5).
+    protocol : Protocol, optional
+        The settings; default :class:`Protocol` ().
+    day : str
+        Name written in the ``day`` column.
+    jobs : int
+        Parallel processes for the map fits.
+    progress : bool
+        Show a progress bar of the steps on stderr.
+    """
+    protocol = protocol or Protocol()
+    started = time.perf_counter()
+    stations = observations.attrs.get("sensor") == "stations"
+    place: dict[str, object] = {"locations": "stations"} if stations else {"step": protocol.step}
+    options = {"radius": protocol.radius, "min_observations": protocol.min_observations,
+               "jobs": jobs, **place}  # fmt: skip
+    full = build_map(observations, **options)
+    if not stations:  # every protocol on the grid of the whole day
+        options["bounds"] = (full.x.min(), full.x.max(), full.y.min(), full.y.max())
+    on_grid = full.grid_shape is not None
+    per_protocol = 2 + on_grid * len(protocol.spacings) * (1 + 2 * len(protocol.kernels))
+    evaluation = DayEvaluation(pd.DataFrame(columns=COLUMNS))
+    bar = tqdm(total=len(protocol.protocols) * per_protocol, desc=f"evaluating {day}",
+               disable=not progress, leave=False)  # fmt: skip
+    frames: list[pd.DataFrame] = []
+    with bar:
+        for index, name in enumerate(protocol.protocols):
+            if name == "in-sample":
+                fit, scored, dense = observations, observations, full
+            else:
+                fit, scored = split_tracks(observations, protocol.test_fraction, protocol.seed)
+                dense = build_map(fit, **options)
+            evaluation.dense[name] = dense
+            observed = location_observations(dense, scored, protocol.radius,
+                                             include_empty=stations)  # fmt: skip
+            score = _Scorer(day, name, index, dense, observed, protocol, bar)
+            _score_protocol(score, fit, evaluation, stations=stations, jobs=jobs)
+            frames += score.frames
+    evaluation.results = pd.concat(frames, ignore_index=True)
+    evaluation.seconds = time.perf_counter() - started
+    return evaluation
+
+
+def _score_protocol(
+    score: _Scorer, fit: pd.DataFrame, evaluation: DayEvaluation, *, stations: bool, jobs: int
+) -> None:
+    """Every model of one protocol: dense CLiFF and histogram, then each sparse reconstruction."""
+    protocol, dense = score.protocol, score.dense
+    n = np.array([len(X) for X in score.observed])
+    scored_at = np.flatnonzero(n >= max(protocol.min_observations, protocol.k + 1))
+    p_bar = dense.dataset["motion_probability"].to_numpy() if stations else None
+    hist = HistogramMap.from_observations(
+        Grid.points(dense.x, dense.y), fit, protocol.radius, protocol.theta_bin,
+        protocol.speed_bin,
+    )  # fmt: skip
+    score("cliff", protocol.step, None, _map_sampler(dense, p_bar), scored_at)
+    score("histogram", protocol.step, None, _histogram_sampler(hist, p_bar), scored_at)
+    if dense.grid_shape is None:
+        return
+    for spacing in protocol.spacings:
+        kept, _ = subgrid(dense, spacing)
+        keep = np.zeros(dense.n_locations, dtype=bool)
+        keep[kept] = True
+        targets = scored_at[~keep[scored_at]]
+        sparse = sparse_map(dense, spacing)
+        evaluation.reconstructions[(score.name, spacing, "sparse", None)] = sparse
+        interp = hist.interpolate(keep, spacing)
+        score("hist_interp", spacing, None, _histogram_sampler(interp, None), targets)
+        for kernel in protocol.kernels:
+            for method in ("mc", "nw"):
+                rebuilt = impute(sparse, method, kernel, n_samples=protocol.virtual_samples,
+                                 random_state=protocol.seed, jobs=jobs)  # fmt: skip
+                if not (np.allclose(rebuilt.x, dense.x) and np.allclose(rebuilt.y, dense.y)):
+                    raise RuntimeError("the imputed grid differs from the dense grid")
+                evaluation.reconstructions[(score.name, spacing, method, kernel)] = rebuilt
+                score(method, spacing, kernel, _map_sampler(rebuilt, None), targets)

@@ -1,0 +1,338 @@
+"""Tables and figures of an evaluation (paper Table I and Figs. 6–9, 11–12).
+
+Everything here is drawn from the per-location results of
+:func:`cliffmap.evaluate.protocol.evaluate_day` (columns
+:data:`~cliffmap.evaluate.protocol.COLUMNS`), so a figure can be redrawn from
+the CSV without refitting anything.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from cliffmap import plot as plots
+from cliffmap.cliffmap import CliffMap
+from cliffmap.evaluate.protocol import DayEvaluation, Protocol
+from cliffmap.fileutil import atomic_path
+
+__all__ = [
+    "PAPER_TABLE_I_MEAN",
+    "SUMMARY_COLUMNS",
+    "divergence_maps_figure",
+    "kernel_boxplot_figure",
+    "markdown_table",
+    "reconstruction_figure",
+    "summary",
+    "table_one",
+    "write_report",
+]
+
+#: Columns of ``summary.csv``.
+SUMMARY_COLUMNS = ["day", "method", "spacing_m", "kernel_m", "mean_divergence_bits", "n_locations"]
+
+#: The "Mean" row of the paper's Table I (bits; nine September days, MATLAB code).
+PAPER_TABLE_I_MEAN = {
+    "CLiFF": 4.872,
+    "Hist.": 5.447,
+    "Hist. interp 1m": 6.046,
+    "Hist. interp 4m": 6.115,
+    "MC 1m": 5.527,
+    "MC 4m": 6.087,
+    "NW 1m": 5.833,
+    "NW 4m": 6.144,
+}
+
+
+def summary(results: pd.DataFrame) -> pd.DataFrame:
+    """Mean divergence and number of scored locations per (day, method, spacing, kernel).
+
+    Locations where a model has no distribution (NaN) are not counted; the
+    rows keep the order of first appearance.
+    """
+    keys = ["day", "method", "spacing_m", "kernel_m"]
+    scored = results[np.isfinite(results["divergence_bits"])]
+    table = (
+        scored.groupby(keys, sort=False, dropna=False)["divergence_bits"]
+        .agg(mean_divergence_bits="mean", n_locations="count")
+        .reset_index()
+    )
+    return table[SUMMARY_COLUMNS]
+
+
+def table_one(table: pd.DataFrame, kernel: float) -> pd.DataFrame:
+    """The shape of the paper's Table I: one row per day and a mean row, in bits.
+
+    ``table`` is a :func:`summary` of one protocol; the MC and NW columns are
+    those of the given kernel size (the full sweep is in ``table`` itself).
+    """
+    columns: dict[str, pd.Series] = {}
+
+    def column(name: str, method: str, spacing: float | None, with_kernel: bool) -> None:
+        rows = table[table["method"] == method]
+        if spacing is not None:
+            rows = rows[np.isclose(rows["spacing_m"], spacing)]
+        if with_kernel:
+            rows = rows[np.isclose(rows["kernel_m"], kernel)]
+        columns[name] = rows.set_index("day")["mean_divergence_bits"]
+
+    column("CLiFF", "cliff", None, False)
+    column("Hist.", "histogram", None, False)
+    spacings = sorted(table.loc[table["method"] == "hist_interp", "spacing_m"].unique())
+    for method, label, with_kernel in (
+        ("hist_interp", "Hist. interp", False),
+        ("mc", "MC", True),
+        ("nw", "NW", True),
+    ):
+        for spacing in spacings:
+            column(f"{label} {spacing:g}m", method, spacing, with_kernel)
+    days = list(dict.fromkeys(table["day"]))
+    out = pd.DataFrame(columns).reindex(days)
+    out.loc["Mean"] = out.mean()
+    out.index.name = "day"
+    return out
+
+
+def markdown_table(frame: pd.DataFrame, digits: int = 3) -> str:
+    """A pipe table of ``frame`` (index as the first column), numbers to ``digits`` places."""
+
+    def cell(value: object) -> str:
+        if isinstance(value, float | np.floating):
+            return "" if np.isnan(value) else f"{value:.{digits}f}"
+        return str(value)
+
+    header = [str(frame.index.name or ""), *map(str, frame.columns)]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for index, row in frame.iterrows():
+        lines.append("| " + " | ".join([cell(index), *map(cell, row.to_list())]) + " |")
+    return "\n".join(lines)
+
+
+def kernel_boxplot_figure(results: pd.DataFrame, title: str = "") -> Figure:
+    """Box plots of divergence against kernel size, MC beside NW, per spacing (paper Fig. 9).
+
+    The dense CLiFF-map's divergences are the leftmost box of each panel, as
+    the reference the reconstructions are "close to".
+    """
+    spacings = sorted(results.loc[results["method"].isin(["mc", "nw"]), "spacing_m"].unique())
+    figure = Figure(figsize=(5.5 * max(1, len(spacings)), 4.5), layout="constrained")
+    axes = figure.subplots(1, max(1, len(spacings)), squeeze=False)[0]
+    dense = results.loc[results["method"] == "cliff", "divergence_bits"].dropna()
+    for ax, spacing in zip(axes, spacings, strict=False):
+        rows = results[np.isclose(results["spacing_m"], spacing)]
+        kernels = sorted(rows["kernel_m"].dropna().unique())
+        data, positions, colours = [dense.to_numpy()], [0.0], ["0.6"]
+        for i, kernel in enumerate(kernels, start=1):
+            for offset, method, colour in ((-0.18, "mc", "tab:blue"), (0.18, "nw", "tab:orange")):
+                sel = rows[(rows["method"] == method) & np.isclose(rows["kernel_m"], kernel)]
+                data.append(sel["divergence_bits"].dropna().to_numpy())
+                positions.append(i + offset)
+                colours.append(colour)
+        boxes = ax.boxplot(
+            data, positions=positions, widths=0.3, patch_artist=True, showfliers=False
+        )
+        for patch, colour in zip(boxes["boxes"], colours, strict=True):
+            patch.set_facecolor(colour)
+        ax.set_xticks(range(len(kernels) + 1), ["dense", *(f"{k:g}" for k in kernels)])
+        ax.set_xlabel("kernel size σ [m]")
+        ax.set_ylabel("divergence [bits]")
+        ax.set_title(f"from a {spacing:g} m sub-grid")
+        ax.plot([], [], "s", color="tab:blue", label="MC")
+        ax.plot([], [], "s", color="tab:orange", label="NW")
+        ax.legend(loc="upper right")
+    figure.suptitle(title)
+    return figure
+
+
+def divergence_maps_figure(
+    cliffmap: CliffMap, results: pd.DataFrame, panels: list[tuple[str, pd.DataFrame]]
+) -> Figure:
+    """Divergence per location as a map and as a histogram, one column per model (Figs. 6–8).
+
+    ``panels`` lists (title, rows of ``results`` for one model); all maps
+    share one colour scale.
+    """
+    figure = Figure(figsize=(4.8 * len(panels), 7.5), layout="constrained")
+    axes = figure.subplots(2, len(panels), squeeze=False, height_ratios=[3, 2])
+    finite = results["divergence_bits"].to_numpy()
+    finite = finite[np.isfinite(finite)]
+    low, high = np.quantile(finite, [0.02, 0.98]) if finite.size else (0.0, 1.0)
+    bins = np.linspace(low, high, 30)
+    for (title, rows), top, bottom in zip(panels, axes[0], axes[1], strict=True):
+        values = np.full(cliffmap.n_locations, np.nan)
+        values[rows["location"].to_numpy()] = rows["divergence_bits"].to_numpy()
+        plots.plot_values(cliffmap, values, top, cmap="magma_r", label="bits", title=title)
+        for artist in top.collections:
+            artist.set_clim(low, high)
+        scored = rows["divergence_bits"].dropna()
+        bottom.hist(scored.clip(low, high), bins=bins, color="0.4")
+        bottom.set_xlabel(f"divergence [bits]; mean {scored.mean():.2f}, n = {scored.size}")
+        bottom.set_ylabel("locations")
+    return figure
+
+
+def reconstruction_figure(sparse: CliffMap, mc: CliffMap, nw: CliffMap, title: str) -> Figure:
+    """Sparse input, MC and NW reconstructions side by side (paper Figs. 11–12)."""
+    figure = Figure(figsize=(16, 5.2), layout="constrained")
+    axes = figure.subplots(1, 3)
+    for ax, (name, cliffmap) in zip(axes, (("sparse input", sparse), ("MC", mc), ("NW", nw)),
+                                    strict=True):  # fmt: skip
+        plots.plot_modes(cliffmap, ax, min_weight=0.05)
+        kernel = cliffmap.dataset.attrs.get("kernel")
+        ax.set_title(name if kernel is None else f"{name}, kernel {float(kernel):g} m")
+    axes[0].plot(sparse.x, sparse.y, "+", color="tab:blue", ms=7, mew=1.2)
+    figure.suptitle(title)
+    return figure
+
+
+def _slug(value: float) -> str:
+    return f"{value:g}".replace(".", "p")
+
+
+def write_report(
+    directory: Path,
+    evaluations: dict[str, DayEvaluation],
+    protocol: Protocol,
+    *,
+    table_kernel: float,
+    notes: dict[str, str] | None = None,
+    dpi: int = 120,
+) -> list[Path]:
+    """Write every table and figure of an evaluation into ``directory`` (each file atomically).
+
+    Files: ``divergence.csv`` (every per-location score), ``summary.csv`` (the
+    paper's in-sample protocol, :data:`SUMMARY_COLUMNS`), ``summary_heldout.csv``,
+    ``table1.md``/``table1.csv`` (and ``_heldout``), ``REPORT.md`` (settings,
+    sample counts, wall times, both tables beside the paper's), and per day
+    ``<day>/kernels_<protocol>.png`` (Fig. 9), ``<day>/divergence_maps.png``
+    (Figs. 6–8) and ``<day>/reconstruction_<s>m.png`` (Figs. 11–12).
+
+    Returns the paths written.
+    """
+    directory.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+
+    def text(path: Path, content: str) -> None:
+        with atomic_path(path) as tmp:
+            Path(tmp).write_text(content, encoding="utf-8")
+        written.append(path)
+
+    def csv(path: Path, frame: pd.DataFrame, index: bool = False) -> None:
+        with atomic_path(path) as tmp:
+            frame.to_csv(tmp, index=index, float_format="%.6g")
+        written.append(path)
+
+    def figure(path: Path, fig: Figure) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        plots.save_figure(fig, path, dpi=dpi)
+        written.append(path)
+
+    results = pd.concat([e.results for e in evaluations.values()], ignore_index=True)
+    csv(directory / "divergence.csv", results)
+    tables = {}
+    for name, suffix in (("in-sample", ""), ("held-out", "_heldout")):
+        rows = results[results["protocol"] == name]
+        if rows.empty:
+            continue
+        table = summary(rows)
+        csv(directory / f"summary{suffix}.csv", table)
+        tables[name] = table_one(table, table_kernel)
+        csv(directory / f"table1{suffix}.csv", tables[name], index=True)
+        text(directory / f"table1{suffix}.md", markdown_table(tables[name]) + "\n")
+
+    for day, evaluation in evaluations.items():
+        folder = directory / day
+        for name in evaluation.dense:
+            rows = evaluation.results[evaluation.results["protocol"] == name]
+            if rows["method"].isin(["mc", "nw"]).any():
+                title = f"{day}, {name}: reconstruction vs kernel"
+                figure(folder / f"kernels_{name}.png", kernel_boxplot_figure(rows, title))
+        rows = evaluation.results[evaluation.results["protocol"] == protocol.protocols[0]]
+        dense = evaluation.dense[protocol.protocols[0]]
+        panels = [("dense CLiFF-map", rows[rows["method"] == "cliff"]),
+                  ("dense histogram", rows[rows["method"] == "histogram"])]  # fmt: skip
+        for spacing in protocol.spacings:
+            at = np.isclose(rows["spacing_m"], spacing)
+            for method, label in (("mc", "MC"), ("nw", "NW")):
+                sel = rows[
+                    at & (rows["method"] == method) & np.isclose(rows["kernel_m"], table_kernel)
+                ]
+                if not sel.empty:
+                    panels.append((f"{label} from {spacing:g} m, σ = {table_kernel:g} m", sel))
+            sel = rows[at & (rows["method"] == "hist_interp")]
+            if not sel.empty:
+                panels.append((f"hist. interp. from {spacing:g} m", sel))
+        figure(folder / "divergence_maps.png", divergence_maps_figure(dense, rows, panels))
+        for spacing in protocol.spacings:
+            key = (protocol.protocols[0], spacing)
+            wanted = (("sparse", None), ("mc", table_kernel), ("nw", table_kernel))
+            parts = [evaluation.reconstructions.get((*key, m, k)) for m, k in wanted]
+            if all(p is not None for p in parts):
+                title = f"{day}: rebuilt from a {spacing:g} m sub-grid"
+                path = folder / f"reconstruction_{_slug(spacing)}m.png"
+                figure(path, reconstruction_figure(*parts, title))
+    text(directory / "REPORT.md", _report_text(evaluations, protocol, tables, table_kernel, notes))
+    return written
+
+
+def _report_text(
+    evaluations: dict[str, DayEvaluation],
+    protocol: Protocol,
+    tables: dict[str, pd.DataFrame],
+    table_kernel: float,
+    notes: dict[str, str] | None,
+) -> str:
+    results = pd.concat([e.results for e in evaluations.values()], ignore_index=True)
+    counts = results.groupby("protocol")["n_observations"].describe()[["min", "50%", "max"]]
+    samples = results.groupby("protocol")["n_samples"].describe()[["min", "50%", "max"]]
+    paper = pd.DataFrame([PAPER_TABLE_I_MEAN], index=["paper (Table I mean)"])
+    lines = [
+        "# cliffmap evaluate",
+        "",
+        "Divergence (eq. 19, k-NN, bits, d = 2, θ periodic) between the observations at each",
+        "location and samples drawn from each model there (Kucner et al. 2017, Sec. IV-A).",
+        "",
+        "## Settings",
+        "",
+        f"- dense map: step {protocol.step:g} m, radius {protocol.radius:g} m; "
+        f"scored locations have >= {protocol.min_observations} observations",
+        f"- sparse sub-grids: {', '.join(f'{s:g}' for s in protocol.spacings)} m; "
+        f"kernels σ: {', '.join(f'{k:g}' for k in protocol.kernels)} m; "
+        f"{protocol.virtual_samples} virtual observations per imputed location",
+        f"- histogram bins: {protocol.theta_bin:g} rad × {protocol.speed_bin:g} m/s",
+        f"- k = {protocol.k}; samples per location m = max(n, {protocol.min_samples}); "
+        f"seed {protocol.seed}",
+        f"- held-out: {protocol.test_fraction:.0%} of the tracks scored, the rest fitted",
+        f"- Table I's MC and NW columns use σ = {table_kernel:g} m (every kernel: summary.csv)",
+        "- reconstructions are scored at the rebuilt locations only (not on the sub-grid)",
+        "",
+        "Observations per scored location (min / median / max):",
+        "",
+        markdown_table(counts, digits=0),
+        "",
+        "Samples drawn per location and model:",
+        "",
+        markdown_table(samples, digits=0),
+        "",
+        "## Days",
+        "",
+    ]
+    for day, evaluation in evaluations.items():
+        note = (notes or {}).get(day, "")
+        lines.append(f"- {day}: {evaluation.seconds:.1f} s{'; ' + note if note else ''}")
+    for name, table in tables.items():
+        lines += ["", f"## Table I, {name}", "", markdown_table(table)]
+    lines += [
+        "",
+        "For comparison, the paper's mean row (nine September 2009 days, its own code):",
+        "",
+        markdown_table(paper),
+        "",
+        "Compare orderings and gaps, not digits: the absolute bits depend on the",
+        "estimator's scaling, the samples drawn and the dequantization (DESIGN.md §5).",
+        "",
+    ]
+    return "\n".join(lines)
