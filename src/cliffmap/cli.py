@@ -26,7 +26,7 @@ from cliffmap.io import FORMATS
 
 __all__ = ["main"]
 
-MAP_EXPORTS = ("xml", "csv")
+MAP_EXPORTS = ("xml", "csv", "html")
 FIGURE_TYPES = ("png", "pdf", "svg", "jpg", "jpeg", "eps", "tif", "tiff", "webp")
 JOBS = click.IntRange(min=-1)  # -1 = all cores; 0 is refused in _jobs
 LAYERS = ("modes", "motion", "trust", "observations", "location")
@@ -226,7 +226,7 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
 
 
 @cli.command()
-@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("inputs", nargs=-1, required=True, type=click.Path())  # a ROS2 bag is a folder
 @_input_options
 @click.option("--step", type=float, default=0.5, show_default=True, help="Grid spacing [m].")
 @click.option(
@@ -435,7 +435,7 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
 @click.option(
     "--data",
     multiple=True,
-    type=click.Path(dir_okay=False),
+    type=click.Path(),  # a ROS2 bag is a folder
     help="Observation file(s) for the observations/location layers (default: the map's own input).",
 )
 @click.option(
@@ -506,18 +506,20 @@ def plot(
     "target",
     type=click.Choice(MAP_EXPORTS),
     required=True,
-    help="xml: CLiFF-map MATLAB / ROS cliffmap_ros; csv: 11 columns of CLiFF-LHMP.",
+    help="xml: CLiFF-map MATLAB / ROS cliffmap_ros; csv: 11 columns of CLiFF-LHMP; "
+    "html: interactive page (needs plotly).",
 )
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
 @_user_errors
 def export(map_file: str, target: str, output: str) -> None:
-    """Export a map for other tools (ROS cliffmap_ros XML, CLiFF-LHMP CSV)."""
+    """Export a map for other tools (ROS cliffmap_ros XML, CLiFF-LHMP CSV, HTML page)."""
     from cliffmap.cliffmap import load
-    from cliffmap.io import map_csv, map_xml
+    from cliffmap.io import map_csv, map_html, map_xml
 
     out = _output_path(output)
     cliffmap = load(map_file)
-    (map_xml.write_xml if target == "xml" else map_csv.write_csv)(cliffmap, out)
+    writers = {"xml": map_xml.write_xml, "csv": map_csv.write_csv, "html": map_html.write_html}
+    writers[target](cliffmap, out)
     click.echo(f"{out}: {target}", err=True)
 
 

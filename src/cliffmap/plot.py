@@ -35,6 +35,8 @@ from cliffmap.fileutil import atomic_path
 
 __all__ = [
     "ORIENTATION_CMAP",
+    "arrow_scale",
+    "map_step",
     "mode_table",
     "plot_location",
     "plot_modes",
@@ -140,6 +142,21 @@ def _spacing(x: NDArray[np.float64], y: NDArray[np.float64]) -> float:
     return float(np.median(distance[:, 1])) or 1.0
 
 
+def map_step(cliffmap: CliffMap) -> float:
+    """The map's grid step, or half the typical distance between arbitrary locations."""
+    step = float(cliffmap.dataset.attrs.get("step", np.nan))
+    return step if np.isfinite(step) and step > 0 else _spacing(cliffmap.x, cliffmap.y) / 2
+
+
+def arrow_scale(cliffmap: CliffMap, speeds: NDArray[np.float64]) -> float:
+    """Arrow length per unit speed (m per m/s) of mode arrows.
+
+    A mode at the 95th percentile of ``speeds`` spans 0.9 :func:`map_step`.
+    """
+    typical = float(np.quantile(speeds, 0.95)) if len(speeds) else 1.0
+    return 0.9 * map_step(cliffmap) / max(typical, 1e-9)
+
+
 def plot_modes(
     cliffmap: CliffMap,
     ax: Axes | None = None,
@@ -157,13 +174,9 @@ def plot_modes(
     """
     ax = _axes(ax)
     modes = mode_table(cliffmap, min_weight)
-    step = float(cliffmap.dataset.attrs.get("step", np.nan))
-    if not (np.isfinite(step) and step > 0):
-        step = _spacing(cliffmap.x, cliffmap.y) / 2
+    step = map_step(cliffmap)
     if scale is None:
-        reach = step
-        typical = float(np.quantile(modes["speed"], 0.95)) if len(modes) else 1.0
-        scale = 0.9 * reach / max(typical, 1e-9)
+        scale = arrow_scale(cliffmap, modes["speed"].to_numpy())
     _orientation_arrows(ax, modes, scale, width=0.0035, headwidth=3.5)
     fitted = int((cliffmap.dataset["n_components"] > 0).sum())
     _frame(ax, f"CLiFF-map modes, mixing factor > {min_weight:g} ({fitted} locations)")

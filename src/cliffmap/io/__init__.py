@@ -20,6 +20,7 @@ from cliffmap.io.readers import (
     read_thor,
     read_thor_magni,
 )
+from cliffmap.io.rosbag import read_rosbag
 
 __all__ = [
     "FORMATS",
@@ -29,6 +30,7 @@ __all__ = [
     "read_edinburgh",
     "read_eth_ucy",
     "read_generic_csv",
+    "read_rosbag",
     "read_station",
     "read_thor",
     "read_thor_magni",

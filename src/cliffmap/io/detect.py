@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from cliffmap.errors import InputError
+from cliffmap.io.rosbag import looks_like_rosbag
 from cliffmap.io.tables import sniff_delimiter, split_line
 from cliffmap.io.text import read_bytes
 
@@ -41,6 +42,8 @@ def _head(path: str | Path) -> tuple[bytes, list[str]]:
 
 def refuse_map(path: str | Path) -> None:
     """InputError if ``path`` is a netCDF or XML file, i.e. a map rather than observations."""
+    if looks_like_rosbag(path):
+        return
     _refuse_map(*_head(path), path)
 
 
@@ -119,7 +122,8 @@ def detect_format(path: str | Path) -> str:
     ATC and THÖR, a location id in column 6 for the wind stations; the ATC
     1 Hz and THÖR layouts are identical: ``"atc"`` is returned for Unix epoch
     times, ``"thor"`` otherwise — they parse the same).  A ``.gz`` suffix is
-    ignored.
+    ignored.  A ROS1 bag (``#ROSBAG V2.0``) or a ROS2 bag folder (or its
+    ``.db3``/``.mcap`` file beside ``metadata.yaml``) is ``"rosbag"``.
 
     Raises
     ------
@@ -128,6 +132,8 @@ def detect_format(path: str | Path) -> str:
         10/11-column map CSV), or its format cannot be told; the message lists
         the ``--format`` choices.
     """
+    if looks_like_rosbag(path):
+        return "rosbag"
     data, lines = _head(path)
     _refuse_map(data, lines, path)
     name = Path(path).name.lower().removesuffix(".gz")

@@ -22,6 +22,7 @@ from cliffmap.io._common import PEDESTRIAN_MAX_SPEED, choice, finish, flag, posi
 from cliffmap.io.detect import detect_format, refuse_map
 from cliffmap.io.edinburgh import read_edinburgh
 from cliffmap.io.generic import read_generic_csv
+from cliffmap.io.rosbag import read_rosbag
 from cliffmap.io.tables import (
     column_namer,
     first_line,
@@ -325,6 +326,7 @@ _READERS = {
     "lhmp": read_thor,
     "eth-ucy": read_eth_ucy,
     "station": read_station,
+    "rosbag": read_rosbag,
 }
 
 
