@@ -172,6 +172,7 @@ def html_figure(cliffmap: CliffMap, *, min_weight: float = 0.05, title: str | No
                     "ticktext": ["0", "π/2", "π", "3π/2", "2π"],
                 },
             },
+            name="orientation colour bar",
             hoverinfo="skip",
             showlegend=False,
         )
