@@ -187,7 +187,8 @@ def _open(path: Path) -> Any:
         raise InputError(INSTALL_HINT, path) from None
     if not path.exists():
         raise InputError("no such file", path)
-    return AnyReader([path], default_typestore=_default_typestore())
+    ros1 = path.suffix == ".bag"  # a ROS1 bag always carries its message definitions
+    return AnyReader([path], default_typestore=None if ros1 else _default_typestore())
 
 
 def _messages(path: Path, topics: list[str] | None) -> tuple[list[list[Any]], set[str]]:
