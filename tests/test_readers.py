@@ -92,6 +92,7 @@ def test_formats_names():
         "lhmp",
         "eth-ucy",
         "station",
+        "rosbag",
     ]
     assert FORMATS["lhmp"] is FORMATS["thor"]
 
