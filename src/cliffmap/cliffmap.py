@@ -261,6 +261,42 @@ class CliffMap:
         """Whether both maps hold identical values and attributes."""
         return bool(self.dataset.identical(other.dataset))
 
+    def components_at(
+        self, location: Any
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Padded mixtures of many locations at once, for vectorised queries.
+
+        Parameters
+        ----------
+        location : array_like of int, shape (n,)
+            Location indices; -1 stands for "no location" (all padding).
+
+        Returns
+        -------
+        weights : ndarray, shape (n, J)
+            Mixing factors; 0 on padding (components beyond ``n_components``).
+        means : ndarray, shape (n, J, 2)
+            (θ, ρ); NaN on padding.
+        covariances : ndarray, shape (n, J, 2, 2)
+            NaN on padding.
+        """
+        index = np.asarray(location, dtype=np.int64).ravel()
+        ds = self.dataset
+        none = index < 0
+        pick = np.where(none, 0, index)
+        weights = np.where(none[:, None], 0.0, ds["weight"].to_numpy()[pick])
+        means = np.stack([ds["mean_theta"].to_numpy()[pick], ds["mean_speed"].to_numpy()[pick]], -1)
+        means[none] = np.nan
+        covariances = ds["covariance"].to_numpy()[pick]
+        covariances[none] = np.nan
+        return weights, means, covariances
+
+    def flow_cost(self, x: Any, y: Any, theta: Any, speed: Any, **options: Any) -> NDArray:
+        """Down-The-CLiFF cost of velocities at points (:func:`cliffmap.cost.flow_cost`)."""
+        from cliffmap.cost import flow_cost
+
+        return flow_cost(self, x, y, theta, speed, **options)
+
     def __repr__(self) -> str:
         fitted = int((self.dataset["n_components"] > 0).sum())
         return f"<CliffMap: {self.n_locations} locations, {fitted} with a distribution>"

@@ -1,0 +1,547 @@
+r"""Long-term human motion prediction with a CLiFF-map (CLiFF-LHMP) and its baseline.
+
+CLiFF-LHMP (Zhu, Rudenko, Kucner, Palmieri, Lilienthal, Stork, "CLiFF-LHMP:
+Using Spatial Dynamics Patterns for Long-Term Human Motion Prediction", IROS
+2023) rolls a person forward from an observed track history, a step
+:math:`\Delta t` at a time, ``n_samples`` times:
+
+1. **Current velocity from the history** (Sec. IV-A): over the observations
+   of the last ``history`` seconds, with Gaussian weights of their age
+   :math:`g_i = \exp(-a_i^2 / 2\sigma^2)`, the speed is
+   :math:`\bar\rho = \sum_i g_i \rho_i / \sum_i g_i` and the heading the
+   direction of :math:`\sum_i g_i \rho_i (\cos\theta_i, \sin\theta_i)`.
+   The speed is then kept for the whole rollout ("speed from history").
+2. **Sample a velocity from the map** (Sec. IV-B): among the fitted
+   locations within the sampling radius :math:`r_s` of the current position,
+   the one with the highest observation ratio :math:`\bar q` (ties: the
+   nearest); a component drawn by its mixing factor, an orientation
+   :math:`\theta_s` drawn from it (wrapped to :math:`[0, 2\pi)`).
+3. **Blend it with the current heading** :math:`\theta_c` (eq. 6):
+   :math:`\lambda = \exp(-\beta\,\mathrm{wrap}(\theta_s - \theta_c)^2)` and the
+   new heading is the circular mean of :math:`\theta_s, \theta_c` with weights
+   :math:`\lambda, 1 - \lambda` — a sampled flow close to the current heading
+   is followed, one far from it (a flow the person is not part of) is not.
+4. **Move** at constant velocity for :math:`\Delta t`:
+   :math:`x \leftarrow x + \bar\rho\,\Delta t\,(\cos\theta, \sin\theta)`.
+
+Where no fitted location lies within :math:`r_s`, ``outside="constant"``
+keeps the heading (the map has nothing to say there); ``outside="stop"``
+ends the rollout there, as the published code does (positions NaN after).
+
+Parameters and their sources (the published code is
+``github.com/test-bai-cpu/CLiFF-LHMP``, ``main.py`` and
+``trajectory_predictor.py``):
+
+==================  ==========  ==========================================================
+parameter           default     source
+==================  ==========  ==========================================================
+``history``         3.2 s       observation time of the paper (8 samples at 2.5 Hz,
+                                ``observed_tracklet_length = 8``)
+``history_sigma``   0.6 s       ``sigma = 1.5`` samples in ``_calculate_current_motion``,
+                                × 0.4 s
+``step``            0.4 s       :math:`\Delta t` of the THÖR runs (``delta_t = 0.4``)
+``beta``            1           ``beta = 1`` (all data sets)
+``radius``          map step    ``sample_radius``: 0.5 m on the 0.5 m THÖR maps, 1 m on the
+                                1 m ATC map
+``n_samples``       20          ``for _ in range(20)`` in ``predict_one_human_traj_mod``
+==================  ==========  ==========================================================
+
+Deliberate differences from the published code: the current position is the
+last observed detection and its velocity counts in the history (the code
+starts from the detection after its 8-sample window); the heading is the
+direction of the weighted mean velocity, so standing-still samples (speed 0,
+angle 0 in the THÖR files) do not pull it towards +x; the sampling radius is
+a distance (the code compares the *squared* distance with it); and the
+orientation alone is drawn (its marginal), since the speed is not used.
+
+The constant-velocity baseline (:func:`constant_velocity`) moves on with the
+same current velocity.  :func:`displacement_errors` and :func:`evaluate`
+score predictions by ADE and FDE.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from cliffmap.circular import angle_difference, wrap_angle
+
+if TYPE_CHECKING:
+    from cliffmap.cliffmap import CliffMap
+
+__all__ = [
+    "BETA",
+    "HISTORY",
+    "HISTORY_SIGMA",
+    "N_SAMPLES",
+    "STEP",
+    "Rollouts",
+    "constant_velocity",
+    "current_motion",
+    "displacement_errors",
+    "evaluate",
+    "predict",
+    "rollout",
+    "split_tracks",
+]
+
+HISTORY = 3.2
+"""Observation time, s (CLiFF-LHMP: 8 samples at 2.5 Hz)."""
+HISTORY_SIGMA = 0.6
+"""σ of the Gaussian weights of the history by age, s (1.5 samples × 0.4 s)."""
+STEP = 0.4
+"""Prediction time step Δt, s."""
+BETA = 1.0
+"""β of the kernel that blends the sampled and the current orientation."""
+N_SAMPLES = 20
+"""Rollouts per track."""
+
+
+def _sorted_tracks(tracks: pd.DataFrame) -> pd.DataFrame:
+    if "track_id" not in tracks.columns:
+        raise ValueError("the observations have no track_id column: prediction needs tracks")
+    return tracks.sort_values(["track_id", "time"], kind="stable")
+
+
+def current_motion(
+    tracks: pd.DataFrame, *, history: float = HISTORY, sigma: float = HISTORY_SIGMA
+) -> pd.DataFrame:
+    r"""The state each track is predicted from: its last detection and current velocity.
+
+    Parameters
+    ----------
+    tracks : pandas.DataFrame
+        Observations with ``track_id`` (:mod:`cliffmap.observations`).
+    history : float
+        Observations younger than this (s, relative to each track's last
+        one) form the history.
+    sigma : float
+        σ of the weights :math:`g_i = \exp(-a_i^2/2\sigma^2)` by age
+        :math:`a_i`, s.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per track, by ``track_id``: ``track_id, time, x, y`` of the
+        last detection, ``speed`` :math:`\sum g_i\rho_i / \sum g_i` and
+        ``theta``, the direction of :math:`\sum g_i \rho_i (\cos\theta_i,
+        \sin\theta_i)` (0 for a track that never moved).
+    """
+    frame = _sorted_tracks(tracks)
+    last = frame.groupby("track_id", sort=True).tail(1).set_index("track_id")
+    age = last["time"].reindex(frame["track_id"]).to_numpy() - frame["time"].to_numpy()
+    keep = age <= history * (1.0 + 1e-9)
+    g = np.exp(-0.5 * (age[keep] / sigma) ** 2)
+    speed, theta = frame["speed"].to_numpy()[keep], frame["theta"].to_numpy()[keep]
+    sums = (
+        pd.DataFrame(
+            {
+                "track_id": frame["track_id"].to_numpy()[keep],
+                "g": g,
+                "g_speed": g * speed,
+                "vx": g * speed * np.cos(theta),
+                "vy": g * speed * np.sin(theta),
+            }
+        )
+        .groupby("track_id", sort=True)
+        .sum()
+    )
+    return pd.DataFrame(
+        {
+            "track_id": last.index.to_numpy(),
+            "time": last["time"].to_numpy(),
+            "x": last["x"].to_numpy(),
+            "y": last["y"].to_numpy(),
+            "speed": (sums["g_speed"] / sums["g"]).to_numpy(),
+            "theta": wrap_angle(np.arctan2(sums["vy"], sums["vx"]).to_numpy()),
+        }
+    )
+
+
+@dataclass(frozen=True)
+class Rollouts:
+    """Predicted positions of many tracks.
+
+    Attributes
+    ----------
+    track_id : ndarray, shape (n_tracks,)
+    time : ndarray, shape (n_tracks, n_steps + 1)
+        ``start time + k Δt``; column 0 is the start.
+    xy : ndarray, shape (n_tracks, n_samples, n_steps + 1, 2)
+        Positions, m; step 0 is the start; NaN after a stopped rollout.
+    """
+
+    track_id: NDArray
+    time: NDArray[np.float64]
+    xy: NDArray[np.float64]
+
+    def to_frame(self) -> pd.DataFrame:
+        """A long table: ``track_id, sample, step, time, x, y`` (steps ≥ 1, finite only)."""
+        n_tracks, n_samples, n_steps, _ = self.xy.shape
+        track, sample, step = np.meshgrid(
+            np.arange(n_tracks), np.arange(n_samples), np.arange(1, n_steps), indexing="ij"
+        )
+        xy = self.xy[:, :, 1:].reshape(-1, 2)
+        frame = pd.DataFrame(
+            {
+                "track_id": self.track_id[track.ravel()],
+                "sample": sample.ravel(),
+                "step": step.ravel(),
+                "time": self.time[track.ravel(), step.ravel()],
+                "x": xy[:, 0],
+                "y": xy[:, 1],
+            }
+        )
+        return frame[np.isfinite(xy).all(axis=1)].reset_index(drop=True)
+
+
+def _steps(horizon: float, step: float) -> int:
+    if not (np.isfinite(step) and step > 0):
+        raise ValueError(f"step must be positive, not {step}")
+    if not (np.isfinite(horizon) and horizon >= step):
+        raise ValueError(f"horizon must be at least one step ({step} s), not {horizon}")
+    return int(np.floor(horizon / step + 1e-9))
+
+
+def constant_velocity(start: pd.DataFrame, horizon: float, *, step: float = STEP) -> Rollouts:
+    r"""The constant-velocity baseline, from the same current velocity as the rollouts.
+
+    .. math:: x_k = x_0 + k\,\Delta t\,\bar\rho\,(\cos\bar\theta, \sin\bar\theta)
+
+    Parameters
+    ----------
+    start : pandas.DataFrame
+        :func:`current_motion`.
+    horizon, step : float
+        s.
+
+    Returns
+    -------
+    Rollouts
+        One sample per track.
+    """
+    k = np.arange(_steps(horizon, step) + 1)
+    reach = start["speed"].to_numpy()[:, None] * k * step
+    theta = start["theta"].to_numpy()[:, None]
+    xy = np.stack(
+        [
+            start["x"].to_numpy()[:, None] + reach * np.cos(theta),
+            start["y"].to_numpy()[:, None] + reach * np.sin(theta),
+        ],
+        axis=-1,
+    )
+    return Rollouts(start["track_id"].to_numpy(), _times(start, k, step), xy[:, None])
+
+
+def _times(start: pd.DataFrame, k: NDArray, step: float) -> NDArray[np.float64]:
+    return start["time"].to_numpy()[:, None] + k[None, :] * step
+
+
+class _Sampler:
+    """Orientations drawn from the map at the location CLiFF-LHMP samples from."""
+
+    def __init__(self, cliffmap: CliffMap, radius: float) -> None:
+        self.cliffmap = cliffmap
+        self.radius = radius
+        ds = cliffmap.dataset
+        self.fitted = np.flatnonzero(ds["n_components"].to_numpy() > 0)
+        self.tree = cKDTree(np.column_stack([cliffmap.x[self.fitted], cliffmap.y[self.fitted]]))
+        q = ds["observation_ratio"].to_numpy()[self.fitted]
+        self.q = np.nan_to_num(q, nan=1.0)
+
+    def locations(self, xy: NDArray[np.float64]) -> NDArray[np.int64]:
+        """Per point, the fitted location within the radius of highest q̄ (ties: nearest), or -1."""
+        hits = self.tree.query_ball_point(xy, self.radius) if len(xy) else []
+        counts = np.fromiter((len(h) for h in hits), np.int64, len(xy))
+        out = np.full(len(xy), -1, dtype=np.int64)
+        if counts.sum() == 0:
+            return out
+        point = np.repeat(np.arange(len(xy)), counts)
+        candidate = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])
+        cx, cy = self.tree.data[candidate, 0], self.tree.data[candidate, 1]
+        distance = np.hypot(xy[point, 0] - cx, xy[point, 1] - cy)
+        order = np.lexsort((distance, -self.q[candidate], point))
+        first = order[np.r_[True, point[order][1:] != point[order][:-1]]]
+        out[point[first]] = self.fitted[candidate[first]]
+        return out
+
+    def orientations(self, location: NDArray[np.int64], rng: np.random.Generator) -> NDArray:
+        """θ drawn from each location's SWGMM: a component by π_j, then N(μθ_j, Σθθ_j), wrapped."""
+        weights, means, covs = self.cliffmap.components_at(location)
+        cumulative = np.cumsum(weights, axis=1)
+        u = rng.random(location.size) * cumulative[:, -1]
+        j = np.minimum((u[:, None] >= cumulative).sum(axis=1), weights.shape[1] - 1)
+        rows = np.arange(location.size)
+        z = rng.standard_normal(location.size)
+        return wrap_angle(means[rows, j, 0] + np.sqrt(covs[rows, j, 0, 0]) * z)
+
+
+def rollout(
+    cliffmap: CliffMap,
+    start: pd.DataFrame,
+    horizon: float,
+    *,
+    n_samples: int = N_SAMPLES,
+    step: float = STEP,
+    beta: float = BETA,
+    radius: float | None = None,
+    outside: str = "constant",
+    random_state: int | np.random.Generator | None = None,
+) -> Rollouts:
+    """CLiFF-LHMP rollouts (module docstring, steps 2–4) of every track at once.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+    start : pandas.DataFrame
+        :func:`current_motion`.
+    horizon : float
+        s; ``floor(horizon / step)`` steps are taken.
+    n_samples : int
+        Rollouts per track.
+    step, beta : float
+        Δt (s) and β.
+    radius : float, optional
+        Sampling radius :math:`r_s`, m; default the map's step (else radius).
+    outside : {"constant", "stop"}
+        Where no fitted location lies within :math:`r_s`: keep the heading,
+        or end the rollout.
+    random_state : int or numpy.random.Generator, optional
+        The same seed gives the same rollouts.
+
+    Returns
+    -------
+    Rollouts
+    """
+    if outside not in ("constant", "stop"):
+        raise ValueError(f"outside must be 'constant' or 'stop', not {outside!r}")
+    if n_samples < 1:
+        raise ValueError(f"n_samples must be at least 1, not {n_samples}")
+    attrs = cliffmap.dataset.attrs
+    r_s = float(radius if radius is not None else attrs.get("step", attrs.get("radius", np.nan)))
+    if not (np.isfinite(r_s) and r_s > 0):
+        raise ValueError(f"the sampling radius must be positive, not {r_s}")
+    n_steps = _steps(horizon, step)
+    rng = np.random.default_rng(random_state)
+    sampler = _Sampler(cliffmap, r_s)
+    repeat = np.repeat
+    xy = np.empty((len(start) * n_samples, n_steps + 1, 2))
+    xy[:, 0] = repeat(start[["x", "y"]].to_numpy(dtype=float), n_samples, axis=0)
+    heading = repeat(start["theta"].to_numpy(dtype=float), n_samples)
+    speed = repeat(start["speed"].to_numpy(dtype=float), n_samples)
+    active = np.ones(heading.size, dtype=bool)
+    for k in range(1, n_steps + 1):
+        location = np.full(heading.size, -1, dtype=np.int64)
+        location[active] = sampler.locations(xy[active, k - 1])
+        found = location >= 0
+        sampled = sampler.orientations(location[found], rng)
+        current = heading[found]
+        lam = np.exp(-beta * angle_difference(sampled, current) ** 2)
+        heading[found] = wrap_angle(
+            np.arctan2(
+                lam * np.sin(sampled) + (1.0 - lam) * np.sin(current),
+                lam * np.cos(sampled) + (1.0 - lam) * np.cos(current),
+            )
+        )
+        if outside == "stop":
+            active &= found
+        move = speed * step
+        xy[:, k, 0] = xy[:, k - 1, 0] + move * np.cos(heading)
+        xy[:, k, 1] = xy[:, k - 1, 1] + move * np.sin(heading)
+        xy[~active, k] = np.nan
+    shaped = xy.reshape(len(start), n_samples, n_steps + 1, 2)
+    k = np.arange(n_steps + 1)
+    return Rollouts(start["track_id"].to_numpy(), _times(start, k, step), shaped)
+
+
+def predict(
+    cliffmap: CliffMap | None,
+    tracks: pd.DataFrame,
+    horizon: float,
+    *,
+    method: str = "cliff",
+    history: float = HISTORY,
+    history_sigma: float = HISTORY_SIGMA,
+    **options: object,
+) -> Rollouts:
+    """Predict every track of ``tracks`` from its end, ``horizon`` s ahead.
+
+    ``method="cliff"`` is :func:`rollout` (``options`` are its keywords),
+    ``"cv"`` the constant-velocity baseline (``options``: ``step``; the map
+    may be None).  The state predicted from is :func:`current_motion`.
+    """
+    start = current_motion(tracks, history=history, sigma=history_sigma)
+    if method == "cv":
+        return constant_velocity(start, horizon, **options)  # type: ignore[arg-type]
+    if method != "cliff":
+        raise ValueError(f"method must be 'cliff' or 'cv', not {method!r}")
+    if cliffmap is None:
+        raise ValueError("method 'cliff' needs a map")
+    return rollout(cliffmap, start, horizon, **options)  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------- evaluation
+def split_tracks(
+    tracks: pd.DataFrame,
+    *,
+    history: float = HISTORY,
+    min_future: float = STEP,
+    idle: tuple[float, float] | None = (4.0, 1.0),
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Cut each track into the observed history and the future to predict.
+
+    The history is a track's detections within ``history`` s of its first
+    one, with half a sampling period of slack (at 2.5 Hz: 9 detections,
+    3.2 s; at 1 Hz: 4), the future the rest.  Tracks are kept when their
+    future lasts at least ``min_future`` s and — CLiFF-LHMP's
+    ``check_human_traj_data`` — the person is never idle: every pair of
+    detections ``idle[0]`` s apart (the code: 10 samples at 2.5 Hz) is at
+    least ``idle[1]`` m apart (None: keep idle tracks).
+
+    Returns
+    -------
+    history, future : pandas.DataFrame
+        Observation rows of the kept tracks.
+    """
+    frame = _sorted_tracks(tracks)
+    track = frame["track_id"].to_numpy()
+    time = frame["time"].to_numpy()
+    starts = np.flatnonzero(np.r_[True, track[1:] != track[:-1]])
+    bounds = np.r_[starts, track.size]
+    observed = np.zeros(track.size, dtype=bool)
+    keep = np.zeros(track.size, dtype=bool)
+    xy = frame[["x", "y"]].to_numpy()
+    for a, b in itertools.pairwise(bounds):
+        t = time[a:b]
+        period = float(np.median(np.diff(t))) if b - a > 1 else 0.0
+        n_obs = int(np.searchsorted(t, t[0] + history + 0.5 * period, side="right"))
+        observed[a : a + n_obs] = True
+        long_enough = n_obs < b - a and t[-1] - t[n_obs - 1] >= min_future - 1e-9
+        keep[a:b] = long_enough and (idle is None or not _is_idle(t, xy[a:b], *idle))
+    return frame[observed & keep], frame[~observed & keep]
+
+
+def _is_idle(t: NDArray, xy: NDArray, interval: float, distance: float) -> bool:
+    later = np.searchsorted(t, t + interval - 1e-9)
+    has = later < t.size
+    gaps = np.hypot(*(xy[later[has]] - xy[has]).T)
+    return bool(np.any(gaps < distance))
+
+
+def _truth_at(future: pd.DataFrame, last: pd.DataFrame, times: NDArray) -> NDArray[np.float64]:
+    """True positions at ``times`` (n_tracks, n_steps + 1), linear in time; NaN beyond the track."""
+    out = np.full((*times.shape, 2), np.nan)
+    groups = dict(tuple(future.groupby("track_id", sort=True)))
+    for i, track_id in enumerate(last["track_id"].to_numpy()):
+        rows = pd.concat([last.iloc[[i]], groups[track_id]])
+        t = rows["time"].to_numpy()
+        inside = times[i] <= t[-1] + 1e-9
+        for c, name in enumerate(("x", "y")):
+            out[i, inside, c] = np.interp(times[i, inside], t, rows[name].to_numpy())
+    return out
+
+
+def displacement_errors(
+    predicted: Rollouts, truth: NDArray[np.float64], horizons: NDArray[np.float64], step: float
+) -> pd.DataFrame:
+    r"""ADE and FDE at each horizon.
+
+    With :math:`e_{isk} = \lVert \hat x_{isk} - x_{ik} \rVert` the error of
+    sample :math:`s` of track :math:`i` at step :math:`k` and
+    :math:`K = \mathrm{round}(h / \Delta t)`:
+    :math:`\mathrm{ADE}_{is}(h) = \frac1K \sum_{k=1}^{K} e_{isk}` and
+    :math:`\mathrm{FDE}_{is}(h) = e_{isK}`.  A track counts at horizon
+    :math:`h` when its truth reaches :math:`K` steps and at least one sample
+    does; ``ADE``/``FDE`` average over its samples (CLiFF-LHMP's
+    ``ADE_mean``/``FDE_mean``) then over tracks; ``minADE``/``minFDE`` take the
+    best sample (best of ``n_samples``).
+
+    Parameters
+    ----------
+    predicted : Rollouts
+    truth : ndarray, shape (n_tracks, n_steps + 1, 2)
+        True positions at ``predicted.time``, NaN where unknown.
+    horizons : array_like
+        s, multiples of ``step``.
+    step : float
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``horizon, tracks, samples, ADE, FDE, minADE, minFDE`` (m).
+    """
+    error = np.linalg.norm(predicted.xy - truth[:, None], axis=-1)[:, :, 1:]  # (T, S, K)
+    rows = []
+    for h in np.asarray(horizons, dtype=float):
+        k = round(float(h) / step)
+        if not 1 <= k <= error.shape[2]:
+            raise ValueError(f"horizon {h} s is not within the {error.shape[2]} predicted steps")
+        window = error[:, :, :k]
+        ade = window.mean(axis=2)  # NaN where the sample or the truth is missing
+        fde = window[:, :, -1]
+        valid = np.isfinite(ade)
+        counted = valid.any(axis=1)
+        with np.errstate(invalid="ignore"):
+            n = valid.sum(axis=1)
+            mean_ade = np.where(valid, ade, 0.0).sum(axis=1)[counted] / n[counted]
+            mean_fde = np.where(valid, fde, 0.0).sum(axis=1)[counted] / n[counted]
+        rows.append(
+            {
+                "horizon": h,
+                "tracks": int(counted.sum()),
+                "samples": int(valid.sum()),
+                "ADE": float(mean_ade.mean()) if counted.any() else np.nan,
+                "FDE": float(mean_fde.mean()) if counted.any() else np.nan,
+                "minADE": float(np.where(valid, ade, np.inf).min(axis=1)[counted].mean())
+                if counted.any()
+                else np.nan,
+                "minFDE": float(np.where(valid, fde, np.inf).min(axis=1)[counted].mean())
+                if counted.any()
+                else np.nan,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def evaluate(
+    cliffmap: CliffMap,
+    tracks: pd.DataFrame,
+    horizons: NDArray[np.float64],
+    *,
+    history: float = HISTORY,
+    history_sigma: float = HISTORY_SIGMA,
+    step: float = STEP,
+    idle: tuple[float, float] | None = (4.0, 1.0),
+    **options: object,
+) -> pd.DataFrame:
+    """ADE/FDE of CLiFF-LHMP and of constant velocity on the same tracks and horizons.
+
+    Tracks are cut by :func:`split_tracks`; both methods start from the same
+    :func:`current_motion`; ``options`` go to :func:`rollout`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        :func:`displacement_errors` rows with a ``method`` column
+        (``"cliff"``, ``"cv"``).
+    """
+    observed, future = split_tracks(tracks, history=history, min_future=step, idle=idle)
+    if observed.empty:
+        raise ValueError("no track is long enough to be predicted")
+    start = current_motion(observed, history=history, sigma=history_sigma)
+    horizon = float(np.max(horizons))
+    results = []
+    for method, rollouts in (
+        ("cliff", rollout(cliffmap, start, horizon, step=step, **options)),  # type: ignore[arg-type]
+        ("cv", constant_velocity(start, horizon, step=step)),
+    ):
+        truth = _truth_at(future, start, rollouts.time)
+        table = displacement_errors(rollouts, truth, horizons, step)
+        results.append(table.assign(method=method))
+    return pd.concat(results, ignore_index=True)
