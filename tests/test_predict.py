@@ -1,0 +1,223 @@
+"""CLiFF-LHMP rollouts, the constant-velocity baseline, and the ADE/FDE definitions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cliffmap.circular import angle_difference
+from cliffmap.cliffmap import CliffMap
+from cliffmap.predict import (
+    Rollouts,
+    constant_velocity,
+    current_motion,
+    displacement_errors,
+    evaluate,
+    predict,
+    rollout,
+    split_tracks,
+)
+
+
+def uniform_flow(theta: float, extent: float = 20.0, sd: float = 0.05) -> CliffMap:
+    """One flow of orientation ``theta`` on a 0.5 m grid over [-extent, extent]²."""
+    g = np.arange(-extent, extent + 0.25, 0.5)
+    gx, gy = np.meshgrid(g, g)
+    n = gx.size
+    return CliffMap.from_components(
+        gx.ravel(), gy.ravel(), [[1.0]] * n, [[[theta, 1.0]]] * n,
+        [[np.diag([sd**2, 0.01])]] * n, np.ones(n), np.ones(n),
+        attrs={"step": 0.5, "radius": 0.5},
+    )  # fmt: skip
+
+
+def straight_track(track_id, x0, y0, theta, speed, n=9, dt=0.4, t0=0.0) -> pd.DataFrame:
+    t = t0 + dt * np.arange(n)
+    return pd.DataFrame(
+        {
+            "time": t,
+            "x": x0 + speed * np.cos(theta) * (t - t0),
+            "y": y0 + speed * np.sin(theta) * (t - t0),
+            "theta": np.full(n, theta % (2 * np.pi)),
+            "speed": np.full(n, speed),
+            "track_id": track_id,
+        }
+    )
+
+
+def start_state(theta, speed=1.0, x=0.0, y=0.0, track_id=1) -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "track_id": [track_id],
+            "time": [0.0],
+            "x": [x],
+            "y": [y],
+            "speed": [speed],
+            "theta": [theta],
+        }
+    )
+
+
+def test_current_motion_weights_the_history_by_age():
+    t = np.array([0.0, 0.4, 0.8, 1.2])
+    track = pd.DataFrame(
+        {
+            "time": t,
+            "x": [0.0, 0.1, 0.2, 0.3],
+            "y": 0.0,
+            "theta": [np.pi / 2, 0.0, 0.0, 0.3],
+            "speed": [2.0, 0.0, 1.0, 1.5],
+            "track_id": 7,
+        }
+    )
+    got = current_motion(track, sigma=0.6).iloc[0]
+    g = np.exp(-0.5 * ((1.2 - t) / 0.6) ** 2)
+    assert got["speed"] == pytest.approx(np.sum(g * track["speed"]) / g.sum())
+    v = g * track["speed"].to_numpy()
+    heading = np.arctan2(np.sum(v * np.sin(track["theta"])), np.sum(v * np.cos(track["theta"])))
+    assert got["theta"] == pytest.approx(heading)
+    assert (got["x"], got["time"]) == (0.3, 1.2)
+    only_recent = current_motion(track, history=0.5).iloc[0]  # the rows at 0.8 and 1.2 s
+    g2 = g[2:]
+    assert only_recent["speed"] == pytest.approx(np.sum(g2 * [1.0, 1.5]) / g2.sum())
+
+
+def test_standing_still_samples_do_not_turn_the_heading():
+    track = straight_track(1, 0.0, 0.0, 2.0, 1.0)
+    track.loc[3, ["speed", "theta"]] = 0.0  # a THÖR row "0.0,0.0": no motion, angle 0
+    assert current_motion(track)["theta"].iloc[0] == pytest.approx(2.0)
+
+
+def test_constant_velocity_is_exact():
+    tracks = pd.concat(
+        [straight_track(1, 0.0, 0.0, 0.7, 1.3), straight_track(2, 5.0, -1.0, 4.0, 0.6, t0=10.0)]
+    )
+    predicted = predict(None, tracks, 4.0, method="cv", step=0.4)
+    assert predicted.xy.shape == (2, 1, 11, 2)
+    for i, (x0, y0, theta, speed, t0) in enumerate(
+        [(0, 0, 0.7, 1.3, 0.0), (5, -1, 4.0, 0.6, 10.0)]
+    ):
+        t = 3.2 + 0.4 * np.arange(11)  # continues the track from its last detection at 3.2 s
+        expected = np.column_stack([x0 + speed * np.cos(theta) * t, y0 + speed * np.sin(theta) * t])
+        np.testing.assert_allclose(predicted.xy[i, 0], expected, atol=1e-12)
+        np.testing.assert_allclose(predicted.time[i], t0 + t)
+
+
+def test_rollouts_turn_into_a_uniform_flow_near_the_current_heading():
+    """Heading 0.4 rad off a northward flow: the kernel follows the flow within a few steps."""
+    flow_map = uniform_flow(np.pi / 2)
+    start = start_state(np.pi / 2 - 0.4, speed=1.2)
+    out = rollout(flow_map, start, 8.0, n_samples=50, random_state=1)
+    steps = np.diff(out.xy[0], axis=1)
+    heading = np.arctan2(steps[..., 1], steps[..., 0])
+    late = angle_difference(heading[:, 10:], np.pi / 2)
+    assert np.abs(late).mean() < 0.1
+    np.testing.assert_allclose(np.hypot(steps[..., 0], steps[..., 1]), 1.2 * 0.4)  # speed kept
+    assert np.abs(angle_difference(heading[:, 0], np.pi / 2)).mean() < 0.4  # turned at step 1
+
+
+def test_rollouts_ignore_a_flow_against_the_current_heading():
+    """β = 1: λ = exp(-π²) ≈ 5e-5 for a flow opposite to the walker, so it walks on."""
+    flow_map = uniform_flow(np.pi / 2)
+    out = rollout(flow_map, start_state(-np.pi / 2), 4.0, n_samples=20, random_state=2)
+    cv = constant_velocity(start_state(-np.pi / 2), 4.0)
+    assert np.abs(out.xy[0] - cv.xy[0]).max() < 0.05
+
+
+def test_outside_the_map_constant_keeps_going_and_stop_ends_the_rollout():
+    flow_map = uniform_flow(0.0, extent=1.0)  # fitted locations only within 1 m of the origin
+    start = start_state(0.0, speed=1.0)
+    kept = rollout(flow_map, start, 4.0, n_samples=5, random_state=0)
+    assert np.isfinite(kept.xy).all()
+    np.testing.assert_allclose(kept.xy[0, :, -1], [[4.0, 0.0]] * 5, atol=0.3)
+    stopped = rollout(flow_map, start, 4.0, n_samples=5, outside="stop", random_state=0)
+    assert np.isnan(stopped.xy[0, :, -1]).all()
+    assert np.isfinite(stopped.xy[0, :, 1]).all()
+    frame = stopped.to_frame()
+    assert frame["x"].max() < 2.0
+    assert np.isfinite(frame[["x", "y"]].to_numpy()).all()
+
+
+def test_rollouts_sample_where_observation_ratio_is_highest():
+    """Two locations within the radius: the flow of the better observed one is followed."""
+    flow_map = CliffMap.from_components(
+        x=[0.0, 0.3], y=[0.0, 0.0], weights=[[1.0], [1.0]],
+        means=[[[0.5, 1.0]], [[-0.5 % (2 * np.pi), 1.0]]],
+        covariances=[[np.diag([1e-6, 0.01])]] * 2, motion_probability=[1.0, 1.0],
+        observation_ratio=[0.2, 0.9], attrs={"step": 1.0},
+    )  # fmt: skip
+    out = rollout(flow_map, start_state(0.0, speed=0.01), 0.4, n_samples=3, random_state=0)
+    step = out.xy[0, :, 1] - out.xy[0, :, 0]
+    lam = np.exp(-0.25)
+    expected = np.arctan2(lam * np.sin(-0.5), lam * np.cos(-0.5) + 1 - lam)
+    np.testing.assert_allclose(np.arctan2(step[:, 1], step[:, 0]), expected, atol=1e-3)
+
+
+def test_rollouts_are_seeded():
+    flow_map = uniform_flow(np.pi / 4, sd=0.5)
+    start = pd.concat([start_state(0.3), start_state(1.0, track_id=2)], ignore_index=True)
+    a = rollout(flow_map, start, 4.0, random_state=11).xy
+    b = rollout(flow_map, start, 4.0, random_state=11).xy
+    c = rollout(flow_map, start, 4.0, random_state=12).xy
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+
+
+def test_displacement_error_definitions():
+    k = np.arange(6)
+    truth = np.zeros((2, 6, 2))
+    truth[1, 4:] = np.nan  # the second track's truth ends after 3 steps
+    xy = np.zeros((2, 2, 6, 2))
+    xy[:, 0, :, 0] = 0.1 * k  # sample 0: error grows by 0.1 per step
+    xy[:, 1, :, 1] = 1.0  # sample 1: 1 m off throughout
+    rollouts = Rollouts(np.array([1, 2]), 0.4 * np.tile(k, (2, 1)), xy)
+    table = displacement_errors(rollouts, truth, [0.8, 2.0], 0.4).set_index("horizon")
+    at = table.loc[0.8]  # K = 2: errors (0.1, 0.2) and (1, 1), on both tracks
+    assert at["tracks"] == 2
+    assert at["samples"] == 4
+    assert at["ADE"] == pytest.approx((0.15 + 1.0) / 2)
+    assert at["FDE"] == pytest.approx((0.2 + 1.0) / 2)
+    assert at["minADE"] == pytest.approx(0.15)
+    assert at["minFDE"] == pytest.approx(0.2)
+    at = table.loc[2.0]  # K = 5: only the first track
+    assert at["tracks"] == 1
+    assert at["ADE"] == pytest.approx((0.3 + 1.0) / 2)
+    assert at["FDE"] == pytest.approx(0.75)
+    with pytest.raises(ValueError, match="not within"):
+        displacement_errors(rollouts, truth, [2.4], 0.4)
+
+
+def test_split_tracks_takes_3_2_s_of_history_and_drops_idle_and_short_tracks():
+    walking = straight_track(1, 0.0, 0.0, 0.0, 1.0, n=20)
+    idle = straight_track(2, 0.0, 0.0, 0.0, 0.1, n=20)
+    short = straight_track(3, 0.0, 0.0, 0.0, 1.0, n=9)
+    history, future = split_tracks(pd.concat([walking, idle, short]))
+    assert set(history["track_id"]) == {1}
+    assert len(history) == 9
+    assert len(future) == 11
+    assert history["time"].max() == pytest.approx(3.2)
+
+
+def test_evaluate_straight_walkers_in_their_own_flow_have_no_error():
+    flow_map = uniform_flow(0.0, sd=1e-4)
+    tracks = pd.concat([straight_track(i, -15.0, -5.0 + i, 0.0, 1.0, n=30) for i in range(5)])
+    table = evaluate(flow_map, tracks, np.array([2.0, 4.0]), random_state=0)
+    assert set(table["method"]) == {"cliff", "cv"}
+    np.testing.assert_allclose(table[["ADE", "FDE"]].to_numpy(), 0.0, atol=1e-3)
+    assert (table["tracks"] == 5).all()
+
+
+def test_evaluate_on_thor_with_the_reference_map(data_dir):
+    from cliffmap.io import read
+    from cliffmap.io.map_csv import read_csv
+
+    root = data_dir / "thor-cliff-lhmp"
+    flow_map = read_csv(root / "reference_cliffmaps" / "thor1_cliff.csv", invalid="drop")
+    tracks = read(root / "trajectories" / "thor1_exp-1-run-2.csv", format="thor")
+    table = evaluate(flow_map, tracks, np.array([2.0, 6.0]), radius=0.5, random_state=0)
+    table = table.set_index(["method", "horizon"])
+    assert table.loc[("cliff", 2.0), "tracks"] == table.loc[("cv", 2.0), "tracks"] > 20
+    # errors grow with the horizon; sampling 20 rollouts, the best is closer than constant velocity
+    assert table.loc[("cv", 6.0), "ADE"] > table.loc[("cv", 2.0), "ADE"]
+    assert table.loc[("cliff", 6.0), "minADE"] < table.loc[("cv", 6.0), "ADE"]
