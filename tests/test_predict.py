@@ -221,3 +221,38 @@ def test_evaluate_on_thor_with_the_reference_map(data_dir):
     # errors grow with the horizon; sampling 20 rollouts, the best is closer than constant velocity
     assert table.loc[("cv", 6.0), "ADE"] > table.loc[("cv", 2.0), "ADE"]
     assert table.loc[("cliff", 6.0), "minADE"] < table.loc[("cv", 6.0), "ADE"]
+
+
+def test_cli_predict_writes_seeded_rollouts_and_refuses_bad_input(tmp_path):
+    from click.testing import CliRunner
+
+    from cliffmap.cli import cli
+    from cliffmap.io.map_csv import write_csv
+
+    map_nc, map_csv = tmp_path / "flow.nc", tmp_path / "flow.csv"
+    uniform_flow(0.3, extent=5.0).save(map_nc)
+    write_csv(uniform_flow(0.3, extent=5.0), map_csv)
+    tracks = pd.concat([straight_track(10 + i, -4.0, i - 1.0, 0.2, 1.0) for i in range(3)])
+    thor = tracks[["time", "track_id", "x", "y", "speed", "theta"]]
+    track_file = tmp_path / "tracks.csv"
+    thor.to_csv(track_file, header=False, index=False)
+    runner = CliRunner()
+
+    def run(map_file, out, *extra):
+        args = ["predict", str(map_file), str(track_file), "--format", "thor", "--horizon", "2"]
+        return runner.invoke(cli, [*args, "-o", str(out), *extra])
+
+    assert run(map_nc, tmp_path / "cv.csv", "--method", "cv").exit_code == 0
+    cv = pd.read_csv(tmp_path / "cv.csv")
+    expected = constant_velocity(current_motion(tracks), 2.0).to_frame()
+    pd.testing.assert_frame_equal(cv, expected, check_dtype=False)
+    for name, map_file in (("a.csv", map_nc), ("b.csv", map_nc), ("c.csv", map_csv)):
+        assert run(map_file, tmp_path / name, "--seed", "3").exit_code == 0
+    a, b, c = (pd.read_csv(tmp_path / n) for n in ("a.csv", "b.csv", "c.csv"))
+    assert len(a) == 3 * 20 * 5
+    pd.testing.assert_frame_equal(a, b)
+    pd.testing.assert_frame_equal(a, c)  # the CSV map: same flows, same spacing, same rollouts
+    bad = run(map_nc, tmp_path / "bad.csv", "--horizon", "0.1")
+    assert bad.exit_code == 2
+    assert "horizon must be at least one step" in bad.output
+    assert not (tmp_path / "bad.csv").exists()

@@ -701,6 +701,134 @@ def demo(directory: str, jobs: int, quiet: bool) -> None:
         click.echo(str(out / name))
 
 
+def _read_any_map(path: str) -> Any:
+    """A map from netCDF (ours), CSV (CLiFF-LHMP/online-mod) or XML (cliffmap_ros/MATLAB).
+
+    Foreign maps are read with ``invalid="drop"``: the published ones carry
+    rounded, singular covariances (``cliffmap.io.map_csv``).
+    """
+    from cliffmap.cliffmap import load
+    from cliffmap.io import map_csv, map_xml
+
+    suffix = Path(path).suffix.lower()
+    if suffix == ".csv":
+        return map_csv.read_csv(path, invalid="drop")
+    if suffix == ".xml":
+        return map_xml.read_xml(path, invalid="drop")
+    return load(path)
+
+
+@cli.command()
+@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.argument("tracks", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@_input_options
+@click.option(
+    "--horizon",
+    type=click.FloatRange(min=0, min_open=True),
+    default=12.0,
+    show_default=True,
+    help="How far ahead to predict [s].",
+)
+@click.option(
+    "--method",
+    type=click.Choice(["cliff", "cv"]),
+    default="cliff",
+    show_default=True,
+    help="cliff: CLiFF-LHMP rollouts (Zhu et al. 2023); cv: constant velocity.",
+)
+@click.option("--samples", type=click.IntRange(min=1), default=20, show_default=True)
+@click.option(
+    "--step",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.4,
+    show_default=True,
+    help="Prediction time step [s].",
+)
+@click.option(
+    "--history",
+    type=click.FloatRange(min=0, min_open=True),
+    default=3.2,
+    show_default=True,
+    help="Observation time the current velocity is estimated from [s].",
+)
+@click.option(
+    "--beta",
+    type=click.FloatRange(min=0),
+    default=1.0,
+    show_default=True,
+    help="Kernel that blends the sampled and the current orientation.",
+)
+@click.option(
+    "--radius",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Sampling radius [m] (default: the map's step).",
+)
+@click.option(
+    "--outside",
+    type=click.Choice(["constant", "stop"]),
+    default="constant",
+    show_default=True,
+    help="Where no map location is within the radius: keep the heading, or end the rollout.",
+)
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(),
+    help="CSV: track_id, sample, step, time, x, y.",
+)
+@_user_errors
+def predict(
+    map_file: str,
+    tracks: tuple[str, ...],
+    fmt: str,
+    frame_rate: float | None,
+    no_dequantize: bool,
+    seed: int,
+    reader_options: tuple[str, ...],
+    horizon: float,
+    method: str,
+    samples: int,
+    step: float,
+    history: float,
+    beta: float,
+    radius: float | None,
+    outside: str,
+    output: str,
+) -> None:
+    """Predict where the people of TRACKS go next, from the end of each track.
+
+    MAP_FILE is a map (.nc, or a CLiFF-LHMP .csv / cliffmap_ros .xml).  The
+    seed (--seed) also seeds the rollouts.
+    """
+    from cliffmap.fileutil import atomic_path
+    from cliffmap.predict import predict as predict_tracks
+
+    out = _output_path(output)
+    cliffmap = _read_any_map(map_file)
+    explicit = _parse_reader_options(reader_options)
+    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
+    observations = read_inputs(tracks, fmt, explicit, **common)
+    if "track_id" not in observations.columns:
+        raise InputError("the input has no tracks (no track ids): nothing to predict", tracks[0])
+    options: dict[str, Any] = {"step": step}
+    if method == "cliff":
+        options.update(
+            n_samples=samples, beta=beta, radius=radius, outside=outside, random_state=seed
+        )
+    try:
+        rollouts = predict_tracks(
+            cliffmap, observations, horizon, method=method, history=history, **options
+        )
+    except ValueError as exc:  # a parameter the map or the tracks cannot serve
+        raise InputError(str(exc)) from None
+    with atomic_path(out) as tmp:
+        rollouts.to_frame().to_csv(tmp, index=False)
+    n_tracks = len(rollouts.track_id)
+    click.echo(f"{out}: {n_tracks} tracks, {rollouts.xy.shape[1]} samples, {method}", err=True)
+
+
 def main() -> None:
     """Entry point of the ``cliffmap`` console script."""
     cli(prog_name="cliffmap")

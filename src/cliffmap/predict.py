@@ -282,6 +282,17 @@ class _Sampler:
         return wrap_angle(means[rows, j, 0] + np.sqrt(covs[rows, j, 0, 0]) * z)
 
 
+def _map_spacing(cliffmap: CliffMap) -> float:
+    """The map's grid step; for a map without one (CSV), the median spacing of its locations."""
+    attrs = cliffmap.dataset.attrs
+    if "step" in attrs:
+        return float(attrs["step"])
+    if cliffmap.n_locations < 2:
+        return float(attrs.get("radius", np.nan))
+    xy = np.column_stack([cliffmap.x, cliffmap.y])
+    return float(np.median(cKDTree(xy).query(xy, k=2)[0][:, 1]))
+
+
 def rollout(
     cliffmap: CliffMap,
     start: pd.DataFrame,
@@ -308,7 +319,8 @@ def rollout(
     step, beta : float
         Δt (s) and β.
     radius : float, optional
-        Sampling radius :math:`r_s`, m; default the map's step (else radius).
+        Sampling radius :math:`r_s`, m; default the map's step (a map read
+        from CSV: the median distance between neighbouring locations).
     outside : {"constant", "stop"}
         Where no fitted location lies within :math:`r_s`: keep the heading,
         or end the rollout.
@@ -323,8 +335,7 @@ def rollout(
         raise ValueError(f"outside must be 'constant' or 'stop', not {outside!r}")
     if n_samples < 1:
         raise ValueError(f"n_samples must be at least 1, not {n_samples}")
-    attrs = cliffmap.dataset.attrs
-    r_s = float(radius if radius is not None else attrs.get("step", attrs.get("radius", np.nan)))
+    r_s = float(radius if radius is not None else _map_spacing(cliffmap))
     if not (np.isfinite(r_s) and r_s > 0):
         raise ValueError(f"the sampling radius must be positive, not {r_s}")
     n_steps = _steps(horizon, step)
