@@ -15,7 +15,7 @@ from click.testing import CliRunner
 from cliffmap.cli import cli
 from cliffmap.cliffmap import load
 
-COMMANDS = ["build", "info", "plot", "export", "demo", "impute", "stability"]
+COMMANDS = ["build", "info", "plot", "export", "demo", "impute", "stability", "evaluate", "predict"]
 
 
 @pytest.fixture

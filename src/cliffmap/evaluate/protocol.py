@@ -372,16 +372,24 @@ def evaluate_day(
     started = time.perf_counter()
     stations = observations.attrs.get("sensor") == "stations"
     place: dict[str, object] = {"locations": "stations"} if stations else {"step": protocol.step}
-    options = {"radius": protocol.radius, "min_observations": protocol.min_observations,
-               "jobs": jobs, **place}  # fmt: skip
+    options = {
+        "radius": protocol.radius,
+        "min_observations": protocol.min_observations,
+        "jobs": jobs,
+        **place,
+    }
     full = build_map(observations, **options)
     if not stations:  # every protocol on the grid of the whole day
         options["bounds"] = (full.x.min(), full.x.max(), full.y.min(), full.y.max())
     on_grid = full.grid_shape is not None
     per_protocol = 2 + on_grid * len(protocol.spacings) * (1 + 2 * len(protocol.kernels))
     evaluation = DayEvaluation(pd.DataFrame(columns=COLUMNS))
-    bar = tqdm(total=len(protocol.protocols) * per_protocol, desc=f"evaluating {day}",
-               disable=not progress, leave=False)  # fmt: skip
+    bar = tqdm(
+        total=len(protocol.protocols) * per_protocol,
+        desc=f"evaluating {day}",
+        disable=not progress,
+        leave=False,
+    )
     frames: list[pd.DataFrame] = []
     with bar:
         for index, name in enumerate(protocol.protocols):
@@ -391,8 +399,7 @@ def evaluate_day(
                 fit, scored = split_tracks(observations, protocol.test_fraction, protocol.seed)
                 dense = build_map(fit, **options)
             evaluation.dense[name] = dense
-            observed = location_observations(dense, scored, protocol.radius,
-                                             include_empty=stations)  # fmt: skip
+            observed = location_observations(dense, scored, protocol.radius, include_empty=stations)
             score = _Scorer(day, name, index, dense, observed, protocol, bar)
             _score_protocol(score, fit, evaluation, stations=stations, jobs=jobs)
             frames += score.frames
@@ -410,9 +417,12 @@ def _score_protocol(
     scored_at = np.flatnonzero(n >= max(protocol.min_observations, protocol.k + 1))
     p_bar = dense.dataset["motion_probability"].to_numpy() if stations else None
     hist = HistogramMap.from_observations(
-        Grid.points(dense.x, dense.y), fit, protocol.radius, protocol.theta_bin,
+        Grid.points(dense.x, dense.y),
+        fit,
+        protocol.radius,
+        protocol.theta_bin,
         protocol.speed_bin,
-    )  # fmt: skip
+    )
     score("cliff", protocol.step, None, _map_sampler(dense, p_bar), scored_at)
     score("histogram", protocol.step, None, _histogram_sampler(hist, p_bar), scored_at)
     if dense.grid_shape is None:
@@ -428,8 +438,14 @@ def _score_protocol(
         score("hist_interp", spacing, None, _histogram_sampler(interp, None), targets)
         for kernel in protocol.kernels:
             for method in ("mc", "nw"):
-                rebuilt = impute(sparse, method, kernel, n_samples=protocol.virtual_samples,
-                                 random_state=protocol.seed, jobs=jobs)  # fmt: skip
+                rebuilt = impute(
+                    sparse,
+                    method,
+                    kernel,
+                    n_samples=protocol.virtual_samples,
+                    random_state=protocol.seed,
+                    jobs=jobs,
+                )
                 if not (np.allclose(rebuilt.x, dense.x) and np.allclose(rebuilt.y, dense.y)):
                     raise RuntimeError("the imputed grid differs from the dense grid")
                 evaluation.reconstructions[(score.name, spacing, method, kernel)] = rebuilt

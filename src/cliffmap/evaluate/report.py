@@ -178,8 +178,9 @@ def reconstruction_figure(sparse: CliffMap, mc: CliffMap, nw: CliffMap, title: s
     """Sparse input, MC and NW reconstructions side by side (paper Figs. 11–12)."""
     figure = Figure(figsize=(16, 5.2), layout="constrained")
     axes = figure.subplots(1, 3)
-    for ax, (name, cliffmap) in zip(axes, (("sparse input", sparse), ("MC", mc), ("NW", nw)),
-                                    strict=True):  # fmt: skip
+    for ax, (name, cliffmap) in zip(
+        axes, (("sparse input", sparse), ("MC", mc), ("NW", nw)), strict=True
+    ):
         plots.plot_modes(cliffmap, ax, min_weight=0.05)
         kernel = cliffmap.dataset.attrs.get("kernel")
         ax.set_title(name if kernel is None else f"{name}, kernel {float(kernel):g} m")
@@ -207,8 +208,9 @@ def write_report(
     paper's in-sample protocol, :data:`SUMMARY_COLUMNS`), ``summary_heldout.csv``,
     ``table1.md``/``table1.csv`` (and ``_heldout``), ``REPORT.md`` (settings,
     sample counts, wall times, both tables beside the paper's), and per day
-    ``<day>/kernels_<protocol>.png`` (Fig. 9), ``<day>/divergence_maps.png``
-    (Figs. 6–8) and ``<day>/reconstruction_<s>m.png`` (Figs. 11–12).
+    ``<day>/kernels_<protocol>.png`` (Fig. 9), ``<day>/divergence_dense.png``
+    (Fig. 6), ``<day>/divergence_<s>m.png`` (Figs. 7–8) and
+    ``<day>/reconstruction_<s>m.png`` (Figs. 11–12).
 
     Returns the paths written.
     """
@@ -252,20 +254,32 @@ def write_report(
                 figure(folder / f"kernels_{name}.png", kernel_boxplot_figure(rows, title))
         rows = evaluation.results[evaluation.results["protocol"] == protocol.protocols[0]]
         dense = evaluation.dense[protocol.protocols[0]]
-        panels = [("dense CLiFF-map", rows[rows["method"] == "cliff"]),
-                  ("dense histogram", rows[rows["method"] == "histogram"])]  # fmt: skip
+        groups = {
+            "dense": [
+                ("dense CLiFF-map", rows[rows["method"] == "cliff"]),
+                ("dense histogram", rows[rows["method"] == "histogram"]),
+            ]
+        }
         for spacing in protocol.spacings:
             at = np.isclose(rows["spacing_m"], spacing)
+            panels = groups[f"{_slug(spacing)}m"] = []
             for method, label in (("mc", "MC"), ("nw", "NW")):
-                sel = rows[
-                    at & (rows["method"] == method) & np.isclose(rows["kernel_m"], table_kernel)
-                ]
-                if not sel.empty:
-                    panels.append((f"{label} from {spacing:g} m, σ = {table_kernel:g} m", sel))
-            sel = rows[at & (rows["method"] == "hist_interp")]
-            if not sel.empty:
-                panels.append((f"hist. interp. from {spacing:g} m", sel))
-        figure(folder / "divergence_maps.png", divergence_maps_figure(dense, rows, panels))
+                chosen = (rows["method"] == method) & np.isclose(rows["kernel_m"], table_kernel)
+                if (at & chosen).any():
+                    panels.append(
+                        (f"{label} from {spacing:g} m, σ = {table_kernel:g} m", rows[at & chosen])
+                    )
+            if (at & (rows["method"] == "hist_interp")).any():
+                panels.append(
+                    (
+                        f"hist. interp. from {spacing:g} m",
+                        rows[at & (rows["method"] == "hist_interp")],
+                    )
+                )
+        for suffix, panels in groups.items():
+            if panels:
+                path = folder / f"divergence_{suffix}.png"
+                figure(path, divergence_maps_figure(dense, rows, panels))
         for spacing in protocol.spacings:
             key = (protocol.protocols[0], spacing)
             wanted = (("sparse", None), ("mc", table_kernel), ("nw", table_kernel))
