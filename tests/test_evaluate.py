@@ -233,3 +233,37 @@ def test_evaluate_command(tmp_path, day):
     ):
         assert (out / name).stat().st_size > 0, name
     assert "dequantized" in (out / "REPORT.md").read_text()
+
+
+def test_summary_compares_models_on_the_locations_all_of_them_scored():
+    def rows(method, spacing, kernel, bits):
+        return pd.DataFrame(
+            {
+                "day": "d",
+                "protocol": "held-out",
+                "method": method,
+                "spacing_m": spacing,
+                "kernel_m": kernel,
+                "location": np.arange(len(bits)),
+                "x": 0.0,
+                "y": 0.0,
+                "n_observations": 10,
+                "n_samples": 500,
+                "divergence_bits": bits,
+            }
+        )
+
+    results = pd.concat(
+        [
+            rows("cliff", 0.5, np.nan, [1.0, np.nan, 1.0]),  # no mixture at location 1
+            rows("histogram", 0.5, np.nan, [2.0, 9.0, 2.0]),
+            rows("mc", 1.0, 0.5, [1.0, 1.0, np.nan]),
+            rows("mc", 1.0, 1.0, [3.0, 3.0, 3.0]),
+        ]
+    )
+    table = summary(results).set_index(["method", "kernel_m"])
+    assert table.loc[("histogram", np.nan), "mean_divergence_bits"] == 2.0
+    assert table.loc[("mc", 1.0), "mean_divergence_bits"] == 3.0
+    assert (table["n_locations"] == 2).all()
+    alone = summary(results, common=False).set_index(["method", "kernel_m"])
+    assert alone.loc[("histogram", np.nan), "mean_divergence_bits"] == pytest.approx(13 / 3)

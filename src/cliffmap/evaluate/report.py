@@ -47,14 +47,26 @@ PAPER_TABLE_I_MEAN = {
 }
 
 
-def summary(results: pd.DataFrame) -> pd.DataFrame:
+def summary(results: pd.DataFrame, common: bool = True) -> pd.DataFrame:
     """Mean divergence and number of scored locations per (day, method, spacing, kernel).
 
-    Locations where a model has no distribution (NaN) are not counted; the
-    rows keep the order of first appearance.
+    With ``common`` (the default), each mean is over the locations that every
+    model it is compared with could score: the dense CLiFF-map and histogram
+    share one set, and so do all reconstructions from one sub-grid (every
+    method and kernel) — a model that leaves a hard location without a
+    distribution is not rewarded for it.  Otherwise each mean is over the
+    locations that model scored.  Rows keep the order of first appearance.
     """
     keys = ["day", "method", "spacing_m", "kernel_m"]
     scored = results[np.isfinite(results["divergence_bits"])]
+    if common and not scored.empty:
+        dense = scored["method"].isin(["cliff", "histogram"])
+        group = np.where(dense, -1.0, scored["spacing_m"].to_numpy())
+        kernel = scored["kernel_m"].fillna(-1.0).map("{:g}".format)
+        frame = scored.assign(_group=group, _model=scored["method"] + "/" + kernel)
+        models = frame.groupby(["day", "protocol", "_group"])["_model"].transform("nunique")
+        per_location = frame.groupby(["day", "protocol", "_group", "location"])["_model"]
+        scored = scored[(per_location.transform("nunique") == models).to_numpy()]
     table = (
         scored.groupby(keys, sort=False, dropna=False)["divergence_bits"]
         .agg(mean_divergence_bits="mean", n_locations="count")
@@ -322,6 +334,8 @@ def _report_text(
         f"- held-out: {protocol.test_fraction:.0%} of the tracks scored, the rest fitted",
         f"- Table I's MC and NW columns use σ = {table_kernel:g} m (every kernel: summary.csv)",
         "- reconstructions are scored at the rebuilt locations only (not on the sub-grid)",
+        "- each mean is over the locations that every model it is compared with scored",
+        "  (dense: CLiFF and histogram; one sub-grid: every reconstruction and kernel)",
         "",
         "Observations per scored location (min / median / max):",
         "",
