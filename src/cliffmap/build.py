@@ -29,6 +29,7 @@ from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
 from cliffmap.grid import Grid, associate, motion_times
 from cliffmap.observations import estimate_period, validate
+from cliffmap.occupancy import OccupancyGrid, mask_occupied
 
 __all__ = ["DEFAULT_MIN_OBSERVATIONS", "TILE", "build_map", "fit_locations"]
 
@@ -112,6 +113,7 @@ def build_map(
     progress: bool = False,
     checkpoint: str | os.PathLike[str] | None = None,
     resume: bool = False,
+    occupancy: OccupancyGrid | None = None,
     **fit_params: Any,
 ) -> CliffMap:
     """Build a CLiFF-map from velocity observations.
@@ -149,6 +151,11 @@ def build_map(
     resume : bool
         Reuse the tiles already in ``checkpoint`` (an interrupted run of the
         same build); without it the folder is cleared first.
+    occupancy : OccupancyGrid, optional
+        The environment's walls (:mod:`cliffmap.occupancy`): an observation
+        belongs only to the locations within ``radius`` that can see it, and
+        locations in occupied cells are skipped (kept, with no mixture and
+        the variable ``occupancy`` = 1; see :func:`~cliffmap.occupancy.mask_occupied`).
     **fit_params
         Passed to :class:`~cliffmap.fit.SWGMM` (e.g. ``selection="bic"``).
 
@@ -179,7 +186,8 @@ def build_map(
         grid = Grid.regular(bounds, step)
     else:
         grid = Grid.covering(x, y, step)
-    loc, idx = associate(grid, x, y, radius)
+    visible = None if occupancy is None else occupancy.line_of_sight
+    loc, idx = associate(grid, x, y, radius, visible=visible)
     if loc.size == 0:
         raise InputError(
             "no observation lies within the radius of any map location", column="bounds"
@@ -236,7 +244,7 @@ def build_map(
     }
     if grid.shape is not None:
         attrs.update({"grid_ny": grid.shape[0], "grid_nx": grid.shape[1]})
-    return CliffMap.from_mixtures(
+    built = CliffMap.from_mixtures(
         grid.x,
         grid.y,
         per_location,
@@ -248,3 +256,4 @@ def build_map(
         motion_time=times.moving,
         attrs=attrs,
     )
+    return built if occupancy is None else CliffMap(mask_occupied(built.dataset, occupancy))

@@ -225,6 +225,37 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
     return command
 
 
+def _occupancy_option(command: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option(
+        "--occupancy",
+        "occupancy_yaml",
+        type=click.Path(dir_okay=False),
+        default=None,
+        metavar="MAP.yaml",
+        help="ROS map_server occupancy map: skip locations in walls, use only what is in sight.",
+    )(command)
+
+
+def _read_occupancy(path: str | None) -> Any:
+    """The occupancy grid of ``--occupancy`` (None without it)."""
+    from cliffmap.occupancy import OccupancyGrid
+
+    return None if path is None else OccupancyGrid.from_yaml(path)
+
+
+def occupancy_note(cliffmap: Any) -> str | None:
+    """How many locations an occupancy grid skipped (occupied) or left unknown, or None."""
+    from cliffmap.occupancy import OCCUPIED, UNKNOWN
+
+    if "occupancy" not in cliffmap.dataset:
+        return None
+    state = cliffmap.dataset["occupancy"].to_numpy()
+    return (
+        f"{int((state == OCCUPIED).sum())} locations in occupied cells skipped, "
+        f"{int((state == UNKNOWN).sum())} in unknown cells (treated as free)"
+    )
+
+
 @cli.command()
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @_input_options
@@ -275,6 +306,7 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
     is_flag=True,
     help="Continue an interrupted build of the same inputs and options from its checkpoint.",
 )
+@_occupancy_option
 @click.option("-o", "--output", required=True, type=click.Path(), help="Map file (.nc).")
 @_user_errors
 def build(
@@ -294,6 +326,7 @@ def build(
     jobs: int,
     quiet: bool,
     resume: bool,
+    occupancy_yaml: str | None,
     output: str,
 ) -> None:
     """Build a CLiFF-map from observation files INPUTS and save it as netCDF.
@@ -305,6 +338,7 @@ def build(
     from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, build_map
 
     out = _output_path(output)
+    occupancy = _read_occupancy(occupancy_yaml)
     explicit = _parse_reader_options(reader_options)
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
     observations = read_inputs(inputs, fmt, explicit, **common)
@@ -320,12 +354,15 @@ def build(
         progress=not quiet,
         checkpoint=checkpoint_dir(out),
         resume=resume,
+        occupancy=occupancy,
         selection=selection,
     )
     cliffmap.dataset.attrs["reader_options"] = json.dumps({**common, **explicit}, sort_keys=True)
     cliffmap.save(out)
     shutil.rmtree(checkpoint_dir(out), ignore_errors=True)
     click.echo(f"{out}: {summary_line(cliffmap)}", err=True)
+    if occupancy is not None:
+        click.echo(f"cliffmap: note: {occupancy_note(cliffmap)}", err=True)
 
 
 def checkpoint_dir(output: Path) -> Path:
@@ -463,9 +500,11 @@ def plot(
     from cliffmap import plot as plots
     from cliffmap.cliffmap import load
     from cliffmap.grid import Grid, associate
+    from cliffmap.occupancy import OccupancyGrid
 
     out = _figure_path(output)
     cliffmap = load(map_file)
+    walls = OccupancyGrid.from_dataset(cliffmap.dataset)
     if layer == "location":
         n_moving = cliffmap.dataset["n_moving"].to_numpy()
         index = int(np.argmax(n_moving)) if location is None else location
@@ -480,6 +519,7 @@ def plot(
                 obs["x"].to_numpy(),
                 obs["y"].to_numpy(),
                 float(cliffmap.dataset.attrs.get("radius", np.nan)),
+                visible=None if walls is None else walls.line_of_sight,
             )
             moving = obs.iloc[idx]
             moving = moving[moving["speed"] > 0]
@@ -495,6 +535,8 @@ def plot(
             plots.plot_trust(cliffmap, ax)
         else:
             plots.plot_observations(_observations_for(cliffmap.dataset, data, fmt), ax)
+        if walls is not None:  # drawn under the layer (zorder 0)
+            plots.plot_occupancy(walls, ax)
     plots.save_figure(figure, out, dpi=dpi)
     click.echo(f"{out}: {layer}", err=True)
 
@@ -561,6 +603,7 @@ def export(map_file: str, target: str, output: str) -> None:
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
 @click.option("--jobs", "-j", type=JOBS, default=1, show_default=True)
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+@_occupancy_option
 @click.option("-o", "--output", required=True, type=click.Path(), help="Dense map file (.nc).")
 @_user_errors
 def impute(
@@ -574,6 +617,7 @@ def impute(
     seed: int,
     jobs: int,
     quiet: bool,
+    occupancy_yaml: str | None,
     output: str,
 ) -> None:
     """Rebuild a dense map from a sparse one (paper Sec. III-D), with trust factors."""
@@ -582,6 +626,7 @@ def impute(
     from cliffmap.impute import sparse_map
 
     out = _output_path(output)
+    occupancy = _read_occupancy(occupancy_yaml)
     sparse = load(sparse_file)
     if spacing is not None:
         sparse = sparse_map(sparse, spacing)
@@ -595,9 +640,12 @@ def impute(
         random_state=seed,
         jobs=jobs,
         progress=not quiet,
+        occupancy=occupancy,
     )
     dense.save(out)
     click.echo(f"{out}: {summary_line(dense)}", err=True)
+    if occupancy is not None:
+        click.echo(f"cliffmap: note: {occupancy_note(dense)}", err=True)
 
 
 @cli.command()

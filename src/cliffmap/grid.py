@@ -29,6 +29,7 @@ counted in sensor periods: time is cut into bins of one ``period`` and
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,14 +113,23 @@ class Grid:
 
 
 def associate(
-    grid: Grid, x: NDArray[np.float64], y: NDArray[np.float64], radius: float
+    grid: Grid,
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    radius: float,
+    *,
+    visible: Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.bool_]] | None = None,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Pairs (location, observation) with the observation within ``radius`` (inclusive).
 
     For a regular grid and a radius of at most three steps, each observation
     is compared with the few grid nodes within reach (vectorised, O(n));
     otherwise a k-d tree over the observations answers one ball query per
-    location.
+    location.  With ``visible`` (e.g.
+    :meth:`cliffmap.occupancy.OccupancyGrid.line_of_sight`), only the pairs
+    for which ``visible(location_xy, observation_xy)`` holds are kept (arrays
+    of shape (pairs, 2) in, bool (pairs,) out): an observation belongs to the
+    locations that can see it.
 
     Returns
     -------
@@ -138,6 +148,11 @@ def associate(
         hits = tree.query_ball_point(np.column_stack([grid.x, grid.y]), radius * (1 + 1e-12))
         loc = np.repeat(np.arange(len(grid)), [len(h) for h in hits])
         obs = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits] or [np.empty(0, int)])
+    if visible is not None:
+        seen = visible(
+            np.column_stack([grid.x[loc], grid.y[loc]]), np.column_stack([x[obs], y[obs]])
+        )
+        loc, obs = loc[seen], obs[seen]
     order = np.lexsort((obs, loc))
     return loc[order], obs[order]
 

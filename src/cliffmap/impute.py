@@ -23,6 +23,12 @@ arithmetic mean for ρ.  Repeating that ``n_samples`` times gives the sample
 the SWGMM is fitted to.  Trust (eqs. 17–18): with :math:`I_i = [R_i < 3\sigma]`,
 :math:`\hat t = \sum_i I_i / \sum_i I_i (R_i + 1)`.
 
+With an occupancy grid (:mod:`cliffmap.occupancy`), a target draws only from
+the sources it has a line of sight to: MC never chooses, and NW gives no
+weight to, a source behind a wall, and both trust factors are computed over
+the visible sources.  A target that sees no source (or lies in an occupied
+cell) gets no mixture, p̄ = NaN and trust 0.
+
 Sources are the locations with a distribution; locations that were observed
 but saw no motion (p̄ = 0) contribute empty observations.  Measured locations
 that are nodes of the dense grid keep their own model and trust 1 (a robot's
@@ -31,6 +37,7 @@ way-points usually are not: then every dense location is imputed).
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -42,6 +49,7 @@ from cliffmap.circular import wrap_angle
 from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.grid import Grid
+from cliffmap.occupancy import OccupancyGrid, mask_occupied
 
 __all__ = ["MIN_MOVING", "impute", "sparse_map", "trust_mc", "trust_nw"]
 
@@ -117,6 +125,14 @@ class _Sources:
         self.p = np.where(n > 0, ds["motion_probability"].to_numpy()[self.index], 0.0)
         self.q = np.nan_to_num(ds["observation_ratio"].to_numpy()[self.index], nan=1.0)
         self.mixtures = [cliffmap.mixture(int(i)) for i in self.index]
+
+    def subset(self, keep: NDArray[np.bool_]) -> _Sources:
+        """The sources where ``keep`` holds (e.g. those a target can see)."""
+        out = copy.copy(self)
+        for name in ("index", "x", "y", "p", "q"):
+            setattr(out, name, getattr(self, name)[keep])
+        out.mixtures = [m for m, k in zip(self.mixtures, keep, strict=True) if k]
+        return out
 
     def draw(self, which: NDArray[np.int64], rng: np.random.Generator) -> NDArray[np.float64]:
         """One velocity from each listed source's SWGMM, shape (len(which), 2)."""
@@ -215,6 +231,7 @@ def impute(
     random_state: int = 0,
     jobs: int = 1,
     progress: bool = False,
+    occupancy: OccupancyGrid | None = None,
     **fit_params: Any,
 ) -> CliffMap:
     """A dense map from a sparse one, by Monte Carlo or Nadaraya–Watson imputation.
@@ -236,6 +253,10 @@ def impute(
     random_state : int
         Seed; target ``t`` uses its own stream ``(random_state, t)``, so the
         result does not depend on ``jobs``.
+    occupancy : OccupancyGrid, optional
+        Walls: a target uses only the sources it has a line of sight to; the
+        dense map records the grid and skips its occupied locations
+        (:func:`~cliffmap.occupancy.mask_occupied`).
     **fit_params
         For :class:`~cliffmap.fit.SWGMM`.
 
@@ -275,10 +296,18 @@ def impute(
     targets = [
         t for t in range(len(grid)) if (round(grid.x[t], 9), round(grid.y[t], 9)) not in measured
     ]
+    seen = None
+    if occupancy is not None:  # (targets, sources): which sources each target can see
+        xy = np.column_stack([grid.x[targets], grid.y[targets]])
+        seen = occupancy.line_of_sight(xy[:, None, :], np.column_stack([sources.x, sources.y]))
     virtual, p_bar, trust = [], {}, {}
-    for t in targets:
+    for row, t in enumerate(targets):
         rng = np.random.default_rng([random_state, t])
-        X, p_bar[t], trust[t] = draw(sources, grid.x[t], grid.y[t], kernel, n_samples, rng)
+        visible = sources if seen is None else sources.subset(seen[row])
+        if visible.index.size == 0:
+            X, p_bar[t], trust[t] = np.empty((0, 2)), np.nan, 0.0
+        else:
+            X, p_bar[t], trust[t] = draw(visible, grid.x[t], grid.y[t], kernel, n_samples, rng)
         virtual.append(X)
     enough = [i for i, X in enumerate(virtual) if len(X) >= DEFAULT_MIN_OBSERVATIONS]
     fitted = fit_locations([virtual[i] for i in enough], fit_params, jobs=jobs, progress=progress)
@@ -310,12 +339,5 @@ def impute(
         imputation_seed=int(random_state),
         sparse_step=sparse_step,
     )
-    return CliffMap.from_mixtures(
-        grid.x,
-        grid.y,
-        per_location,
-        p,
-        q,
-        trust=tr,
-        attrs=attrs,
-    )
+    dense = CliffMap.from_mixtures(grid.x, grid.y, per_location, p, q, trust=tr, attrs=attrs)
+    return dense if occupancy is None else CliffMap(mask_occupied(dense.dataset, occupancy))

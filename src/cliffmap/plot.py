@@ -7,7 +7,8 @@
   (Fig. 10b);
 * :func:`plot_motion` — motion probability p̄ as a heat map (Fig. 10c);
 * :func:`plot_location` — one location's SWGMM on the cylinder, with its data
-  (Fig. 1).
+  (Fig. 1);
+* :func:`plot_occupancy` — an occupancy grid as the background of a map.
 
 Orientation colours use the cyclic ``hsv`` colour map, so that θ = 0 and
 θ = 2π get the same colour.  Every function takes an optional
@@ -32,6 +33,7 @@ from cliffmap import swgmm
 from cliffmap.circular import TWO_PI
 from cliffmap.cliffmap import CliffMap
 from cliffmap.fileutil import atomic_path
+from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 
 __all__ = [
     "ORIENTATION_CMAP",
@@ -40,6 +42,7 @@ __all__ = [
     "plot_modes",
     "plot_motion",
     "plot_observations",
+    "plot_occupancy",
     "plot_trust",
     "plot_values",
     "save_figure",
@@ -293,6 +296,43 @@ def plot_location(
     cyl.set_yticks([])
     cyl.set_title("on the cylinder (θ around, ρ up)")
     return fig
+
+
+#: Background colours (RGBA) of occupancy states: walls dark, unknown pale, free clear.
+OCCUPANCY_COLOURS = {
+    OCCUPIED: (0.2, 0.2, 0.2, 1.0),
+    UNKNOWN: (0.6, 0.6, 0.6, 0.3),
+    FREE: (1.0, 1.0, 1.0, 0.0),
+}
+
+
+def plot_occupancy(grid: OccupancyGrid, ax: Axes | None = None) -> Axes:
+    """An occupancy grid under whatever the axes hold (walls dark grey, unknown pale).
+
+    The image is placed by its resolution and origin, rotated by the origin's
+    yaw; the axes keep the limits of what they already show (a building's map
+    does not zoom a figure out to the whole building).
+    """
+    ax = _axes(ax)
+    limits = (ax.get_xlim(), ax.get_ylim()) if ax.has_data() else None
+    rgba = np.zeros((*grid.shape, 4))
+    for state, colour in OCCUPANCY_COLOURS.items():
+        rgba[grid.cells == state] = colour
+    rows, cols = grid.shape
+    x0, y0, yaw = grid.origin
+    place = mpl.transforms.Affine2D().rotate(yaw).translate(x0, y0) + ax.transData
+    ax.imshow(
+        rgba,
+        origin="upper",
+        extent=(0.0, cols * grid.resolution, 0.0, rows * grid.resolution),
+        transform=place,
+        interpolation="nearest",
+        zorder=0,
+    )
+    if limits is not None:
+        ax.set_xlim(*limits[0])
+        ax.set_ylim(*limits[1])
+    return ax
 
 
 def save_figure(figure: Figure, path: Any, dpi: int = 150) -> None:

@@ -1,0 +1,434 @@
+r"""Occupancy grids: where the environment's walls are (paper Sec. V, future work).
+
+A CLiFF-map knows nothing of the environment's shape: a flow on one side of a
+thin wall leaks into the locations on the other side (association within a
+radius, Sec. III-B), and imputation (Sec. III-D) draws virtual observations
+through walls.  An :class:`OccupancyGrid` fixes both: locations inside
+obstacles are skipped, observations are associated only to locations they can
+see, and imputation uses only the sources a target can see.
+
+**The file** is a ROS ``map_server`` map: a YAML file naming an image
+
+=====================  ==============================================================
+key                    meaning
+=====================  ==============================================================
+``image``              PGM/PNG/... path, relative to the YAML file (required)
+``resolution``         metres per pixel (required)
+``origin``             ``[x, y, yaw]`` of the image's lower-left corner (required);
+                       ``yaw`` (rad, counter-clockwise) rotates the image about it
+``negate``             ``1`` swaps black and white (default ``0``)
+``occupied_thresh``    occupancy above it is an obstacle (default 0.65)
+``free_thresh``        occupancy below it is free (default 0.196)
+``mode``               ``trinary`` (default), ``scale`` or ``raw``
+=====================  ==============================================================
+
+Pixel to occupancy, as ``map_server`` does: ``c`` is the mean of the colour
+channels (alpha ignored), ``c ← 255 − c`` if ``negate``; in ``trinary`` and
+``scale`` mode the occupancy is :math:`o = (255 - c) / 255` (black is
+occupied), in ``raw`` mode the pixel is the occupancy in percent,
+:math:`o = c / 100`, and values above 100 are unknown.  Every cell then gets
+one of three states: **occupied** if :math:`o >` ``occupied_thresh``,
+**free** if :math:`o <` ``free_thresh``, **unknown** otherwise (the
+intermediate probabilities of ``scale`` and ``raw`` maps are neither a wall
+nor known to be free).  The image's row 0 is its *top* (largest y), as in ROS.
+
+**Unknown cells and points outside the image are treated as free**: they
+neither hold up a line of sight nor skip a location (a map usually leaves the
+unexplored inside of a building unknown, and people walk there).  Maps record
+each location's state, so that locations in unknown cells are reported.
+
+**Line of sight** between two points holds when the segment joining them
+touches no occupied cell.  It is computed exactly, by grid traversal
+(Amanatides & Woo, "A fast voxel traversal algorithm for ray tracing",
+Eurographics 1987): the segment's cells are its end cells and the cells on
+both sides of every point where it crosses a grid line; a segment through a
+cell corner counts all four cells around it (a supercover), so even a wall
+of cells that touch only at their corners is never crossed.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from numpy.typing import ArrayLike, NDArray
+
+from cliffmap.errors import InputError
+
+__all__ = ["FREE", "MODES", "OCCUPIED", "UNKNOWN", "OccupancyGrid", "mask_occupied"]
+
+#: Cell states.
+FREE, OCCUPIED, UNKNOWN = 0, 1, -1
+
+#: Pixel interpretations of ROS ``map_server``.
+MODES = ("trinary", "scale", "raw")
+
+_REQUIRED = ("image", "resolution", "origin")
+_DEFAULTS: dict[str, Any] = {
+    "negate": 0,
+    "occupied_thresh": 0.65,
+    "free_thresh": 0.196,
+    "mode": "trinary",
+}
+
+#: Pair-cell checks per chunk of :meth:`OccupancyGrid.line_of_sight` (bounds memory).
+_CHUNK = 1 << 21
+
+#: A crossing this close to a grid line (in cells) also counts the cells beyond it.
+_EDGE = 1e-9
+
+#: Names in a map's dataset.
+_GRID_VARIABLE, _LOCATION_VARIABLE = "occupancy_grid", "occupancy"
+_GRID_DIMS = ("occupancy_row", "occupancy_col")
+
+
+@dataclass(frozen=True, eq=False)
+class OccupancyGrid:
+    """A 2-D occupancy grid in the ROS ``map_server`` convention.
+
+    Parameters
+    ----------
+    cells : ndarray of int8, shape (rows, cols)
+        :data:`FREE`, :data:`OCCUPIED` or :data:`UNKNOWN` per cell; row 0 is
+        the top of the map (largest y).
+    resolution : float
+        Cell size, m.
+    origin : (x, y, yaw)
+        Position (m) of the lower-left corner of the bottom-left cell, and the
+        map's rotation about it (rad, counter-clockwise).
+    source : str
+        Where the grid was read from ("" for an array).
+    """
+
+    cells: NDArray[np.int8]
+    resolution: float
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        cells = np.asarray(self.cells)
+        if cells.ndim != 2 or cells.size == 0:
+            raise InputError(f"an occupancy grid is a non-empty 2-D array, not {cells.shape}")
+        if not np.isin(cells, (FREE, OCCUPIED, UNKNOWN)).all():
+            raise InputError("occupancy cells must be 0 (free), 1 (occupied) or -1 (unknown)")
+        if not (math.isfinite(self.resolution) and self.resolution > 0):
+            raise InputError(f"resolution must be positive, not {self.resolution}")
+        if len(self.origin) != 3 or not all(math.isfinite(v) for v in self.origin):
+            raise InputError(f"origin must be three finite numbers [x, y, yaw], not {self.origin}")
+        object.__setattr__(self, "cells", cells.astype(np.int8))
+        object.__setattr__(self, "resolution", float(self.resolution))
+        object.__setattr__(self, "origin", tuple(float(v) for v in self.origin))
+        # bottom-up wall mask, indexed [row from the bottom, column]
+        object.__setattr__(self, "_walls", (cells == OCCUPIED)[::-1])
+
+    # ------------------------------------------------------------------ build
+    @classmethod
+    def from_array(
+        cls,
+        cells: ArrayLike,
+        resolution: float,
+        origin: tuple[float, float] | tuple[float, float, float] = (0.0, 0.0),
+    ) -> OccupancyGrid:
+        """A grid from an array, row 0 at the top.
+
+        ``cells`` is boolean (True: occupied) or holds the states
+        :data:`FREE`, :data:`OCCUPIED`, :data:`UNKNOWN`; ``origin`` is
+        ``(x, y)`` or ``(x, y, yaw)``.
+        """
+        array = np.asarray(cells)
+        states = array.astype(np.int8) if array.dtype == bool else array
+        yaw = origin[2] if len(origin) == 3 else 0.0
+        return cls(states, resolution, (origin[0], origin[1], yaw))
+
+    @classmethod
+    def from_yaml(cls, path: str | os.PathLike[str]) -> OccupancyGrid:
+        """Read a ROS ``map_server`` map (YAML + image), see the module docstring.
+
+        Raises
+        ------
+        InputError
+            Naming the file and the key: unreadable YAML, a missing or unknown
+            key, a bad value, or an image that is missing or unreadable.
+        """
+        import yaml
+
+        path = Path(path)
+        try:
+            meta = yaml.safe_load(path.read_text())
+        except FileNotFoundError:
+            raise InputError("no such occupancy map file", path) from None
+        except (yaml.YAMLError, UnicodeDecodeError) as exc:
+            problem = str(exc).replace("\n", " ")
+            raise InputError(f"not a readable YAML file ({problem})", path) from None
+        if not isinstance(meta, Mapping):
+            raise InputError("an occupancy map YAML must be a mapping of keys", path)
+        unknown = sorted(set(map(str, meta)) - set(_REQUIRED) - set(_DEFAULTS))
+        if unknown:
+            known = ", ".join([*_REQUIRED, *_DEFAULTS])
+            raise InputError(f"unknown key {unknown[0]!r} (keys: {known})", path)
+        missing = [key for key in _REQUIRED if key not in meta]
+        if missing:
+            raise InputError(f"key {missing[0]!r} is missing", path)
+        settings = {**_DEFAULTS, **meta}
+        resolution = _number(settings, "resolution", path)
+        if not resolution > 0:
+            raise InputError(f"key 'resolution': must be positive, not {resolution}", path)
+        origin = settings["origin"]
+        if not (isinstance(origin, list | tuple) and len(origin) == 3):
+            raise InputError(f"key 'origin': must be [x, y, yaw], not {origin!r}", path)
+        origin = tuple(_number({"origin": v}, "origin", path) for v in origin)
+        occupied, free = (_number(settings, k, path) for k in ("occupied_thresh", "free_thresh"))
+        if not 0 <= free <= occupied <= 1:
+            raise InputError(
+                "keys 'free_thresh', 'occupied_thresh': need 0 <= free_thresh <= "
+                f"occupied_thresh <= 1, not {free} and {occupied}",
+                path,
+            )
+        mode = settings["mode"]
+        if mode not in MODES:
+            raise InputError(f"key 'mode': unknown mode {mode!r} (one of {', '.join(MODES)})", path)
+        negate = settings["negate"]
+        if negate not in (0, 1):  # True/False compare equal to 1/0
+            raise InputError(f"key 'negate': must be 0 or 1, not {negate!r}", path)
+        image = path.parent / str(settings["image"])
+        occupancy = _pixel_occupancy(_read_image(image, path), bool(negate), mode)
+        states = np.full(occupancy.shape, UNKNOWN, dtype=np.int8)
+        states[occupancy > occupied] = OCCUPIED
+        states[occupancy < free] = FREE
+        return cls(states, resolution, origin, str(path.resolve()))  # type: ignore[arg-type]
+
+    # ---------------------------------------------------------------- queries
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)`` of the image."""
+        return self.cells.shape  # type: ignore[return-value]
+
+    def _cell_coordinates(self, x: ArrayLike, y: ArrayLike) -> tuple[NDArray, NDArray]:
+        """Points in the map frame, in cells: ``(u, v)`` from the lower-left corner.
+
+        :math:`(u, v) = R(-\\text{yaw}) \\, ((x, y) - (x_0, y_0)) / \\text{resolution}`.
+        """
+        x0, y0, yaw = self.origin
+        dx = (np.asarray(x, dtype=float) - x0) / self.resolution
+        dy = (np.asarray(y, dtype=float) - y0) / self.resolution
+        if yaw == 0:
+            return dx, dy
+        c, s = math.cos(yaw), math.sin(yaw)
+        return c * dx + s * dy, -s * dx + c * dy
+
+    def _is_wall(self, col: NDArray[np.int64], row: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """Whether cell ``(col, row from the bottom)`` is occupied (outside: no)."""
+        rows, cols = self.shape
+        inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+        return inside & self._walls[np.where(inside, row, 0), np.where(inside, col, 0)]  # type: ignore[attr-defined]
+
+    def state(self, x: ArrayLike, y: ArrayLike) -> NDArray[np.int8]:
+        """The state of the cell holding each point (broadcast); outside the image: unknown."""
+        u, v = self._cell_coordinates(x, y)
+        u, v = np.broadcast_arrays(u, v)
+        col, row = np.floor(u), np.floor(v)
+        rows, cols = self.shape
+        inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+        col = np.where(inside, col, 0).astype(np.int64)
+        top_down = np.where(inside, rows - 1 - row, 0).astype(np.int64)
+        return np.where(inside, self.cells[top_down, col], UNKNOWN).astype(np.int8)
+
+    def occupied(self, x: ArrayLike, y: ArrayLike) -> NDArray[np.bool_]:
+        """Whether each point lies in an occupied cell (broadcast)."""
+        return self.state(x, y) == OCCUPIED
+
+    def line_of_sight(self, a: ArrayLike, b: ArrayLike) -> NDArray[np.bool_]:
+        """Whether the segment from each point ``a`` to ``b`` touches no occupied cell.
+
+        Parameters
+        ----------
+        a, b : array_like, shape (..., 2)
+            End points (x, y), m, broadcast against each other.
+
+        Returns
+        -------
+        ndarray of bool, shape (...)
+            Exact (module docstring): every cell the closed segment meets is
+            checked, so a wall one cell thick is never jumped.  A segment with
+            an end in an occupied cell is blocked.
+        """
+        a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+        if a.shape[-1:] != (2,):
+            raise InputError(f"line_of_sight takes points of shape (..., 2), not {a.shape}")
+        ua, va = self._cell_coordinates(a[..., 0].ravel(), a[..., 1].ravel())
+        ub, vb = self._cell_coordinates(b[..., 0].ravel(), b[..., 1].ravel())
+        ends = self._is_wall(np.floor(ua).astype(np.int64), np.floor(va).astype(np.int64))
+        ends |= self._is_wall(np.floor(ub).astype(np.int64), np.floor(vb).astype(np.int64))
+        crossings_u = np.abs(np.floor(ub) - np.floor(ua)).astype(np.int64)
+        crossings_v = np.abs(np.floor(vb) - np.floor(va)).astype(np.int64)
+        cost = crossings_u + crossings_v
+        blocked = ends
+        order = np.argsort(cost, kind="stable")
+        start = 0
+        while start < order.size:  # chunks of pairs of similar length, bounded memory
+            guess = min(order.size, start + _CHUNK // (int(cost[order[start]]) + 1))
+            size = max(1, _CHUNK // (int(cost[order[guess - 1]]) + 1))
+            part = order[start : start + size]
+            todo = part[~blocked[part]]
+            if todo.size:
+                hit = self._crosses_wall(ua[todo], va[todo], ub[todo], vb[todo], crossings_u[todo])
+                hit |= self._crosses_wall(
+                    va[todo], ua[todo], vb[todo], ub[todo], crossings_v[todo], transposed=True
+                )
+                blocked[todo] = hit
+            start += size
+        return ~blocked.reshape(a.shape[:-1])
+
+    def _crosses_wall(
+        self,
+        ua: NDArray[np.float64],
+        va: NDArray[np.float64],
+        ub: NDArray[np.float64],
+        vb: NDArray[np.float64],
+        count: NDArray[np.int64],
+        *,
+        transposed: bool = False,
+    ) -> NDArray[np.bool_]:
+        """Whether a wall lies on either side of a crossing of a line ``u = integer``.
+
+        The segment from ``(ua, va)`` to ``(ub, vb)`` crosses the ``count``
+        lines ``u = K`` for integer ``K`` in ``(min u, max u]``; at each, the
+        cells ``K − 1`` and ``K`` in u and the cell(s) of ``v`` (both, within
+        :data:`_EDGE` of a line ``v = integer``) are checked.  With
+        ``transposed`` the roles of u and v (column and row) are swapped.
+        """
+        width = int(count.max(initial=0))
+        if width == 0:
+            return np.zeros(ua.size, dtype=bool)
+        step = np.arange(width)
+        lines = np.floor(np.minimum(ua, ub))[:, None] + 1.0 + step  # (pairs, width)
+        valid = step < count[:, None]
+        du = np.where(ub == ua, 1.0, ub - ua)[:, None]
+        v = va[:, None] + (lines - ua[:, None]) / du * (vb - va)[:, None]
+        hit = np.zeros(lines.shape, dtype=bool)
+        k = lines.astype(np.int64)
+        for side in (k - 1, k):
+            for other in (np.floor(v - _EDGE), np.floor(v + _EDGE)):
+                other = other.astype(np.int64)
+                hit |= self._is_wall(other, side) if transposed else self._is_wall(side, other)
+        return (hit & valid).any(axis=1)
+
+    # ------------------------------------------------------------ map files
+    def to_dataset(self) -> xr.Dataset:
+        """The grid as a dataset variable ``occupancy_grid`` (stored in map files)."""
+        variable = xr.Variable(
+            _GRID_DIMS,
+            self.cells,
+            attrs={
+                "long_name": "occupancy grid, row 0 at the top (ROS map_server convention)",
+                "flag_values": np.array([UNKNOWN, FREE, OCCUPIED], dtype=np.int8),
+                "flag_meanings": "unknown free occupied",
+                "resolution": self.resolution,
+                "origin": list(self.origin),
+                "source": self.source,
+            },
+        )
+        return xr.Dataset({_GRID_VARIABLE: variable})
+
+    @classmethod
+    def from_dataset(cls, dataset: xr.Dataset) -> OccupancyGrid | None:
+        """The grid recorded in a map's dataset (:meth:`to_dataset`), or None."""
+        if _GRID_VARIABLE not in dataset:
+            return None
+        variable = dataset[_GRID_VARIABLE]
+        attrs = variable.attrs
+        origin = tuple(float(v) for v in np.atleast_1d(attrs["origin"]))
+        resolution = float(attrs["resolution"])
+        return cls(variable.to_numpy(), resolution, origin, str(attrs.get("source", "")))  # type: ignore[arg-type]
+
+
+def mask_occupied(dataset: xr.Dataset, grid: OccupancyGrid) -> xr.Dataset:
+    """A map's dataset with ``grid`` applied: occupied locations skipped, the grid recorded.
+
+    Every location keeps its place (so regular grids stay regular) and gets
+    the variable ``occupancy`` (its cell's state).  A location in an occupied
+    cell can never be observed: it has no mixture, no observations,
+    :math:`T_o = T_m = 0`, :math:`\\bar q = 0`, :math:`\\bar p = T_m / T_o`
+    undefined (NaN), and trust 0.
+    """
+    ds = dataset.copy()
+    state = grid.state(ds["x"].to_numpy(), ds["y"].to_numpy())
+    wall = state == OCCUPIED
+    cleared = {
+        "n_components": 0,
+        "weight": 0.0,
+        "mean_theta": np.nan,
+        "mean_speed": np.nan,
+        "covariance": np.nan,
+        "motion_probability": np.nan,
+        "observation_ratio": 0.0,
+        "trust": 0.0,
+        "n_observations": 0,
+        "n_moving": 0,
+        "observed_time": 0.0,
+        "motion_time": 0.0,
+    }
+    mask = xr.DataArray(wall, dims="location")
+    for name, value in cleared.items():
+        if name in ds:
+            ds[name] = ds[name].where(~mask, value).astype(ds[name].dtype)
+            ds[name].attrs = dataset[name].attrs
+    ds[_LOCATION_VARIABLE] = xr.Variable(
+        "location",
+        state,
+        attrs={
+            "long_name": "occupancy of the location's cell (occupied: skipped; unknown: as free)",
+            "flag_values": np.array([UNKNOWN, FREE, OCCUPIED], dtype=np.int8),
+            "flag_meanings": "unknown free occupied",
+        },
+    )
+    ds = ds.drop_vars([_GRID_VARIABLE], errors="ignore")
+    return ds.merge(grid.to_dataset(), combine_attrs="override")
+
+
+def _number(settings: Mapping[str, Any], key: str, path: Path) -> float:
+    """``settings[key]`` as a finite float, or an error naming the key."""
+    value = settings[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise InputError(f"key {key!r}: must be a number, not {value!r}", path)
+    return float(value)
+
+
+def _read_image(image: Path, yaml_path: Path) -> NDArray[np.float64]:
+    """The mean of the colour channels of every pixel, 0–255, row 0 at the top."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(image) as opened:
+            picture = opened.convert("RGBA") if opened.mode == "P" else opened.copy()
+    except FileNotFoundError:
+        raise InputError(f"key 'image': no such image file {image}", yaml_path) from None
+    except (UnidentifiedImageError, OSError) as exc:
+        raise InputError(f"key 'image': cannot read {image} ({exc})", yaml_path) from None
+    if picture.mode == "1":
+        picture = picture.convert("L")
+    if picture.mode not in ("L", "LA", "RGB", "RGBA"):
+        raise InputError(
+            f"key 'image': {image} has pixel mode {picture.mode}; use 8-bit grey or colour",
+            yaml_path,
+        )
+    pixels = np.asarray(picture, dtype=float)
+    if pixels.ndim == 2:
+        return pixels
+    colour = pixels[..., :3] if picture.mode in ("RGB", "RGBA") else pixels[..., :1]
+    return colour.mean(axis=-1)
+
+
+def _pixel_occupancy(colour: NDArray[np.float64], negate: bool, mode: str) -> NDArray:
+    """Occupancy in [0, 1] per pixel (NaN: unknown), as ``map_server`` reads pixels."""
+    if negate:
+        colour = 255.0 - colour
+    if mode == "raw":
+        return np.where(colour <= 100, colour / 100.0, np.nan)
+    return (255.0 - colour) / 255.0
