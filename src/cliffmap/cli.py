@@ -535,8 +535,8 @@ def plot(
             plots.plot_trust(cliffmap, ax)
         else:
             plots.plot_observations(_observations_for(cliffmap.dataset, data, fmt), ax)
-        if walls is not None:  # drawn under the layer (zorder 0)
-            plots.plot_occupancy(walls, ax)
+        if walls is not None:  # under arrows; over heat maps, which would hide it
+            plots.plot_occupancy(walls, ax, zorder=3 if layer in ("motion", "trust") else 0)
     plots.save_figure(figure, out, dpi=dpi)
     click.echo(f"{out}: {layer}", err=True)
 

@@ -78,7 +78,7 @@ _DEFAULTS: dict[str, Any] = {
 }
 
 #: Pair-cell checks per chunk of :meth:`OccupancyGrid.line_of_sight` (bounds memory).
-_CHUNK = 1 << 21
+_CHUNK = 1 << 19
 
 #: A crossing this close to a grid line (in cells) also counts the cells beyond it.
 _EDGE = 1e-9
@@ -124,8 +124,11 @@ class OccupancyGrid:
         object.__setattr__(self, "cells", cells.astype(np.int8))
         object.__setattr__(self, "resolution", float(self.resolution))
         object.__setattr__(self, "origin", tuple(float(v) for v in self.origin))
-        # bottom-up wall mask, indexed [row from the bottom, column]
-        object.__setattr__(self, "_walls", (cells == OCCUPIED)[::-1])
+        # bottom-up wall mask, indexed [row from the bottom + 1, column + 1], with a free
+        # border that every index outside the image is clipped to
+        walls = np.zeros((cells.shape[0] + 2, cells.shape[1] + 2), dtype=bool)
+        walls[1:-1, 1:-1] = (cells == OCCUPIED)[::-1]
+        object.__setattr__(self, "_walls", walls)
 
     # ------------------------------------------------------------------ build
     @classmethod
@@ -225,8 +228,8 @@ class OccupancyGrid:
     def _is_wall(self, col: NDArray[np.int64], row: NDArray[np.int64]) -> NDArray[np.bool_]:
         """Whether cell ``(col, row from the bottom)`` is occupied (outside: no)."""
         rows, cols = self.shape
-        inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
-        return inside & self._walls[np.where(inside, row, 0), np.where(inside, col, 0)]  # type: ignore[attr-defined]
+        walls = self._walls  # type: ignore[attr-defined]
+        return walls[np.clip(row + 1, 0, rows + 1), np.clip(col + 1, 0, cols + 1)]
 
     def state(self, x: ArrayLike, y: ArrayLike) -> NDArray[np.int8]:
         """The state of the cell holding each point (broadcast); outside the image: unknown."""

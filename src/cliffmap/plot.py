@@ -306,12 +306,14 @@ OCCUPANCY_COLOURS = {
 }
 
 
-def plot_occupancy(grid: OccupancyGrid, ax: Axes | None = None) -> Axes:
-    """An occupancy grid under whatever the axes hold (walls dark grey, unknown pale).
+def plot_occupancy(grid: OccupancyGrid, ax: Axes | None = None, *, zorder: float = 0) -> Axes:
+    """An occupancy grid: walls dark grey, unknown cells pale, free cells clear.
 
     The image is placed by its resolution and origin, rotated by the origin's
     yaw; the axes keep the limits of what they already show (a building's map
-    does not zoom a figure out to the whole building).
+    does not zoom a figure out to the whole building).  The default
+    ``zorder`` puts it under everything else (arrows); above a heat map
+    (``zorder=3``), its clear free cells show only the walls.
     """
     ax = _axes(ax)
     limits = (ax.get_xlim(), ax.get_ylim()) if ax.has_data() else None
@@ -327,7 +329,7 @@ def plot_occupancy(grid: OccupancyGrid, ax: Axes | None = None) -> Axes:
         extent=(0.0, cols * grid.resolution, 0.0, rows * grid.resolution),
         transform=place,
         interpolation="nearest",
-        zorder=0,
+        zorder=zorder,
     )
     if limits is not None:
         ax.set_xlim(*limits[0])
