@@ -48,6 +48,7 @@ of cells that touch only at their corners is never crossed.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Mapping
@@ -268,6 +269,7 @@ class OccupancyGrid:
         ub, vb = self._cell_coordinates(b[..., 0].ravel(), b[..., 1].ravel())
         ends = self._is_wall(np.floor(ua).astype(np.int64), np.floor(va).astype(np.int64))
         ends |= self._is_wall(np.floor(ub).astype(np.int64), np.floor(vb).astype(np.int64))
+        clear = self._walls_in_box(ua, va, ub, vb) == 0  # no wall near: nothing to traverse
         crossings_u = np.abs(np.floor(ub) - np.floor(ua)).astype(np.int64)
         crossings_v = np.abs(np.floor(vb) - np.floor(va)).astype(np.int64)
         cost = crossings_u + crossings_v
@@ -278,7 +280,7 @@ class OccupancyGrid:
             guess = min(order.size, start + _CHUNK // (int(cost[order[start]]) + 1))
             size = max(1, _CHUNK // (int(cost[order[guess - 1]]) + 1))
             part = order[start : start + size]
-            todo = part[~blocked[part]]
+            todo = part[~(blocked[part] | clear[part])]
             if todo.size:
                 hit = self._crosses_wall(ua[todo], va[todo], ub[todo], vb[todo], crossings_u[todo])
                 hit |= self._crosses_wall(
@@ -298,13 +300,16 @@ class OccupancyGrid:
         *,
         transposed: bool = False,
     ) -> NDArray[np.bool_]:
-        """Whether a wall lies on either side of a crossing of a line ``u = integer``.
+        """Whether the segment enters a wall where it crosses a line ``u = integer``.
 
         The segment from ``(ua, va)`` to ``(ub, vb)`` crosses the ``count``
-        lines ``u = K`` for integer ``K`` in ``(min u, max u]``; at each, the
-        cells ``K − 1`` and ``K`` in u and the cell(s) of ``v`` (both, within
-        :data:`_EDGE` of a line ``v = integer``) are checked.  With
-        ``transposed`` the roles of u and v (column and row) are swapped.
+        lines ``u = K`` for integer ``K`` in ``(min u, max u]``; at each it
+        enters column ``K`` (moving to larger u) or ``K − 1``, in the row of
+        ``v`` (both rows within :data:`_EDGE` of a line ``v = integer``).
+        Every cell the segment meets besides its first is entered at a
+        crossing of a column or a row line, so the checks of both
+        directions (``transposed`` swaps u and v) and the end cells cover
+        it, the four cells around a corner included.
         """
         width = int(count.max(initial=0))
         if width == 0:
@@ -314,13 +319,37 @@ class OccupancyGrid:
         valid = step < count[:, None]
         du = np.where(ub == ua, 1.0, ub - ua)[:, None]
         v = va[:, None] + (lines - ua[:, None]) / du * (vb - va)[:, None]
-        hit = np.zeros(lines.shape, dtype=bool)
         k = lines.astype(np.int64)
-        for side in (k - 1, k):
-            for other in (np.floor(v - _EDGE), np.floor(v + _EDGE)):
-                other = other.astype(np.int64)
-                hit |= self._is_wall(other, side) if transposed else self._is_wall(side, other)
+        entered = np.where((ub > ua)[:, None], k, k - 1)
+        hit = np.zeros(lines.shape, dtype=bool)
+        for other in (np.floor(v - _EDGE), np.floor(v + _EDGE)):
+            other = other.astype(np.int64)
+            hit |= self._is_wall(other, entered) if transposed else self._is_wall(entered, other)
         return (hit & valid).any(axis=1)
+
+    @functools.cached_property
+    def _wall_counts(self) -> NDArray[np.int32]:
+        """Summed-area table of the padded wall mask: ``[r, c]`` counts walls above-left."""
+        walls = self._walls  # type: ignore[attr-defined]
+        table = np.zeros((walls.shape[0] + 1, walls.shape[1] + 1), dtype=np.int32)
+        table[1:, 1:] = walls.cumsum(axis=0, dtype=np.int32).cumsum(axis=1, dtype=np.int32)
+        return table
+
+    def _walls_in_box(
+        self,
+        ua: NDArray[np.float64],
+        va: NDArray[np.float64],
+        ub: NDArray[np.float64],
+        vb: NDArray[np.float64],
+    ) -> NDArray[np.int32]:
+        """Walls in each segment's bounding box of cells (widened by :data:`_EDGE`), O(1) each."""
+        rows, cols = self.shape
+        c0 = np.clip(np.floor(np.minimum(ua, ub) - _EDGE) + 1, 0, cols + 1).astype(np.int64)
+        c1 = np.clip(np.floor(np.maximum(ua, ub) + _EDGE) + 2, 0, cols + 2).astype(np.int64)
+        r0 = np.clip(np.floor(np.minimum(va, vb) - _EDGE) + 1, 0, rows + 1).astype(np.int64)
+        r1 = np.clip(np.floor(np.maximum(va, vb) + _EDGE) + 2, 0, rows + 2).astype(np.int64)
+        table = self._wall_counts
+        return table[r1, c1] - table[r0, c1] - table[r1, c0] + table[r0, c0]
 
     # ------------------------------------------------------------ map files
     def to_dataset(self) -> xr.Dataset:
