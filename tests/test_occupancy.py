@@ -183,15 +183,15 @@ def _sampled_line_of_sight(grid, a, b, n=20001):
     return ~grid.occupied(points[..., 0], points[..., 1]).any(axis=1)
 
 
-@pytest.mark.parametrize("yaw", [0.0, 0.4])
-def test_line_of_sight_matches_a_fine_sampler(rng, yaw):
-    grid = OccupancyGrid.from_array(rng.random((30, 40)) < 0.08, 0.1, (-0.3, 0.2, yaw))
+@pytest.mark.parametrize(("yaw", "density"), [(0.0, 0.08), (0.4, 0.08), (0.0, 0.003)])
+def test_line_of_sight_matches_a_fine_sampler(rng, yaw, density):
+    grid = OccupancyGrid.from_array(rng.random((30, 40)) < density, 0.1, (-0.3, 0.2, yaw))
     a, b = rng.uniform(-0.5, 4.5, (2, 400, 2))
     exact = grid.line_of_sight(a, b)
     sampled = _sampled_line_of_sight(grid, a, b)
     assert not np.any(exact & ~sampled)  # the sampler never finds a wall the traversal misses
     assert np.mean(exact == sampled) >= 0.99  # it misses only clipped corners
-    assert 0.1 < exact.mean() < 0.9  # the test holds both outcomes
+    assert 0.05 < exact.mean() < 0.95  # the test holds both outcomes
 
 
 def test_a_one_cell_wall_is_never_jumped(rng):
@@ -208,6 +208,16 @@ def test_a_one_cell_wall_is_never_jumped(rng):
     offset = rng.uniform(0.1, 0.9, (corners.shape[0], 1)) * [1.0, -1.0]
     assert not diagonal.line_of_sight(corners + offset, corners - offset).any()
     assert not diagonal.line_of_sight([[0.5, 30.0]], [[30.0, 0.5]]).any()
+    # touching a wall's edge or corner counts as touching the wall
+    block = OccupancyGrid.from_array(
+        np.eye(1, 10, 5, dtype=bool), 1.0
+    )  # cell x, y in [5, 6), [0, 1)
+    np.testing.assert_array_equal(
+        block.line_of_sight(
+            [[0.0, 1.0], [0.0, 1.5], [5.5, 3.0]], [[9.0, 1.0], [9.0, 1.5], [6.5, -1.0]]
+        ),
+        [False, True, False],
+    )
 
 
 def test_line_of_sight_shapes_and_ends():

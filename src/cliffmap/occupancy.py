@@ -260,7 +260,8 @@ class OccupancyGrid:
         ndarray of bool, shape (...)
             Exact (module docstring): every cell the closed segment meets is
             checked, so a wall one cell thick is never jumped.  A segment with
-            an end in an occupied cell is blocked.
+            an end in an occupied cell is blocked (a point on a cell boundary
+            belongs to the cell above and to the right, as in :meth:`state`).
         """
         a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
         if a.shape[-1:] != (2,):
