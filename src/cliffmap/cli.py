@@ -26,7 +26,7 @@ from cliffmap.io import FORMATS
 
 __all__ = ["main"]
 
-MAP_EXPORTS = ("xml", "csv")
+MAP_EXPORTS = ("xml", "csv", "html")
 FIGURE_TYPES = ("png", "pdf", "svg", "jpg", "jpeg", "eps", "tif", "tiff", "webp")
 JOBS = click.IntRange(min=-1)  # -1 = all cores; 0 is refused in _jobs
 LAYERS = ("modes", "motion", "trust", "observations", "location")
@@ -257,7 +257,7 @@ def occupancy_note(cliffmap: Any) -> str | None:
 
 
 @cli.command()
-@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("inputs", nargs=-1, required=True, type=click.Path())  # a ROS2 bag is a folder
 @_input_options
 @click.option("--step", type=float, default=0.5, show_default=True, help="Grid spacing [m].")
 @click.option(
@@ -472,7 +472,7 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
 @click.option(
     "--data",
     multiple=True,
-    type=click.Path(dir_okay=False),
+    type=click.Path(),  # a ROS2 bag is a folder
     help="Observation file(s) for the observations/location layers (default: the map's own input).",
 )
 @click.option(
@@ -548,18 +548,20 @@ def plot(
     "target",
     type=click.Choice(MAP_EXPORTS),
     required=True,
-    help="xml: CLiFF-map MATLAB / ROS cliffmap_ros; csv: 11 columns of CLiFF-LHMP.",
+    help="xml: CLiFF-map MATLAB / ROS cliffmap_ros; csv: 11 columns of CLiFF-LHMP; "
+    "html: interactive page (needs plotly).",
 )
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
 @_user_errors
 def export(map_file: str, target: str, output: str) -> None:
-    """Export a map for other tools (ROS cliffmap_ros XML, CLiFF-LHMP CSV)."""
+    """Export a map for other tools (ROS cliffmap_ros XML, CLiFF-LHMP CSV, HTML page)."""
     from cliffmap.cliffmap import load
-    from cliffmap.io import map_csv, map_xml
+    from cliffmap.io import map_csv, map_html, map_xml
 
     out = _output_path(output)
     cliffmap = load(map_file)
-    (map_xml.write_xml if target == "xml" else map_csv.write_csv)(cliffmap, out)
+    writers = {"xml": map_xml.write_xml, "csv": map_csv.write_csv, "html": map_html.write_html}
+    writers[target](cliffmap, out)
     click.echo(f"{out}: {target}", err=True)
 
 
@@ -707,6 +709,190 @@ def stability(
     click.echo(f"{out}: stability of {len(maps)} maps", err=True)
 
 
+def _parse_sizes(text: str, option: str) -> tuple[float, ...]:
+    """A comma-separated list of positive sizes in metres."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if not values or not all(np.isfinite(v) and v > 0 for v in values):
+        raise InputError(f"{option} must be positive sizes in metres, e.g. 1,4; got {text!r}")
+    return values
+
+
+def _day_name(path: str) -> str:
+    """The name of a recording: its file name without the data suffixes (``tracks.24Aug``)."""
+    name = Path(path).name
+    for suffix in (".gz", ".bz2", ".xz", ".txt", ".csv", ".parquet"):
+        name = name.removesuffix(suffix)
+    return name
+
+
+@cli.command()
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@_input_options
+@click.option(
+    "--out",
+    "directory",
+    required=True,
+    type=click.Path(file_okay=False),
+    help="Folder for the tables and figures.",
+)
+@click.option("--step", type=float, default=0.5, show_default=True, help="Dense grid step [m].")
+@click.option("--radius", type=float, default=0.5, show_default=True, help="Radius [m].")
+@click.option("--spacings", default="1,4", show_default=True, help="Sparse sub-grids [m].")
+@click.option(
+    "--kernels",
+    default="0.25,0.5,1,2",
+    show_default=True,
+    help="Kernel sizes of the imputation sweep [m].",
+)
+@click.option(
+    "--table-kernel",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="Kernel of Table I's MC and NW columns (one of --kernels) [m].",
+)
+@click.option(
+    "--theta-bin",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.12,
+    show_default=True,
+    help="Histogram bin in orientation [rad].",
+)
+@click.option(
+    "--speed-bin",
+    type=click.FloatRange(min=0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="Histogram bin in speed [m/s].",
+)
+@click.option(
+    "--k",
+    "k",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Neighbour order of the divergence estimator.",
+)
+@click.option(
+    "--samples",
+    type=click.IntRange(min=1),
+    default=500,
+    show_default=True,
+    help="Fewest samples drawn from a model per location (m = max(n, this)).",
+)
+@click.option(
+    "--virtual-samples",
+    type=click.IntRange(min=1),
+    default=500,
+    show_default=True,
+    help="Virtual observations per imputed location.",
+)
+@click.option(
+    "--min-observations",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Fewest observations to fit and score a location (default 10).",
+)
+@click.option(
+    "--protocol",
+    type=click.Choice(["both", "in-sample", "held-out"]),
+    default="both",
+    show_default=True,
+    help="in-sample: the paper's; held-out: fit on some tracks, score on the others.",
+)
+@click.option(
+    "--test-fraction",
+    type=click.FloatRange(0, 1, min_open=True, max_open=True),
+    default=0.5,
+    show_default=True,
+    help="Share of tracks scored when held out.",
+)
+@click.option("--jobs", "-j", type=JOBS, default=1, show_default=True)
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+@click.option("--dpi", type=click.IntRange(10, 1200), default=120, show_default=True)
+@_user_errors
+def evaluate(
+    inputs: tuple[str, ...],
+    fmt: str,
+    frame_rate: float | None,
+    no_dequantize: bool,
+    seed: int,
+    reader_options: tuple[str, ...],
+    directory: str,
+    step: float,
+    radius: float,
+    spacings: str,
+    kernels: str,
+    table_kernel: float,
+    theta_bin: float,
+    speed_bin: float,
+    k: int,
+    samples: int,
+    virtual_samples: int,
+    min_observations: int | None,
+    protocol: str,
+    test_fraction: float,
+    jobs: int,
+    quiet: bool,
+    dpi: int,
+) -> None:
+    """Rerun the paper's evaluation (Sec. IV-A, Table I) on each input day, into --out.
+
+    Each INPUT is one recording (a day).  Writes divergence.csv (every
+    location), summary.csv and Table I (in-sample, the paper's protocol, and
+    held-out), REPORT.md, and per day the box plots of Fig. 9, the divergence
+    maps of Figs. 6-8 and the reconstructions of Figs. 11-12.  --seed seeds
+    the dithering and every draw of the evaluation.
+    """
+    from cliffmap.build import DEFAULT_MIN_OBSERVATIONS
+    from cliffmap.evaluate.protocol import PROTOCOLS, Protocol, evaluate_day
+    from cliffmap.evaluate.report import write_report
+
+    names = [_day_name(p) for p in inputs]
+    if len(set(names)) != len(names):
+        raise InputError("two inputs have the same day name; give each day once")
+    kernel_sizes = _parse_sizes(kernels, "--kernels")
+    if not any(np.isclose(table_kernel, kernel_sizes)):
+        raise InputError(f"--table-kernel {table_kernel:g} is not one of --kernels {kernels}")
+    settings = Protocol(
+        step=step,
+        radius=radius,
+        spacings=_parse_sizes(spacings, "--spacings"),
+        kernels=kernel_sizes,
+        theta_bin=theta_bin,
+        speed_bin=speed_bin,
+        k=k,
+        min_samples=samples,
+        virtual_samples=virtual_samples,
+        min_observations=min_observations or DEFAULT_MIN_OBSERVATIONS,
+        test_fraction=test_fraction,
+        seed=seed,
+        protocols=PROTOCOLS if protocol == "both" else (protocol,),
+    )
+    out = Path(directory)
+    if out.exists() and not out.is_dir():
+        raise InputError("--out exists and is not a folder", out)
+    explicit = _parse_reader_options(reader_options)
+    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
+    evaluations, notes = {}, {}
+    for path, name in zip(inputs, names, strict=True):
+        observations = read_inputs((path,), fmt, explicit, **common)
+        dequantized = bool(observations.attrs.get("dequantized", False))
+        notes[name] = (
+            f"{len(observations)} observations, "
+            f"{'dequantized (±½ px)' if dequantized else 'not dequantized'}"
+        )
+        evaluations[name] = evaluate_day(
+            observations, settings, day=name, jobs=jobs, progress=not quiet
+        )
+        click.echo(f"cliffmap: {name}: evaluated in {evaluations[name].seconds:.1f} s", err=True)
+    write_report(out, evaluations, settings, table_kernel=table_kernel, notes=notes, dpi=dpi)
+    click.echo(str(out / "REPORT.md"))
+
+
 @cli.command()
 @click.option(
     "-o",
@@ -747,6 +933,134 @@ def demo(directory: str, jobs: int, quiet: bool) -> None:
     click.echo(f"{out / 'map.nc'}: {summary_line(cliffmap)}", err=True)
     for name in ("map.nc", "map.xml", "map.csv", "map.png"):
         click.echo(str(out / name))
+
+
+def _read_any_map(path: str) -> Any:
+    """A map from netCDF (ours), CSV (CLiFF-LHMP/online-mod) or XML (cliffmap_ros/MATLAB).
+
+    Foreign maps are read with ``invalid="drop"``: the published ones carry
+    rounded, singular covariances (``cliffmap.io.map_csv``).
+    """
+    from cliffmap.cliffmap import load
+    from cliffmap.io import map_csv, map_xml
+
+    suffix = Path(path).suffix.lower()
+    if suffix == ".csv":
+        return map_csv.read_csv(path, invalid="drop")
+    if suffix == ".xml":
+        return map_xml.read_xml(path, invalid="drop")
+    return load(path)
+
+
+@cli.command()
+@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.argument("tracks", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@_input_options
+@click.option(
+    "--horizon",
+    type=click.FloatRange(min=0, min_open=True),
+    default=12.0,
+    show_default=True,
+    help="How far ahead to predict [s].",
+)
+@click.option(
+    "--method",
+    type=click.Choice(["cliff", "cv"]),
+    default="cliff",
+    show_default=True,
+    help="cliff: CLiFF-LHMP rollouts (Zhu et al. 2023); cv: constant velocity.",
+)
+@click.option("--samples", type=click.IntRange(min=1), default=20, show_default=True)
+@click.option(
+    "--step",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.4,
+    show_default=True,
+    help="Prediction time step [s].",
+)
+@click.option(
+    "--history",
+    type=click.FloatRange(min=0, min_open=True),
+    default=3.2,
+    show_default=True,
+    help="Observation time the current velocity is estimated from [s].",
+)
+@click.option(
+    "--beta",
+    type=click.FloatRange(min=0),
+    default=1.0,
+    show_default=True,
+    help="Kernel that blends the sampled and the current orientation.",
+)
+@click.option(
+    "--radius",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Sampling radius [m] (default: the map's step).",
+)
+@click.option(
+    "--outside",
+    type=click.Choice(["constant", "stop"]),
+    default="constant",
+    show_default=True,
+    help="Where no map location is within the radius: keep the heading, or end the rollout.",
+)
+@click.option(
+    "-o",
+    "--output",
+    required=True,
+    type=click.Path(),
+    help="CSV: track_id, sample, step, time, x, y.",
+)
+@_user_errors
+def predict(
+    map_file: str,
+    tracks: tuple[str, ...],
+    fmt: str,
+    frame_rate: float | None,
+    no_dequantize: bool,
+    seed: int,
+    reader_options: tuple[str, ...],
+    horizon: float,
+    method: str,
+    samples: int,
+    step: float,
+    history: float,
+    beta: float,
+    radius: float | None,
+    outside: str,
+    output: str,
+) -> None:
+    """Predict where the people of TRACKS go next, from the end of each track.
+
+    MAP_FILE is a map (.nc, or a CLiFF-LHMP .csv / cliffmap_ros .xml).  The
+    seed (--seed) also seeds the rollouts.
+    """
+    from cliffmap.fileutil import atomic_path
+    from cliffmap.predict import predict as predict_tracks
+
+    out = _output_path(output)
+    cliffmap = _read_any_map(map_file)
+    explicit = _parse_reader_options(reader_options)
+    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
+    observations = read_inputs(tracks, fmt, explicit, **common)
+    if "track_id" not in observations.columns:
+        raise InputError("the input has no tracks (no track ids): nothing to predict", tracks[0])
+    options: dict[str, Any] = {"step": step}
+    if method == "cliff":
+        options.update(
+            n_samples=samples, beta=beta, radius=radius, outside=outside, random_state=seed
+        )
+    try:
+        rollouts = predict_tracks(
+            cliffmap, observations, horizon, method=method, history=history, **options
+        )
+    except ValueError as exc:  # a parameter the map or the tracks cannot serve
+        raise InputError(str(exc)) from None
+    with atomic_path(out) as tmp:
+        rollouts.to_frame().to_csv(tmp, index=False)
+    n_tracks = len(rollouts.track_id)
+    click.echo(f"{out}: {n_tracks} tracks, {rollouts.xy.shape[1]} samples, {method}", err=True)
 
 
 def main() -> None:
