@@ -38,12 +38,15 @@ from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter
 
 from cliffmap.circular import TWO_PI, angle_difference, circular_std, wrap_angle
+from cliffmap.fit.segments import Segments
 
 __all__ = [
     "MeanShiftResult",
     "circular_mean_by",
     "mean_shift",
+    "mean_shift_many",
     "silverman_bandwidth",
+    "silverman_bandwidth_many",
     "summarise",
 ]
 
@@ -135,16 +138,24 @@ def _interpolate(
     fields: NDArray[np.float64],
     theta: NDArray[np.float64],
     rho: NDArray[np.float64],
-    grid: tuple[int, float, float, int, float],
+    grid: tuple,
+    offset: NDArray[np.int64] | int = 0,
 ) -> NDArray[np.float64]:
-    """Bilinear interpolation of ``fields`` (F, n_theta, n_rho) at the points."""
+    """Bilinear interpolation of flattened ``fields`` (F, cells) at the points.
+
+    A grid's node ``(i_θ, i_ρ)`` is column ``offset + i_θ n_ρ + i_ρ``; the
+    grid entries and ``offset`` may be arrays, one per point (many grids
+    side by side, :func:`mean_shift_many`).
+    """
     it, ir, at, ar = _corners(theta, rho, grid)
-    it1 = (it + 1) % grid[0]
+    n_rho = grid[3]
+    base = offset + it * n_rho + ir
+    right = offset + ((it + 1) % grid[0]) * n_rho + ir
     return (
-        fields[:, it, ir] * ((1 - at) * (1 - ar))
-        + fields[:, it1, ir] * (at * (1 - ar))
-        + fields[:, it, ir + 1] * ((1 - at) * ar)
-        + fields[:, it1, ir + 1] * (at * ar)
+        fields[:, base] * ((1 - at) * (1 - ar))
+        + fields[:, right] * (at * (1 - ar))
+        + fields[:, base + 1] * ((1 - at) * ar)
+        + fields[:, right + 1] * (at * ar)
     )
 
 
@@ -164,14 +175,12 @@ def _kernel_sums(
     n_theta, cell_theta, rho0, n_rho, cell_rho = grid
     it, ir, at, ar = _corners(theta, rho, grid)
     it1 = (it + 1) % n_theta
-    mass = np.zeros((n_theta, n_rho))
-    for ti, ri, share in (
-        (it, ir, (1 - at) * (1 - ar)),
-        (it1, ir, at * (1 - ar)),
-        (it, ir + 1, (1 - at) * ar),
-        (it1, ir + 1, at * ar),
-    ):
-        np.add.at(mass, (ti, ri), weights * share)
+    flat = np.concatenate(
+        [it * n_rho + ir, it1 * n_rho + ir, it * n_rho + ir + 1, it1 * n_rho + ir + 1]
+    )
+    share = np.concatenate([(1 - at) * (1 - ar), at * (1 - ar), (1 - at) * ar, at * ar])
+    mass = np.bincount(flat, np.tile(weights, 4) * share, minlength=n_theta * n_rho)
+    mass = mass.reshape(n_theta, n_rho)
     node_theta = np.arange(n_theta) * cell_theta
     node_rho = rho0 + np.arange(n_rho) * cell_rho
     raw = np.stack(
@@ -223,7 +232,7 @@ def mean_shift(
     w = np.ones_like(theta) if weights is None else np.asarray(weights, dtype=float)
     h = silverman_bandwidth(theta, rho, w) if bandwidth is None else np.asarray(bandwidth, float)
     grid = _grid(theta, rho, h)
-    fields = _kernel_sums(theta, rho, w, h, grid)
+    fields = _kernel_sums(theta, rho, w, h, grid).reshape(4, -1)
 
     # one window per occupied quarter-bandwidth cell, started at its members' mean
     cell, s_theta, s_rho, _ = summarise(theta, rho, w, 0.25 * h)
@@ -321,3 +330,110 @@ def _merge(
         centres.append(int(i))
     c = first[np.asarray(centres)]
     return np.column_stack([s_theta[c], s_rho[c]]), candidate_mode[inverse]
+
+
+def silverman_bandwidth_many(data: Segments) -> NDArray[np.float64]:
+    """:func:`silverman_bandwidth` of every segment at once, shape (L, 2)."""
+    w = data.weight
+    n = data.sum(w)
+    c = data.sum(w * np.cos(data.theta)) / n
+    s = data.sum(w * np.sin(data.theta)) / n
+    with np.errstate(divide="ignore"):
+        sigma_theta = np.minimum(np.sqrt(-2.0 * np.log(np.minimum(np.hypot(c, s), 1.0))), np.pi)
+    mean_rho = data.sum(w * data.rho) / n
+    location = data.location
+    sigma_rho = np.sqrt(data.sum(w * (data.rho - mean_rho[location]) ** 2) / n)
+    h = np.column_stack([sigma_theta, sigma_rho]) * ((4.0 / (3.0 * n)) ** 0.2)[:, None]
+    return np.maximum(h, MIN_BANDWIDTH)
+
+
+def mean_shift_many(
+    data: Segments,
+    bandwidth: NDArray[np.float64] | None = None,
+    *,
+    max_iter: int = 500,
+    tol: float = 1e-2,
+    merge_radius: float = 1.0,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """:func:`mean_shift` of every segment (location) of ``data`` at once.
+
+    Each location keeps its own bandwidth, grid of kernel sums and windows;
+    the grids lie side by side in one flat array and all windows of all
+    locations climb together, so an iteration is a few array operations
+    whatever the number of locations.  Gives what :func:`mean_shift` gives
+    location by location.
+
+    Parameters
+    ----------
+    data : Segments
+        Observations of ``L`` locations, θ in ``[0, 2π)``.
+    bandwidth : ndarray, shape (2,), optional
+        One window for every location; default Silverman's per location.
+    max_iter, tol, merge_radius :
+        As :func:`mean_shift`.
+
+    Returns
+    -------
+    bandwidth : ndarray, shape (L, 2)
+    labels : ndarray, shape (N,)
+        Index, within its location, of the mode each observation climbed to.
+    """
+    n_loc = data.counts.size
+    if bandwidth is None:
+        h = silverman_bandwidth_many(data)
+    else:
+        h = np.tile(np.asarray(bandwidth, dtype=float), (n_loc, 1))
+    grids, fields = [], []
+    for i in range(n_loc):
+        part = slice(data.starts[i], data.starts[i + 1])
+        theta, rho, w = data.theta[part], data.rho[part], data.weight[part]
+        grid = _grid(theta, rho, h[i])
+        grids.append(grid)
+        fields.append(_kernel_sums(theta, rho, w, h[i], grid).reshape(4, -1))
+    grid_of = np.array(grids)  # (L, 5): n_theta, cell_theta, rho0, n_rho, cell_rho
+    sizes = np.array([f.shape[1] for f in fields])
+    offset = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    flat = np.concatenate(fields, axis=1)
+
+    # windows: one per occupied quarter-bandwidth cell of each location (as summarise)
+    location = data.location
+    cell = 0.25 * h[location]
+    n_cell = np.ceil(TWO_PI / (0.25 * h[:, 0])).astype(np.int64)[location]
+    i_theta = np.minimum((data.theta * (n_cell / TWO_PI)).astype(np.int64), n_cell - 1)
+    rho_min = np.minimum.reduceat(data.rho, data.starts[:-1])[location]
+    key = i_theta + n_cell * np.floor((data.rho - rho_min) / cell[:, 1]).astype(np.int64)
+    key_offset = np.concatenate([[0], np.cumsum(np.maximum.reduceat(key, data.starts[:-1]) + 1)])
+    _, member = np.unique(key + key_offset[location], return_inverse=True)
+    total = np.bincount(member, weights=data.weight)
+    s_theta = circular_mean_by(data.theta, data.weight, member, total)
+    s_rho = np.bincount(member, weights=data.weight * data.rho) / total
+    window_loc = np.zeros(total.size, dtype=np.int64)
+    window_loc[member] = location
+
+    def grid_at(windows: NDArray[np.int64]) -> tuple:
+        g = grid_of[window_loc[windows]]
+        return (g[:, 0].astype(np.int64), g[:, 1], g[:, 2], g[:, 3].astype(np.int64), g[:, 4])
+
+    active = np.arange(total.size)
+    n_iter = 0
+    while active.size and n_iter < max_iter:
+        n_iter += 1
+        where = window_loc[active]
+        d, c, s, r = _interpolate(
+            flat, s_theta[active], s_rho[active], grid_at(active), offset[where]
+        )
+        t_new, r_new = wrap_angle(np.arctan2(s, c)), r / d
+        hw = h[where]
+        step = np.hypot(
+            angle_difference(t_new, s_theta[active]) / hw[:, 0], (r_new - s_rho[active]) / hw[:, 1]
+        )
+        s_theta[active], s_rho[active] = t_new, r_new
+        active = active[step >= tol]
+    every = np.arange(total.size)
+    density = _interpolate(flat[:1], s_theta, s_rho, grid_at(every), offset[window_loc])[0]
+    window_mode = np.empty(total.size, dtype=np.int64)
+    first = np.searchsorted(window_loc, np.arange(n_loc + 1))
+    for i in range(n_loc):
+        part = slice(first[i], first[i + 1])
+        _, window_mode[part] = _merge(s_theta[part], s_rho[part], density[part], h[i], merge_radius)
+    return h, window_mode[member]
