@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from scipy.special import ndtri
 
 from cliffmap.circular import TWO_PI, wrap_angle
+from cliffmap.fit.em_kernel import em_segments
 from cliffmap.fit.segments import Segments
 from cliffmap.swgmm import (
     MAX_WINDING,
@@ -302,85 +303,6 @@ def log_terms(
     return log_joint, u
 
 
-def _live(mix: Mixtures, locations: NDArray[np.int64], n_comp: int) -> NDArray[np.bool_]:
-    return np.arange(n_comp)[None, :] < mix.size[locations][:, None]
-
-
-def _em_step(
-    data: Segments, mix: Mixtures, locations: NDArray[np.int64], n_windings: int, reg_covar: float
-) -> tuple[NDArray[np.float64], tuple[NDArray, ...]]:
-    """One E-step (eq. 8) and M-step (eqs. 9–11) at each of ``locations``.
-
-    Returns the mean log-likelihood at the current parameters and the new
-    ``(weights, means, covariances, N_j)``, shapes (L, J, ...).
-    """
-    part, _ = data.take(locations)
-    where = part.location
-    n_comp = int(mix.size[locations].max())
-    mu, cov = mix.means[locations, :n_comp], mix.covariances[locations, :n_comp]
-    with np.errstate(divide="ignore"):
-        log_w = np.where(
-            _live(mix, locations, n_comp), np.log(mix.weights[locations, :n_comp]), -np.inf
-        )
-    log_joint, u = log_terms(part.theta, part.rho, where, mu, cov, log_w, n_windings)
-    # log-sum-exp over components and windings, keeping the exponentials for η
-    peak = log_joint.max(axis=(1, 2))
-    eta = np.exp(log_joint - peak[:, None, None])
-    point_sum = eta.sum(axis=(1, 2))
-    log_point = np.log(point_sum) + peak
-    sw = part.weight
-    total = part.sum(sw)
-    ll = part.sum(sw * log_point) / total
-    eta *= (sw / point_sum)[:, None, None]
-    resp = eta.sum(axis=2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n_j = part.sum(resp)
-        shift = part.sum(np.einsum("njk,njk->nj", eta, u)) / n_j
-        mean_rho = part.sum(resp * part.rho[:, None]) / n_j
-        du = u - shift[where][:, :, None]
-        dv = part.rho[:, None] - mean_rho[where]
-        new_cov = np.empty_like(cov)
-        new_cov[..., 0, 0] = part.sum(np.einsum("njk,njk->nj", eta, du * du)) / n_j + reg_covar
-        new_cov[..., 0, 1] = part.sum(np.einsum("njk,njk->nj", eta, du) * dv) / n_j
-        new_cov[..., 1, 0] = new_cov[..., 0, 1]
-        new_cov[..., 1, 1] = part.sum(resp * dv * dv) / n_j + reg_covar
-    new_mu = np.stack([wrap_angle(mu[..., 0] + shift), mean_rho], axis=-1)
-    return ll, (n_j / total[:, None], new_mu, new_cov, n_j)
-
-
-def _update(
-    mix: Mixtures,
-    locations: NDArray[np.int64],
-    new: tuple[NDArray, ...],
-    min_weight: float,
-    min_count: float,
-) -> NDArray[np.bool_]:
-    """Store the M-step's parameters, removing small components; True where some were."""
-    new_w, new_mu, new_cov, n_j = new
-    n_comp = new_w.shape[1]
-    live = _live(mix, locations, n_comp)
-    keep = live & (new_w >= min_weight) & (n_j >= min_count)
-    none = np.flatnonzero(~keep.any(axis=1))
-    keep[none, np.argmax(np.where(live, n_j, -np.inf)[none], axis=1)] = True
-    removed = (keep != live).any(axis=1)
-    same = ~removed
-    at = locations[same]
-    mix.weights[at, :n_comp] = np.where(live[same], new_w[same], 0.0)
-    mix.means[at, :n_comp] = np.where(live[same][..., None], new_mu[same], 0.0)
-    mix.covariances[at, :n_comp] = np.where(live[same][..., None, None], new_cov[same], np.eye(2))
-    for r in np.flatnonzero(removed):
-        k = keep[r]
-        mix.set(locations[r], new_w[r, k] / new_w[r, k].sum(), new_mu[r, k], new_cov[r, k])
-    return removed
-
-
-def location_windings(mix: Mixtures, locations: NDArray[np.int64], tol: float) -> NDArray[np.int64]:
-    """Winding range of each location's widest live component (:func:`cliffmap.swgmm.windings`)."""
-    n_comp = mix.weights.shape[1]
-    var = np.where(_live(mix, locations, n_comp), mix.covariances[locations, :, 0, 0], 0.0)
-    return winding_counts(np.sqrt(np.maximum(var.max(axis=1), 0.0)), tol)
-
-
 def expectation_maximisation_many(
     data: Segments,
     mixtures: Mixtures,
@@ -393,16 +315,11 @@ def expectation_maximisation_many(
     min_count: float = 3.0,
     tol_wind: float = 1e-12,
 ) -> NDArray[np.float64]:
-    """:func:`expectation_maximisation` of many locations at once, in place.
+    """:func:`expectation_maximisation` at each of ``locations``, in place on ``mixtures``.
 
-    Every location of ``locations`` iterates (E-step, eq. 8; M-step, eqs. 9–11;
-    removal of small components) exactly as :func:`expectation_maximisation`
-    would, with its own convergence test; locations leave the batch as they
-    converge, so the work is the sum of what each needs.  Locations are
-    stepped in groups of equal winding range and similar number of
-    components, so that one diffuse or many-component location does not
-    widen the arrays of all.  The fitted parameters replace
-    those in ``mixtures``.
+    Every location iterates exactly as :func:`expectation_maximisation` would
+    (same E- and M-steps, removals, convergence test), in compiled loops
+    (:mod:`cliffmap.fit.em_kernel`).
 
     Returns
     -------
@@ -410,32 +327,29 @@ def expectation_maximisation_many(
         Mean log-likelihood of each location at its fitted parameters.
     """
     locations = np.asarray(locations, dtype=np.int64)
+    part, _ = data.take(locations)
     mix = mixtures
-    mix.weights[locations] /= mix.weights[locations].sum(axis=1, keepdims=True)
-    result = np.full(locations.size, np.nan)
-    previous = np.full(locations.size, -np.inf)
-    todo = np.arange(locations.size)  # positions in `locations` still iterating
-    for iteration in range(max_iter + 1):
-        n_windings = location_windings(mix, locations[todo], tol_wind)
-        n_comp = mix.size[locations[todo]]
-        width = np.where(n_comp <= 4, n_comp, 2 ** np.ceil(np.log2(np.maximum(n_comp, 1))))
-        groups = np.unique(np.column_stack([n_windings, width]), axis=0, return_inverse=True)[1]
-        going = []
-        for g in range(groups.max() + 1):
-            rows = todo[groups.ravel() == g]
-            ll, new = _em_step(
-                data, mix, locations[rows], int(n_windings[groups.ravel() == g][0]), reg_covar
-            )
-            done = (np.abs(ll - previous[rows]) < tol) | (iteration == max_iter)
-            result[rows[done]] = ll[done]
-            previous[rows] = ll
-            more = ~done
-            removed = _update(
-                mix, locations[rows[more]], tuple(x[more] for x in new), min_weight, min_count
-            )
-            previous[rows[more][removed]] = -np.inf
-            going.append(rows[more])
-        todo = np.sort(np.concatenate(going))
-        if todo.size == 0:
-            break
-    return result
+    w, mu, cov, size = (
+        np.ascontiguousarray(a[locations])
+        for a in (mix.weights, mix.means, mix.covariances, mix.size)
+    )
+    ll = em_segments(
+        part.theta,
+        part.rho,
+        part.weight,
+        part.starts,
+        w,
+        mu,
+        cov,
+        size,
+        max_iter,
+        tol,
+        reg_covar,
+        min_weight,
+        min_count,
+        float(-ndtri(0.5 * tol_wind)),
+        MAX_WINDING,
+    )
+    mix.weights[locations], mix.means[locations], mix.covariances[locations] = w, mu, cov
+    mix.size[locations] = size
+    return ll

@@ -1,0 +1,241 @@
+r"""Compiled EM for many locations: :func:`~cliffmap.fit.em.expectation_maximisation`, one loop.
+
+The same iteration as the NumPy version, location after location, written as
+scalar loops that Numba compiles (and caches beside this file): for
+observation :math:`i`, component :math:`j` and winding :math:`k`,
+
+* E-step (eq. 8): :math:`\ell_{ijk} = \log\pi_j + \log\mathcal{N}([u_{ijk},
+  v_{ij}]; 0, \Sigma_j)`, :math:`\eta_{ijk} = \exp(\ell_{ijk} - \max) / \sum`,
+  the mean log-likelihood :math:`\sum_i w_i \log\sum_{jk} e^{\ell_{ijk}} / \sum_i w_i`;
+* M-step (eqs. 9–11 on residuals): :math:`N_j = \sum w_i\eta_{ijk}`,
+  :math:`\mu_{j\theta} \leftarrow \mathrm{wrap}(\mu_{j\theta} + \sum w\eta u / N_j)`,
+  :math:`\mu_{j\rho} = \sum w\eta\rho / N_j`, the covariance the weighted
+  scatter of the residuals about the new mean plus ``reg_covar``;
+* removal of components below ``min_weight`` or ``min_count``, then
+  renormalisation; stop when the mean log-likelihood moves less than ``tol``.
+
+Per observation and component this is a few dozen flops and one ``exp``, with
+no temporaries: the NumPy version spends ~40 array passes on the same term.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["em_segments"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+@numba.njit(cache=True)
+def _winding(variance: float, z: float, max_winding: int) -> int:
+    """:func:`cliffmap.swgmm.winding_range` of one σθ² (scalar)."""
+    sigma = math.sqrt(max(variance, 0.0))
+    if not math.isfinite(sigma):
+        return max_winding
+    return min(max(math.ceil((z * sigma / math.pi - 1.0) / 2.0), 0), max_winding)
+
+
+@numba.njit(cache=True)
+def _em_one(
+    theta: NDArray,
+    rho: NDArray,
+    sw: NDArray,
+    w: NDArray,
+    mu: NDArray,
+    cov: NDArray,
+    size: int,
+    max_iter: int,
+    tol: float,
+    reg_covar: float,
+    min_weight: float,
+    min_count: float,
+    z: float,
+    max_winding: int,
+) -> tuple[float, int]:
+    """EM at one location, in place on ``w, mu, cov`` (live components first)."""
+    n = theta.size
+    n_comp = w.shape[0]
+    total = 0.0
+    for i in range(n):
+        total += sw[i]
+    wsum = 0.0
+    for j in range(size):
+        wsum += w[j]
+    for j in range(size):
+        w[j] /= wsum
+    a = np.empty(n_comp)
+    b = np.empty(n_comp)
+    c = np.empty(n_comp)
+    norm = np.empty(n_comp)
+    n_j = np.empty(n_comp)
+    s_u = np.empty(n_comp)
+    s_r = np.empty(n_comp)
+    shift = np.empty(n_comp)
+    mean_rho = np.empty(n_comp)
+    previous = -np.inf
+    ll = -np.inf
+    for iteration in range(max_iter + 1):
+        widest = 0.0
+        for j in range(size):
+            widest = max(widest, cov[j, 0, 0])
+        n_wind = _winding(widest, z, max_winding)
+        n_k = 2 * n_wind + 1
+        for j in range(size):
+            det = cov[j, 0, 0] * cov[j, 1, 1] - cov[j, 0, 1] * cov[j, 0, 1]
+            a[j] = cov[j, 1, 1] / det
+            b[j] = -cov[j, 0, 1] / det
+            c[j] = cov[j, 0, 0] / det
+            norm[j] = math.log(w[j]) - math.log(_TWO_PI) - 0.5 * math.log(det)
+        eta = np.empty((n, size, n_k))
+        ll = 0.0
+        for i in range(n):
+            peak = -np.inf
+            for j in range(size):
+                d = theta[i] - mu[j, 0] + math.pi
+                d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
+                v = rho[i] - mu[j, 1]
+                for k in range(n_k):
+                    u = d + _TWO_PI * (k - n_wind)
+                    term = norm[j] - 0.5 * (a[j] * u * u + 2.0 * b[j] * u * v + c[j] * v * v)
+                    eta[i, j, k] = term
+                    peak = max(peak, term)
+            point = 0.0
+            for j in range(size):
+                for k in range(n_k):
+                    e = math.exp(eta[i, j, k] - peak)
+                    eta[i, j, k] = e
+                    point += e
+            ll += sw[i] * (math.log(point) + peak)
+            scale = sw[i] / point
+            for j in range(size):
+                for k in range(n_k):
+                    eta[i, j, k] *= scale
+        ll /= total
+        if abs(ll - previous) < tol or iteration == max_iter:
+            break
+        previous = ll
+        # M-step: responsibilities, mean shifts, then the scatter about the new means
+        for j in range(size):
+            n_j[j] = 0.0
+            s_u[j] = 0.0
+            s_r[j] = 0.0
+        for i in range(n):
+            for j in range(size):
+                d = theta[i] - mu[j, 0] + math.pi
+                d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
+                for k in range(n_k):
+                    e = eta[i, j, k]
+                    n_j[j] += e
+                    s_u[j] += e * (d + _TWO_PI * (k - n_wind))
+                    s_r[j] += e * rho[i]
+        for j in range(size):
+            shift[j] = s_u[j] / n_j[j]
+            mean_rho[j] = s_r[j] / n_j[j]
+        c00 = np.zeros(size)
+        c01 = np.zeros(size)
+        c11 = np.zeros(size)
+        for i in range(n):
+            for j in range(size):
+                d = theta[i] - mu[j, 0] + math.pi
+                d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
+                dv = rho[i] - mean_rho[j]
+                for k in range(n_k):
+                    e = eta[i, j, k]
+                    du = d + _TWO_PI * (k - n_wind) - shift[j]
+                    c00[j] += e * du * du
+                    c01[j] += e * du * dv
+                    c11[j] += e * dv * dv
+        kept = 0
+        best = 0
+        for j in range(size):
+            if n_j[j] > n_j[best]:
+                best = j
+        any_kept = False
+        for j in range(size):
+            if n_j[j] / total >= min_weight and n_j[j] >= min_count:
+                any_kept = True
+        for j in range(size):
+            keep = (n_j[j] / total >= min_weight and n_j[j] >= min_count) or (
+                not any_kept and j == best
+            )
+            if not keep:
+                continue
+            w[kept] = n_j[j] / total
+            t = mu[j, 0] + shift[j]
+            mu[kept, 0] = t - _TWO_PI * math.floor(t / _TWO_PI)
+            if mu[kept, 0] >= _TWO_PI:
+                mu[kept, 0] = 0.0
+            mu[kept, 1] = mean_rho[j]
+            cov[kept, 0, 0] = c00[j] / n_j[j] + reg_covar
+            cov[kept, 0, 1] = c01[j] / n_j[j]
+            cov[kept, 1, 0] = c01[j] / n_j[j]
+            cov[kept, 1, 1] = c11[j] / n_j[j] + reg_covar
+            kept += 1
+        if kept < size:
+            wsum = 0.0
+            for j in range(kept):
+                wsum += w[j]
+            for j in range(kept):
+                w[j] /= wsum
+            for j in range(kept, size):
+                w[j] = 0.0
+                mu[j, 0] = 0.0
+                mu[j, 1] = 0.0
+                cov[j, 0, 0] = 1.0
+                cov[j, 0, 1] = 0.0
+                cov[j, 1, 0] = 0.0
+                cov[j, 1, 1] = 1.0
+            size = kept
+            previous = -np.inf
+    return ll, size
+
+
+@numba.njit(cache=True)
+def em_segments(
+    theta: NDArray,
+    rho: NDArray,
+    sw: NDArray,
+    starts: NDArray,
+    weights: NDArray,
+    means: NDArray,
+    covariances: NDArray,
+    size: NDArray,
+    max_iter: int,
+    tol: float,
+    reg_covar: float,
+    min_weight: float,
+    min_count: float,
+    z: float,
+    max_winding: int,
+) -> NDArray:
+    """EM at every segment ``starts[l]:starts[l+1]``, in place on the padded mixtures.
+
+    Returns the mean log-likelihood of each location at its fitted parameters;
+    ``size`` is updated to the surviving components.
+    """
+    n_loc = starts.size - 1
+    ll = np.empty(n_loc)
+    for loc in range(n_loc):
+        s, e = starts[loc], starts[loc + 1]
+        ll[loc], size[loc] = _em_one(
+            theta[s:e],
+            rho[s:e],
+            sw[s:e],
+            weights[loc],
+            means[loc],
+            covariances[loc],
+            size[loc],
+            max_iter,
+            tol,
+            reg_covar,
+            min_weight,
+            min_count,
+            z,
+            max_winding,
+        )
+    return ll
