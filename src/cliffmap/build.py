@@ -27,6 +27,7 @@ from cliffmap.checkpoint import Checkpoint, fingerprint
 from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
+from cliffmap.fit.batch import fit_many
 from cliffmap.grid import Grid, associate, motion_times
 from cliffmap.observations import estimate_period, validate
 
@@ -44,12 +45,8 @@ _Mixture = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
 
 def _fit_tile(samples: list[NDArray[np.float64]], params: dict[str, Any]) -> list[_Mixture]:
-    """Fit one SWGMM per array of (θ, ρ) samples."""
-    out = []
-    for X in samples:
-        model = SWGMM(**params).fit(X)
-        out.append((model.weights_, model.means_, model.covariances_))
-    return out
+    """Fit one SWGMM per array of (θ, ρ) samples, all at once (:func:`~cliffmap.fit.batch.fit_many`)."""
+    return fit_many(samples, params)
 
 
 def fit_locations(

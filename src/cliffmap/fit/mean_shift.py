@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter
 
 from cliffmap.circular import TWO_PI, angle_difference, circular_std, wrap_angle
+from cliffmap.fit.mean_shift_kernel import climb
 from cliffmap.fit.segments import Segments
 
 __all__ = [
@@ -410,27 +411,7 @@ def mean_shift_many(
     window_loc = np.zeros(total.size, dtype=np.int64)
     window_loc[member] = location
 
-    def grid_at(windows: NDArray[np.int64]) -> tuple:
-        g = grid_of[window_loc[windows]]
-        return (g[:, 0].astype(np.int64), g[:, 1], g[:, 2], g[:, 3].astype(np.int64), g[:, 4])
-
-    active = np.arange(total.size)
-    n_iter = 0
-    while active.size and n_iter < max_iter:
-        n_iter += 1
-        where = window_loc[active]
-        d, c, s, r = _interpolate(
-            flat, s_theta[active], s_rho[active], grid_at(active), offset[where]
-        )
-        t_new, r_new = wrap_angle(np.arctan2(s, c)), r / d
-        hw = h[where]
-        step = np.hypot(
-            angle_difference(t_new, s_theta[active]) / hw[:, 0], (r_new - s_rho[active]) / hw[:, 1]
-        )
-        s_theta[active], s_rho[active] = t_new, r_new
-        active = active[step >= tol]
-    every = np.arange(total.size)
-    density = _interpolate(flat[:1], s_theta, s_rho, grid_at(every), offset[window_loc])[0]
+    density = climb(flat, offset, grid_of, window_loc, h, s_theta, s_rho, tol, max_iter)
     window_mode = np.empty(total.size, dtype=np.int64)
     first = np.searchsorted(window_loc, np.arange(n_loc + 1))
     for i in range(n_loc):
