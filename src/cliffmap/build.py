@@ -45,7 +45,7 @@ _Mixture = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
 
 def _fit_tile(samples: list[NDArray[np.float64]], params: dict[str, Any]) -> list[_Mixture]:
-    """Fit one SWGMM per array of (θ, ρ) samples, all at once (:func:`~cliffmap.fit.batch.fit_many`)."""
+    """Fit one SWGMM per array of (θ, ρ) samples, batched (:func:`cliffmap.fit.batch.fit_many`)."""
     return fit_many(samples, params)
 
 

@@ -1,0 +1,127 @@
+"""The batched fit (cliffmap.fit.batch) against the per-location SWGMM.fit it must reproduce."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import cliffmap
+from cliffmap import SWGMM, datasets
+from cliffmap import build as build_module
+from cliffmap.circular import angle_difference
+from cliffmap.fit import expectation_maximisation
+from cliffmap.fit.batch import fit_many
+from cliffmap.fit.em import Mixtures, expectation_maximisation_many
+from cliffmap.fit.segments import Segments
+from cliffmap.fit.selection import ridgeline_unimodal, ridgeline_unimodal_many
+from cliffmap.swgmm import logpdf
+from conftest import TWO_PI, flow
+
+
+def _assert_same_fit(samples, params=None):
+    params = params or {}
+    fast = fit_many(samples, params)
+    for X, (w, mu, cov) in zip(samples, fast, strict=True):
+        model = SWGMM(**params).fit(X)
+        assert len(w) == model.n_components_
+        np.testing.assert_allclose(w, model.weights_, atol=1e-8)
+        np.testing.assert_allclose(angle_difference(mu[:, 0], model.means_[:, 0]), 0, atol=1e-8)
+        np.testing.assert_allclose(mu[:, 1], model.means_[:, 1], atol=1e-8)
+        np.testing.assert_allclose(cov, model.covariances_, atol=1e-8)
+        assert logpdf(X, w, mu, cov).mean() >= model.score(X) - 1e-10
+
+
+def _synthetic(rng):
+    return [
+        flow(rng, 300, 0.0, 1.0, sd_theta=0.2),  # across the cut
+        np.vstack([flow(rng, 200, 1.0, 0.6), flow(rng, 150, 1.0, 1.6)]),
+        np.vstack([flow(rng, 200, 0.5, 1.0), flow(rng, 200, 3.5, 1.0), flow(rng, 80, 5.0, 0.4)]),
+        flow(rng, 400, 2.0, 0.8, sd_theta=1.5),  # diffuse: several windings
+        np.column_stack([rng.uniform(0, TWO_PI, 250), rng.gamma(4, 0.25, 250)]),
+        flow(rng, 12, 4.0, 1.1),
+        np.array([[1.0, 1.0], [1.0, 1.0], [1.0, 1.0]]),  # identical observations
+    ]
+
+
+def test_batched_fit_gives_the_per_location_mixtures_on_synthetic_flows(rng):
+    _assert_same_fit(_synthetic(rng))
+
+
+@pytest.mark.parametrize("params", [{"selection": "none"}, {"bandwidth": (0.3, 0.15)}])
+def test_batched_fit_follows_the_fit_parameters(rng, params):
+    _assert_same_fit(_synthetic(rng)[:4], params)
+
+
+def _day_samples(monkeypatch):
+    """The per-location samples of the bundled Edinburgh day, as build_map hands them out."""
+    captured = []
+
+    def capture(samples, params, **kwargs):
+        captured.extend(samples)
+        return [(np.ones(1), np.zeros((1, 2)), np.eye(2)[None])] * len(samples)
+
+    monkeypatch.setattr(build_module, "fit_locations", capture)
+    build_module.build_map(cliffmap.read(datasets.example_path()), step=0.5, radius=0.5)
+    monkeypatch.undo()
+    return captured
+
+
+@pytest.mark.slow
+def test_batched_fit_gives_the_per_location_mixtures_on_a_real_day(monkeypatch):
+    samples = _day_samples(monkeypatch)
+    assert len(samples) > 300
+    _assert_same_fit(samples[::6])
+
+
+def test_a_location_does_not_depend_on_its_batch(rng):
+    samples = _synthetic(rng)
+    together = fit_many(samples, {})
+    alone = [fit_many([X], {})[0] for X in samples]
+    backwards = fit_many(samples[::-1], {})[::-1]
+    for a, b, c in zip(together, alone, backwards, strict=True):
+        for x, y, z in zip(a, b, c, strict=True):
+            assert np.array_equal(x, y)
+            assert np.array_equal(x, z)
+
+
+def test_batched_em_matches_em_with_removals(rng):
+    samples = [flow(rng, 300, 1.0, 1.0), np.vstack([flow(rng, 200, 4.0, 0.5), flow(rng, 5, 1, 2)])]
+    starts = [
+        (np.array([0.5, 0.5]), np.array([[0.8, 1.0], [1.2, 1.1]]), np.array([np.eye(2) * 0.1] * 2)),
+        (
+            np.array([0.6, 0.3, 0.1]),
+            np.array([[4.0, 0.5], [3.8, 0.6], [1.0, 2.0]]),
+            np.array([np.eye(2) * 0.05] * 3),
+        ),
+    ]
+    data = Segments.concatenate(
+        [X[:, 0] for X in samples], [X[:, 1] for X in samples], [np.ones(len(X)) for X in samples]
+    )
+    mix = Mixtures.pad(starts)
+    ll = expectation_maximisation_many(data, mix, np.arange(2), min_weight=0.05)
+    for i, (X, (w, mu, cov)) in enumerate(zip(samples, starts, strict=True)):
+        ref = expectation_maximisation(X[:, 0], X[:, 1], w, mu, cov, min_weight=0.05)
+        got = mix.get(i)
+        assert len(got[0]) == len(ref.weights)
+        np.testing.assert_allclose(got[0], ref.weights, atol=1e-10)
+        np.testing.assert_allclose(got[1], ref.means, atol=1e-10)
+        np.testing.assert_allclose(got[2], ref.covariances, atol=1e-10)
+        assert ll[i] == pytest.approx(ref.log_likelihood, abs=1e-12)
+    assert mix.size[1] < 3  # the 5-point component was removed
+
+
+def test_batched_ridgeline_agrees_with_the_pairwise_test(rng):
+    n = 200
+    weights = rng.uniform(0.1, 1.0, (n, 2))
+    means = np.column_stack([rng.uniform(0, TWO_PI, 2 * n), rng.uniform(0.3, 1.5, 2 * n)])
+    means = means.reshape(n, 2, 2)
+    scale = rng.uniform(0.02, 1.0, (n, 2, 2))
+    corr = rng.uniform(-0.8, 0.8, (n, 2))
+    covs = np.empty((n, 2, 2, 2))
+    covs[..., 0, 0] = scale[..., 0] ** 2
+    covs[..., 1, 1] = (0.3 * scale[..., 1]) ** 2
+    covs[..., 0, 1] = covs[..., 1, 0] = corr * scale[..., 0] * 0.3 * scale[..., 1]
+    fast = ridgeline_unimodal_many(weights, means, covs)
+    slow = [ridgeline_unimodal(weights[p], means[p], covs[p], 0, 1) for p in range(n)]
+    assert fast.tolist() == slow
+    assert 0 < fast.sum() < n  # both kinds of pairs occur
