@@ -82,3 +82,34 @@ def em_probability_space(X, weights, means, covs, *, n_iter=50, windings=2):
             mu[j] = [mean[0] % TWO_PI, mean[1]]
             w[j] = nj / len(X)
     return w, mu, cov
+
+
+def reference_fit(X, *, em_iter=50):
+    """The original pipeline on one location: per-point mean shift, then probability-space EM.
+
+    Modes closer than one bandwidth are one cluster; clusters of one point are
+    dropped; each remaining cluster starts EM at its moments.  Returns
+    ``(weights, means, covariances, number of modes)``.
+    """
+    from cliffmap.fit import silverman_bandwidth
+
+    h = silverman_bandwidth(X[:, 0], X[:, 1])
+    positions = mean_shift_per_point(X[:, 0], X[:, 1], h)
+    modes = modes_of(positions, h)
+    d = np.hypot(
+        wrapped(positions[:, None, 0] - modes[None, :, 0]) / h[0],
+        (positions[:, None, 1] - modes[None, :, 1]) / h[1],
+    )
+    labels = d.argmin(1)
+    w, mu, cov = [], [], []
+    for c in range(len(modes)):
+        member = X[labels == c]
+        if len(member) < 2:
+            continue
+        t = np.arctan2(np.sin(member[:, 0]).mean(), np.cos(member[:, 0]).mean()) % TWO_PI
+        centred = np.column_stack([wrapped(member[:, 0] - t), member[:, 1] - member[:, 1].mean()])
+        w.append(len(member))
+        mu.append([t, member[:, 1].mean()])
+        cov.append(centred.T @ centred / len(member) + np.diag(h**2))
+    w, mu, cov = em_probability_space(X, np.array(w) / sum(w), mu, cov, n_iter=em_iter)
+    return w, mu, cov, len(modes)
