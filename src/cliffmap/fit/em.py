@@ -29,11 +29,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import ndtri
 
-from cliffmap.circular import wrap_angle
-from cliffmap.swgmm import component_log_density, logsumexp, windings
+from cliffmap.circular import TWO_PI, wrap_angle
+from cliffmap.fit.em_kernel import em_segments
+from cliffmap.fit.segments import Segments
+from cliffmap.swgmm import (
+    MAX_WINDING,
+    _precision,
+    component_log_density,
+    logsumexp,
+    windings,
+)
 
-__all__ = ["EMResult", "expectation_maximisation"]
+__all__ = [
+    "EMResult",
+    "Mixtures",
+    "expectation_maximisation",
+    "expectation_maximisation_many",
+    "log_terms",
+    "winding_counts",
+]
 
 
 @dataclass
@@ -179,3 +195,161 @@ def expectation_maximisation(
         result.n_iter = iteration + 1
     result.weights, result.means, result.covariances, result.log_likelihood = w, mu, cov, ll
     return result
+
+
+@dataclass
+class Mixtures:
+    """Mixtures of ``L`` locations padded to ``J`` components, the live ones first.
+
+    Attributes
+    ----------
+    weights : ndarray, shape (L, J)
+    means : ndarray, shape (L, J, 2)
+    covariances : ndarray, shape (L, J, 2, 2)
+    size : ndarray of int, shape (L,)
+        Live components of each location; entries past it are padding
+        (weight 0, identity covariance).
+    """
+
+    weights: NDArray[np.float64]
+    means: NDArray[np.float64]
+    covariances: NDArray[np.float64]
+    size: NDArray[np.int64]
+
+    @classmethod
+    def pad(cls, mixtures: list[tuple[NDArray, NDArray, NDArray]]) -> Mixtures:
+        """Padded arrays from one ``(weights, means, covariances)`` per location."""
+        size = np.array([len(w) for w, _, _ in mixtures], dtype=np.int64)
+        out = cls.empty(size.size, int(size.max()))
+        for i, (w, mu, cov) in enumerate(mixtures):
+            out.set(i, w, mu, cov)
+        return out
+
+    @classmethod
+    def empty(cls, n_locations: int, n_components: int) -> Mixtures:
+        covariances = np.tile(np.eye(2), (n_locations, n_components, 1, 1))
+        return cls(
+            np.zeros((n_locations, n_components)),
+            np.zeros((n_locations, n_components, 2)),
+            covariances,
+            np.zeros(n_locations, dtype=np.int64),
+        )
+
+    def set(self, i: int, weights: NDArray, means: NDArray, covariances: NDArray) -> None:
+        """Replace location ``i``'s mixture."""
+        j = len(weights)
+        self.size[i] = j
+        self.weights[i] = 0.0
+        self.weights[i, :j] = weights
+        self.means[i, :j] = means
+        self.covariances[i, j:] = np.eye(2)
+        self.covariances[i, :j] = covariances
+
+    def get(self, i: int) -> tuple[NDArray, NDArray, NDArray]:
+        """Location ``i``'s mixture, unpadded."""
+        j = self.size[i]
+        return self.weights[i, :j], self.means[i, :j], self.covariances[i, :j]
+
+
+def winding_counts(sigma_theta: NDArray[np.float64], tol: float) -> NDArray[np.int64]:
+    """:func:`cliffmap.swgmm.winding_range` in array arithmetic."""
+    z = float(-ndtri(0.5 * tol))
+    with np.errstate(invalid="ignore"):
+        w = np.clip(np.ceil((z * sigma_theta / np.pi - 1.0) / 2.0), 0, MAX_WINDING)
+    return np.where(np.isfinite(sigma_theta), w, MAX_WINDING).astype(np.int64)
+
+
+def log_terms(
+    theta: NDArray[np.float64],
+    rho: NDArray[np.float64],
+    which: NDArray[np.int64],
+    means: NDArray[np.float64],
+    covariances: NDArray[np.float64],
+    log_weights: NDArray[np.float64],
+    n_windings: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    r"""Log of every (point, component, winding) term of SWGMMs, each point its own mixture.
+
+    .. math:: \log\pi_j + \log\mathcal{N}\big([\delta_{ij} + 2\pi k,
+              \rho_i - \mu_{j\rho}]; 0, \Sigma_j\big), \qquad |k| \le W
+
+    (eq. 3 with eq. 2's winding sum), for point ``i`` under mixture ``which[i]``.
+
+    Parameters
+    ----------
+    theta, rho : ndarray, shape (n,)
+    which : ndarray of int, shape (n,)
+        Mixture of each point.
+    means : ndarray, shape (M, J, 2)
+    covariances : ndarray, shape (M, J, 2, 2)
+    log_weights : ndarray, shape (M, J)
+        ``-inf`` for padding components.
+    n_windings : int
+        :math:`W`, enough for the widest component (:func:`winding_counts`).
+
+    Returns
+    -------
+    log_joint, u : ndarray, shape (n, J, K)
+        The terms and the unwrapped orientation residuals :math:`\delta_{ij} + 2\pi k`.
+    """
+    a, b, c, logdet = (x[which] for x in _precision(covariances))
+    delta = theta[:, None] - means[which, :, 0]
+    delta -= TWO_PI * np.floor(delta / TWO_PI + 0.5)  # wrapped to [-π, π), as angle_difference
+    u = delta[:, :, None] + TWO_PI * np.arange(-n_windings, n_windings + 1)
+    v = rho[:, None] - means[which, :, 1]
+    quad = a[:, :, None] * u * u + 2.0 * b[:, :, None] * u * v[:, :, None]
+    quad += (c * (v * v))[:, :, None]
+    log_joint = (-np.log(TWO_PI) - 0.5 * logdet + log_weights[which])[:, :, None] - 0.5 * quad
+    return log_joint, u
+
+
+def expectation_maximisation_many(
+    data: Segments,
+    mixtures: Mixtures,
+    locations: NDArray[np.int64],
+    *,
+    max_iter: int = 200,
+    tol: float = 1e-4,
+    reg_covar: float = 1e-6,
+    min_weight: float = 1e-3,
+    min_count: float = 3.0,
+    tol_wind: float = 1e-12,
+) -> NDArray[np.float64]:
+    """:func:`expectation_maximisation` at each of ``locations``, in place on ``mixtures``.
+
+    Every location iterates exactly as :func:`expectation_maximisation` would
+    (same E- and M-steps, removals, convergence test), in compiled loops
+    (:mod:`cliffmap.fit.em_kernel`).
+
+    Returns
+    -------
+    ndarray, shape (len(locations),)
+        Mean log-likelihood of each location at its fitted parameters.
+    """
+    locations = np.asarray(locations, dtype=np.int64)
+    part, _ = data.take(locations)
+    mix = mixtures
+    w, mu, cov, size = (
+        np.ascontiguousarray(a[locations])
+        for a in (mix.weights, mix.means, mix.covariances, mix.size)
+    )
+    ll = em_segments(
+        part.theta,
+        part.rho,
+        part.weight,
+        part.starts,
+        w,
+        mu,
+        cov,
+        size,
+        max_iter,
+        tol,
+        reg_covar,
+        min_weight,
+        min_count,
+        float(-ndtri(0.5 * tol_wind)),
+        MAX_WINDING,
+    )
+    mix.weights[locations], mix.means[locations], mix.covariances[locations] = w, mu, cov
+    mix.size[locations] = size
+    return ll
