@@ -70,3 +70,15 @@ def test_exports_of_a_real_map_read_back_exactly(demo, name):
         assert (flow_map.x[i], flow_map.y[i]) == (again.x[j], again.y[j])
         for ours, theirs in zip(flow_map.mixture(i), again.mixture(j), strict=True):
             np.testing.assert_array_equal(ours, theirs)
+
+
+def test_on_other_tracks_the_mixture_beats_the_histogram():
+    """Held out by track, the bundled day's CLiFF-map is closer than the histogram (Table I)."""
+    from cliffmap.datasets import example_path
+    from cliffmap.evaluate.protocol import Protocol, evaluate_day
+    from cliffmap.evaluate.report import summary
+
+    observations = cliffmap.read(example_path())
+    evaluation = evaluate_day(observations, Protocol(spacings=(), protocols=("held-out",)))
+    mean = summary(evaluation.results).set_index("method")["mean_divergence_bits"]
+    assert mean["cliff"] < mean["histogram"] - 0.1
