@@ -7,7 +7,8 @@
   (Fig. 10b);
 * :func:`plot_motion` — motion probability p̄ as a heat map (Fig. 10c);
 * :func:`plot_location` — one location's SWGMM on the cylinder, with its data
-  (Fig. 1).
+  (Fig. 1);
+* :func:`plot_occupancy` — an occupancy grid as the background of a map.
 
 Orientation colours use the cyclic ``hsv`` colour map, so that θ = 0 and
 θ = 2π get the same colour.  Every function takes an optional
@@ -32,14 +33,18 @@ from cliffmap import swgmm
 from cliffmap.circular import TWO_PI
 from cliffmap.cliffmap import CliffMap
 from cliffmap.fileutil import atomic_path
+from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 
 __all__ = [
     "ORIENTATION_CMAP",
+    "arrow_scale",
+    "map_step",
     "mode_table",
     "plot_location",
     "plot_modes",
     "plot_motion",
     "plot_observations",
+    "plot_occupancy",
     "plot_trust",
     "plot_values",
     "save_figure",
@@ -140,6 +145,21 @@ def _spacing(x: NDArray[np.float64], y: NDArray[np.float64]) -> float:
     return float(np.median(distance[:, 1])) or 1.0
 
 
+def map_step(cliffmap: CliffMap) -> float:
+    """The map's grid step, or half the typical distance between arbitrary locations."""
+    step = float(cliffmap.dataset.attrs.get("step", np.nan))
+    return step if np.isfinite(step) and step > 0 else _spacing(cliffmap.x, cliffmap.y) / 2
+
+
+def arrow_scale(cliffmap: CliffMap, speeds: NDArray[np.float64]) -> float:
+    """Arrow length per unit speed (m per m/s) of mode arrows.
+
+    A mode at the 95th percentile of ``speeds`` spans 0.9 :func:`map_step`.
+    """
+    typical = float(np.quantile(speeds, 0.95)) if len(speeds) else 1.0
+    return 0.9 * map_step(cliffmap) / max(typical, 1e-9)
+
+
 def plot_modes(
     cliffmap: CliffMap,
     ax: Axes | None = None,
@@ -157,13 +177,9 @@ def plot_modes(
     """
     ax = _axes(ax)
     modes = mode_table(cliffmap, min_weight)
-    step = float(cliffmap.dataset.attrs.get("step", np.nan))
-    if not (np.isfinite(step) and step > 0):
-        step = _spacing(cliffmap.x, cliffmap.y) / 2
+    step = map_step(cliffmap)
     if scale is None:
-        reach = step
-        typical = float(np.quantile(modes["speed"], 0.95)) if len(modes) else 1.0
-        scale = 0.9 * reach / max(typical, 1e-9)
+        scale = arrow_scale(cliffmap, modes["speed"].to_numpy())
     _orientation_arrows(ax, modes, scale, width=0.0035, headwidth=3.5)
     fitted = int((cliffmap.dataset["n_components"] > 0).sum())
     _frame(ax, f"CLiFF-map modes, mixing factor > {min_weight:g} ({fitted} locations)")
@@ -293,6 +309,45 @@ def plot_location(
     cyl.set_yticks([])
     cyl.set_title("on the cylinder (θ around, ρ up)")
     return fig
+
+
+#: Background colours (RGBA) of occupancy states: walls dark, unknown pale, free clear.
+OCCUPANCY_COLOURS = {
+    OCCUPIED: (0.2, 0.2, 0.2, 1.0),
+    UNKNOWN: (0.6, 0.6, 0.6, 0.3),
+    FREE: (1.0, 1.0, 1.0, 0.0),
+}
+
+
+def plot_occupancy(grid: OccupancyGrid, ax: Axes | None = None, *, zorder: float = 0) -> Axes:
+    """An occupancy grid: walls dark grey, unknown cells pale, free cells clear.
+
+    The image is placed by its resolution and origin, rotated by the origin's
+    yaw; the axes keep the limits of what they already show (a building's map
+    does not zoom a figure out to the whole building).  The default
+    ``zorder`` puts it under everything else (arrows); above a heat map
+    (``zorder=3``), its clear free cells show only the walls.
+    """
+    ax = _axes(ax)
+    limits = (ax.get_xlim(), ax.get_ylim()) if ax.has_data() else None
+    rgba = np.zeros((*grid.shape, 4))
+    for state, colour in OCCUPANCY_COLOURS.items():
+        rgba[grid.cells == state] = colour
+    rows, cols = grid.shape
+    x0, y0, yaw = grid.origin
+    place = mpl.transforms.Affine2D().rotate(yaw).translate(x0, y0) + ax.transData
+    ax.imshow(
+        rgba,
+        origin="upper",
+        extent=(0.0, cols * grid.resolution, 0.0, rows * grid.resolution),
+        transform=place,
+        interpolation="nearest",
+        zorder=zorder,
+    )
+    if limits is not None:
+        ax.set_xlim(*limits[0])
+        ax.set_ylim(*limits[1])
+    return ax
 
 
 def save_figure(figure: Figure, path: Any, dpi: int = 150) -> None:
