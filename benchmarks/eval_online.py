@@ -21,8 +21,8 @@ location.  It is averaged over the observations that *every* model can score (it
 location has a mixture; for the reference maps, one within the grid cell, 0.71 m);
 the median is given too, as a few over-confident components (the reference maps have
 variances down to 1e-4) dominate a mean.  ``cover`` is the fraction of moving test
-observations each model scores at all.  Times are the wall time of the update or build
-alone (reading excluded), one process.
+observations each model scores at all.  Times are the wall and CPU time of the update or
+build alone (reading excluded), one process; CPU time is the steadier on a shared machine.
 """
 
 from __future__ import annotations
@@ -51,9 +51,10 @@ def read_split(root: Path, hour: int, part: str) -> pd.DataFrame | None:
 
 
 def timed(function, *args, **kwargs):
-    start = time.perf_counter()
+    """``function(...)``, its wall time and its CPU time (all threads of this process), s."""
+    wall, cpu = time.perf_counter(), time.process_time()
     result = function(*args, **kwargs)
-    return result, time.perf_counter() - start
+    return result, (time.perf_counter() - wall, time.process_time() - cpu)
 
 
 def scores(model: cliffmap.CliffMap | None, test: pd.DataFrame, within: float) -> np.ndarray:
@@ -129,7 +130,8 @@ def main() -> None:
                     else np.nan,
                     "cover": float(np.isfinite(values).mean()),
                     "n_scored": int(common.sum()),
-                    "seconds": times.get(name, np.nan),
+                    "seconds": times.get(name, (np.nan, np.nan))[0],
+                    "cpu_seconds": times.get(name, (np.nan, np.nan))[1],
                     "components": int(models[name].dataset["n_components"].sum())
                     if models[name] is not None
                     else 0,
@@ -150,12 +152,15 @@ def print_tables(table: pd.DataFrame) -> None:
     median = table.pivot(index="hour", columns="model", values="median_nll")
     print(markdown(median, "{:.3f}", "median NLL [nats]"))
     print(markdown(seconds, "{:.1f}", "wall time of the step [s]"))
+    cpu = table.pivot(index="hour", columns="model", values="cpu_seconds")
+    print(markdown(cpu, "{:.1f}", "CPU time of the step [s]"))
     later = table[table.hour > HOURS[0]]  # at the first hour all our maps are the same fit
     summary = later.groupby("model").agg(
         nll=("nll", "mean"),
         median_nll=("median_nll", "mean"),
         cover=("cover", "mean"),
         seconds=("seconds", lambda s: s.sum(min_count=1)),
+        cpu_seconds=("cpu_seconds", lambda s: s.sum(min_count=1)),
     )
     title = f"hours {HOURS[0] + 1}..{HOURS[-1]}: mean of the hourly values; total seconds"
     print(markdown(summary, "{:.3f}", title))
