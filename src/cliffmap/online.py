@@ -169,6 +169,10 @@ class _Mixtures:
     def active(self) -> NDArray[np.bool_]:
         return self.w > 0
 
+    def head(self, n: int) -> _Mixtures:
+        """The first ``n`` components of every location."""
+        return _Mixtures(self.w[:, :n], self.mu[:, :n], self.cov[:, :n])
+
     def safe(self) -> tuple[NDArray, NDArray]:
         """Means and covariances with padding replaced by harmless finite values."""
         active = self.active
@@ -177,19 +181,26 @@ class _Mixtures:
         return mu, cov
 
 
-def _winding_groups(pair_loc: NDArray, mix: _Mixtures) -> list[tuple[NDArray, NDArray]]:
-    """Pairs grouped by the windings their location needs: ``(pair indices, offsets 2πk)``.
+def _pair_groups(pair_loc: NDArray, mix: _Mixtures) -> list[tuple[NDArray, NDArray, int]]:
+    """Pairs grouped by what their location needs: ``(pair indices, offsets 2πk, width)``.
 
     Each location sums the windings its widest component needs
-    (:func:`cliffmap.swgmm.windings`), not the widest of the whole map.
+    (:func:`cliffmap.swgmm.windings`), not the widest of the whole map, over
+    its first ``width`` components (up to its last active one), not the
+    padding of the busiest location.
     """
     _, cov = mix.safe()
     var = np.where(mix.active, cov[..., 0, 0], 0.0).max(axis=1, initial=0.0)
-    count = winding_range(np.sqrt(var))[pair_loc]
-    return [
-        (np.flatnonzero(count == w), TWO_PI * np.arange(-w, w + 1, dtype=float))
-        for w in np.unique(count)
-    ]
+    n_comp = mix.w.shape[1]
+    width = (mix.active * np.arange(1, n_comp + 1)).max(axis=1, initial=0)
+    key = (winding_range(np.sqrt(var)) * (n_comp + 1) + width)[pair_loc]
+    groups = []
+    for k in np.unique(key):
+        w = int(k) // (n_comp + 1)
+        groups.append(
+            (np.flatnonzero(key == k), TWO_PI * np.arange(-w, w + 1.0), int(k) % (n_comp + 1))
+        )
+    return groups
 
 
 def _pair_terms(
@@ -222,12 +233,15 @@ def _e_step(
     """
     shape = (theta.size, mix.w.shape[1])
     log_point = np.empty(theta.size)
-    resp, eu, euu, v = (np.empty(shape) for _ in range(4))
-    for sel, offsets in _winding_groups(pair_loc, mix):
-        log_joint, u, v[sel], _ = _pair_terms(theta[sel], rho[sel], pair_loc[sel], mix, offsets)
+    resp, eu, euu, v = (np.zeros(shape) for _ in range(4))
+    for sel, offsets, n in _pair_groups(pair_loc, mix):
+        log_joint, u, v[sel, :n], _ = _pair_terms(
+            theta[sel], rho[sel], pair_loc[sel], mix.head(n), offsets
+        )
         log_point[sel] = logsumexp(log_joint, axis=(1, 2))
         eta = np.exp(log_joint - log_point[sel, None, None])
-        resp[sel], eu[sel], euu[sel] = eta.sum(axis=2), (eta * u).sum(axis=2), (eta * u * u).sum(2)
+        resp[sel, :n], eu[sel, :n] = eta.sum(axis=2), (eta * u).sum(axis=2)
+        euu[sel, :n] = (eta * u * u).sum(axis=2)
     return log_point, resp, eu, euu, v
 
 
@@ -324,9 +338,9 @@ def _add_novel_components(
     unexplained pairs.
     """
     nearest = np.full(theta.size, np.inf)  # smallest Mahalanobis² to any component
-    for sel, offsets in _winding_groups(pair_loc, mix):
-        quad = _pair_terms(theta[sel], rho[sel], pair_loc[sel], mix, offsets)[3]
-        quad = np.where(mix.active[pair_loc[sel]][..., None], quad, np.inf)
+    for sel, offsets, n in _pair_groups(pair_loc, mix):
+        quad = _pair_terms(theta[sel], rho[sel], pair_loc[sel], mix.head(n), offsets)[3]
+        quad = np.where(mix.active[pair_loc[sel], :n][..., None], quad, np.inf)
         nearest[sel] = quad.min(axis=(1, 2), initial=np.inf)
     novel = nearest > chi2.ppf(novelty, 2)
     n_loc = mix.w.shape[0]
@@ -353,7 +367,14 @@ def _add_novel_components(
         w[row, new], mu[row, new], cov[row, new] = weights * n_novel[row], means, covs
     w /= np.where(w.sum(axis=1, keepdims=True) > 0, w.sum(axis=1, keepdims=True), 1.0)
     anchor = tuple(_pad_components(a, k, 0) for a in anchor)  # type: ignore[assignment]
-    return _Mixtures(w, mu, cov), anchor, sum(len(f[0]) for f in fitted)
+    # active components first, so that a location's E-step spans only its own
+    order = np.argsort(w <= 0, axis=1, kind="stable")
+
+    def take(values: NDArray) -> NDArray:
+        return np.take_along_axis(values, order.reshape(order.shape + (1,) * (values.ndim - 2)), 1)
+
+    mixtures = _Mixtures(take(w), take(mu), take(cov))
+    return mixtures, tuple(map(take, anchor)), sum(len(f[0]) for f in fitted)  # type: ignore
 
 
 def _compact(
