@@ -128,3 +128,56 @@ def test_path_cost_refuses_bad_paths():
         path_cost(one_flow(0.0), [[0.0, 0.0]], 1.0)
     with pytest.raises(ValueError, match="non-finite"):
         path_cost(one_flow(0.0), [[0.0, 0.0], [np.nan, 1.0]], 1.0)
+
+
+def test_points_outside_every_cell_are_free_as_in_cliffmap_ros():
+    """A CSV-like map (fitted locations only, no step) with an unobserved hole at (1, 1).
+
+    cliffmap_ros looks a point up in its grid cell and charges nothing for an
+    empty cell or beyond the grid; the nearest fitted location 1 m away, or
+    the border of the map 100 m away, has nothing to say there.
+    """
+    full = one_flow(0.0)
+    keep = ~((full.x == 1.0) & (full.y == 1.0))
+    holed = CliffMap.from_components(
+        full.x[keep], full.y[keep], [[1.0]] * 8, [[[0.0, 1.0]]] * 8,
+        [[np.diag([0.1, 0.04])]] * 8, np.full(8, 0.5), np.full(8, 0.8),
+    )  # fmt: skip
+    against = np.pi
+    inside = holed.flow_cost([0.4, 2.45, -0.5], [0.3, 1.9, 2.5], against, 1.0)
+    np.testing.assert_allclose(inside, full.flow_cost(0.0, 0.0, against, 1.0))
+    outside = holed.flow_cost(
+        [1.0, 1.3, 100.0, 2.6, -0.6], [1.0, 0.8, 100.0, 0.0, 0.0], against, 1.0
+    )
+    np.testing.assert_array_equal(outside, 0.0)
+    # the same on a grid map: its step is the cell
+    assert full.flow_cost(2.49, 0.0, against, 1.0) > 0
+    assert full.flow_cost(2.51, 0.0, against, 1.0) == 0.0
+    beyond = path_cost(full, [[1.0, 1.0], [5.0, 1.0]], 1.0, resolution=0.5).flow
+    assert beyond[0] == pytest.approx(3 * full.flow_cost(1.0, 1.0, 0.0, 1.0))  # 1.5, 2, 2.5
+
+
+def test_a_singular_covariance_costs_the_cap_without_warnings():
+    """The C++ code charges its threshold where |det Σ| < 1e-8; no NaN, no RuntimeWarning."""
+    flat = CliffMap.from_components(
+        [0.0, 1.0], [0.0, 0.0], [[0.6, 0.4], [1.0]], [[[0.5, 1.0], [2.0, 1.0]], [[0.5, 1.0]]],
+        [[[[0.1, 0.1], [0.1, 0.1]], np.diag([0.1, 0.1])], [np.diag([0.1, 0.1])]],
+        [0.5, 0.5], [1.0, 1.0], attrs={"step": 1.0},
+    )  # fmt: skip
+    d_good = np.hypot(1.5 / np.sqrt(0.1), 0.0)
+    got = flat.flow_cost(0.0, 0.0, 0.5, 1.0, max_distance=4.0)
+    assert got == pytest.approx(0.5 * (0.6 * 4.0 + 0.4 * min(d_good, 4.0)))
+    assert flat.flow_cost(0.0, 0.0, 0.5, 1.0) == np.inf
+    assert flat.flow_cost(1.0, 0.0, 0.5, 1.0) == 0.0
+    assert mahalanobis(0.0, 0.0, [[0.0, 0.0]], [[[-1.0, 0.0], [0.0, 1.0]]])[0] == np.inf
+
+
+def test_path_with_headings_turns_in_place_and_refuses_a_bad_resolution():
+    flow_map = one_flow(0.0)
+    cost = path_cost(flow_map, [[0.0, 1.0, 0.0], [1.0, 1.0, np.pi / 2]], 1.0, resolution=0.5)
+    # two pieces, a quarter turn interpolated along the shortest arc: π/4 per piece
+    assert cost.turning[0] == pytest.approx(2 * np.sin(np.pi / 8) ** 2)
+    across = path_cost(flow_map, [[0.0, 1.0, 0.1], [1.0, 1.0, 2 * np.pi - 0.1]], 1.0, resolution=1)
+    assert across.turning[0] == pytest.approx(np.sin(0.1) ** 2)  # 0.2 rad across 0, not 2π - 0.2
+    with pytest.raises(ValueError, match="resolution must be positive"):
+        path_cost(flow_map, [[0.0, 0.0], [1.0, 0.0]], 1.0, resolution=0.0)

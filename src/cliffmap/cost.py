@@ -35,8 +35,17 @@ motion at :math:`\alpha = -3.1` along a flow of mean :math:`3.1` rad — both
 pointing along −x, 0.08 rad apart — is charged as if it were 6.2 rad off.
 ``wrap=False`` reproduces that behaviour, for comparison only.
 
-Points whose nearest location has no distribution cost 0; points that are not
-finite cost NaN.  Unknown (NaN) :math:`\bar p` or :math:`\bar q` count as 1.
+**Where the map says nothing.**  A point answers to the location whose cell
+holds it: the nearest location, if the point is no further than half a cell
+(:func:`cell_size`) from it along x and along y — the grid lookup of
+``cliffmap_ros`` (``CLiFFMap::operator()``), which returns an empty location
+outside the grid.  A point outside every cell (beyond the map, or in an
+unobserved hole of a map that lists only its fitted locations, such as a
+CLiFF-LHMP CSV) and a point whose location has no distribution cost 0; points
+that are not finite cost NaN.  Unknown (NaN) :math:`\bar p` or :math:`\bar q`
+count as 1.  A component whose covariance is not positive definite is
+infinitely far (:math:`D_j = \infty`, so it costs :math:`D_{\max}`, as the
+C++ code charges its threshold for a singular :math:`\Sigma_j`).
 """
 
 from __future__ import annotations
@@ -46,6 +55,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
 
 from cliffmap.circular import angle_difference, wrap_angle
 from cliffmap.query import nearest_location
@@ -53,7 +63,23 @@ from cliffmap.query import nearest_location
 if TYPE_CHECKING:
     from cliffmap.cliffmap import CliffMap
 
-__all__ = ["PathCost", "flow_cost", "mahalanobis", "path_cost"]
+__all__ = ["PathCost", "cell_size", "flow_cost", "mahalanobis", "path_cost"]
+
+
+def cell_size(cliffmap: CliffMap) -> float:
+    """The side of a location's cell, m: the map's grid ``step``.
+
+    A map without one (read from CSV) gets the median distance from a location
+    to its nearest neighbour; a single location without a step, its radius
+    (NaN if it has none: then every point is in its cell).
+    """
+    attrs = cliffmap.dataset.attrs
+    if "step" in attrs:
+        return float(attrs["step"])
+    if cliffmap.n_locations < 2:
+        return float(attrs.get("radius", np.nan))
+    xy = np.column_stack([cliffmap.x, cliffmap.y])
+    return float(np.median(cKDTree(xy).query(xy, k=2)[0][:, 1]))
 
 
 def _signed_angle(theta: ArrayLike) -> NDArray[np.float64]:
@@ -90,6 +116,7 @@ def mahalanobis(
     Returns
     -------
     numpy.ndarray, shape (..., J)
+        ``inf`` for a covariance that is not positive definite.
     """
     mu = np.asarray(means, dtype=float)
     cov = np.asarray(covariances, dtype=float)
@@ -101,8 +128,10 @@ def mahalanobis(
     d_rho = np.asarray(speed, dtype=float)[..., None] - mu[..., 1]
     s00, s01, s11 = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
     det = s00 * s11 - s01 * s01
-    squared = (s11 * d_theta**2 - 2.0 * s01 * d_theta * d_rho + s00 * d_rho**2) / det
-    return np.sqrt(squared)
+    definite = (s00 > 0) & (det > 0)
+    safe_det = np.where(definite, det, 1.0)
+    squared = (s11 * d_theta**2 - 2.0 * s01 * d_theta * d_rho + s00 * d_rho**2) / safe_det
+    return np.where(definite, np.sqrt(np.maximum(squared, 0.0)), np.inf)
 
 
 def flow_cost(
@@ -136,19 +165,23 @@ def flow_cost(
     Returns
     -------
     numpy.ndarray
-        The broadcast shape; 0 where the nearest location has no
-        distribution, NaN at non-finite points.
+        The broadcast shape; 0 outside every cell and where the location has
+        no distribution, NaN at non-finite points.
     """
     px, py, t, s = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (x, y, theta, speed)))
     location = nearest_location(cliffmap, px, py).ravel()
-    weights, means, covs = cliffmap.components_at(location)
+    pick = np.maximum(location, 0)
+    half = np.nan_to_num(0.5 * cell_size(cliffmap) * (1.0 + 1e-9), nan=np.inf)
+    inside = (np.abs(px.ravel() - cliffmap.x[pick]) <= half) & (
+        np.abs(py.ravel() - cliffmap.y[pick]) <= half
+    )
+    weights, means, covs = cliffmap.components_at(np.where(inside, location, -1))
     used = weights > 0
     means = np.where(used[..., None], means, 0.0)
     covs = np.where(used[..., None, None], covs, np.eye(2))
     distance = np.minimum(mahalanobis(t.ravel(), s.ravel(), means, covs, wrap=wrap), max_distance)
     factor = weights if use_mixing_factor else used.astype(float)
     ds = cliffmap.dataset
-    pick = np.maximum(location, 0)
     trust = np.nan_to_num(ds["motion_probability"].to_numpy()[pick], nan=1.0) * np.nan_to_num(
         ds["observation_ratio"].to_numpy()[pick], nan=1.0
     )
