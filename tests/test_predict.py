@@ -256,3 +256,85 @@ def test_cli_predict_writes_seeded_rollouts_and_refuses_bad_input(tmp_path):
     assert bad.exit_code == 2
     assert "horizon must be at least one step" in bad.output
     assert not (tmp_path / "bad.csv").exists()
+
+
+def test_sampler_locations_match_brute_force():
+    """Highest q̄ within the radius, ties by distance, over random points and a random map."""
+    from cliffmap.predict import _Sampler
+
+    rng = np.random.default_rng(5)
+    n = 60
+    flow_map = CliffMap.from_components(
+        rng.uniform(0, 5, n), rng.uniform(0, 5, n),
+        [[1.0] if k % 4 else [] for k in range(n)],
+        [[[0.0, 1.0]] if k % 4 else [] for k in range(n)],
+        [[np.diag([0.1, 0.1])] if k % 4 else [] for k in range(n)],
+        np.ones(n), rng.choice([0.2, 0.5, 1.0], n),
+    )  # fmt: skip
+    points = rng.uniform(-0.5, 5.5, (300, 2))
+    got = _Sampler(flow_map, 0.6).locations(points)
+    fitted = flow_map.dataset["n_components"].to_numpy() > 0
+    q = flow_map.dataset["observation_ratio"].to_numpy()
+    for point, answer in zip(points, got, strict=True):
+        d = np.hypot(flow_map.x - point[0], flow_map.y - point[1])
+        near = np.flatnonzero(fitted & (d <= 0.6))
+        expected = near[np.lexsort((d[near], -q[near]))[0]] if near.size else -1
+        assert answer == expected
+    assert _Sampler(flow_map, 0.6).locations(np.empty((0, 2))).size == 0
+
+
+def test_a_map_without_distributions_is_refused():
+    empty = CliffMap.from_components([0.0, 1.0], [0.0, 0.0], [[], []], [[], []], [[], []],
+                                     [0.5, 0.5], [1.0, 1.0], attrs={"step": 1.0})  # fmt: skip
+    with pytest.raises(ValueError, match="no location with a distribution"):
+        rollout(empty, start_state(0.0), 2.0)
+
+
+def test_horizons_that_are_not_multiples_of_the_step_are_refused():
+    """At Δt = 0.4 s a 1 s horizon would be scored at 0.8 s (round(2.5) = 2) under "1.0"."""
+    rollouts = constant_velocity(start_state(0.0), 2.0)
+    truth = np.zeros((1, 6, 2))
+    with pytest.raises(ValueError, match="not a multiple of the step"):
+        displacement_errors(rollouts, truth, [1.0], 0.4)
+    assert displacement_errors(rollouts, truth, [1.2], 0.4)["FDE"].iloc[0] == pytest.approx(1.2)
+
+
+def test_rollouts_count_the_steps_guided_by_the_map():
+    flow_map = uniform_flow(0.0, extent=1.0)  # fitted locations only within 1 m of the origin
+    out = rollout(flow_map, start_state(0.0, speed=1.0), 4.0, n_samples=3, random_state=0)
+    # positions 0, 0.4, ..., 1.2 m are within 0.5 m of a location on [-1, 1]²: 4 guided steps
+    np.testing.assert_array_equal(out.guided, [[4, 4, 4]])
+    assert constant_velocity(start_state(0.0), 4.0).guided is None
+
+
+def test_cli_predict_refuses_an_empty_map_and_notes_tracks_off_the_map(tmp_path):
+    from click.testing import CliRunner
+
+    from cliffmap.cli import cli
+
+    empty = CliffMap.from_components([0.0, 1.0], [0.0, 0.0], [[], []], [[], []], [[], []],
+                                     [0.5, 0.5], [1.0, 1.0], attrs={"step": 1.0})  # fmt: skip
+    empty_nc, flow_nc = tmp_path / "empty.nc", tmp_path / "flow.nc"
+    empty.save(empty_nc)
+    uniform_flow(0.3, extent=5.0).save(flow_nc)
+    tracks = pd.concat([straight_track(1, -4.0, 0.0, 0.2, 1.0), straight_track(2, 500, 0, 0, 1)])
+    track_file = tmp_path / "tracks.csv"
+    tracks[["time", "track_id", "x", "y", "speed", "theta"]].to_csv(
+        track_file, header=False, index=False
+    )
+    runner = CliRunner()
+
+    def run(map_file, *extra):
+        args = ["predict", str(map_file), str(track_file), "--format", "thor", *extra]
+        return runner.invoke(cli, [*args, "-o", str(tmp_path / "out.csv")])
+
+    refused = run(empty_nc)
+    assert refused.exit_code == 2
+    assert refused.output.count("\n") == 1
+    assert f"{empty_nc}: the map has no location with a distribution" in refused.output
+    assert not (tmp_path / "out.csv").exists()
+    stopped = run(flow_nc, "--outside", "stop", "--horizon", "2")
+    assert stopped.exit_code == 0, stopped.output
+    assert "note: 1 of 2 tracks never came within the sampling radius" in stopped.output
+    assert "they stopped there" in stopped.output
+    assert set(pd.read_csv(tmp_path / "out.csv")["track_id"]) == {1}

@@ -906,7 +906,7 @@ def _read_any_map(path: str) -> Any:
 
 @cli.command()
 @click.argument("map_file", type=click.Path(dir_okay=False))
-@click.argument("tracks", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("tracks", nargs=-1, required=True, type=click.Path())  # a ROS2 bag is a folder
 @_input_options
 @click.option(
     "--horizon",
@@ -989,10 +989,13 @@ def predict(
     seed (--seed) also seeds the rollouts.
     """
     from cliffmap.fileutil import atomic_path
+    from cliffmap.predict import NO_DISTRIBUTION
     from cliffmap.predict import predict as predict_tracks
 
     out = _output_path(output)
     cliffmap = _read_any_map(map_file)
+    if method == "cliff" and not (cliffmap.dataset["n_components"] > 0).any():
+        raise InputError(NO_DISTRIBUTION, map_file)
     explicit = _parse_reader_options(reader_options)
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
     observations = read_inputs(tracks, fmt, explicit, **common)
@@ -1012,6 +1015,13 @@ def predict(
     with atomic_path(out) as tmp:
         rollouts.to_frame().to_csv(tmp, index=False)
     n_tracks = len(rollouts.track_id)
+    if rollouts.guided is not None and (unguided := int((rollouts.guided.max(axis=1) == 0).sum())):
+        then = "stopped there" if outside == "stop" else "kept their heading"
+        click.echo(
+            f"cliffmap: note: {unguided} of {n_tracks} tracks never came within the sampling "
+            f"radius of a map location with a distribution: they {then}",
+            err=True,
+        )
     click.echo(f"{out}: {n_tracks} tracks, {rollouts.xy.shape[1]} samples, {method}", err=True)
 
 

@@ -70,7 +70,8 @@ import pandas as pd
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from cliffmap.circular import angle_difference, wrap_angle
+from cliffmap.circular import angle_difference, circular_mean, wrap_angle
+from cliffmap.cost import cell_size
 
 if TYPE_CHECKING:
     from cliffmap.cliffmap import CliffMap
@@ -101,6 +102,8 @@ BETA = 1.0
 """β of the kernel that blends the sampled and the current orientation."""
 N_SAMPLES = 20
 """Rollouts per track."""
+NO_DISTRIBUTION = "the map has no location with a distribution: nothing to sample from"
+"""Why :func:`rollout` refuses a map (ValueError)."""
 
 
 def _sorted_tracks(tracks: pd.DataFrame) -> pd.DataFrame:
@@ -175,11 +178,16 @@ class Rollouts:
         ``start time + k Δt``; column 0 is the start.
     xy : ndarray, shape (n_tracks, n_samples, n_steps + 1, 2)
         Positions, m; step 0 is the start; NaN after a stopped rollout.
+    guided : ndarray of int, shape (n_tracks, n_samples), optional
+        At how many steps each rollout sampled the map (0: it never came
+        within the sampling radius of a fitted location; None for constant
+        velocity).
     """
 
     track_id: NDArray
     time: NDArray[np.float64]
     xy: NDArray[np.float64]
+    guided: NDArray[np.int64] | None = None
 
     def to_frame(self) -> pd.DataFrame:
         """A long table: ``track_id, sample, step, time, x, y`` (steps ≥ 1, finite only)."""
@@ -257,22 +265,20 @@ class _Sampler:
 
     def locations(self, xy: NDArray[np.float64]) -> NDArray[np.int64]:
         """Per point, the fitted location within the radius of highest q̄ (ties: nearest), or -1."""
-        hits = self.tree.query_ball_point(xy, self.radius) if len(xy) else []
-        counts = np.fromiter((len(h) for h in hits), np.int64, len(xy))
         out = np.full(len(xy), -1, dtype=np.int64)
-        if counts.sum() == 0:
+        if len(xy) == 0:
             return out
-        point = np.repeat(np.arange(len(xy)), counts)
-        candidate = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])
-        cx, cy = self.tree.data[candidate, 0], self.tree.data[candidate, 1]
-        distance = np.hypot(xy[point, 0] - cx, xy[point, 1] - cy)
+        pairs = cKDTree(xy).sparse_distance_matrix(self.tree, self.radius, output_type="ndarray")
+        point, candidate, distance = pairs["i"], pairs["j"], pairs["v"]
         order = np.lexsort((distance, -self.q[candidate], point))
-        first = order[np.r_[True, point[order][1:] != point[order][:-1]]]
+        first = order[np.r_[True, point[order][1:] != point[order][:-1]]] if order.size else order
         out[point[first]] = self.fitted[candidate[first]]
         return out
 
     def orientations(self, location: NDArray[np.int64], rng: np.random.Generator) -> NDArray:
         """θ drawn from each location's SWGMM: a component by π_j, then N(μθ_j, Σθθ_j), wrapped."""
+        if location.size == 0:
+            return np.empty(0)
         weights, means, covs = self.cliffmap.components_at(location)
         cumulative = np.cumsum(weights, axis=1)
         u = rng.random(location.size) * cumulative[:, -1]
@@ -280,17 +286,6 @@ class _Sampler:
         rows = np.arange(location.size)
         z = rng.standard_normal(location.size)
         return wrap_angle(means[rows, j, 0] + np.sqrt(covs[rows, j, 0, 0]) * z)
-
-
-def _map_spacing(cliffmap: CliffMap) -> float:
-    """The map's grid step; for a map without one (CSV), the median spacing of its locations."""
-    attrs = cliffmap.dataset.attrs
-    if "step" in attrs:
-        return float(attrs["step"])
-    if cliffmap.n_locations < 2:
-        return float(attrs.get("radius", np.nan))
-    xy = np.column_stack([cliffmap.x, cliffmap.y])
-    return float(np.median(cKDTree(xy).query(xy, k=2)[0][:, 1]))
 
 
 def rollout(
@@ -335,30 +330,31 @@ def rollout(
         raise ValueError(f"outside must be 'constant' or 'stop', not {outside!r}")
     if n_samples < 1:
         raise ValueError(f"n_samples must be at least 1, not {n_samples}")
-    r_s = float(radius if radius is not None else _map_spacing(cliffmap))
+    r_s = float(radius if radius is not None else cell_size(cliffmap))
     if not (np.isfinite(r_s) and r_s > 0):
         raise ValueError(f"the sampling radius must be positive, not {r_s}")
     n_steps = _steps(horizon, step)
     rng = np.random.default_rng(random_state)
     sampler = _Sampler(cliffmap, r_s)
+    if sampler.fitted.size == 0:
+        raise ValueError(NO_DISTRIBUTION)
     repeat = np.repeat
     xy = np.empty((len(start) * n_samples, n_steps + 1, 2))
     xy[:, 0] = repeat(start[["x", "y"]].to_numpy(dtype=float), n_samples, axis=0)
     heading = repeat(start["theta"].to_numpy(dtype=float), n_samples)
     speed = repeat(start["speed"].to_numpy(dtype=float), n_samples)
     active = np.ones(heading.size, dtype=bool)
+    guided = np.zeros(heading.size, dtype=np.int64)
     for k in range(1, n_steps + 1):
         location = np.full(heading.size, -1, dtype=np.int64)
         location[active] = sampler.locations(xy[active, k - 1])
         found = location >= 0
+        guided += found
         sampled = sampler.orientations(location[found], rng)
         current = heading[found]
         lam = np.exp(-beta * angle_difference(sampled, current) ** 2)
-        heading[found] = wrap_angle(
-            np.arctan2(
-                lam * np.sin(sampled) + (1.0 - lam) * np.sin(current),
-                lam * np.cos(sampled) + (1.0 - lam) * np.cos(current),
-            )
+        heading[found] = circular_mean(
+            np.stack([sampled, current]), weights=np.stack([lam, 1.0 - lam]), axis=0
         )
         if outside == "stop":
             active &= found
@@ -368,7 +364,8 @@ def rollout(
         xy[~active, k] = np.nan
     shaped = xy.reshape(len(start), n_samples, n_steps + 1, 2)
     k = np.arange(n_steps + 1)
-    return Rollouts(start["track_id"].to_numpy(), _times(start, k, step), shaped)
+    times = _times(start, k, step)
+    return Rollouts(start["track_id"].to_numpy(), times, shaped, guided.reshape(len(start), -1))
 
 
 def predict(
@@ -479,7 +476,8 @@ def displacement_errors(
     truth : ndarray, shape (n_tracks, n_steps + 1, 2)
         True positions at ``predicted.time``, NaN where unknown.
     horizons : array_like
-        s, multiples of ``step``.
+        s, multiples of ``step`` (else ValueError: the errors at another
+        time would be reported under ``h``).
     step : float
 
     Returns
@@ -491,6 +489,8 @@ def displacement_errors(
     rows = []
     for h in np.asarray(horizons, dtype=float):
         k = round(float(h) / step)
+        if not np.isclose(k * step, h, rtol=1e-9, atol=1e-9):
+            raise ValueError(f"horizon {h} s is not a multiple of the step ({step} s)")
         if not 1 <= k <= error.shape[2]:
             raise ValueError(f"horizon {h} s is not within the {error.shape[2]} predicted steps")
         window = error[:, :, :k]
