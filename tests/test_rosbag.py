@@ -6,6 +6,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from click.testing import CliRunner
 
@@ -410,3 +411,42 @@ def test_cli_bag_error_is_one_line(tmp_path):
     assert result.output.count("\n") == 1
     assert "several frames" in result.output
     assert not (tmp_path / "m.nc").exists()
+
+
+def test_ros1_bag_of_another_name_reads_as_a_bag(tmp_path, flows):
+    """Detected by its magic bytes, so read like one (rosbags alone goes by the suffix)."""
+    bag = people_bag(tmp_path, "ros1", flows[:60])
+    renamed = tmp_path / "recording-2024"
+    renamed.write_bytes(bag.read_bytes())
+    assert detect_format(renamed) == "rosbag"
+    assert read(renamed).equals(read(bag))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["people-ros1.bag", "recording-2024"]
+
+
+def test_an_empty_topic_list_is_refused_not_read_as_every_topic(tmp_path):
+    path = _errors_bag(tmp_path)  # has /chatter (std_msgs/String): reading it would fail
+    for topics in ("", " , ", []):
+        with pytest.raises(InputError, match="option topics names no topic"):
+            read(path, topics=topics)
+    result = CliRunner().invoke(
+        cli, ["build", str(path), "--option", "topics=", "-o", str(tmp_path / "m.nc")]
+    )
+    assert result.exit_code == 2, result.output
+    assert result.output.count("\n") == 1
+    assert "option topics names no topic" in result.output
+
+
+def test_cli_predict_reads_a_ros2_bag_folder(tmp_path, flows):
+    """Tracks from a bag folder, predicted on a map built from the same bag."""
+    bag = people_bag(tmp_path, "sqlite3", flows)
+    runner = CliRunner()
+    map_path, out = tmp_path / "map.nc", tmp_path / "predicted.csv"
+    built = runner.invoke(cli, ["build", str(bag), "--step", "1", "--radius", "1", "-q",
+                                "-o", str(map_path)])  # fmt: skip
+    assert built.exit_code == 0, built.output
+    args = ["predict", str(map_path), str(bag), "--horizon", "0.8", "--step", "0.4"]
+    predicted = runner.invoke(cli, [*args, "--samples", "2", "-o", str(out)])
+    assert predicted.exit_code == 0, predicted.output
+    frame = pd.read_csv(out)
+    assert frame["track_id"].nunique() == 60
+    assert len(frame) == 60 * 2 * 2

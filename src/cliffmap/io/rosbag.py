@@ -34,6 +34,8 @@ only; Odometry's twist is in the body frame).
 
 from __future__ import annotations
 
+import contextlib
+import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -123,6 +125,11 @@ def looks_like_rosbag(path: str | Path) -> bool:
         return (path / "metadata.yaml").is_file()
     if path.suffix in (".db3", ".mcap"):
         return (path.parent / "metadata.yaml").is_file()
+    return _is_ros1(path)
+
+
+def _is_ros1(path: Path) -> bool:
+    """A ROS1 bag file, by its magic bytes (whatever its name)."""
     try:
         with open(path, "rb") as stream:
             return stream.read(len(ROSBAG1_MAGIC)) == ROSBAG1_MAGIC
@@ -149,11 +156,15 @@ def _default_typestore() -> Any:
     return store
 
 
-def _topic_list(topics: str | Sequence[str] | None) -> list[str] | None:
+def _topic_list(topics: str | Sequence[str] | None, path: object) -> list[str] | None:
+    """The topic names asked for; an empty request is refused (rosbags would read every topic)."""
     if topics is None:
         return None
     names = topics.split(",") if isinstance(topics, str) else list(topics)
-    return [name.strip() for name in names if name.strip()]
+    chosen = [name.strip() for name in names if name.strip()]
+    if not chosen:
+        raise InputError(f"option topics names no topic ({topics!r})", path)
+    return chosen
 
 
 def _connections(reader: Any, topics: list[str] | None, path: object) -> list[Any]:
@@ -180,15 +191,29 @@ def _connections(reader: Any, topics: list[str] | None, path: object) -> list[An
     return [c for c in reader.connections if c.topic in topics]
 
 
-def _open(path: Path) -> Any:
+@contextlib.contextmanager
+def _open(path: Path) -> Iterator[Any]:
+    """An open ``AnyReader`` of the bag.
+
+    ``AnyReader`` tells ROS1 from ROS2 by the ``.bag`` suffix, so a ROS1 bag
+    of another name (recognised by its magic bytes) is opened through a
+    ``.bag`` symbolic link in a temporary folder.
+    """
     try:
         from rosbags.highlevel import AnyReader
     except ImportError:
         raise InputError(INSTALL_HINT, path) from None
     if not path.exists():
         raise InputError("no such file", path)
-    ros1 = path.suffix == ".bag"  # a ROS1 bag always carries its message definitions
-    return AnyReader([path], default_typestore=None if ros1 else _default_typestore())
+    ros1 = _is_ros1(path)  # a ROS1 bag always carries its message definitions
+    store = None if ros1 else _default_typestore()
+    with contextlib.ExitStack() as stack:
+        if ros1 and path.suffix != ".bag":
+            folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="cliffmap-")))
+            (folder / "bag.bag").symlink_to(path.resolve())
+            path = folder / "bag.bag"
+        with AnyReader([path], default_typestore=store) as reader:
+            yield reader
 
 
 def _messages(path: Path, topics: list[str] | None) -> tuple[list[list[Any]], set[str]]:
@@ -294,7 +319,7 @@ def read_rosbag(
     how = choice("velocity", velocity, _VELOCITIES, path)
     max_speed = positive("max_speed", max_speed, path)
     max_gap = positive("max_gap", max_gap, path)
-    rows, kinds = _messages(bag_path(path), _topic_list(topics))
+    rows, kinds = _messages(bag_path(path), _topic_list(topics, path))
     columns = ["row", "topic", "bag_time", "stamp", "frame", "id", "x", "y", "vx", "vy"]
     table = pd.DataFrame(rows, columns=columns).set_index("row")
     if table.empty:
