@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import select
+import signal
 import subprocess
 import sys
 import tempfile
@@ -150,6 +152,7 @@ class HeadlessChromium:
     """Debian's chromium, headless, driven by DevTools protocol over ``--remote-debugging-pipe``.
 
     The browser reads NUL-terminated JSON commands on its fd 3 and answers on fd 4.
+    It runs in its own session, so :meth:`close` can end it and all its children.
     """
 
     def __init__(self, executable: Path = CHROMIUM) -> None:
@@ -173,6 +176,7 @@ class HeadlessChromium:
             ],
             preexec_fn=pipes_on_3_and_4,
             close_fds=False,
+            start_new_session=True,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
@@ -193,7 +197,8 @@ class HeadlessChromium:
         deadline = time.monotonic() + timeout
         while True:
             while b"\0" not in self.buffer:
-                ready, _, _ = select.select([self.replies], [], [], deadline - time.monotonic())
+                left = max(0.0, deadline - time.monotonic())
+                ready, _, _ = select.select([self.replies], [], [], left)
                 if not ready:
                     raise TimeoutError(f"chromium did not answer {method} in {timeout} s")
                 chunk = os.read(self.replies, 1 << 16)
@@ -213,6 +218,18 @@ class HeadlessChromium:
             "sessionId"
         ]
         self.send("Page.navigate", url=url)
+        # Page.navigate answers before the new document exists: wait for it to have loaded,
+        # else the first evaluate can run in about:blank or in a context being torn down
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            try:
+                if self.evaluate(f"location.href === {json.dumps(url)} && "
+                                 "document.readyState === 'complete'"):  # fmt: skip
+                    return
+            except RuntimeError:  # "Execution context was destroyed" while navigating
+                pass
+            time.sleep(0.05)
+        raise TimeoutError(f"chromium did not load {url} in 30 s")
 
     def evaluate(self, expression: str) -> object:
         """The value of a JavaScript expression in the page (promises awaited)."""
@@ -228,7 +245,8 @@ class HeadlessChromium:
             self.send("Browser.close", timeout=5)
             self.process.wait(10)
         except (OSError, RuntimeError, TimeoutError, subprocess.TimeoutExpired):
-            self.process.kill()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.process.pid, signal.SIGKILL)  # the browser and its children
             self.process.wait()
         finally:
             os.close(self.commands)
@@ -271,8 +289,15 @@ def _pixel(x: float, y: float) -> str:
           layout.yaxis._offset + layout.yaxis.l2p({y})]; }})()"""
 
 
-HOVER_LABEL = f"""new Promise(done => setTimeout(() => done(Array.from(
-  document.querySelectorAll("#{DIV_ID} .hoverlayer .hovertext")).map(e => e.textContent)), 300))"""
+HOVER_LABEL = f"""new Promise(done => {{
+  const start = Date.now();
+  (function poll() {{
+    const labels = Array.from(document.querySelectorAll("#{DIV_ID} .hoverlayer .hovertext"))
+      .map(e => e.textContent);
+    if (labels.length || Date.now() - start > 10000) done(labels);
+    else setTimeout(poll, 50);
+  }})();
+}})"""
 
 
 def test_browser_renders_arrows_and_hover_shows_the_components(small_map, tmp_path, browser):
@@ -295,3 +320,11 @@ def test_browser_renders_arrows_and_hover_shows_the_components(small_map, tmp_pa
             assert line in label, (line, label)
         other = 0 if location == 3 else 3
         assert not any(line in label for line in component_lines(small_map, other))
+
+
+def test_browser_answers_late_with_a_timeout_error(small_map, tmp_path, browser):
+    """A command not answered in time is a TimeoutError (not a ValueError from select)."""
+    browser.open(write_html(small_map, tmp_path / "map.html").resolve().as_uri())
+    with pytest.raises(TimeoutError, match=r"did not answer Runtime\.evaluate"):
+        browser.send("Runtime.evaluate", timeout=0, expression="1 + 1")
+    assert browser.evaluate("2 + 2") == 4  # the late answer is skipped
