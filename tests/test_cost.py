@@ -181,3 +181,16 @@ def test_path_with_headings_turns_in_place_and_refuses_a_bad_resolution():
     assert across.turning[0] == pytest.approx(np.sin(0.1) ** 2)  # 0.2 rad across 0, not 2π - 0.2
     with pytest.raises(ValueError, match="resolution must be positive"):
         path_cost(flow_map, [[0.0, 0.0], [1.0, 0.0]], 1.0, resolution=0.0)
+
+
+def test_path_cost_on_a_map_read_from_csv(tmp_path):
+    """A CSV map has neither step nor radius: the pieces are its location spacing long."""
+    from cliffmap.io.map_csv import read_csv, write_csv
+
+    flow_map = one_flow(0.0)
+    from_csv = read_csv(write_csv(flow_map, tmp_path / "map.csv"))
+    assert "step" not in from_csv.dataset.attrs
+    got = path_cost(from_csv, [[0.0, 1.0], [2.0, 0.0]], 1.0)
+    expected = path_cost(flow_map, [[0.0, 1.0], [2.0, 0.0]], 1.0)
+    np.testing.assert_allclose([got.distance, got.turning, got.flow], 
+                               [expected.distance, expected.turning, expected.flow])  # fmt: skip

@@ -233,8 +233,7 @@ def path_cost(
         vehicle speed).
     resolution : float, optional
         Longest piece, m (segments are cut into equal pieces; linear in
-        position, shortest arc in heading); default the map's step, else
-        its radius.
+        position, shortest arc in heading); default :func:`cell_size`.
     weights : (w_d, w_q, w_c)
     wrap, max_distance, use_mixing_factor
         As in :func:`flow_cost`.
@@ -248,8 +247,7 @@ def path_cost(
         raise ValueError("path must be an (n, 2) or (n, 3) array with n >= 2")
     if not np.isfinite(path).all():
         raise ValueError("path has non-finite waypoints")
-    attrs = cliffmap.dataset.attrs
-    step = float(resolution if resolution is not None else attrs.get("step", attrs["radius"]))
+    step = float(resolution if resolution is not None else cell_size(cliffmap))
     if not step > 0:
         raise ValueError(f"resolution must be positive, not {step}")
     xy = path[:, :2]
