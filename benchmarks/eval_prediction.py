@@ -15,12 +15,15 @@ CLiFF-LHMP ships.  Predictions start 3.2 s into each test track
   (1 m grid, 1 m radius, as online-mod), scored on 400 track ids drawn at
   random (seed 0) from the ``*_test.csv`` files (split by person upstream).
 
-Built maps are cached in ``--cache`` (default a temporary folder).
+The prediction step is CLiFF-LHMP's (``main.py``): Δt = 0.4 s on THÖR, 1 s
+on ATC (``main_atc``: ``delta_t = 1``).  Built maps are cached in
+``--cache`` (default a temporary folder, removed at the end).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import tempfile
 import time
@@ -38,6 +41,8 @@ SEED = 0
 ATC_TEST_TRACKS = 400
 THOR_HORIZONS = np.array([2.0, 4.0, 6.0, 8.0, 10.0, 12.0])
 ATC_HORIZONS = np.array([2.0, 4.0, 8.0, 12.0, 16.0, 20.0])
+THOR_STEP, ATC_STEP = 0.4, 1.0
+"""Δt, s: CLiFF-LHMP ``main_thor1``/``main_thor3`` and ``main_atc``."""
 
 
 def _built(observations: pd.DataFrame, cache: Path, name: str, step: float) -> cliffmap.CliffMap:
@@ -49,10 +54,12 @@ def _built(observations: pd.DataFrame, cache: Path, name: str, step: float) -> c
     return flow_map
 
 
-def _score(maps: dict[str, cliffmap.CliffMap], tracks: pd.DataFrame, horizons) -> pd.DataFrame:
+def _score(
+    maps: dict[str, cliffmap.CliffMap], tracks: pd.DataFrame, horizons, step: float
+) -> pd.DataFrame:
     tables = []
     for name, flow_map in maps.items():
-        table = evaluate(flow_map, tracks, horizons, random_state=SEED)
+        table = evaluate(flow_map, tracks, horizons, step=step, random_state=SEED)
         table.loc[table["method"] == "cliff", "method"] = f"CLiFF-LHMP ({name} map)"
         tables.append(table if not tables else table[table["method"] != "cv"])
     out = pd.concat(tables, ignore_index=True)
@@ -72,7 +79,7 @@ def thor(data: Path, cache: Path, run: str, trajectory: str) -> pd.DataFrame:
         "built": _built(train, cache, f"{run}_train", 0.5),
         "reference": read_csv(root / "reference_cliffmaps" / f"{run}_cliff.csv", invalid="drop"),
     }
-    return _score(maps, test, THOR_HORIZONS).assign(data=run.upper())
+    return _score(maps, test, THOR_HORIZONS, THOR_STEP).assign(data=run.upper())
 
 
 def atc(data: Path, cache: Path) -> pd.DataFrame:
@@ -86,7 +93,8 @@ def atc(data: Path, cache: Path) -> pd.DataFrame:
         "built": _built(train, cache, "atc_train", 1.0),
         "reference": read_csv(reference, invalid="drop"),
     }
-    return _score(maps, test[test["track_id"].isin(chosen)], ATC_HORIZONS).assign(data="ATC")
+    chosen_tracks = test[test["track_id"].isin(chosen)]
+    return _score(maps, chosen_tracks, ATC_HORIZONS, ATC_STEP).assign(data="ATC")
 
 
 def wrapping(data: Path) -> pd.DataFrame:
@@ -131,17 +139,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache", type=Path, default=None)
     parser.add_argument("--csv", type=Path, default=None, help="Also write the table as CSV.")
     args = parser.parse_args(argv)
-    cache = args.cache or Path(tempfile.mkdtemp(prefix="cliffmap-eval-"))
-    cache.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    table = pd.concat(
-        [
-            thor(args.data, cache, "thor1", "thor1_exp-1-run-2.csv"),
-            thor(args.data, cache, "thor3", "thor3_exp-3-run-2.csv"),
-            atc(args.data, cache),
-        ],
-        ignore_index=True,
-    )
+    with contextlib.ExitStack() as stack:
+        cache = args.cache or Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        cache.mkdir(parents=True, exist_ok=True)
+        table = pd.concat(
+            [
+                thor(args.data, cache, "thor1", "thor1_exp-1-run-2.csv"),
+                thor(args.data, cache, "thor3", "thor3_exp-3-run-2.csv"),
+                atc(args.data, cache),
+            ],
+            ignore_index=True,
+        )
     columns = ["data", "method", "horizon", "tracks", "samples", "ADE", "FDE", "minADE", "minFDE"]
     table = table[columns]
     if args.csv:

@@ -192,5 +192,5 @@ def test_path_cost_on_a_map_read_from_csv(tmp_path):
     assert "step" not in from_csv.dataset.attrs
     got = path_cost(from_csv, [[0.0, 1.0], [2.0, 0.0]], 1.0)
     expected = path_cost(flow_map, [[0.0, 1.0], [2.0, 0.0]], 1.0)
-    np.testing.assert_allclose([got.distance, got.turning, got.flow], 
-                               [expected.distance, expected.turning, expected.flow])  # fmt: skip
+    for name in ("distance", "turning", "flow"):
+        np.testing.assert_allclose(getattr(got, name), getattr(expected, name))

@@ -380,9 +380,23 @@ def predict(
 ) -> Rollouts:
     """Predict every track of ``tracks`` from its end, ``horizon`` s ahead.
 
-    ``method="cliff"`` is :func:`rollout` (``options`` are its keywords),
-    ``"cv"`` the constant-velocity baseline (``options``: ``step``; the map
-    may be None).  The state predicted from is :func:`current_motion`.
+    Parameters
+    ----------
+    cliffmap : CliffMap or None
+        None only for ``method="cv"``.
+    tracks : pandas.DataFrame
+        Observations with ``track_id``.
+    horizon : float
+        s; ``floor(horizon / step)`` steps.
+    method : {"cliff", "cv"}
+        CLiFF-LHMP (:func:`rollout`, ``options`` are its keywords) or
+        constant velocity (:func:`constant_velocity`, ``options``: ``step``).
+    history, history_sigma : float
+        The state predicted from: :func:`current_motion`.
+
+    Returns
+    -------
+    Rollouts
     """
     start = current_motion(tracks, history=history, sigma=history_sigma)
     if method == "cv":
