@@ -289,12 +289,19 @@ def _pixel(x: float, y: float) -> str:
           layout.yaxis._offset + layout.yaxis.l2p({y})]; }})()"""
 
 
-HOVER_LABEL = f"""new Promise(done => {{
+def _hover_labels(prefix: str) -> str:
+    """The hover labels shown, once one alone starts with ``prefix`` (the last may linger).
+
+    Polled for up to 10 s, so a loaded machine is waited for; then whatever is shown.
+    """
+    return f"""new Promise(done => {{
   const start = Date.now();
   (function poll() {{
     const labels = Array.from(document.querySelectorAll("#{DIV_ID} .hoverlayer .hovertext"))
       .map(e => e.textContent);
-    if (labels.length || Date.now() - start > 10000) done(labels);
+    const shown = labels.length === 1 && labels[0].startsWith({json.dumps(prefix)});
+    if (shown || Date.now() - start > 10000)
+      done(labels);
     else setTimeout(poll, 50);
   }})();
 }})"""
@@ -312,10 +319,11 @@ def test_browser_renders_arrows_and_hover_shows_the_components(small_map, tmp_pa
         x, y = float(small_map.x[location]), float(small_map.y[location])
         px, py = browser.evaluate(_pixel(x, y))
         browser.send("Input.dispatchMouseEvent", type="mouseMoved", x=px, y=py)
-        labels = browser.evaluate(HOVER_LABEL)
+        heading = f"location {location} at ({x:.2f}, {y:.2f}) m"
+        labels = browser.evaluate(_hover_labels(heading))
         assert len(labels) == 1, labels
         label = labels[0]
-        assert label.startswith(f"location {location} at ({x:.2f}, {y:.2f}) m"), label
+        assert label.startswith(heading), label
         for line in component_lines(small_map, location):
             assert line in label, (line, label)
         other = 0 if location == 3 else 3
@@ -325,6 +333,7 @@ def test_browser_renders_arrows_and_hover_shows_the_components(small_map, tmp_pa
 def test_browser_answers_late_with_a_timeout_error(small_map, tmp_path, browser):
     """A command not answered in time is a TimeoutError (not a ValueError from select)."""
     browser.open(write_html(small_map, tmp_path / "map.html").resolve().as_uri())
+    slow = "new Promise(done => setTimeout(() => done(1), 1500))"
     with pytest.raises(TimeoutError, match=r"did not answer Runtime\.evaluate"):
-        browser.send("Runtime.evaluate", timeout=0, expression="1 + 1")
+        browser.send("Runtime.evaluate", timeout=0, expression=slow, awaitPromise=True)
     assert browser.evaluate("2 + 2") == 4  # the late answer is skipped
