@@ -9,6 +9,7 @@ from sklearn.base import clone
 from cliffmap import SWGMM
 from cliffmap.circular import angle_difference
 from cliffmap.fit import expectation_maximisation, mean_shift, silverman_bandwidth
+from cliffmap.fit.estimator import NotFittedError
 from cliffmap.fit.selection import merge_groups, ridgeline_unimodal
 from conftest import TWO_PI, flow
 from reference import em_probability_space, mean_shift_per_point, modes_of
@@ -234,6 +235,20 @@ def test_sklearn_contract(rng):
     assert labels.shape == (50,)
     np.testing.assert_array_equal(samples, again)  # random_state makes sampling repeatable
     assert model.lower_bound_ == pytest.approx(model.score(X), abs=1e-4)
+
+
+def test_parameters_without_scikit_learn_base():
+    model = SWGMM(tol=1e-3, selection="bic")
+    assert repr(model) == "SWGMM(tol=0.001, selection='bic')"
+    assert model.set_params(max_iter=7) is model
+    assert model.get_params()["max_iter"] == 7
+    assert clone(model).get_params() == model.get_params()
+    with pytest.raises(ValueError, match="no parameter bogus"):
+        model.set_params(bogus=1)
+    with pytest.raises(NotFittedError, match="not fitted"):
+        model.score_samples(np.zeros((3, 2)))
+    with pytest.raises(AttributeError):  # what hasattr-style checks rely on
+        model.sample(3)
 
 
 def test_fit_refuses_bad_input():

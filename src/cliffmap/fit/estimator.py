@@ -3,18 +3,22 @@
 Mean Shift proposes the number of components and their starting point, EM
 refines them (paper Sec. III-A).  The estimator follows scikit-learn's
 conventions: ``__init__`` only stores parameters, ``fit`` returns ``self``,
-learned attributes end in ``_``, ``score_samples`` is the log-density.
+learned attributes end in ``_``, ``score_samples`` is the log-density.  It
+does not inherit from scikit-learn (importing ``sklearn.base`` costs most of a
+second, half of a day's build): its own ``get_params``/``set_params`` are what
+``sklearn.base.clone``, grid searches and pipelines call, and the estimator type
+tag is the ``_estimator_type`` attribute ``DensityMixin`` sets.
 """
 
 from __future__ import annotations
 
 import functools
+import inspect
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from sklearn.base import BaseEstimator, DensityMixin
-from sklearn.utils.validation import check_is_fitted
 
 from cliffmap import swgmm
 from cliffmap.circular import angle_difference, circular_mean, wrap_angle
@@ -22,7 +26,7 @@ from cliffmap.fit.em import EMResult, expectation_maximisation
 from cliffmap.fit.mean_shift import mean_shift, summarise
 from cliffmap.fit.selection import merge_groups, ridgeline_unimodal
 
-__all__ = ["SWGMM", "initial_parameters"]
+__all__ = ["SWGMM", "NotFittedError", "initial_parameters"]
 
 #: EM tolerance while components are being merged or eliminated; the chosen
 #: mixture is then refined to the estimator's ``tol``.
@@ -129,7 +133,11 @@ def _check_X(X: ArrayLike) -> NDArray[np.float64]:
     return X
 
 
-class SWGMM(DensityMixin, BaseEstimator):
+class NotFittedError(ValueError, AttributeError):
+    """A model used before ``fit`` (the bases of scikit-learn's error of that name)."""
+
+
+class SWGMM:
     """Semi-Wrapped Gaussian Mixture Model over (orientation, speed).
 
     Parameters
@@ -221,6 +229,34 @@ class SWGMM(DensityMixin, BaseEstimator):
         self.max_points = max_points
         self.random_state = random_state
 
+    _estimator_type = "DensityEstimator"
+
+    @classmethod
+    def _param_names(cls) -> list[str]:
+        return [name for name in inspect.signature(cls.__init__).parameters if name != "self"]
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        """The constructor parameters, by name (scikit-learn's estimator protocol)."""
+        return {name: getattr(self, name) for name in self._param_names()}
+
+    def set_params(self, **params: Any) -> SWGMM:
+        """Set constructor parameters by name; unknown names raise ``ValueError``."""
+        unknown = set(params) - set(self._param_names())
+        if unknown:
+            raise ValueError(f"SWGMM has no parameter {', '.join(sorted(unknown))}")
+        for name, value in params.items():
+            setattr(self, name, value)
+        return self
+
+    def __repr__(self) -> str:
+        defaults = type(self)().get_params()
+        changed = {k: v for k, v in self.get_params().items() if repr(v) != repr(defaults[k])}
+        return f"SWGMM({', '.join(f'{k}={v!r}' for k, v in changed.items())})"
+
+    def _check_is_fitted(self) -> None:
+        if not hasattr(self, "weights_"):
+            raise NotFittedError("this SWGMM is not fitted yet; call fit first")
+
     def fit(self, X: ArrayLike, y: object = None, sample_weight: ArrayLike | None = None) -> SWGMM:
         """Fit by Mean Shift then EM.
 
@@ -299,7 +335,7 @@ class SWGMM(DensityMixin, BaseEstimator):
 
     def score_samples(self, X: ArrayLike) -> NDArray[np.float64]:
         """Log-density of each observation (eq. 3)."""
-        check_is_fitted(self, "weights_")
+        self._check_is_fitted()
         return swgmm.logpdf(_check_X(X), self.weights_, self.means_, self.covariances_)
 
     def score(self, X: ArrayLike, y: object = None) -> float:
@@ -308,7 +344,7 @@ class SWGMM(DensityMixin, BaseEstimator):
 
     def sample(self, n_samples: int = 1) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """Draw ``n_samples`` observations; returns ``(X, labels)`` like GaussianMixture."""
-        check_is_fitted(self, "weights_")
+        self._check_is_fitted()
         rng = np.random.default_rng(self.random_state)
         return swgmm.sample(n_samples, self.weights_, self.means_, self.covariances_, rng)
 
