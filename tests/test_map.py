@@ -111,7 +111,7 @@ def test_save_replaces_atomically_and_leaves_no_temporary(rng, tmp_path, monkeyp
     def broken(*args, **kwargs):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(type(m.dataset), "to_netcdf", broken)
+    monkeypatch.setattr(type(m.dataset), "dump_to_store", broken)
     with pytest.raises(RuntimeError):
         m.save(target)
     assert target.read_bytes() == b"previous map"

@@ -30,12 +30,14 @@ Attributes: ``format`` (``"cliffmap"``), ``format_version``, ``step``,
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import xarray as xr
 from numpy.typing import NDArray
+from xarray.backends import H5NetCDFStore
 
 from cliffmap import query
 from cliffmap.errors import MapFormatError
@@ -253,8 +255,15 @@ class CliffMap:
             for name, var in self.dataset.data_vars.items()
             if var.dtype.kind == "f" and var.ndim > 1
         }
+        # through the store rather than ``to_netcdf``, which imports dask.distributed
+        # (~0.4 s) only to look for a scheduler's lock; the values are computed first
+        dataset = self.dataset.compute()
         with atomic_path(target) as tmp:
-            self.dataset.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
+            store = H5NetCDFStore.open(tmp, mode="w", lock=threading.Lock())
+            try:
+                dataset.dump_to_store(store, encoding=encoding)
+            finally:
+                store.close()
         return target
 
     def equals(self, other: CliffMap) -> bool:

@@ -14,8 +14,9 @@ observation :math:`i`, component :math:`j` and winding :math:`k`,
 * removal of components below ``min_weight`` or ``min_count``, then
   renormalisation; stop when the mean log-likelihood moves less than ``tol``.
 
-Per observation and component this is a few dozen flops and one ``exp``, with
-no temporaries: the NumPy version spends ~40 array passes on the same term.
+Per observation and component this is a few dozen flops and one ``exp`` in a
+single pass, with no temporaries: the NumPy version spends ~40 array passes on
+the same term.
 """
 
 from __future__ import annotations
@@ -57,7 +58,15 @@ def _em_one(
     z: float,
     max_winding: int,
 ) -> tuple[float, int]:
-    """EM at one location, in place on ``w, mu, cov`` (live components first)."""
+    r"""EM at one location, in place on ``w, mu, cov`` (live components first).
+
+    One pass over the observations per iteration: the E-step's terms of an
+    observation are turned into responsibilities at once and added to the
+    weighted moments of the residuals about the current means,
+    :math:`N_j, \sum\eta u, \sum\eta v, \sum\eta u^2, \sum\eta uv, \sum\eta v^2`
+    (:math:`v = \rho - \mu_{j\rho}`); the M-step reads the new means and the
+    scatter about them off these sums (:math:`\Sigma = E[dd^T] - E[d]E[d]^T`).
+    """
     n = theta.size
     n_comp = w.shape[0]
     total = 0.0
@@ -68,15 +77,10 @@ def _em_one(
         wsum += w[j]
     for j in range(size):
         w[j] /= wsum
-    a = np.empty(n_comp)
-    b = np.empty(n_comp)
-    c = np.empty(n_comp)
-    norm = np.empty(n_comp)
-    n_j = np.empty(n_comp)
-    s_u = np.empty(n_comp)
-    s_r = np.empty(n_comp)
-    shift = np.empty(n_comp)
-    mean_rho = np.empty(n_comp)
+    a, b, c, norm = np.empty(n_comp), np.empty(n_comp), np.empty(n_comp), np.empty(n_comp)
+    # moments per component: N, Σηu, Σηv, Σηu², Σηuv, Σηv²
+    moments = np.empty((n_comp, 6))
+    terms = np.empty((n_comp, 2 * max_winding + 1))
     previous = -np.inf
     ll = -np.inf
     for iteration in range(max_iter + 1):
@@ -91,7 +95,7 @@ def _em_one(
             b[j] = -cov[j, 0, 1] / det
             c[j] = cov[j, 0, 0] / det
             norm[j] = math.log(w[j]) - math.log(_TWO_PI) - 0.5 * math.log(det)
-        eta = np.empty((n, size, n_k))
+        moments[:size] = 0.0
         ll = 0.0
         for i in range(n):
             peak = -np.inf
@@ -102,79 +106,57 @@ def _em_one(
                 for k in range(n_k):
                     u = d + _TWO_PI * (k - n_wind)
                     term = norm[j] - 0.5 * (a[j] * u * u + 2.0 * b[j] * u * v + c[j] * v * v)
-                    eta[i, j, k] = term
+                    terms[j, k] = term
                     peak = max(peak, term)
             point = 0.0
             for j in range(size):
                 for k in range(n_k):
-                    e = math.exp(eta[i, j, k] - peak)
-                    eta[i, j, k] = e
-                    point += e
+                    terms[j, k] = math.exp(terms[j, k] - peak)
+                    point += terms[j, k]
             ll += sw[i] * (math.log(point) + peak)
             scale = sw[i] / point
             for j in range(size):
+                d = theta[i] - mu[j, 0] + math.pi
+                d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
+                v = rho[i] - mu[j, 1]
                 for k in range(n_k):
-                    eta[i, j, k] *= scale
+                    e = terms[j, k] * scale
+                    u = d + _TWO_PI * (k - n_wind)
+                    moments[j, 0] += e
+                    moments[j, 1] += e * u
+                    moments[j, 2] += e * v
+                    moments[j, 3] += e * u * u
+                    moments[j, 4] += e * u * v
+                    moments[j, 5] += e * v * v
         ll /= total
         if abs(ll - previous) < tol or iteration == max_iter:
             break
         previous = ll
-        # M-step: responsibilities, mean shifts, then the scatter about the new means
-        for j in range(size):
-            n_j[j] = 0.0
-            s_u[j] = 0.0
-            s_r[j] = 0.0
-        for i in range(n):
-            for j in range(size):
-                d = theta[i] - mu[j, 0] + math.pi
-                d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
-                for k in range(n_k):
-                    e = eta[i, j, k]
-                    n_j[j] += e
-                    s_u[j] += e * (d + _TWO_PI * (k - n_wind))
-                    s_r[j] += e * rho[i]
-        for j in range(size):
-            shift[j] = s_u[j] / n_j[j]
-            mean_rho[j] = s_r[j] / n_j[j]
-        c00 = np.zeros(size)
-        c01 = np.zeros(size)
-        c11 = np.zeros(size)
-        for i in range(n):
-            for j in range(size):
-                d = theta[i] - mu[j, 0] + math.pi
-                d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
-                dv = rho[i] - mean_rho[j]
-                for k in range(n_k):
-                    e = eta[i, j, k]
-                    du = d + _TWO_PI * (k - n_wind) - shift[j]
-                    c00[j] += e * du * du
-                    c01[j] += e * du * dv
-                    c11[j] += e * dv * dv
-        kept = 0
+        # M-step (eqs. 9-11 on residuals), dropping components below the floors
+        any_kept = False
         best = 0
         for j in range(size):
-            if n_j[j] > n_j[best]:
+            if moments[j, 0] > moments[best, 0]:
                 best = j
-        any_kept = False
-        for j in range(size):
-            if n_j[j] / total >= min_weight and n_j[j] >= min_count:
+            if moments[j, 0] / total >= min_weight and moments[j, 0] >= min_count:
                 any_kept = True
+        kept = 0
         for j in range(size):
-            keep = (n_j[j] / total >= min_weight and n_j[j] >= min_count) or (
-                not any_kept and j == best
-            )
-            if not keep:
+            n_j = moments[j, 0]
+            if not ((n_j / total >= min_weight and n_j >= min_count) or (not any_kept and j == best)):
                 continue
-            w[kept] = n_j[j] / total
-            t = mu[j, 0] + shift[j]
+            shift = moments[j, 1] / n_j
+            dv = moments[j, 2] / n_j
+            w[kept] = n_j / total
+            t = mu[j, 0] + shift
             mu[kept, 0] = t - _TWO_PI * math.floor(t / _TWO_PI)
             if mu[kept, 0] >= _TWO_PI:
                 mu[kept, 0] = 0.0
-            mu[kept, 1] = mean_rho[j]
-            cov[kept, 0, 0] = c00[j] / n_j[j] + reg_covar
-            cov[kept, 0, 1] = c01[j] / n_j[j]
-            cov[kept, 1, 0] = c01[j] / n_j[j]
-            cov[kept, 1, 1] = c11[j] / n_j[j] + reg_covar
+            mu[kept, 1] = mu[j, 1] + dv
+            cov[kept, 0, 0] = moments[j, 3] / n_j - shift * shift + reg_covar
+            cov[kept, 0, 1] = moments[j, 4] / n_j - shift * dv
+            cov[kept, 1, 0] = cov[kept, 0, 1]
+            cov[kept, 1, 1] = moments[j, 5] / n_j - dv * dv + reg_covar
             kept += 1
         if kept < size:
             wsum = 0.0
