@@ -13,7 +13,7 @@ kernel is wrapped in θ (a sum over windings, as the SWND of eq. 2).
 
 Why it is fast: the kernel sums are those of *binned* mean shift.  The
 (weighted) observations are spread by linear binning onto a regular grid on
-the cylinder with cells of a quarter bandwidth; the four sums a window needs
+the cylinder with cells of half a bandwidth; the four sums a window needs
 (:math:`\sum K w`, :math:`\sum K w\cos\theta`, :math:`\sum K w\sin\theta`,
 :math:`\sum K w\rho`) are computed for every grid node at once by Gaussian
 filtering (periodic along θ, which *is* the winding sum), and each window
@@ -56,6 +56,14 @@ MIN_BANDWIDTH = (1e-3, 1e-3)
 
 #: Largest number of grid cells along one axis of the binned kernel sums.
 MAX_CELLS = 2048
+
+#: Grid cell of the binned kernel sums, in bandwidths.  Half a bandwidth keeps
+#: the modes within a few hundredths of a bandwidth of the exact per-point
+#: mean shift (tests/test_fit.py) at an eighth of the filtering cost of a quarter.
+GRID_CELL = 0.5
+
+#: Cell whose occupied members start one window, in bandwidths.
+WINDOW_CELL = 0.5
 
 
 def silverman_bandwidth(
@@ -114,12 +122,12 @@ def _grid(
 ) -> tuple[int, float, float, int, float]:
     """Grid over the cylinder: θ cells over [0, 2π), ρ cells over the data ± 5 h.
 
-    Cells are a quarter bandwidth, but at most :data:`MAX_CELLS` along an axis.
+    Cells are :data:`GRID_CELL` bandwidths, but at most :data:`MAX_CELLS` along an axis.
     Returns ``(n_theta, cell_theta, rho0, n_rho, cell_rho)``.
     """
-    n_theta = int(min(MAX_CELLS, max(4, np.ceil(TWO_PI / (0.25 * bandwidth[0])))))
+    n_theta = int(min(MAX_CELLS, max(4, np.ceil(TWO_PI / (GRID_CELL * bandwidth[0])))))
     lo, hi = float(rho.min()) - 5 * bandwidth[1], float(rho.max()) + 5 * bandwidth[1]
-    cell_rho = max(0.25 * bandwidth[1], (hi - lo) / MAX_CELLS)
+    cell_rho = max(GRID_CELL * bandwidth[1], (hi - lo) / MAX_CELLS)
     n_rho = int(np.ceil((hi - lo) / cell_rho)) + 1
     return n_theta, TWO_PI / n_theta, lo, n_rho, cell_rho
 
@@ -235,8 +243,8 @@ def mean_shift(
     grid = _grid(theta, rho, h)
     fields = _kernel_sums(theta, rho, w, h, grid).reshape(4, -1)
 
-    # one window per occupied quarter-bandwidth cell, started at its members' mean
-    cell, s_theta, s_rho, _ = summarise(theta, rho, w, 0.25 * h)
+    # one window per occupied window cell, started at its members' mean
+    cell, s_theta, s_rho, _ = summarise(theta, rho, w, WINDOW_CELL * h)
 
     active = np.arange(s_theta.size)
     n_iter = 0
@@ -396,10 +404,10 @@ def mean_shift_many(
     offset = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     flat = np.concatenate(fields, axis=1)
 
-    # windows: one per occupied quarter-bandwidth cell of each location (as summarise)
+    # windows: one per occupied window cell of each location (as summarise)
     location = data.location
-    cell = 0.25 * h[location]
-    n_cell = np.ceil(TWO_PI / (0.25 * h[:, 0])).astype(np.int64)[location]
+    cell = WINDOW_CELL * h[location]
+    n_cell = np.ceil(TWO_PI / (WINDOW_CELL * h[:, 0])).astype(np.int64)[location]
     i_theta = np.minimum((data.theta * (n_cell / TWO_PI)).astype(np.int64), n_cell - 1)
     rho_min = np.minimum.reduceat(data.rho, data.starts[:-1])[location]
     key = i_theta + n_cell * np.floor((data.rho - rho_min) / cell[:, 1]).astype(np.int64)
