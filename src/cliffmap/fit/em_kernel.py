@@ -119,15 +119,21 @@ def _em_one(
                 d = theta[i] - mu[j, 0] + math.pi
                 d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
                 v = rho[i] - mu[j, 1]
+                e_sum, eu, euu = 0.0, 0.0, 0.0
                 for k in range(n_k):
-                    e = terms[j, k] * scale
+                    e = terms[j, k]
                     u = d + _TWO_PI * (k - n_wind)
-                    moments[j, 0] += e
-                    moments[j, 1] += e * u
-                    moments[j, 2] += e * v
-                    moments[j, 3] += e * u * u
-                    moments[j, 4] += e * u * v
-                    moments[j, 5] += e * v * v
+                    e_sum += e
+                    eu += e * u
+                    euu += e * u * u
+                e_sum *= scale
+                eu *= scale
+                moments[j, 0] += e_sum
+                moments[j, 1] += eu
+                moments[j, 2] += e_sum * v
+                moments[j, 3] += euu * scale
+                moments[j, 4] += eu * v
+                moments[j, 5] += e_sum * v * v
         ll /= total
         if abs(ll - previous) < tol or iteration == max_iter:
             break
