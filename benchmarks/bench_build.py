@@ -4,19 +4,22 @@
 
 (a) one Edinburgh day at 0.5 m step and radius, (b) the whole ATC 1 Hz day at 1 m (every
 CSV of DIR), (c) synthetic maps of 10^4..10^7 observations, (d) one location of 10^2..10^5
-observations.  Each build prints read, discretise, mean shift, EM, the rest of the fit and
-save, best of ``--repeats`` runs (the machine is shared), with the peak resident memory of
-this process.  On a sample of the same cells, the reference of ``tests/reference.py``
-(per-point O(n²) mean shift, then EM in probability space, as the original code) is
-timed too, with the number of modes, the largest mean difference and both mean
-log-likelihoods.  The reference mean shift runs only up to ``--reference-max`` observations.
-Not part of the test suite.
+observations.  Every part runs in its own process, so that its peak resident memory is its
+own (``--only`` runs one part).  A build prints read, velocities, discretise (association
+and p̄/q̄), mean shift, EM, the rest of the fit, assembly of the map and save, best of
+``--repeats`` runs (the machine is shared), and the CPU time of the process.  On a sample
+of the same cells, the reference of ``tests/reference.py`` (per-point O(n²) mean shift,
+then EM in probability space, as the original code) is timed against the batched fit,
+with the number of modes, the largest mean difference and the mean log-likelihoods (ours
+at the default ``tol`` and at ``tol=1e-5``).  The reference runs only up to
+``--reference-max`` observations.  Not part of the test suite.
 """
 
 from __future__ import annotations
 
 import argparse
 import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -30,6 +33,7 @@ import cliffmap
 from cliffmap import build as build_module
 from cliffmap.circular import angle_difference
 from cliffmap.fit import batch
+from cliffmap.io import edinburgh, generic, readers
 from cliffmap.observations import concatenate
 from cliffmap.swgmm import logpdf
 
@@ -61,8 +65,19 @@ def peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def cpu_s() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_utime
+
+
 timed(batch, "mean_shift_many", "mean shift")
 timed(batch, "expectation_maximisation_many", "EM")
+timed(build_module, "associate", "discretise")
+timed(build_module, "motion_times", "discretise")
+timed(build_module.CliffMap, "from_mixtures", "assembly")
+for _reader in (edinburgh, generic, readers):
+    for _name in ("velocities_from_tracks", "from_velocity_components"):
+        if hasattr(_reader, _name):
+            timed(_reader, _name, "velocities")
 SAMPLES: list[np.ndarray] = []
 _fit_locations = build_module.fit_locations
 
@@ -81,49 +96,66 @@ def build_table(
 ):
     """Best-of-``repeats`` stage times of read + build + save, then the reference on cells."""
     best: dict[str, float] = {}
+    cpu = cpu_s()
     for _ in range(repeats):
         TIMES.clear()
-        with stage("read + velocities"):
+        with stage("read"):
             observations = read()
         with stage("build"):
             flow_map = cliffmap.build_map(observations, step=step, radius=radius)
         with tempfile.TemporaryDirectory() as tmp, stage("save"):
             flow_map.save(Path(tmp) / "map.nc")
-        TIMES["discretise, p/q, assembly"] = TIMES["build"] - TIMES["fit"]
-        TIMES["ridgeline, clusters, rest of fit"] = TIMES["fit"] - TIMES["mean shift"] - TIMES["EM"]
-        TIMES["total"] = TIMES["read + velocities"] + TIMES["build"] + TIMES["save"]
+        TIMES.setdefault("velocities", 0.0)
+        TIMES["read"] -= TIMES["velocities"]
+        TIMES["rest of fit (clusters, ridgeline)"] = (
+            TIMES["fit"] - TIMES["mean shift"] - TIMES["EM"]
+        )
+        TIMES["rest of build"] = (
+            TIMES["build"] - TIMES["fit"] - TIMES["discretise"] - TIMES["assembly"]
+        )
+        TIMES["total"] = TIMES["read"] + TIMES["velocities"] + TIMES["build"] + TIMES["save"]
         best = {k: min(v, best.get(k, np.inf)) for k, v in TIMES.items()}
+    cpu = (cpu_s() - cpu) / repeats
     fitted = int((flow_map.dataset["n_components"] > 0).sum())
     n_samples = sum(len(s) for s in SAMPLES)
     print(f"\n({name}) {len(observations)} velocities, {fitted} fitted locations, "
           f"{n_samples} (location, observation) pairs, step {step} m, radius {radius} m, "
           f"1 process, best of {repeats}")  # fmt: skip
     print("| stage | wall time [s] |\n|---|---|")
-    for key in ("read + velocities", "discretise, p/q, assembly", "mean shift", "EM",
-                "ridgeline, clusters, rest of fit", "save", "total"):  # fmt: skip
+    for key in ("read", "velocities", "discretise", "mean shift", "EM",
+                "rest of fit (clusters, ridgeline)", "assembly", "rest of build", "save",
+                "total"):  # fmt: skip
         print(f"| {key} | {best[key]:.2f} |")
-    print(f"peak memory: {peak_mb():.0f} MB")
+    print(f"CPU time (user) per run: {cpu:.2f} s; peak memory: {peak_mb():.0f} MB")
     if n_ref:
         small = [s for s in SAMPLES if len(s) <= ref_max]
         cells = [small[i] for i in np.linspace(0, len(small) - 1, n_ref).astype(int)]
-        compare(cells, best["fit"] / max(len(SAMPLES), 1))
+        compare(cells)
 
 
-def compare(cells: list[np.ndarray], ours_per_location: float | None = None) -> None:
-    """Our fit against the reference on the same cells."""
+def _best_time(fn, repeats: int = 3) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)
+
+
+def compare(cells: list[np.ndarray]) -> None:
+    """The batched fit against the reference on the same cells."""
     print("| n | ours [s] | reference [s] | speed-up | modes ours/ref | components ours/ref "
-          "| max mean diff (θ rad, ρ m/s) | mean log-lik ours/ref |")  # fmt: skip
+          "| max mean diff (θ rad, ρ m/s) | mean log-lik ours / tol 1e-5 / ref |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|")
     for X in cells:
-        start = time.perf_counter()
-        model = cliffmap.SWGMM().fit(X)  # the per-location path (modes_ for the table)
-        single = time.perf_counter() - start
         ((w, mu, cov),) = batch.fit_many([X], {})
-        ours = single if ours_per_location is None else ours_per_location
+        ours = _best_time(lambda X=X: batch.fit_many([X], {}))
+        modes = len(cliffmap.SWGMM().fit(X).modes_)
+        ((w5, mu5, cov5),) = batch.fit_many([X], {"tol": 1e-5})
         start = time.perf_counter()
         ref = reference_fit(X)
         reference = time.perf_counter() - start
-        ll_ours = logpdf(X, w, mu, cov).mean()
+        ll_ours, ll_fine = logpdf(X, w, mu, cov).mean(), logpdf(X, w5, mu5, cov5).mean()
         ll_ref = logpdf(X, *ref[:3]).mean()
         diff = "–"
         if len(w) == len(ref[0]):
@@ -133,8 +165,8 @@ def compare(cells: list[np.ndarray], ours_per_location: float | None = None) -> 
                                         mine[:, 1] - ref[1][order, 1]]))  # fmt: skip
             diff = f"{d[:, 0].max():.3f}, {d[:, 1].max():.3f}"
         print(f"| {len(X)} | {ours:.4f} | {reference:.2f} | {reference / ours:.0f}x "
-              f"| {len(model.modes_)}/{ref[3]} | {len(w)}/{len(ref[0])} | {diff} "
-              f"| {ll_ours:.4f}/{ll_ref:.4f} |")  # fmt: skip
+              f"| {modes}/{ref[3]} | {len(w)}/{len(ref[0])} | {diff} "
+              f"| {ll_ours:.4f} / {ll_fine:.4f} / {ll_ref:.4f} |")  # fmt: skip
 
 
 def synthetic(n: int, seed: int = 0) -> pd.DataFrame:
@@ -167,31 +199,45 @@ def one_location(sizes: list[int], ref_max: int) -> None:
     compare([X for X in samples if len(X) <= ref_max])
     print("| n | fit [s] | components | peak memory [MB] |\n|---|---|---|---|")
     for X in samples:
-        start = time.perf_counter()
         ((w, _, _),) = batch.fit_many([X], {})
-        print(f"| {len(X)} | {time.perf_counter() - start:.3f} | {len(w)} | {peak_mb():.0f} |")
+        seconds = _best_time(lambda X=X: batch.fit_many([X], {}))
+        print(f"| {len(X)} | {seconds:.3f} | {len(w)} | {peak_mb():.0f} |")
+
+
+def run_part(part: str, args: argparse.Namespace) -> None:
+    ref = (args.reference_cells, args.reference_max)
+    if part == "a":
+        build_table("a", lambda: cliffmap.read(args.day), 0.5, 0.5, args.repeats, *ref)
+    elif part == "b":
+        files = sorted(args.atc.glob("*.csv"))
+        build_table("b", lambda: concatenate([cliffmap.read(f) for f in files]), 1.0, 1.0,
+                    args.repeats, *ref)  # fmt: skip
+    elif part.startswith("c"):
+        frame = synthetic(int(float(part[1:])))
+        build_table(f"c, n = {len(frame)}", lambda: frame, 0.5, 0.5, 1, 0, 0)
+    else:
+        sizes = [int(float(s)) for s in args.sizes.split(",")]
+        one_location(sizes, args.reference_max)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--day", type=Path, default=cliffmap.example_path())
     parser.add_argument("--atc", type=Path, help="folder of the ATC 1 Hz CSV files")
-    parser.add_argument("--synthetic", default="10000,100000,1000000,10000000")
+    parser.add_argument("--synthetic", default="1e4,1e5,1e6,1e7")
     parser.add_argument("--sizes", default="100,1000,2000,10000,100000")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--reference-cells", type=int, default=4)
     parser.add_argument("--reference-max", type=int, default=2000)
+    parser.add_argument("--only", help="one part: a, b, c<n> (e.g. c1e6) or d")
     args = parser.parse_args()
-    ref = (args.reference_cells, args.reference_max)
-    build_table("a", lambda: cliffmap.read(args.day), 0.5, 0.5, args.repeats, *ref)
-    if args.atc:
-        files = sorted(args.atc.glob("*.csv"))
-        build_table("b", lambda: concatenate([cliffmap.read(f) for f in files]), 1.0, 1.0,
-                    args.repeats, *ref)  # fmt: skip
-    for n in [int(float(s)) for s in args.synthetic.split(",") if s]:
-        frame = synthetic(n)
-        build_table(f"c, n = {n}", lambda f=frame: f, 0.5, 0.5, 1, 0, 0)
-    one_location([int(s) for s in args.sizes.split(",")], args.reference_max)
+    if args.only:
+        run_part(args.only, args)
+        return
+    parts = ["a"] + (["b"] if args.atc else [])
+    parts += [f"c{n}" for n in args.synthetic.split(",") if n] + ["d"]
+    for part in parts:
+        subprocess.run([sys.executable, __file__, *sys.argv[1:], "--only", part], check=True)
 
 
 if __name__ == "__main__":

@@ -149,7 +149,9 @@ def _em_one(
         kept = 0
         for j in range(size):
             n_j = moments[j, 0]
-            if not ((n_j / total >= min_weight and n_j >= min_count) or (not any_kept and j == best)):
+            if not (
+                (n_j / total >= min_weight and n_j >= min_count) or (not any_kept and j == best)
+            ):
                 continue
             shift = moments[j, 1] / n_j
             dv = moments[j, 2] / n_j
