@@ -896,6 +896,13 @@ def _day_name(path: str) -> str:
     show_default=True,
     help="Share of tracks scored when held out.",
 )
+@click.option(
+    "--selection",
+    type=click.Choice(["ridgeline", "bic", "none"]),
+    default="ridgeline",
+    show_default=True,
+    help="How every mixture's number of components is decided.",
+)
 @click.option("--jobs", "-j", type=JOBS, default=1, show_default=True)
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 @click.option("--dpi", type=click.IntRange(10, 1200), default=120, show_default=True)
@@ -921,6 +928,7 @@ def evaluate(
     min_observations: int | None,
     protocol: str,
     test_fraction: float,
+    selection: str,
     jobs: int,
     quiet: bool,
     dpi: int,
@@ -956,6 +964,7 @@ def evaluate(
         min_observations=min_observations or DEFAULT_MIN_OBSERVATIONS,
         test_fraction=test_fraction,
         seed=seed,
+        selection=selection,
         protocols=PROTOCOLS if protocol == "both" else (protocol,),
     )
     out = Path(directory)
