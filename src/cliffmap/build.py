@@ -1,18 +1,23 @@
 """Building a CLiFF-map from observations: discretise, then fit every location.
 
-``build_map`` is the one entry point: it places the locations (a regular grid
-or given points), associates every observation within ``radius`` (paper
-Sec. III-B), computes p̄ and q̄ (eqs. 6–7, :mod:`cliffmap.grid`), and fits an
-:class:`~cliffmap.fit.SWGMM` at every location with enough moving
-observations.  Locations are independent, so they are fitted in parallel
-(``jobs``) in fixed tiles; every fit is deterministic, so the map is the same
-for every number of jobs.
+``build_map`` builds from a table in memory: it places the locations (a
+regular grid or given points), associates every observation within
+``radius`` (paper Sec. III-B), computes p̄ and q̄ (eqs. 6–7,
+:mod:`cliffmap.grid`), and fits an :class:`~cliffmap.fit.SWGMM` at every
+location with enough moving observations.  Locations are independent, so
+they are fitted in parallel (``jobs``) in fixed tiles; every fit is
+deterministic, so the map is the same for every number of jobs.
+
+``build_tiled`` builds the same map from observations that need not fit in
+memory (a :class:`~cliffmap.store.ObservationStore`), spatial tile by
+spatial tile, locally or on a Dask cluster; both are the plan, discretise
+and assemble steps of :mod:`cliffmap.tiles`.
 """
 
 from __future__ import annotations
 
-import json
 import os
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -22,15 +27,32 @@ from joblib import Parallel, delayed
 from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
-from cliffmap._version import __version__
 from cliffmap.checkpoint import Checkpoint, fingerprint
 from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
-from cliffmap.grid import Grid, associate, motion_times
 from cliffmap.observations import estimate_period, validate
+from cliffmap.tiles import (
+    DEFAULT_TILE,
+    Box,
+    Plan,
+    Source,
+    Tile,
+    assemble,
+    discretise,
+    make_plan,
+    split_tiles,
+)
 
-__all__ = ["DEFAULT_MIN_OBSERVATIONS", "TILE", "build_map", "fit_locations"]
+__all__ = [
+    "DEFAULT_MIN_OBSERVATIONS",
+    "TILE",
+    "build_map",
+    "build_tiled",
+    "fit_locations",
+    "fit_tile",
+    "plan_for_table",
+]
 
 #: Locations per tile: the unit of parallel work and of checkpoints.
 TILE = 16
@@ -87,15 +109,6 @@ def fit_locations(
                 checkpoint.save(t, result)
             bar.update(len(result))
     return [mixture for t in range(len(tiles)) for mixture in done[t]]
-
-
-def _station_locations(obs: pd.DataFrame, name: str) -> NDArray[np.float64]:
-    """Mean position of each station, in order of station id."""
-    if name != "stations":
-        raise InputError(f"locations must be an array or 'stations', not {name!r}")
-    if "station_id" not in obs:
-        raise InputError("locations='stations' needs observations with a station_id column")
-    return obs.groupby("station_id", sort=True)[["x", "y"]].mean().to_numpy()
 
 
 def build_map(
@@ -158,93 +171,135 @@ def build_map(
     """
     if jobs == 0 or jobs < -1:
         raise InputError(f"jobs must be a positive number of processes or -1 (all), not {jobs}")
-    if min_observations < 0:
-        raise InputError(f"min_observations must be >= 0, not {min_observations}")
     obs = validate(observations)
-    sensor = sensor or obs.attrs.get("sensor", "fixed")
+    plan = plan_for_table(
+        obs,
+        step=step,
+        radius=radius,
+        bounds=bounds,
+        locations=locations,
+        min_observations=min_observations,
+        sensor=sensor,
+        period=period,
+        fit_params=fit_params,
+    )
+    tile = discretise(plan, obs)
+    saved = None
+    if checkpoint is not None:
+        key = fingerprint(tile.samples, SWGMM(**fit_params).get_params(), TILE)
+        saved = Checkpoint(Path(checkpoint), key, resume=resume)
+    tile.mixtures = fit_locations(
+        tile.samples, fit_params, jobs=jobs, progress=progress, checkpoint=saved
+    )
+    return assemble(plan, [tile])
+
+
+def _station_locations(obs: pd.DataFrame, name: str) -> NDArray[np.float64]:
+    """Mean position of each station, in order of station id."""
+    if name != "stations":
+        raise InputError(f"locations must be an array or 'stations', not {name!r}")
+    if "station_id" not in obs:
+        raise InputError("locations='stations' needs observations with a station_id column")
+    return obs.groupby("station_id", sort=True)[["x", "y"]].mean().to_numpy()
+
+
+def plan_for_table(
+    obs: pd.DataFrame,
+    *,
+    step: float,
+    radius: float,
+    bounds: Box | None = None,
+    locations: NDArray[np.float64] | str | None = None,
+    min_observations: int = DEFAULT_MIN_OBSERVATIONS,
+    sensor: str | None = None,
+    period: float | None = None,
+    fit_params: dict[str, Any] | None = None,
+) -> Plan:
+    """The :class:`~cliffmap.tiles.Plan` of a build of the validated table ``obs``.
+
+    Defaults as :func:`build_map`: ``sensor`` and ``period`` from
+    ``obs.attrs``, else ``"fixed"`` and the median time step within tracks
+    or stations (:func:`~cliffmap.observations.estimate_period`); the time
+    span is the first and last time of the table.
+    """
     if period is None:
         period = obs.attrs.get("period")
     if period is None:
         group = next((obs[c].to_numpy() for c in ("track_id", "station_id") if c in obs), None)
         period = estimate_period(obs["time"].to_numpy(), group)
-    params = SWGMM(**fit_params).get_params()  # unknown parameter names fail here, before any work
-
-    x, y = obs["x"].to_numpy(), obs["y"].to_numpy()
     if isinstance(locations, str):
         locations = _station_locations(obs, locations)
-    if locations is not None:
-        locs = np.asarray(locations, dtype=float).reshape(-1, 2)
-        grid = Grid.points(locs[:, 0], locs[:, 1])
-    elif bounds is not None:
-        grid = Grid.regular(bounds, step)
+    x, y, t = (obs[c].to_numpy() for c in ("x", "y", "time"))
+    return make_plan(
+        (x.min(), x.max(), y.min(), y.max()),
+        (t.min(), t.max()),
+        float(period),
+        step=step,
+        radius=radius,
+        bounds=bounds,
+        locations=locations,
+        min_observations=min_observations,
+        sensor=sensor or obs.attrs.get("sensor", "fixed"),
+        fit_params=fit_params or {},
+        source_attrs=obs.attrs,
+    )
+
+
+def fit_tile(plan: Plan, source: Source, locations: NDArray[np.int64]) -> Tile:
+    """Discretise and fit one tile of locations, reading its observations and halo.
+
+    The tile comes back without its samples (only what :func:`assemble` needs).
+    """
+    tile = discretise(plan, source.read(plan.halo(locations)), locations)
+    tile.mixtures = fit_locations(tile.samples, plan.fit_params)
+    tile.samples = []
+    return tile
+
+
+def build_tiled(
+    plan: Plan,
+    source: Source,
+    *,
+    tile: int = DEFAULT_TILE,
+    jobs: int = 1,
+    progress: bool = False,
+    client: Any = None,
+) -> CliffMap:
+    """Build the map of ``plan`` tile by tile, each tile reading only its observations.
+
+    The memory of a tile is that of the observations within its box and
+    halo, so a store larger than memory (:class:`~cliffmap.store.ObservationStore`)
+    builds in bounded memory.  The map is identical to :func:`build_map` of
+    the whole table, for every ``tile`` size and worker count.
+
+    Parameters
+    ----------
+    plan : Plan
+    source : Source
+        Where tiles read their observations (a store, or a
+        :class:`~cliffmap.tiles.TableSource`).
+    tile : int
+        Grid nodes per side of a tile.
+    jobs : int
+        Local processes, one tile each at a time (``-1``: all cores);
+        ignored with ``client``.
+    progress : bool
+        Show a progress bar on stderr.
+    client : distributed.Client, optional
+        Run the tiles on this Dask cluster (:mod:`cliffmap.distributed`).
+    """
+    if jobs == 0 or jobs < -1:
+        raise InputError(f"jobs must be a positive number of processes or -1 (all), not {jobs}")
+    tiles = split_tiles(plan.grid, tile)
+    if client is not None:
+        from cliffmap.distributed import run_tiles
+
+        done: Iterable[Tile] = run_tiles(client, plan, source, tiles)
+    elif jobs == 1:
+        done = (fit_tile(plan, source, t) for t in tiles)
     else:
-        grid = Grid.covering(x, y, step)
-    loc, idx = associate(grid, x, y, radius)
-    if loc.size == 0:
-        raise InputError(
-            "no observation lies within the radius of any map location", column="bounds"
-        )
-
-    speed = obs["speed"].to_numpy()
-    moving = speed[idx] > 0
-    t = obs["time"].to_numpy()
-    times = motion_times(
-        loc,
-        t[idx],
-        moving,
-        len(grid),
-        period=float(period),
-        sensor=sensor,
-        span=(float(t.min()), float(t.max())),
-    )
-    n_obs = np.bincount(loc, minlength=len(grid))
-    n_moving = np.bincount(loc[moving], minlength=len(grid))
-
-    samples_theta = obs["theta"].to_numpy()[idx[moving]]
-    samples_speed = speed[idx[moving]]
-    starts = np.searchsorted(loc[moving], np.arange(len(grid) + 1))
-    fitted_locations = np.flatnonzero(n_moving >= max(2, min_observations))
-    samples = [
-        np.column_stack(
-            [samples_theta[starts[i] : starts[i + 1]], samples_speed[starts[i] : starts[i + 1]]]
-        )
-        for i in fitted_locations
-    ]
-    saved = None
-    if checkpoint is not None:
-        key = fingerprint(samples, params, TILE)
-        saved = Checkpoint(Path(checkpoint), key, resume=resume)
-    mixtures = fit_locations(samples, fit_params, jobs=jobs, progress=progress, checkpoint=saved)
-
-    empty: _Mixture = (np.empty(0), np.empty((0, 2)), np.empty((0, 2, 2)))
-    per_location = [empty] * len(grid)
-    for i, mixture in zip(fitted_locations, mixtures, strict=True):
-        per_location[i] = mixture
-
-    attrs: dict[str, Any] = {
-        "step": float(step) if locations is None else float("nan"),
-        "radius": float(radius),
-        "total_time": float(times.total),
-        "sensor": sensor,
-        "period": float(period),
-        "min_observations": int(min_observations),
-        "fit_parameters": json.dumps(params, sort_keys=True),
-        "dequantized": int(bool(obs.attrs.get("dequantized", False))),
-        "source": str(obs.attrs.get("source", "")),
-        "input_format": str(obs.attrs.get("format", "")),
-        "cliffmap_version": __version__,
-    }
-    if grid.shape is not None:
-        attrs.update({"grid_ny": grid.shape[0], "grid_nx": grid.shape[1]})
-    return CliffMap.from_mixtures(
-        grid.x,
-        grid.y,
-        per_location,
-        times.motion_probability,
-        times.observation_ratio,
-        n_observations=n_obs,
-        n_moving=n_moving,
-        observed_time=times.observed,
-        motion_time=times.moving,
-        attrs=attrs,
-    )
+        parallel = Parallel(n_jobs=jobs, return_as="generator_unordered")
+        done = parallel(delayed(fit_tile)(plan, source, t) for t in tiles)
+    bar = tqdm(total=len(plan.grid), desc="tiles", unit="loc", disable=not progress, leave=False)
+    with bar:
+        return assemble(plan, (bar.update(t.locations.size) or t for t in done))

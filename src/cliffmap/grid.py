@@ -112,14 +112,21 @@ class Grid:
 
 
 def associate(
-    grid: Grid, x: NDArray[np.float64], y: NDArray[np.float64], radius: float
+    grid: Grid,
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    radius: float,
+    *,
+    only: NDArray[np.int64] | None = None,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Pairs (location, observation) with the observation within ``radius`` (inclusive).
 
     For a regular grid and a radius of at most three steps, each observation
     is compared with the few grid nodes within reach (vectorised, O(n));
     otherwise a k-d tree over the observations answers one ball query per
-    location.
+    location.  ``only`` (sorted location indices) restricts the pairs to
+    those locations, with the same distance test as for the whole grid, so
+    a tile of locations gets exactly its share of the whole grid's pairs.
 
     Returns
     -------
@@ -133,10 +140,16 @@ def associate(
     reach = np.ceil(radius / grid.step) if grid.step else np.inf
     if grid.shape is not None and reach <= 3:
         loc, obs = _associate_regular(grid, x, y, radius, int(reach))
+        if only is not None:
+            mine = np.isin(loc, only)
+            loc, obs = loc[mine], obs[mine]
     else:
+        where = np.arange(len(grid)) if only is None else np.asarray(only, dtype=np.int64)
         tree = cKDTree(np.column_stack([x, y]))
-        hits = tree.query_ball_point(np.column_stack([grid.x, grid.y]), radius * (1 + 1e-12))
-        loc = np.repeat(np.arange(len(grid)), [len(h) for h in hits])
+        hits = tree.query_ball_point(
+            np.column_stack([grid.x[where], grid.y[where]]), radius * (1 + 1e-12)
+        )
+        loc = np.repeat(where, [len(h) for h in hits])
         obs = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits] or [np.empty(0, int)])
     order = np.lexsort((obs, loc))
     return loc[order], obs[order]

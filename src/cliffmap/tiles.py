@@ -1,0 +1,323 @@
+r"""One build in three pieces: a plan, tiles of locations, and the assembly.
+
+Every way of building a map — the whole table in memory, a store larger than
+memory read tile by tile (:mod:`cliffmap.store`), tiles run on a Dask cluster
+(:mod:`cliffmap.distributed`) — is the same three steps:
+
+1. a :class:`Plan`: the grid, and what p̄ and q̄ need from the whole
+   recording (its first and last time, the sensor period; eqs. 6–7), fixed
+   before any location is looked at;
+2. per tile of locations, :func:`discretise` the observations within
+   ``radius`` of them (paper Sec. III-B) into counts, T_o, T_m and the
+   moving (θ, ρ) samples of every location, then fit each location's SWGMM
+   (:func:`~cliffmap.build.fit_locations`);
+3. :func:`assemble` the tiles into the :class:`~cliffmap.cliffmap.CliffMap`.
+
+A location's T_o, T_m, counts and samples depend only on the observations
+within ``radius`` of it, the plan, and their order; a tile therefore reads
+the observations of its bounding box grown by ``radius`` (the halo), keeps
+them in their global order, and is associated with the very distance test of
+the whole grid (:func:`~cliffmap.grid.associate` with ``only``).  T_t is the
+largest tile's T_t: the recording's length for a fixed sensor (the same in
+every tile), the longest T_o of any location for stations.  So the map is
+identical for every tiling and every worker count.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from cliffmap._version import __version__
+from cliffmap.cliffmap import CliffMap
+from cliffmap.errors import InputError
+from cliffmap.fit import SWGMM
+from cliffmap.grid import Grid, MotionTimes, associate, motion_times
+
+__all__ = [
+    "DEFAULT_TILE",
+    "Box",
+    "Plan",
+    "Source",
+    "TableSource",
+    "Tile",
+    "assemble",
+    "discretise",
+    "make_plan",
+    "split_tiles",
+]
+
+#: Grid nodes per side of a tile (32 × 32 locations, 16 m × 16 m at 0.5 m).
+DEFAULT_TILE = 32
+
+Mixture = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+Box = tuple[float, float, float, float]
+"""``(x_min, x_max, y_min, y_max)``, inclusive, m."""
+
+_EMPTY: Mixture = (np.empty(0), np.empty((0, 2)), np.empty((0, 2, 2)))
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Everything a tile needs besides its observations.
+
+    Attributes
+    ----------
+    grid : Grid
+        All locations of the map.
+    radius : float
+        Association radius, m.
+    span : (float, float)
+        First and last time of the whole recording, s.
+    period : float
+        Sensor period, s (the time bin of T_m and T_o).
+    sensor : {"fixed", "stations"}
+        Observation-time model (:mod:`cliffmap.grid`).
+    min_observations : int
+        Fewest moving observations for a location to get an SWGMM.
+    fit_params : dict
+        Keyword arguments of :class:`~cliffmap.fit.SWGMM`.
+    attrs : dict
+        Attributes of the map file.
+    """
+
+    grid: Grid
+    radius: float
+    span: tuple[float, float]
+    period: float
+    sensor: str
+    min_observations: int
+    fit_params: dict[str, Any] = field(default_factory=dict)
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    def halo(self, locations: NDArray[np.int64]) -> Box:
+        """Bounding box of ``locations`` grown by the radius (and a rounding margin)."""
+        reach = self.radius * (1 + 1e-9)
+        x, y = self.grid.x[locations], self.grid.y[locations]
+        return (x.min() - reach, x.max() + reach, y.min() - reach, y.max() + reach)
+
+
+def make_plan(
+    extent: Box,
+    span: tuple[float, float],
+    period: float,
+    *,
+    step: float,
+    radius: float,
+    bounds: Box | None,
+    locations: NDArray[np.float64] | None,
+    min_observations: int,
+    sensor: str,
+    fit_params: dict[str, Any],
+    source_attrs: dict[str, Any],
+) -> Plan:
+    """The plan of a build from the observations' extent, time span and period.
+
+    The grid is ``locations`` if given, else a regular grid over ``bounds``,
+    else over ``extent`` (the observations' ``(x_min, x_max, y_min, y_max)``)
+    rounded out to multiples of ``step``.  ``source_attrs`` are the
+    observations' ``attrs`` (``dequantized``, ``source``, ``format``).
+    """
+    if min_observations < 0:
+        raise InputError(f"min_observations must be >= 0, not {min_observations}")
+    params = SWGMM(**fit_params).get_params()  # unknown parameter names fail here, before any work
+    if locations is not None:
+        locs = np.asarray(locations, dtype=float).reshape(-1, 2)
+        grid = Grid.points(locs[:, 0], locs[:, 1])
+    elif bounds is not None:
+        grid = Grid.regular(bounds, step)
+    else:
+        grid = Grid.covering(np.asarray(extent[:2]), np.asarray(extent[2:]), step)
+    attrs: dict[str, Any] = {
+        "step": float(step) if locations is None else float("nan"),
+        "radius": float(radius),
+        "total_time": float("nan"),  # set by assemble
+        "sensor": sensor,
+        "period": float(period),
+        "min_observations": int(min_observations),
+        "fit_parameters": json.dumps(params, sort_keys=True),
+        "dequantized": int(bool(source_attrs.get("dequantized", False))),
+        "source": str(source_attrs.get("source", "")),
+        "input_format": str(source_attrs.get("format", "")),
+        "cliffmap_version": __version__,
+    }
+    if grid.shape is not None:
+        attrs.update({"grid_ny": grid.shape[0], "grid_nx": grid.shape[1]})
+    return Plan(
+        grid,
+        float(radius),
+        (float(span[0]), float(span[1])),
+        float(period),
+        sensor,
+        int(min_observations),
+        dict(fit_params),
+        attrs,
+    )
+
+
+def split_tiles(grid: Grid, size: int = DEFAULT_TILE) -> list[NDArray[np.int64]]:
+    """The locations of ``grid`` in tiles: blocks of ``size`` × ``size`` grid nodes.
+
+    A grid of arbitrary points is cut into runs of ``size²`` consecutive
+    locations.  Every tile's indices are sorted; together they are every
+    location once.
+    """
+    if size < 1:
+        raise InputError(f"tile size must be a positive number of locations, not {size}")
+    if grid.shape is None:
+        n = len(grid)
+        return [np.arange(i, min(i + size * size, n)) for i in range(0, n, size * size)]
+    ny, nx = grid.shape
+    rows = [np.arange(i, min(i + size, ny)) for i in range(0, ny, size)]
+    columns = [np.arange(i, min(i + size, nx)) for i in range(0, nx, size)]
+    return [(r[:, None] * nx + c).ravel() for r in rows for c in columns]
+
+
+class Source(Protocol):
+    """Where a tile's observations come from."""
+
+    def read(self, box: Box) -> pd.DataFrame:
+        """Every observation inside ``box`` (maybe more), in the global order."""
+        ...
+
+
+@dataclass(frozen=True)
+class TableSource:
+    """An observations table in memory, read by box."""
+
+    observations: pd.DataFrame
+
+    def read(self, box: Box) -> pd.DataFrame:
+        """The rows inside ``box``, in table order."""
+        x, y = self.observations["x"].to_numpy(), self.observations["y"].to_numpy()
+        inside = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])
+        return self.observations.iloc[np.flatnonzero(inside)]
+
+
+@dataclass
+class Tile:
+    """The discretised observations of some locations and, once fitted, their mixtures.
+
+    Attributes
+    ----------
+    locations : ndarray of int
+        Indices of the tile's locations in the plan's grid, sorted.
+    n_observations, n_moving : ndarray of int
+        Observations (all, and speed > 0) within the radius, per location.
+    observed, moving : ndarray of float
+        T_o and T_m per location, s.
+    total : float
+        T_t as seen by this tile, s (:func:`assemble` takes the largest).
+    fitted : ndarray of int
+        Grid indices of the locations with enough moving observations.
+    samples : list of ndarray, shape (n, 2)
+        The (θ, ρ) samples of each fitted location, in observation order.
+    mixtures : list of (weights, means, covariances)
+        One per fitted location, after fitting.
+    """
+
+    locations: NDArray[np.int64]
+    n_observations: NDArray[np.int64]
+    n_moving: NDArray[np.int64]
+    observed: NDArray[np.float64]
+    moving: NDArray[np.float64]
+    total: float
+    fitted: NDArray[np.int64]
+    samples: list[NDArray[np.float64]]
+    mixtures: list[Mixture] = field(default_factory=list)
+
+
+def discretise(
+    plan: Plan, observations: pd.DataFrame, locations: NDArray[np.int64] | None = None
+) -> Tile:
+    """Associate ``observations`` with ``locations`` (default all) and count T_o, T_m.
+
+    ``observations`` must hold every observation within the radius of the
+    locations (more do no harm), in their global order: a location's samples
+    are in that order, which makes its fit identical however the table was
+    cut.
+    """
+    grid = plan.grid
+    every = locations is None
+    locations = np.arange(len(grid)) if every else np.asarray(locations, dtype=np.int64)
+    x, y = observations["x"].to_numpy(), observations["y"].to_numpy()
+    loc, idx = associate(grid, x, y, plan.radius, only=None if every else locations)
+    local = loc if every else np.searchsorted(locations, loc)
+    n = locations.size
+    speed = observations["speed"].to_numpy()[idx]
+    moving = speed > 0
+    times = motion_times(
+        local,
+        observations["time"].to_numpy()[idx],
+        moving,
+        n,
+        period=plan.period,
+        sensor=plan.sensor,
+        span=plan.span,
+    )
+    n_moving = np.bincount(local[moving], minlength=n)
+    theta = observations["theta"].to_numpy()[idx[moving]]
+    rho = speed[moving]
+    starts = np.searchsorted(local[moving], np.arange(n + 1))
+    fitted = np.flatnonzero(n_moving >= max(2, plan.min_observations))
+    samples = [
+        np.column_stack([theta[starts[i] : starts[i + 1]], rho[starts[i] : starts[i + 1]]])
+        for i in fitted
+    ]
+    return Tile(
+        locations,
+        np.bincount(local, minlength=n),
+        n_moving,
+        times.observed,
+        times.moving,
+        float(times.total),
+        locations[fitted],
+        samples,
+    )
+
+
+def assemble(plan: Plan, tiles: Iterable[Tile]) -> CliffMap:
+    """The map of fitted tiles that together hold every location of the plan once.
+
+    Raises
+    ------
+    InputError
+        No observation lies within the radius of any location.
+    """
+    n = len(plan.grid)
+    n_obs, n_moving = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64)
+    observed, moving = np.zeros(n), np.zeros(n)
+    per_location = [_EMPTY] * n
+    total = 0.0
+    for tile in tiles:
+        n_obs[tile.locations] = tile.n_observations
+        n_moving[tile.locations] = tile.n_moving
+        observed[tile.locations] = tile.observed
+        moving[tile.locations] = tile.moving
+        total = max(total, tile.total)
+        for i, mixture in zip(tile.fitted, tile.mixtures, strict=True):
+            per_location[i] = mixture
+    if not n_obs.any():
+        raise InputError(
+            "no observation lies within the radius of any map location", column="bounds"
+        )
+    times = MotionTimes(observed, moving, total)
+    attrs = {**plan.attrs, "total_time": float(total)}  # keeps its place in the attributes
+    return CliffMap.from_mixtures(
+        plan.grid.x,
+        plan.grid.y,
+        per_location,
+        times.motion_probability,
+        times.observation_ratio,
+        n_observations=n_obs,
+        n_moving=n_moving,
+        observed_time=observed,
+        motion_time=moving,
+        attrs=attrs,
+    )
