@@ -32,6 +32,7 @@ from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
 from cliffmap.observations import estimate_period, validate
+from cliffmap.store import ObservationStore
 from cliffmap.tiles import (
     DEFAULT_TILE,
     Box,
@@ -51,6 +52,7 @@ __all__ = [
     "build_tiled",
     "fit_locations",
     "fit_tile",
+    "plan_for_store",
     "plan_for_table",
 ]
 
@@ -242,6 +244,45 @@ def plan_for_table(
         sensor=sensor or obs.attrs.get("sensor", "fixed"),
         fit_params=fit_params or {},
         source_attrs=obs.attrs,
+    )
+
+
+def plan_for_store(
+    store: ObservationStore,
+    *,
+    step: float,
+    radius: float,
+    bounds: Box | None = None,
+    locations: NDArray[np.float64] | None = None,
+    min_observations: int = DEFAULT_MIN_OBSERVATIONS,
+    sensor: str | None = None,
+    period: float | None = None,
+    fit_params: dict[str, Any] | None = None,
+) -> Plan:
+    """The plan of a build of an observation store, from its metadata alone.
+
+    The same plan as :func:`plan_for_table` of the store's table: the
+    extent, span and period in the metadata were computed exactly over the
+    whole input at ingest.
+    """
+    if isinstance(locations, str):
+        raise InputError(
+            "locations at the stations need the observations in memory; "
+            "build from the input files instead of the store",
+            store.path,
+        )
+    return make_plan(
+        store.extent,
+        store.span,
+        float(store.attrs["period"] if period is None else period),
+        step=step,
+        radius=radius,
+        bounds=bounds,
+        locations=locations,
+        min_observations=min_observations,
+        sensor=sensor or store.attrs["sensor"],
+        fit_params=fit_params or {},
+        source_attrs=store.attrs,
     )
 
 

@@ -1,0 +1,153 @@
+"""An observation store: an observations table as spatially partitioned Parquet.
+
+Written by :func:`cliffmap.ingest.ingest`; read tile by tile by
+:func:`cliffmap.build.build_tiled`, so that a map can be built from more
+observations than fit in memory.  A store is a folder::
+
+    STORE/cliffmap-observations.json   what a plan needs, and where it came from
+    STORE/cells/x<i>_y<j>.parquet      the observations in the square cell
+                                       [i·cell, (i+1)·cell) × [j·cell, (j+1)·cell)
+
+Each cell file holds the columns of an observations table
+(:mod:`cliffmap.observations`: ``time, x, y, theta, speed`` and the id
+column) plus ``row`` (source line), ``session`` (which input file) and
+``seq`` (the row's place in the table :func:`cliffmap.cli.read_inputs`
+makes of the same files).  Times are stored as read; the clock shift that
+places the sessions one after another
+(:func:`~cliffmap.observations.concatenate`) is in the metadata and applied
+on reading, with the same floating-point operation.
+
+The metadata hold the extent, the time span, the sensor and its period,
+computed exactly over the whole input at ingest: a build's plan needs no pass
+over the data.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from cliffmap.errors import InputError
+from cliffmap.tiles import Box
+
+__all__ = ["METADATA", "STORE_FORMAT", "ObservationStore", "is_store"]
+
+METADATA = "cliffmap-observations.json"
+STORE_FORMAT = "cliffmap-observations-1"
+CELLS = "cells"
+
+
+def is_store(path: str | Path) -> bool:
+    """Whether ``path`` is a folder written by :func:`cliffmap.ingest.ingest`."""
+    return (Path(path) / METADATA).is_file()
+
+
+@dataclass(frozen=True)
+class ObservationStore:
+    """A store opened for reading (picklable: it is its path and metadata).
+
+    Attributes
+    ----------
+    path : pathlib.Path
+    metadata : dict
+        The content of ``cliffmap-observations.json``.
+    """
+
+    path: Path
+    metadata: dict[str, Any]
+
+    @classmethod
+    def open(cls, path: str | Path) -> ObservationStore:
+        """Open a store.
+
+        Raises
+        ------
+        InputError
+            Not a store, or one of an unknown format.
+        """
+        path = Path(path)
+        try:
+            metadata = json.loads((path / METADATA).read_text())
+        except (OSError, ValueError):
+            raise InputError(f"not an observation store (no readable {METADATA})", path) from None
+        if metadata.get("format") != STORE_FORMAT:
+            raise InputError(f"unknown store format {metadata.get('format')!r}", path)
+        return cls(path.resolve(), metadata)
+
+    @property
+    def attrs(self) -> dict[str, Any]:
+        """The ``attrs`` the observations table of the same inputs would carry."""
+        keys = ("sensor", "period", "dequantized", "source")
+        return {
+            **{key: self.metadata[key] for key in keys},
+            "format": self.metadata["input_format"],
+        }
+
+    @property
+    def extent(self) -> Box:
+        """``(x_min, x_max, y_min, y_max)`` of all observations, m."""
+        return tuple(self.metadata["extent"])  # type: ignore[return-value]
+
+    @property
+    def span(self) -> tuple[float, float]:
+        """First and last time of all observations (sessions placed in order), s."""
+        return tuple(self.metadata["span"])  # type: ignore[return-value]
+
+    def __len__(self) -> int:
+        return int(self.metadata["rows"])
+
+    def read(self, box: Box | None = None) -> pd.DataFrame:
+        """The observations inside ``box`` (default all), in table order.
+
+        Only the cell files that meet the box are opened, and of them only
+        the row groups whose x/y statistics meet it (Parquet predicate
+        pushdown).  The result has the index ``row`` and the columns of the
+        table :func:`cliffmap.cli.read_inputs` makes of the same inputs, plus
+        ``session``.
+        """
+        import pyarrow.dataset as ds
+
+        files = self._cells(box)
+        columns = ["time", "x", "y", "theta", "speed", *self.metadata["id_columns"]]
+        columns += ["row", "session", "seq"]
+        if not files:
+            frame = pd.DataFrame({c: np.empty(0) for c in columns})
+        else:
+            dataset = ds.dataset(files, format="parquet")
+            where = None
+            if box is not None:
+                x, y = ds.field("x"), ds.field("y")
+                where = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])
+            frame = dataset.to_table(columns=columns, filter=where).to_pandas()
+        frame = frame.iloc[np.argsort(frame["seq"].to_numpy(), kind="stable")]
+        shifts = np.asarray(self.metadata["shifts"], dtype=float)
+        session = frame["session"].to_numpy().astype(np.int64)
+        frame["time"] = frame["time"].to_numpy() + shifts[session]
+        out = frame.drop(columns="seq").set_index("row")
+        out.attrs = self.attrs
+        return out
+
+    def _cells(self, box: Box | None) -> list[str]:
+        """The cell files meeting ``box``."""
+        size = float(self.metadata["cell"])
+        slack = 1e-6 * size  # floor(x / size) may put x a rounding error outside its cell
+        files = []
+        for i, j in self.metadata["cells"]:
+            if box is None or (
+                i * size - slack <= box[1]
+                and (i + 1) * size + slack >= box[0]
+                and j * size - slack <= box[3]
+                and (j + 1) * size + slack >= box[2]
+            ):
+                files.append(str(self.path / CELLS / cell_name(i, j)))
+        return files
+
+
+def cell_name(i: int, j: int) -> str:
+    """File name of the cell ``(i, j)``."""
+    return f"x{i}_y{j}.parquet"
