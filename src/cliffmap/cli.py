@@ -226,7 +226,7 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
 
 
 @cli.command()
-@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("inputs", nargs=-1, required=True, type=click.Path())
 @_input_options
 @click.option("--step", type=float, default=0.5, show_default=True, help="Grid spacing [m].")
 @click.option(
@@ -275,6 +275,16 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
     is_flag=True,
     help="Continue an interrupted build of the same inputs and options from its checkpoint.",
 )
+@click.option("--dask", "use_dask", is_flag=True, help="Fit tiles on a local Dask cluster.")
+@click.option(
+    "--scheduler", default=None, metavar="ADDRESS", help="Fit tiles on this Dask cluster."
+)
+@click.option(
+    "--tile",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Grid nodes per side of a tile with --dask or an observation store (default 32).",
+)
 @click.option("-o", "--output", required=True, type=click.Path(), help="Map file (.nc).")
 @_user_errors
 def build(
@@ -294,6 +304,9 @@ def build(
     jobs: int,
     quiet: bool,
     resume: bool,
+    use_dask: bool,
+    scheduler: str | None,
+    tile: int | None,
     output: str,
 ) -> None:
     """Build a CLiFF-map from observation files INPUTS and save it as netCDF.
@@ -301,31 +314,160 @@ def build(
     Finished tiles of locations are kept in a hidden folder beside the output
     (.MAP.nc.checkpoint) until the map is written; after an interruption,
     the same command with --resume fits only what is left.
+
+    INPUTS may instead be one observation store (`cliffmap ingest`): the map
+    is then built tile by tile in bounded memory, with --jobs processes, or
+    on Dask with --dask (a local cluster of --jobs workers) or --scheduler.
+    The map is the same as from the files in memory.
     """
     from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, build_map
 
     out = _output_path(output)
     explicit = _parse_reader_options(reader_options)
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
-    observations = read_inputs(inputs, fmt, explicit, **common)
-    cliffmap = build_map(
-        observations,
-        step=step,
-        radius=radius,
-        bounds=_parse_bounds(bounds),
-        locations="stations" if at_stations else None,
-        min_observations=DEFAULT_MIN_OBSERVATIONS if min_observations is None else min_observations,
-        sensor=sensor,
-        jobs=jobs,
-        progress=not quiet,
-        checkpoint=checkpoint_dir(out),
-        resume=resume,
-        selection=selection,
-    )
-    cliffmap.dataset.attrs["reader_options"] = json.dumps({**common, **explicit}, sort_keys=True)
+    options = {
+        "step": step,
+        "radius": radius,
+        "bounds": _parse_bounds(bounds),
+        "locations": "stations" if at_stations else None,
+        "min_observations": DEFAULT_MIN_OBSERVATIONS
+        if min_observations is None
+        else min_observations,
+        "sensor": sensor,
+    }
+    from cliffmap.store import is_store
+
+    if any(is_store(p) for p in inputs) or use_dask or scheduler or tile:
+        if resume:
+            raise InputError("--resume is for builds in memory, not with a store or Dask")
+        run = {"jobs": jobs, "progress": not quiet, "dask": use_dask, "scheduler": scheduler}
+        cliffmap, recorded = _build_in_tiles(
+            inputs,
+            fmt,
+            (explicit, common),
+            {**options, "fit_params": {"selection": selection}},
+            {**run, "tile": tile},
+        )
+    else:
+        observations = read_inputs(inputs, fmt, explicit, **common)
+        cliffmap = build_map(
+            observations,
+            **options,
+            jobs=jobs,
+            progress=not quiet,
+            checkpoint=checkpoint_dir(out),
+            resume=resume,
+            selection=selection,
+        )
+        recorded = json.dumps({**common, **explicit}, sort_keys=True)
+    cliffmap.dataset.attrs["reader_options"] = recorded
     cliffmap.save(out)
     shutil.rmtree(checkpoint_dir(out), ignore_errors=True)
     click.echo(f"{out}: {summary_line(cliffmap)}", err=True)
+
+
+def _build_in_tiles(
+    inputs: tuple[str, ...],
+    fmt: str,
+    reader: tuple[dict[str, Any], dict[str, Any]],
+    options: dict[str, Any],
+    run: dict[str, Any],
+) -> tuple[Any, str]:
+    """``build`` tile by tile (a store, or Dask): the map and the reader options to record.
+
+    ``reader`` are the explicit and common reader options, ``options`` the
+    plan's, ``run`` says where the tiles run (``jobs``, ``progress``,
+    ``dask``, ``scheduler``, ``tile``).
+    """
+    import os
+
+    from cliffmap.build import build_tiled, plan_for_store, plan_for_table
+    from cliffmap.distributed import client_for
+    from cliffmap.observations import validate
+    from cliffmap.store import ObservationStore, is_store
+    from cliffmap.tiles import DEFAULT_TILE, TableSource
+
+    explicit, common = reader
+    if is_store(inputs[0]) and len(inputs) == 1:
+        if explicit:
+            raise InputError("reader options were fixed at ingest; give none with a store")
+        source: Any = ObservationStore.open(inputs[0])
+        plan = plan_for_store(source, **options)
+        recorded = str(source.metadata.get("reader_options", "{}"))
+    elif any(is_store(p) for p in inputs):
+        raise InputError("an observation store must be the only input")
+    else:
+        observations = validate(read_inputs(inputs, fmt, explicit, **common))
+        plan = plan_for_table(observations, **options)
+        source = TableSource(observations)
+        recorded = json.dumps({**common, **explicit}, sort_keys=True)
+    size, progress = run["tile"] or DEFAULT_TILE, run["progress"]
+    if not (run["dask"] or run["scheduler"]):
+        return build_tiled(plan, source, tile=size, jobs=run["jobs"], progress=progress), recorded
+    workers = (os.cpu_count() or 1) if run["jobs"] == -1 else run["jobs"]
+    with client_for(run["scheduler"], workers) as client:
+        return build_tiled(plan, source, tile=size, progress=progress, client=client), recorded
+
+
+@cli.command()
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@_input_options
+@click.option(
+    "--chunk-rows",
+    type=click.IntRange(min=1),
+    default=1_000_000,
+    show_default=True,
+    help="Lines read at a time from ATC and THÖR files (others are read one file at a time).",
+)
+@click.option(
+    "--cell",
+    type=click.FloatRange(min=0, min_open=True),
+    default=10.0,
+    show_default=True,
+    help="Side of the store's square spatial partitions [m].",
+)
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+@click.option("-o", "--output", required=True, type=click.Path(), help="Store folder.")
+@_user_errors
+def ingest(
+    inputs: tuple[str, ...],
+    fmt: str,
+    frame_rate: float | None,
+    no_dequantize: bool,
+    seed: int,
+    reader_options: tuple[str, ...],
+    chunk_rows: int,
+    cell: float,
+    quiet: bool,
+    output: str,
+) -> None:
+    """Convert observation files INPUTS to an observation store (partitioned Parquet).
+
+    Memory stays bounded by --chunk-rows (or by the largest file, for formats
+    whose velocities come from differencing tracks).  `cliffmap build STORE`
+    then builds the map the files would give, tile by tile.
+    """
+    from cliffmap.ingest import ingest as ingest_files
+
+    explicit = _parse_reader_options(reader_options)
+    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
+    store = ingest_files(
+        inputs,
+        output,
+        format=fmt,
+        options=[_reader_options(fmt, p, common, explicit) for p in inputs],
+        chunk_rows=chunk_rows,
+        cell=cell,
+        progress=not quiet,
+        reader_options=json.dumps({**common, **explicit}, sort_keys=True),
+    )
+    for path, session in zip(inputs, store.metadata["sessions"], strict=True):
+        left_out = {k: v for k, v in session["dropped"].items() if v}
+        if left_out:
+            what = ", ".join(f"{v} {k}" for k, v in left_out.items())
+            click.echo(f"cliffmap: note: {path}: left out {what}", err=True)
+    cells = len(store.metadata["cells"])
+    click.echo(f"{output}: {len(store)} observations in {cells} cells", err=True)
 
 
 def checkpoint_dir(output: Path) -> Path:

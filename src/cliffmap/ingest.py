@@ -216,6 +216,7 @@ def ingest(
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     cell: float = DEFAULT_CELL,
     progress: bool = False,
+    reader_options: str = "{}",
 ) -> ObservationStore:
     """Convert observation files to an observation store.
 
@@ -239,6 +240,9 @@ def ingest(
         Side of the store's square cells, m.
     progress : bool
         Show a progress bar on stderr.
+    reader_options : str
+        The reader options as the command line records them in a map
+        (JSON), kept in the metadata for the maps built from the store.
 
     Returns
     -------
@@ -285,6 +289,7 @@ def ingest(
                 sessions.append(session)
                 id_columns = session["id_columns"]
         metadata = _metadata(sessions, id_columns, float(cell), sorted(cells.writers))
+        metadata["reader_options"] = reader_options
         (staging / METADATA).write_text(json.dumps(metadata, indent=1))
         _replace_folder(staging, output)
     finally:

@@ -1,0 +1,72 @@
+"""Tiles of a build on a Dask cluster (``cliffmap build --dask`` / ``--scheduler``).
+
+The plan and the source are sent to every worker once (``scatter`` with
+``broadcast``); each task is one tile (:func:`cliffmap.build.fit_tile`),
+which reads its own observations and halo: from an
+:class:`~cliffmap.store.ObservationStore` on a file system the workers share,
+or from the scattered table.  Only the tiles' counts and mixtures come back.
+The map is the one :func:`cliffmap.build.build_map` makes, whatever the
+number of workers or the order tiles finish in.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from cliffmap.errors import InputError
+from cliffmap.tiles import Plan, Source, Tile
+
+__all__ = ["client_for", "run_tiles"]
+
+
+def run_tiles(
+    client: Any, plan: Plan, source: Source, tiles: Sequence[NDArray[np.int64]]
+) -> Iterator[Tile]:
+    """Fit every tile on the cluster of ``client``, yielding tiles as they finish."""
+    from distributed import as_completed
+
+    from cliffmap.build import fit_tile
+
+    plan_on_workers = client.scatter(plan, broadcast=True)
+    source_on_workers = client.scatter(source, broadcast=True)
+    futures = client.map(
+        fit_tile, [plan_on_workers] * len(tiles), [source_on_workers] * len(tiles), tiles
+    )
+    for future in as_completed(futures):
+        yield future.result()
+
+
+@contextlib.contextmanager
+def client_for(scheduler: str | None = None, workers: int = 1) -> Iterator[Any]:
+    """A Dask client: of the cluster at ``scheduler``, else of a new local cluster.
+
+    The local cluster has ``workers`` single-threaded worker processes and no
+    dashboard; it and the client are closed on leaving.
+
+    Raises
+    ------
+    InputError
+        The scheduler cannot be reached.
+    """
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise InputError(f"cannot reach the Dask scheduler {scheduler} ({exc})") from None
+        with client:
+            yield client
+        return
+    with (
+        LocalCluster(
+            n_workers=workers, threads_per_worker=1, dashboard_address=None, processes=True
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        yield client
