@@ -271,6 +271,9 @@ def ingest(
     if output.exists() and not (output / METADATA).is_file():
         raise InputError("output exists and is not an observation store; not replacing it", output)
     staging = Path(tempfile.mkdtemp(prefix=f".{output.name}.", suffix=".tmp", dir=parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(staging, 0o777 & ~umask)  # mkdtemp makes it private; give it normal permissions
     (staging / CELLS).mkdir()
     cells = _Cells(staging / CELLS, float(cell))
     sessions: list[dict[str, Any]] = []

@@ -123,7 +123,7 @@ class ObservationStore:
             if box is not None:
                 x, y = ds.field("x"), ds.field("y")
                 where = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])
-            frame = dataset.to_table(columns=columns, filter=where).to_pandas()
+            frame = dataset.to_table(columns=columns, filter=where, use_threads=False).to_pandas()
         frame = frame.iloc[np.argsort(frame["seq"].to_numpy(), kind="stable")]
         shifts = np.asarray(self.metadata["shifts"], dtype=float)
         session = frame["session"].to_numpy().astype(np.int64)
