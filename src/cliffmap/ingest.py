@@ -85,17 +85,15 @@ class StepMedian:
             A track's rows go back in time across chunks.
         """
         codes, tracks = pd.factorize(track)
-        first = pd.Series(time).groupby(codes).min().to_numpy()
         last_here = pd.Series(time).groupby(codes).max().to_numpy()
         before = pd.Series(tracks).map(self._last).to_numpy(dtype=float)
-        earlier = np.flatnonzero(first < before)
+        earlier = np.flatnonzero(time < before[codes])
         if earlier.size:
-            row = int(rows[np.flatnonzero(codes == earlier[0])[0]])
             raise InputError(
-                f"track {tracks[earlier[0]]} goes back in time across chunks; ingest needs "
+                f"track {tracks[codes[earlier[0]]]} goes back in time across chunks; ingest needs "
                 "each track's rows in time order (sort the file, or a larger --chunk-rows)",
                 path,
-                row,
+                int(rows[earlier[0]]),
                 "time",
             )
         known = np.flatnonzero(np.isfinite(before))
