@@ -16,15 +16,17 @@ and assemble steps of :mod:`cliffmap.tiles`.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from joblib import Parallel, delayed
+from joblib import Parallel, delayed, parallel_config
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from cliffmap.checkpoint import Checkpoint, fingerprint
@@ -190,10 +192,26 @@ def build_map(
     if checkpoint is not None:
         key = fingerprint(tile.samples, SWGMM(**fit_params).get_params(), TILE)
         saved = Checkpoint(Path(checkpoint), key, resume=resume)
-    tile.mixtures = fit_locations(
-        tile.samples, fit_params, jobs=jobs, progress=progress, checkpoint=saved
-    )
+    with one_blas_thread():
+        tile.mixtures = fit_locations(
+            tile.samples, fit_params, jobs=jobs, progress=progress, checkpoint=saved
+        )
     return assemble(plan, [tile])
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Run fits with one BLAS thread, here and in joblib's worker processes.
+
+    A multi-threaded BLAS sums in another order, so the fit of a busy location
+    (measured on the ATC day: above about 10^4 observations) would change in
+    its last bits with the number of BLAS threads, which differs between the
+    main process, joblib's workers and Dask's.  One thread everywhere makes
+    the map the same for every path, job and worker count; it is also faster,
+    as the parallelism is over locations (3x on a busy ATC location).
+    """
+    with threadpool_limits(limits=1), parallel_config(backend="loky", inner_max_num_threads=1):
+        yield
 
 
 def _station_locations(obs: pd.DataFrame, name: str) -> NDArray[np.float64]:
@@ -292,7 +310,8 @@ def fit_tile(plan: Plan, source: Source, locations: NDArray[np.int64]) -> Tile:
     The tile comes back without its samples (only what :func:`assemble` needs).
     """
     tile = discretise(plan, source.read(plan.halo(locations)), locations)
-    tile.mixtures = fit_locations(tile.samples, plan.fit_params)
+    with one_blas_thread():
+        tile.mixtures = fit_locations(tile.samples, plan.fit_params)
     tile.samples = []
     return tile
 
