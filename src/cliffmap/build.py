@@ -36,6 +36,7 @@ from cliffmap.fit import SWGMM
 from cliffmap.observations import estimate_period, validate
 from cliffmap.store import ObservationStore
 from cliffmap.tiles import (
+    COLUMNS,
     DEFAULT_TILE,
     Box,
     Plan,
@@ -309,7 +310,7 @@ def fit_tile(plan: Plan, source: Source, locations: NDArray[np.int64]) -> Tile:
 
     The tile comes back without its samples (only what :func:`assemble` needs).
     """
-    tile = discretise(plan, source.read(plan.halo(locations)), locations)
+    tile = discretise(plan, source.read(plan.halo(locations), COLUMNS), locations)
     with one_blas_thread():
         tile.mixtures = fit_locations(tile.samples, plan.fit_params)
     tile.samples = []

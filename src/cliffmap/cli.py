@@ -389,7 +389,8 @@ def _build_in_tiles(
 
     explicit, common = reader
     if is_store(inputs[0]) and len(inputs) == 1:
-        if explicit:
+        defaults = {"frame_rate": None, "dequantize": True, "random_state": 0}
+        if explicit or common != defaults or fmt != "auto":
             raise InputError("reader options were fixed at ingest; give none with a store")
         source: Any = ObservationStore.open(inputs[0])
         plan = plan_for_store(source, **options)

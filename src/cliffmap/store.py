@@ -25,6 +25,7 @@ over the data.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -101,20 +102,21 @@ class ObservationStore:
     def __len__(self) -> int:
         return int(self.metadata["rows"])
 
-    def read(self, box: Box | None = None) -> pd.DataFrame:
+    def read(self, box: Box | None = None, columns: Sequence[str] | None = None) -> pd.DataFrame:
         """The observations inside ``box`` (default all), in table order.
 
         Only the cell files that meet the box are opened, and of them only
         the row groups whose x/y statistics meet it (Parquet predicate
         pushdown).  The result has the index ``row`` and the columns of the
         table :func:`cliffmap.cli.read_inputs` makes of the same inputs, plus
-        ``session``.
+        ``session``; or only ``columns`` of them (and no index).
         """
         import pyarrow.dataset as ds
 
         files = self._cells(box)
-        columns = ["time", "x", "y", "theta", "speed", *self.metadata["id_columns"]]
-        columns += ["row", "session", "seq"]
+        every = ["time", "x", "y", "theta", "speed", *self.metadata["id_columns"], "row"]
+        wanted = every if columns is None else list(columns)
+        columns = list(dict.fromkeys([*wanted, "session", "seq"]))
         if not files:
             frame = pd.DataFrame({c: np.empty(0) for c in columns})
         else:
@@ -128,7 +130,8 @@ class ObservationStore:
         shifts = np.asarray(self.metadata["shifts"], dtype=float)
         session = frame["session"].to_numpy().astype(np.int64)
         frame["time"] = frame["time"].to_numpy() + shifts[session]
-        out = frame.drop(columns="seq").set_index("row")
+        out = frame.drop(columns="seq")
+        out = out.set_index("row") if "row" in out else out[wanted].reset_index(drop=True)
         out.attrs = self.attrs
         return out
 

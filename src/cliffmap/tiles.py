@@ -26,7 +26,7 @@ identical for every tiling and every worker count.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -41,6 +41,7 @@ from cliffmap.fit import SWGMM
 from cliffmap.grid import Grid, MotionTimes, associate, motion_times
 
 __all__ = [
+    "COLUMNS",
     "DEFAULT_TILE",
     "Box",
     "Plan",
@@ -179,10 +180,14 @@ def split_tiles(grid: Grid, size: int = DEFAULT_TILE) -> list[NDArray[np.int64]]
     return [(r[:, None] * nx + c).ravel() for r in rows for c in columns]
 
 
+#: The columns :func:`discretise` reads.
+COLUMNS = ("time", "x", "y", "theta", "speed")
+
+
 class Source(Protocol):
     """Where a tile's observations come from."""
 
-    def read(self, box: Box) -> pd.DataFrame:
+    def read(self, box: Box, columns: Sequence[str]) -> pd.DataFrame:
         """Every observation inside ``box`` (maybe more), in the global order."""
         ...
 
@@ -193,11 +198,11 @@ class TableSource:
 
     observations: pd.DataFrame
 
-    def read(self, box: Box) -> pd.DataFrame:
+    def read(self, box: Box, columns: Sequence[str] = COLUMNS) -> pd.DataFrame:
         """The rows inside ``box``, in table order."""
         x, y = self.observations["x"].to_numpy(), self.observations["y"].to_numpy()
         inside = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])
-        return self.observations.iloc[np.flatnonzero(inside)]
+        return self.observations[list(columns)].iloc[np.flatnonzero(inside)]
 
 
 @dataclass
