@@ -159,3 +159,20 @@ def test_atc_hours_on_a_cluster_equal_the_local_build(tmp_path, data_dir, client
     distributed_map = build_tiled(plan_for_store(store, step=1.0, radius=1.0), store, client=client)
     _identical(distributed_map, local)
     assert int((local.dataset["n_components"] > 0).sum()) > 500
+
+
+def test_tiles_without_any_observation(tmp_path, rng):
+    """Bounds far beyond the data, and points outside it: empty tiles, empty cells."""
+    lines = [
+        f"{1.35e9 + i:.3f},{i % 7},{rng.uniform(0, 3):.3f},{rng.uniform(0, 3):.3f},1.0,0.5"
+        for i in range(300)
+    ]
+    (tmp_path / "a.csv").write_text("\n".join(lines) + "\n")
+    store = ingest([tmp_path / "a.csv"], tmp_path / "store", cell=1.0)
+    obs = read(tmp_path / "a.csv")
+    points = np.array([[1.0, 1.0], [50.0, 50.0], [2.0, 2.5]])
+    for where in ({"bounds": (-20, 20, -20, 20)}, {"locations": points}):
+        whole = build_map(obs, step=1.0, radius=0.7, **where)
+        _identical(build_tiled(plan_for_store(store, step=1.0, radius=0.7, **where), store), whole)
+    with pytest.raises(InputError, match="no observation lies within"):
+        build_tiled(plan_for_store(store, step=1.0, radius=0.7, locations=points[1:2]), store)

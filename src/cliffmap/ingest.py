@@ -161,16 +161,32 @@ def _chunk_tables(
 
 
 class _Cells:
-    """One Parquet writer per cell of the store, opened on first use."""
+    """One Parquet writer per cell of the store, opened on first use.
 
-    def __init__(self, folder: Path, size: float) -> None:
-        self.folder, self.size = folder, size
+    Rows are buffered until ``flush_rows`` of them wait (small input files
+    would otherwise give tiny row groups), then written cell by cell.
+    """
+
+    def __init__(self, folder: Path, size: float, flush_rows: int) -> None:
+        self.folder, self.size, self.flush_rows = folder, size, flush_rows
         self.writers: dict[tuple[int, int], Any] = {}
+        self.pending: list[pd.DataFrame] = []
+        self.buffered = 0
 
     def write(self, frame: pd.DataFrame) -> None:
+        self.pending.append(frame)
+        self.buffered += len(frame)
+        if self.buffered >= self.flush_rows:
+            self.flush()
+
+    def flush(self) -> None:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
+        if not self.pending:
+            return
+        frame = pd.concat(self.pending, ignore_index=True)
+        self.pending, self.buffered = [], 0
         i = np.floor(frame["x"].to_numpy() / self.size).astype(np.int64)
         j = np.floor(frame["y"].to_numpy() / self.size).astype(np.int64)
         codes, cells = pd.factorize(pd.MultiIndex.from_arrays([i, j]))
@@ -273,7 +289,7 @@ def ingest(
     os.umask(umask)
     os.chmod(staging, 0o777 & ~umask)  # mkdtemp makes it private; give it normal permissions
     (staging / CELLS).mkdir()
-    cells = _Cells(staging / CELLS, float(cell))
+    cells = _Cells(staging / CELLS, float(cell), chunk_rows)
     sessions: list[dict[str, Any]] = []
     id_columns: list[str] = []
     seq = 0
@@ -289,6 +305,7 @@ def ingest(
                 seq += session["rows"]
                 sessions.append(session)
                 id_columns = session["id_columns"]
+            cells.flush()
         metadata = _metadata(sessions, id_columns, float(cell), sorted(cells.writers))
         metadata["reader_options"] = reader_options
         (staging / METADATA).write_text(json.dumps(metadata, indent=1))
