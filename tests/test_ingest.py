@@ -138,3 +138,12 @@ def test_cli_ingest(tmp_path, atc_files):
     assert refused.exit_code == 2
     assert "is not an observation store" in refused.output
     assert refused.output.count("\n") == 1
+
+
+def test_a_gzipped_row_wise_file_in_chunks(tmp_path, atc_files):
+    import gzip
+
+    packed = tmp_path / "a.csv.gz"
+    packed.write_bytes(gzip.compress(atc_files[0].read_bytes()))
+    store = ingest([packed], tmp_path / "store", format="atc", chunk_rows=250)
+    pd.testing.assert_frame_equal(store.read().drop(columns="session"), read(packed))

@@ -202,7 +202,7 @@ class TableSource:
         """The rows inside ``box``, in table order."""
         x, y = self.observations["x"].to_numpy(), self.observations["y"].to_numpy()
         inside = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])
-        return self.observations[list(columns)].iloc[np.flatnonzero(inside)]
+        return self.observations.iloc[np.flatnonzero(inside)][list(columns)]
 
 
 @dataclass
