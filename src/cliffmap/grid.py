@@ -119,6 +119,7 @@ def associate(
     radius: float,
     *,
     visible: Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.bool_]] | None = None,
+    only: NDArray[np.int64] | None = None,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Pairs (location, observation) with the observation within ``radius`` (inclusive).
 
@@ -129,7 +130,10 @@ def associate(
     :meth:`cliffmap.occupancy.OccupancyGrid.line_of_sight`), only the pairs
     for which ``visible(location_xy, observation_xy)`` holds are kept (arrays
     of shape (pairs, 2) in, bool (pairs,) out): an observation belongs to the
-    locations that can see it.
+    locations that can see it.  ``only`` (sorted location indices) restricts
+    the pairs to those locations, with the same distance test as for the
+    whole grid, so a tile of locations gets exactly its share of the whole
+    grid's pairs.
 
     Returns
     -------
@@ -143,10 +147,16 @@ def associate(
     reach = np.ceil(radius / grid.step) if grid.step else np.inf
     if grid.shape is not None and reach <= 3:
         loc, obs = _associate_regular(grid, x, y, radius, int(reach))
+        if only is not None:
+            mine = np.isin(loc, only)
+            loc, obs = loc[mine], obs[mine]
     else:
+        where = np.arange(len(grid)) if only is None else np.asarray(only, dtype=np.int64)
         tree = cKDTree(np.column_stack([x, y]))
-        hits = tree.query_ball_point(np.column_stack([grid.x, grid.y]), radius * (1 + 1e-12))
-        loc = np.repeat(np.arange(len(grid)), [len(h) for h in hits])
+        hits = tree.query_ball_point(
+            np.column_stack([grid.x[where], grid.y[where]]), radius * (1 + 1e-12)
+        )
+        loc = np.repeat(where, [len(h) for h in hits])
         obs = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits] or [np.empty(0, int)])
     if visible is not None:
         seen = visible(
