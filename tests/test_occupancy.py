@@ -10,6 +10,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import pytest
+import xarray as xr
 import yaml
 from click.testing import CliRunner
 from PIL import Image
@@ -21,6 +22,7 @@ from cliffmap.cli import cli
 from cliffmap.cliffmap import CliffMap, load
 from cliffmap.errors import InputError
 from cliffmap.impute import impute, sparse_map, trust_nw
+from cliffmap.observations import validate
 from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 from cliffmap.plot import plot_modes, plot_occupancy
 
@@ -82,10 +84,13 @@ def test_negate_swaps_black_and_white(tmp_path):
     [
         # occupancy (255 - c) / 255: 1, .8, .4, .2, .1, 0
         ("trinary", {}, [OCCUPIED, OCCUPIED, UNKNOWN, UNKNOWN, FREE, FREE]),
-        ("scale", {"occupied_thresh": 0.5, "free_thresh": 0.3},
-         [OCCUPIED, OCCUPIED, UNKNOWN, FREE, FREE, FREE]),
+        (
+            "scale",
+            {"occupied_thresh": 0.5, "free_thresh": 0.3},
+            [OCCUPIED, OCCUPIED, UNKNOWN, FREE, FREE, FREE],
+        ),
     ],
-)  # fmt: skip
+)
 def test_modes_and_thresholds(tmp_path, mode, keys, expected):
     pixels = np.array([[0, 51, 153, 204, 230, 255]])
     grid = OccupancyGrid.from_yaml(_write_map(tmp_path, pixels, mode=mode, **keys))
@@ -303,9 +308,15 @@ def _sources_beside_a_wall():
     x, y = np.meshgrid([0.5, 1.5], [1.0, 2.0, 3.0])
     theta = np.where(x.ravel() < 1, LEFT_FLOW, RIGHT_FLOW)
     return CliffMap.from_components(
-        x.ravel(), y.ravel(), [[1.0]] * 6, [[[t, 1.0]] for t in theta],
-        [[np.diag([0.01, 0.005])]] * 6, np.ones(6), np.ones(6), attrs={"step": 1.0},
-    )  # fmt: skip
+        x.ravel(),
+        y.ravel(),
+        [[1.0]] * 6,
+        [[[t, 1.0]] for t in theta],
+        [[np.diag([0.01, 0.005])]] * 6,
+        np.ones(6),
+        np.ones(6),
+        attrs={"step": 1.0},
+    )
 
 
 @pytest.mark.parametrize("method", ["mc", "nw"])
@@ -354,8 +365,9 @@ def test_sub_grids_keep_the_recorded_occupancy():
 
     walled = CliffMap(mask_occupied(dense.dataset, _wall_grid()))
     sparse = sparse_map(walled, 1.0)
-    np.testing.assert_array_equal(OccupancyGrid.from_dataset(sparse.dataset).cells,
-                                  _wall_grid().cells)  # fmt: skip
+    np.testing.assert_array_equal(
+        OccupancyGrid.from_dataset(sparse.dataset).cells, _wall_grid().cells
+    )
 
 
 # --------------------------------------------------------------- plot, CLI
@@ -397,8 +409,23 @@ def test_cli_build_impute_plot_with_occupancy(tmp_path, walled_inputs):
     csv, yaml_path = walled_inputs
     runner = CliRunner()
     out = tmp_path / "map.nc"
-    args = ["build", str(csv), "--format", "csv", "--option", "vx=vx", "--option", "vy=vy",
-            "--step", "0.5", "--radius", "0.5", "--bounds", "0,2,1.5,2.5", "-q"]  # fmt: skip
+    args = [
+        "build",
+        str(csv),
+        "--format",
+        "csv",
+        "--option",
+        "vx=vx",
+        "--option",
+        "vy=vy",
+        "--step",
+        "0.5",
+        "--radius",
+        "0.5",
+        "--bounds",
+        "0,2,1.5,2.5",
+        "-q",
+    ]
     result = runner.invoke(cli, [*args, "--occupancy", str(yaml_path), "-o", str(out)])
     assert result.exit_code == 0, result.output
     assert "3 locations in occupied cells skipped, 0 in unknown cells" in result.output
@@ -411,9 +438,20 @@ def test_cli_build_impute_plot_with_occupancy(tmp_path, walled_inputs):
     dense = tmp_path / "dense.nc"
     result = runner.invoke(
         cli,
-        ["impute", str(out), "--sparse", "1", "--step", "0.5", "-q", "--occupancy",
-         str(yaml_path), "-o", str(dense)],
-    )  # fmt: skip
+        [
+            "impute",
+            str(out),
+            "--sparse",
+            "1",
+            "--step",
+            "0.5",
+            "-q",
+            "--occupancy",
+            str(yaml_path),
+            "-o",
+            str(dense),
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert (load(dense).dataset["occupancy"] == OCCUPIED).sum() == 3
 
@@ -424,12 +462,40 @@ def test_cli_bad_occupancy_is_one_line_and_no_output(tmp_path, walled_inputs):
     out = tmp_path / "map.nc"
     result = CliRunner().invoke(
         cli,
-        ["build", str(csv), "--format", "csv", "--option", "vx=vx", "--option", "vy=vy", "-q",
-         "--occupancy", str(yaml_path), "-o", str(out)],
-    )  # fmt: skip
+        [
+            "build",
+            str(csv),
+            "--format",
+            "csv",
+            "--option",
+            "vx=vx",
+            "--option",
+            "vy=vy",
+            "-q",
+            "--occupancy",
+            str(yaml_path),
+            "-o",
+            str(out),
+        ],
+    )
     assert result.exit_code == 2
     lines = result.output.strip().splitlines()
     assert len(lines) == 1
     assert str(yaml_path) in lines[0]
     assert "key 'mode'" in lines[0]
     assert not out.exists()
+
+
+def test_tiled_builds_see_the_walls_as_the_build_in_memory(rng):
+    from cliffmap.build import build_tiled, plan_for_table
+    from cliffmap.tiles import TableSource
+
+    obs = validate(_two_flows_beside_a_wall(rng))
+    options = {"step": 0.5, "radius": 1.0, "occupancy": _wall_grid()}
+    whole = build_map(obs, **options)
+    plan = plan_for_table(obs, **options)
+    for size in (1, 2):
+        xr.testing.assert_identical(
+            build_tiled(plan, TableSource(obs), tile=size).dataset, whole.dataset
+        )
+    assert (whole.dataset["occupancy"] == OCCUPIED).any()
