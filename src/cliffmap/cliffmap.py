@@ -128,13 +128,11 @@ class CliffMap:
             "mean_speed": (("location", "component"), mu[..., 1]),
             "covariance": (("location", "component", "i", "j"), cov),
         }
-        ds = xr.Dataset(
-            data,
-            coords={
-                "x": ("location", x),
-                "y": ("location", np.asarray(y, dtype=float).reshape(n_loc)),
-            },
-        )
+        coords = {
+            "x": ("location", x),
+            "y": ("location", np.asarray(y, dtype=float).reshape(n_loc)),
+        }
+        ds = xr.Dataset(_variables(data), coords=_variables(coords))
         ds.attrs.update({"format": "cliffmap", "format_version": FORMAT_VERSION})
         ds.attrs.update(attrs or {})
         _describe(ds)
@@ -309,6 +307,15 @@ class CliffMap:
     def __repr__(self) -> str:
         fitted = int((self.dataset["n_components"] > 0).sum())
         return f"<CliffMap: {self.n_locations} locations, {fitted} with a distribution>"
+
+
+def _variables(data: dict[str, tuple[Any, NDArray]]) -> dict[str, xr.Variable]:
+    """``xr.Variable`` s of NumPy arrays, built without xarray's check for dask arrays.
+
+    That check imports dask whenever it is installed (~0.3 s, a third of the
+    CLI's start-up); the arrays here are plain NumPy, so it has nothing to find.
+    """
+    return {name: xr.Variable(dims, values, fastpath=True) for name, (dims, values) in data.items()}
 
 
 def _describe(ds: xr.Dataset) -> None:
