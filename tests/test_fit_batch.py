@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 
@@ -125,3 +126,19 @@ def test_batched_ridgeline_agrees_with_the_pairwise_test(rng):
     slow = [ridgeline_unimodal(weights[p], means[p], covs[p], 0, 1) for p in range(n)]
     assert fast.tolist() == slow
     assert 0 < fast.sum() < n  # both kinds of pairs occur
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="one Numba thread only")
+def test_the_fit_does_not_depend_on_the_number_of_numba_threads(rng):
+    samples = _synthetic(rng) * 3  # enough locations for every thread to take some
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = fit_many(samples, {})
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        many = fit_many(samples, {})
+    finally:
+        numba.set_num_threads(threads)
+    for a, b in zip(one, many, strict=True):
+        for x, y in zip(a, b, strict=True):
+            assert np.array_equal(x, y)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtri
@@ -333,23 +334,24 @@ def expectation_maximisation_many(
         np.ascontiguousarray(a[locations])
         for a in (mix.weights, mix.means, mix.covariances, mix.size)
     )
-    ll = em_segments(
-        part.theta,
-        part.rho,
-        part.weight,
-        part.starts,
-        w,
-        mu,
-        cov,
-        size,
-        max_iter,
-        tol,
-        reg_covar,
-        min_weight,
-        min_count,
-        float(-ndtri(0.5 * tol_wind)),
-        MAX_WINDING,
-    )
+    with numba.parallel_chunksize(1):
+        ll = em_segments(
+            part.theta,
+            part.rho,
+            part.weight,
+            part.starts,
+            w,
+            mu,
+            cov,
+            size,
+            max_iter,
+            tol,
+            reg_covar,
+            min_weight,
+            min_count,
+            float(-ndtri(0.5 * tol_wind)),
+            MAX_WINDING,
+        )
     mix.weights[locations], mix.means[locations], mix.covariances[locations] = w, mu, cov
     mix.size[locations] = size
     return ll

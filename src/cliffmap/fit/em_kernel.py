@@ -14,9 +14,17 @@ observation :math:`i`, component :math:`j` and winding :math:`k`,
 * removal of components below ``min_weight`` or ``min_count``, then
   renormalisation; stop when the mean log-likelihood moves less than ``tol``.
 
-Per observation and component this is a few dozen flops and one ``exp`` in a
-single pass, with no temporaries: the NumPy version spends ~40 array passes on
-the same term.
+Per observation and component this is a few dozen flops and one ``exp`` per
+winding in a single pass, with no temporaries: the NumPy version spends ~40
+array passes on the same term.  Each component sums its own winding range
+:math:`k = -W_j..W_j` (:func:`cliffmap.swgmm.winding_range` of its own
+:math:`\sigma_{j\theta}`, rather than the widest component's): a third fewer
+``exp`` on a day of pedestrians, and a term left out is below ``tol_wind`` of
+its component's mass, as in the NumPy version.
+
+Locations are independent and run in parallel (``prange``, Numba's threads,
+:func:`numba.set_num_threads`); each is computed by one thread in the same
+order whatever the number of threads, so the results are bit-identical.
 """
 
 from __future__ import annotations
@@ -78,18 +86,17 @@ def _em_one(
     for j in range(size):
         w[j] /= wsum
     a, b, c, norm = np.empty(n_comp), np.empty(n_comp), np.empty(n_comp), np.empty(n_comp)
+    n_wind = np.empty(n_comp, dtype=np.int64)
+    # residuals of the current observation: wrapped δ_j and v_j
+    delta, v = np.empty(n_comp), np.empty(n_comp)
     # moments per component: N, Σηu, Σηv, Σηu², Σηuv, Σηv²
     moments = np.empty((n_comp, 6))
     terms = np.empty((n_comp, 2 * max_winding + 1))
     previous = -np.inf
     ll = -np.inf
     for iteration in range(max_iter + 1):
-        widest = 0.0
         for j in range(size):
-            widest = max(widest, cov[j, 0, 0])
-        n_wind = _winding(widest, z, max_winding)
-        n_k = 2 * n_wind + 1
-        for j in range(size):
+            n_wind[j] = _winding(cov[j, 0, 0], z, max_winding)
             det = cov[j, 0, 0] * cov[j, 1, 1] - cov[j, 0, 1] * cov[j, 0, 1]
             a[j] = cov[j, 1, 1] / det
             b[j] = -cov[j, 0, 1] / det
@@ -102,27 +109,27 @@ def _em_one(
             for j in range(size):
                 d = theta[i] - mu[j, 0] + math.pi
                 d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
-                v = rho[i] - mu[j, 1]
-                for k in range(n_k):
-                    u = d + _TWO_PI * (k - n_wind)
-                    term = norm[j] - 0.5 * (a[j] * u * u + 2.0 * b[j] * u * v + c[j] * v * v)
+                delta[j] = d
+                v[j] = rho[i] - mu[j, 1]
+                linear = 2.0 * b[j] * v[j]
+                constant = norm[j] - 0.5 * c[j] * v[j] * v[j]
+                for k in range(2 * n_wind[j] + 1):
+                    u = d + _TWO_PI * (k - n_wind[j])
+                    term = constant - 0.5 * (a[j] * u + linear) * u
                     terms[j, k] = term
                     peak = max(peak, term)
             point = 0.0
             for j in range(size):
-                for k in range(n_k):
+                for k in range(2 * n_wind[j] + 1):
                     terms[j, k] = math.exp(terms[j, k] - peak)
                     point += terms[j, k]
             ll += sw[i] * (math.log(point) + peak)
             scale = sw[i] / point
             for j in range(size):
-                d = theta[i] - mu[j, 0] + math.pi
-                d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
-                v = rho[i] - mu[j, 1]
                 e_sum, eu, euu = 0.0, 0.0, 0.0
-                for k in range(n_k):
+                for k in range(2 * n_wind[j] + 1):
                     e = terms[j, k]
-                    u = d + _TWO_PI * (k - n_wind)
+                    u = delta[j] + _TWO_PI * (k - n_wind[j])
                     e_sum += e
                     eu += e * u
                     euu += e * u * u
@@ -130,10 +137,10 @@ def _em_one(
                 eu *= scale
                 moments[j, 0] += e_sum
                 moments[j, 1] += eu
-                moments[j, 2] += e_sum * v
+                moments[j, 2] += e_sum * v[j]
                 moments[j, 3] += euu * scale
-                moments[j, 4] += eu * v
-                moments[j, 5] += e_sum * v * v
+                moments[j, 4] += eu * v[j]
+                moments[j, 5] += e_sum * v[j] * v[j]
         ll /= total
         if abs(ll - previous) < tol or iteration == max_iter:
             break
@@ -185,7 +192,7 @@ def _em_one(
     return ll, size
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def em_segments(
     theta: NDArray,
     rho: NDArray,
@@ -210,7 +217,7 @@ def em_segments(
     """
     n_loc = starts.size - 1
     ll = np.empty(n_loc)
-    for loc in range(n_loc):
+    for loc in numba.prange(n_loc):
         s, e = starts[loc], starts[loc + 1]
         ll[loc], size[loc] = _em_one(
             theta[s:e],

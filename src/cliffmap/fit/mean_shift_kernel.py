@@ -7,7 +7,9 @@ kernel-weighted circular mean of θ and arithmetic mean of ρ,
 bilinear interpolation from its location's filtered grid, until it moves
 less than ``tol`` bandwidths (paper Sec. III-A-2).  The same arithmetic as
 the NumPy loop of :func:`~cliffmap.fit.mean_shift.mean_shift`, one window
-at a time, so that a window stops paying for the others.
+at a time, so that a window stops paying for the others; windows are
+independent, so they climb in parallel (``prange``) with results that do not
+depend on the number of threads.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ def _read(fields: NDArray, offset: int, grid: NDArray, theta: float, rho: float,
         )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, parallel=True)
 def climb(
     fields: NDArray,
     offset: NDArray,
@@ -82,9 +84,9 @@ def climb(
     s_theta, s_rho : ndarray, shape (W,)
         Window centres.
     """
-    sums = np.empty(4)
     density = np.empty(s_theta.size)
-    for win in range(s_theta.size):
+    for win in numba.prange(s_theta.size):
+        sums = np.empty(4)
         loc = window_loc[win]
         g = grid[loc]
         for _ in range(max_iter):
