@@ -32,12 +32,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtri
 
-from cliffmap.circular import TWO_PI, wrap_angle
+from cliffmap.circular import wrap_angle
 from cliffmap.fit.em_kernel import em_segments
 from cliffmap.fit.segments import Segments
 from cliffmap.swgmm import (
     MAX_WINDING,
-    _precision,
     component_log_density,
     logsumexp,
     windings,
@@ -48,8 +47,6 @@ __all__ = [
     "Mixtures",
     "expectation_maximisation",
     "expectation_maximisation_many",
-    "log_terms",
-    "winding_counts",
 ]
 
 
@@ -250,58 +247,6 @@ class Mixtures:
         """Location ``i``'s mixture, unpadded."""
         j = self.size[i]
         return self.weights[i, :j], self.means[i, :j], self.covariances[i, :j]
-
-
-def winding_counts(sigma_theta: NDArray[np.float64], tol: float) -> NDArray[np.int64]:
-    """:func:`cliffmap.swgmm.winding_range` in array arithmetic."""
-    z = float(-ndtri(0.5 * tol))
-    with np.errstate(invalid="ignore"):
-        w = np.clip(np.ceil((z * sigma_theta / np.pi - 1.0) / 2.0), 0, MAX_WINDING)
-    return np.where(np.isfinite(sigma_theta), w, MAX_WINDING).astype(np.int64)
-
-
-def log_terms(
-    theta: NDArray[np.float64],
-    rho: NDArray[np.float64],
-    which: NDArray[np.int64],
-    means: NDArray[np.float64],
-    covariances: NDArray[np.float64],
-    log_weights: NDArray[np.float64],
-    n_windings: int,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    r"""Log of every (point, component, winding) term of SWGMMs, each point its own mixture.
-
-    .. math:: \log\pi_j + \log\mathcal{N}\big([\delta_{ij} + 2\pi k,
-              \rho_i - \mu_{j\rho}]; 0, \Sigma_j\big), \qquad |k| \le W
-
-    (eq. 3 with eq. 2's winding sum), for point ``i`` under mixture ``which[i]``.
-
-    Parameters
-    ----------
-    theta, rho : ndarray, shape (n,)
-    which : ndarray of int, shape (n,)
-        Mixture of each point.
-    means : ndarray, shape (M, J, 2)
-    covariances : ndarray, shape (M, J, 2, 2)
-    log_weights : ndarray, shape (M, J)
-        ``-inf`` for padding components.
-    n_windings : int
-        :math:`W`, enough for the widest component (:func:`winding_counts`).
-
-    Returns
-    -------
-    log_joint, u : ndarray, shape (n, J, K)
-        The terms and the unwrapped orientation residuals :math:`\delta_{ij} + 2\pi k`.
-    """
-    a, b, c, logdet = (x[which] for x in _precision(covariances))
-    delta = theta[:, None] - means[which, :, 0]
-    delta -= TWO_PI * np.floor(delta / TWO_PI + 0.5)  # wrapped to [-π, π), as angle_difference
-    u = delta[:, :, None] + TWO_PI * np.arange(-n_windings, n_windings + 1)
-    v = rho[:, None] - means[which, :, 1]
-    quad = a[:, :, None] * u * u + 2.0 * b[:, :, None] * u * v[:, :, None]
-    quad += (c * (v * v))[:, :, None]
-    log_joint = (-np.log(TWO_PI) - 0.5 * logdet + log_weights[which])[:, :, None] - 0.5 * quad
-    return log_joint, u
 
 
 def expectation_maximisation_many(

@@ -21,10 +21,11 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import ndtri
 
 from cliffmap import swgmm
 from cliffmap.circular import angle_difference, wrap_angle
-from cliffmap.fit.em import log_terms, winding_counts
+from cliffmap.fit.ridgeline_kernel import ridgeline_unimodal_pairs
 
 __all__ = ["merge_groups", "ridgeline_unimodal", "ridgeline_unimodal_many"]
 
@@ -97,7 +98,7 @@ def ridgeline_unimodal_many(
     covariances: NDArray[np.float64],
     n_alpha: int = 201,
 ) -> NDArray[np.bool_]:
-    """:func:`ridgeline_unimodal` of many pairs at once.
+    """:func:`ridgeline_unimodal` of many pairs at once (compiled: :mod:`~.ridgeline_kernel`).
 
     Parameters
     ----------
@@ -110,37 +111,11 @@ def ridgeline_unimodal_many(
     -------
     ndarray of bool, shape (P,)
     """
-    m1, m2 = means[:, 0], means[:, 1].copy()
-    m2[:, 0] = m1[:, 0] + angle_difference(m2[:, 0], m1[:, 0])
-    p1, p2 = np.linalg.inv(covariances[:, 0]), np.linalg.inv(covariances[:, 1])
-    alpha = np.linspace(0.0, 1.0, n_alpha)[None, :, None, None]
-    precision = (1 - alpha) * p1[:, None] + alpha * p2[:, None]
-    rhs = ((1 - alpha) * p1[:, None]) @ m1[:, None, :, None] + (alpha * p2[:, None]) @ m2[
-        :, None, :, None
-    ]
-    path = np.linalg.solve(precision, rhs)[..., 0].reshape(-1, 2)  # (P * A, 2)
-    pair = np.repeat(np.arange(len(weights)), n_alpha)
-    with np.errstate(divide="ignore"):
-        log_w = np.log(weights / weights.sum(axis=1, keepdims=True))
-    n_windings = winding_counts(
-        np.sqrt(np.maximum(covariances[:, :, 0, 0].max(axis=1), 0.0)), 1e-12
+    return ridgeline_unimodal_pairs(
+        np.ascontiguousarray(weights, dtype=float),
+        np.ascontiguousarray(means, dtype=float),
+        np.ascontiguousarray(covariances, dtype=float),
+        n_alpha,
+        float(-ndtri(0.5e-12)),
+        swgmm.MAX_WINDING,
     )
-    log_density = np.empty(len(path))
-    for w in np.unique(n_windings):
-        rows = np.flatnonzero(n_windings[pair] == w)
-        log_joint, _ = log_terms(
-            path[rows, 0], path[rows, 1], pair[rows], means, covariances, log_w, int(w)
-        )
-        log_density[rows] = swgmm.logsumexp(log_joint, axis=(1, 2))
-    log_density = log_density.reshape(-1, n_alpha)
-    slope = np.diff(log_density, axis=1)
-    scale = np.maximum(1.0, np.abs(log_density).max(axis=1, keepdims=True))
-    sign = np.where(np.abs(slope) > 1e-9 * scale, np.sign(slope), 0.0)
-    # the sign of the last significant slope before each position (0: none yet)
-    position = np.arange(sign.shape[1])
-    last = np.maximum.accumulate(np.where(sign != 0, position, -1), axis=1)
-    before = np.concatenate([np.full((len(sign), 1), -1), last[:, :-1]], axis=1)
-    previous = np.where(before >= 0, np.take_along_axis(sign, np.maximum(before, 0), 1), 0.0)
-    changes = np.count_nonzero((sign != 0) & (previous != 0) & (sign != previous), axis=1)
-    first = np.take_along_axis(sign, np.argmax(sign != 0, axis=1)[:, None], 1)[:, 0]
-    return (changes == 0) | ((changes == 1) & (first > 0))
