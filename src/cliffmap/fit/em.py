@@ -39,6 +39,7 @@ from cliffmap.swgmm import (
     MAX_WINDING,
     component_log_density,
     logsumexp,
+    winding_range,
     windings,
 )
 
@@ -87,10 +88,17 @@ def _e_step(
     covariances: NDArray[np.float64],
     tol_wind: float,
 ) -> tuple[float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Mean log-likelihood, responsibilities η (n, J, K) and residuals u, v."""
-    log_density, u, v = component_log_density(
-        theta, rho, means, covariances, windings(covariances, tol_wind)
-    )
+    r"""Mean log-likelihood, responsibilities η (n, J, K) and residuals u, v.
+
+    Component ``j`` sums its own windings :math:`|k| \le W_j`
+    (:func:`~cliffmap.swgmm.winding_range` of its σθ; the terms beyond are
+    below ``tol_wind`` of its mass), the windings of the widest for the array.
+    """
+    offsets = windings(covariances, tol_wind)
+    log_density, u, v = component_log_density(theta, rho, means, covariances, offsets)
+    own = winding_range(np.sqrt(np.maximum(covariances[:, 0, 0], 0.0)), tol_wind)
+    k = np.arange(offsets.size) - offsets.size // 2
+    log_density[:, np.abs(k)[None, :] > own[:, None]] = -np.inf
     log_joint = log_density + np.log(weights)[None, :, None]
     log_point = logsumexp(log_joint, axis=(1, 2))
     mean_ll = float(np.dot(sample_weight, log_point) / sample_weight.sum())
