@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter
 
 from cliffmap.circular import TWO_PI, angle_difference, circular_std, wrap_angle
-from cliffmap.fit.mean_shift_kernel import climb
+from cliffmap.fit.mean_shift_kernel import climb, kernel_sums, merge_windows
 from cliffmap.fit.segments import Segments
 
 __all__ = [
@@ -125,11 +125,21 @@ def _grid(
     Cells are :data:`GRID_CELL` bandwidths, but at most :data:`MAX_CELLS` along an axis.
     Returns ``(n_theta, cell_theta, rho0, n_rho, cell_rho)``.
     """
-    n_theta = int(min(MAX_CELLS, max(4, np.ceil(TWO_PI / (GRID_CELL * bandwidth[0])))))
-    lo, hi = float(rho.min()) - 5 * bandwidth[1], float(rho.max()) + 5 * bandwidth[1]
-    cell_rho = max(GRID_CELL * bandwidth[1], (hi - lo) / MAX_CELLS)
-    n_rho = int(np.ceil((hi - lo) / cell_rho)) + 1
-    return n_theta, TWO_PI / n_theta, lo, n_rho, cell_rho
+    n_theta, cell_theta, rho0, n_rho, cell_rho = _grids(
+        np.array([rho.min()]), np.array([rho.max()]), np.asarray(bandwidth, dtype=float)[None]
+    )[0]
+    return int(n_theta), float(cell_theta), float(rho0), int(n_rho), float(cell_rho)
+
+
+def _grids(
+    rho_min: NDArray[np.float64], rho_max: NDArray[np.float64], bandwidth: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """:func:`_grid` of many locations from their speed ranges, shape (L, 5)."""
+    n_theta = np.minimum(MAX_CELLS, np.maximum(4, np.ceil(TWO_PI / (GRID_CELL * bandwidth[:, 0]))))
+    lo, hi = rho_min - 5 * bandwidth[:, 1], rho_max + 5 * bandwidth[:, 1]
+    cell_rho = np.maximum(GRID_CELL * bandwidth[:, 1], (hi - lo) / MAX_CELLS)
+    n_rho = np.ceil((hi - lo) / cell_rho) + 1
+    return np.column_stack([n_theta, TWO_PI / n_theta, lo, n_rho, cell_rho])
 
 
 def _corners(
@@ -367,9 +377,10 @@ def mean_shift_many(
     """:func:`mean_shift` of every segment (location) of ``data`` at once.
 
     Each location keeps its own bandwidth, grid of kernel sums and windows;
-    the grids lie side by side in one flat array and all windows of all
-    locations climb together, so an iteration is a few array operations
-    whatever the number of locations.  Gives what :func:`mean_shift` gives
+    the grids lie side by side in one flat array.  The binning and filtering,
+    the climb and the merging of the windows are compiled loops
+    (:mod:`cliffmap.fit.mean_shift_kernel`, in parallel over locations), so no
+    Python code runs per location.  Gives what :func:`mean_shift` gives
     location by location.
 
     Parameters
@@ -392,25 +403,20 @@ def mean_shift_many(
         h = silverman_bandwidth_many(data)
     else:
         h = np.tile(np.asarray(bandwidth, dtype=float), (n_loc, 1))
-    grids, fields = [], []
-    for i in range(n_loc):
-        part = slice(data.starts[i], data.starts[i + 1])
-        theta, rho, w = data.theta[part], data.rho[part], data.weight[part]
-        grid = _grid(theta, rho, h[i])
-        grids.append(grid)
-        fields.append(_kernel_sums(theta, rho, w, h[i], grid).reshape(4, -1))
-    grid_of = np.array(grids)  # (L, 5): n_theta, cell_theta, rho0, n_rho, cell_rho
-    sizes = np.array([f.shape[1] for f in fields])
+    rho_min = np.minimum.reduceat(data.rho, data.starts[:-1])
+    grid_of = _grids(rho_min, np.maximum.reduceat(data.rho, data.starts[:-1]), h)
+    sizes = (grid_of[:, 0] * grid_of[:, 3]).astype(np.int64)
     offset = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    flat = np.concatenate(fields, axis=1)
+    flat = kernel_sums(
+        data.theta, data.rho, data.weight, data.starts, h, grid_of, offset, int(sizes.sum())
+    )
 
     # windows: one per occupied window cell of each location (as summarise)
     location = data.location
     cell = WINDOW_CELL * h[location]
     n_cell = np.ceil(TWO_PI / (WINDOW_CELL * h[:, 0])).astype(np.int64)[location]
     i_theta = np.minimum((data.theta * (n_cell / TWO_PI)).astype(np.int64), n_cell - 1)
-    rho_min = np.minimum.reduceat(data.rho, data.starts[:-1])[location]
-    key = i_theta + n_cell * np.floor((data.rho - rho_min) / cell[:, 1]).astype(np.int64)
+    key = i_theta + n_cell * np.floor((data.rho - rho_min[location]) / cell[:, 1]).astype(np.int64)
     key_offset = np.concatenate([[0], np.cumsum(np.maximum.reduceat(key, data.starts[:-1]) + 1)])
     _, member = np.unique(key + key_offset[location], return_inverse=True)
     total = np.bincount(member, weights=data.weight)
@@ -420,9 +426,6 @@ def mean_shift_many(
     window_loc[member] = location
 
     density = climb(flat, offset, grid_of, window_loc, h, s_theta, s_rho, tol, max_iter)
-    window_mode = np.empty(total.size, dtype=np.int64)
     first = np.searchsorted(window_loc, np.arange(n_loc + 1))
-    for i in range(n_loc):
-        part = slice(first[i], first[i + 1])
-        _, window_mode[part] = _merge(s_theta[part], s_rho[part], density[part], h[i], merge_radius)
+    window_mode = merge_windows(s_theta, s_rho, density, first, h, merge_radius)
     return h, window_mode[member]
