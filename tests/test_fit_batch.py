@@ -142,3 +142,16 @@ def test_the_fit_does_not_depend_on_the_number_of_numba_threads(rng):
     for a, b in zip(one, many, strict=True):
         for x, y in zip(a, b, strict=True):
             assert np.array_equal(x, y)
+
+
+def test_batches_are_runs_of_whole_tiles_within_the_budget(rng):
+    sizes = rng.integers(1, 40_000, 30)
+    tiles = [[np.zeros((n, 2))] for n in sizes]
+    todo = [t for t in range(30) if t % 7]  # some tiles come from a checkpoint
+    batches = build_module._batches(tiles, todo)
+    assert [t for batch in batches for t in batch] == todo
+    assert len(batches) >= build_module.MIN_BATCHES
+    for batch in batches:
+        assert len(batch) == 1 or sum(sizes[batch]) <= build_module.BATCH_OBSERVATIONS
+        assert len(batch) <= -(-len(todo) // build_module.MIN_BATCHES)
+    assert build_module._batches(tiles, []) == []

@@ -41,28 +41,29 @@ def test_resumed_build_fits_only_the_missing_tiles_and_gives_the_same_map(
     obs = _observations(rng)
     fresh = build_map(obs, step=0.5, radius=0.5)
     calls = []
-    real = build_module._fit_tile
+    real = build_module._fit_tiles
 
-    def interrupted(samples, params):
-        calls.append(len(samples))
+    def interrupted(tiles, params):  # a batch of tiles
+        calls.append(len(tiles))
         if len(calls) == 3:
             raise KeyboardInterrupt
-        return real(samples, params)
+        return real(tiles, params)
 
-    monkeypatch.setattr(build_module, "_fit_tile", interrupted)
+    monkeypatch.setattr(build_module, "_fit_tiles", interrupted)
     with pytest.raises(KeyboardInterrupt):
         build_map(obs, step=0.5, radius=0.5, checkpoint=tmp_path / "ck")
-    assert len(list((tmp_path / "ck").glob("tile-*.npz"))) == 2
-    calls.clear()
-    monkeypatch.setattr(build_module, "_fit_tile", real)
+    saved = calls[0] + calls[1]
+    assert len(list((tmp_path / "ck").glob("tile-*.npz"))) == saved
     counting = []
     monkeypatch.setattr(
-        build_module, "_fit_tile", lambda s, p: counting.append(len(s)) or real(s, p)
+        build_module,
+        "_fit_tiles",
+        lambda tiles, p: counting.append(sum(map(len, tiles))) or real(tiles, p),
     )
     resumed = build_map(obs, step=0.5, radius=0.5, checkpoint=tmp_path / "ck", resume=True)
     assert resumed.equals(fresh)
     n_fitted = int((fresh.dataset["n_components"] > 0).sum())
-    assert sum(counting) == n_fitted - 2 * build_module.TILE
+    assert sum(counting) == n_fitted - saved * build_module.TILE
 
 
 def test_resume_refuses_a_checkpoint_of_another_build(rng, tmp_path):

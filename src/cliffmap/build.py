@@ -45,9 +45,36 @@ DEFAULT_MIN_OBSERVATIONS = 10
 _Mixture = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
 
-def _fit_tile(samples: list[NDArray[np.float64]], params: dict[str, Any]) -> list[_Mixture]:
-    """Fit one SWGMM per array of (θ, ρ) samples, batched (:func:`cliffmap.fit.batch.fit_many`)."""
-    return fit_many(samples, params)
+#: Most observations fitted in one batch of consecutive tiles, and fewest batches
+#: (when there are as many tiles): one batch is one call of
+#: :func:`~cliffmap.fit.batch.fit_many`, whose compiled loops share its locations
+#: among Numba's threads, while checkpoints stay per tile and come in batch by batch.
+BATCH_OBSERVATIONS = 100_000
+MIN_BATCHES = 4
+
+
+def _fit_tiles(
+    tiles: list[list[NDArray[np.float64]]], params: dict[str, Any]
+) -> list[list[_Mixture]]:
+    """Fit consecutive tiles in one batch (:func:`cliffmap.fit.batch.fit_many`), per tile."""
+    fitted = iter(fit_many([X for tile in tiles for X in tile], params))
+    return [[next(fitted) for _ in tile] for tile in tiles]
+
+
+def _batches(tiles: list[list[NDArray[np.float64]]], todo: list[int]) -> list[list[int]]:
+    """Runs of consecutive tiles of ``todo``: at most :data:`BATCH_OBSERVATIONS`
+    observations (but at least one tile) and at most ``len(todo) / MIN_BATCHES`` tiles."""
+    most = max(1, -(-len(todo) // MIN_BATCHES))
+    batches: list[list[int]] = []
+    size = 0
+    for t in todo:
+        n = sum(len(X) for X in tiles[t])
+        if not batches or len(batches[-1]) == most or size + n > BATCH_OBSERVATIONS:
+            batches.append([])
+            size = 0
+        batches[-1].append(t)
+        size += n
+    return batches
 
 
 def fit_locations(
@@ -60,8 +87,13 @@ def fit_locations(
 ) -> list[_Mixture]:
     """Fit every array of samples, in tiles of :data:`TILE` locations, keeping the order.
 
-    Tiles already in ``checkpoint`` are read instead of fitted; every newly
-    fitted tile is written there as soon as it is done.
+    Tiles already in ``checkpoint`` are read instead of fitted; the others are
+    fitted in batches of consecutive tiles (:func:`_batches`), in this process
+    with Numba's threads (``jobs=1``) or in ``jobs`` processes (joblib gives
+    each worker ``cores // jobs`` Numba threads, ``NUMBA_NUM_THREADS``), and
+    every tile is written there as soon as its batch is done.  A location's
+    mixture depends neither on its batch nor on the thread count, so the result
+    is the same for any ``jobs``.
     """
     tiles = [samples[i : i + TILE] for i in range(0, len(samples), TILE)]
     done: dict[int, list[_Mixture]] = {}
@@ -74,16 +106,19 @@ def fit_locations(
     bar = tqdm(total=len(samples), desc="fitting", unit="loc", disable=not progress, leave=False)
     with bar:
         bar.update(sum(len(tiles[t]) for t in done))
+        batches = _batches(tiles, todo)
+        work = ([tiles[t] for t in batch] for batch in batches)
         if jobs == 1:
-            fitted = (_fit_tile(tiles[t], params) for t in todo)
+            fitted = (_fit_tiles(batch, params) for batch in work)
         else:
             parallel = Parallel(n_jobs=jobs, return_as="generator")
-            fitted = parallel(delayed(_fit_tile)(tiles[t], params) for t in todo)
-        for t, result in zip(todo, fitted, strict=True):
-            done[t] = result
-            if checkpoint is not None:
-                checkpoint.save(t, result)
-            bar.update(len(result))
+            fitted = parallel(delayed(_fit_tiles)(batch, params) for batch in work)
+        for batch, results in zip(batches, fitted, strict=True):
+            for t, result in zip(batch, results, strict=True):
+                done[t] = result
+                if checkpoint is not None:
+                    checkpoint.save(t, result)
+                bar.update(len(result))
     return [mixture for t in range(len(tiles)) for mixture in done[t]]
 
 
