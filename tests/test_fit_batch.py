@@ -13,6 +13,8 @@ from cliffmap.circular import angle_difference
 from cliffmap.fit import expectation_maximisation
 from cliffmap.fit.batch import fit_many
 from cliffmap.fit.em import Mixtures, expectation_maximisation_many
+from cliffmap.fit.mean_shift import _grid, _grids, _kernel_sums, _merge, silverman_bandwidth_many
+from cliffmap.fit.mean_shift_kernel import kernel_sums, merge_windows
 from cliffmap.fit.segments import Segments
 from cliffmap.fit.selection import ridgeline_unimodal, ridgeline_unimodal_many
 from cliffmap.swgmm import logpdf
@@ -155,3 +157,38 @@ def test_batches_are_runs_of_whole_tiles_within_the_budget(rng):
         assert len(batch) == 1 or sum(sizes[batch]) <= build_module.BATCH_OBSERVATIONS
         assert len(batch) <= -(-len(todo) // build_module.MIN_BATCHES)
     assert build_module._batches(tiles, []) == []
+
+
+def test_compiled_kernel_sums_and_merging_match_the_numpy_ones(rng):
+    samples = _synthetic(rng)[:5]
+    data = Segments.concatenate(
+        [X[:, 0] % TWO_PI for X in samples],
+        [X[:, 1] for X in samples],
+        [rng.uniform(0.5, 2, len(X)) for X in samples],
+    )
+    h = silverman_bandwidth_many(data)
+    lo = np.minimum.reduceat(data.rho, data.starts[:-1])
+    grid = _grids(lo, np.maximum.reduceat(data.rho, data.starts[:-1]), h)
+    sizes = (grid[:, 0] * grid[:, 3]).astype(np.int64)
+    offset = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    fields = kernel_sums(
+        data.theta, data.rho, data.weight, data.starts, h, grid, offset, sizes[-1] + offset[-1]
+    )
+    for i in range(len(samples)):
+        part = slice(data.starts[i], data.starts[i + 1])
+        g = _grid(data.theta[part], data.rho[part], h[i])
+        expected = _kernel_sums(data.theta[part], data.rho[part], data.weight[part], h[i], g)
+        got = fields[offset[i] : offset[i] + sizes[i]].T.reshape(expected.shape)
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12 * expected.max())
+    # windows scattered around three points per location, merged as _merge does
+    n = 60
+    centre = rng.uniform(0, TWO_PI, (len(samples), 3))
+    which = rng.integers(0, 3, (len(samples), n))
+    s_theta = (np.take_along_axis(centre, which, 1) + rng.normal(0, 0.05, which.shape)) % TWO_PI
+    s_rho = which + rng.normal(0, 0.05, which.shape)
+    density = rng.uniform(0, 1, which.shape)
+    first = np.arange(len(samples) + 1) * n
+    got = merge_windows(s_theta.ravel(), s_rho.ravel(), density.ravel(), first, h, 1.0)
+    for i in range(len(samples)):
+        _, expected = _merge(s_theta[i], s_rho[i], density[i], h[i], 1.0)
+        assert got[first[i] : first[i + 1]].tolist() == expected.tolist()

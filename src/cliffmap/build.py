@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from joblib import Parallel, delayed
 from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
@@ -111,6 +110,8 @@ def fit_locations(
         if jobs == 1:
             fitted = (_fit_tiles(batch, params) for batch in work)
         else:
+            from joblib import Parallel, delayed  # here: 0.05 s of start-up otherwise
+
             parallel = Parallel(n_jobs=jobs, return_as="generator")
             fitted = parallel(delayed(_fit_tiles)(batch, params) for batch in work)
         for batch, results in zip(batches, fitted, strict=True):

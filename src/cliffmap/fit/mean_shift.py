@@ -35,7 +35,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import gaussian_filter
 
 from cliffmap.circular import TWO_PI, angle_difference, circular_std, wrap_angle
 from cliffmap.fit.mean_shift_kernel import climb, kernel_sums, merge_windows
@@ -191,6 +190,8 @@ def _kernel_sums(
     the filter is periodic along θ (the wrapped kernel) and zero outside the
     ρ range (which holds no data).
     """
+    from scipy.ndimage import gaussian_filter  # here: a build (mean_shift_many) never needs it
+
     n_theta, cell_theta, rho0, n_rho, cell_rho = grid
     it, ir, at, ar = _corners(theta, rho, grid)
     it1 = (it + 1) % n_theta
