@@ -61,8 +61,12 @@ def _fit_tiles(
 
 
 def _batches(tiles: list[list[NDArray[np.float64]]], todo: list[int]) -> list[list[int]]:
-    """Runs of consecutive tiles of ``todo``: at most :data:`BATCH_OBSERVATIONS`
-    observations (but at least one tile) and at most ``len(todo) / MIN_BATCHES`` tiles."""
+    """Split ``todo`` (tile indices, increasing) into runs of consecutive tiles.
+
+    A run holds at most :data:`BATCH_OBSERVATIONS` observations (but at least
+    one tile) and at most ``ceil(len(todo) / MIN_BATCHES)`` tiles, so that
+    checkpoints and the progress bar advance during a build.
+    """
     most = max(1, -(-len(todo) // MIN_BATCHES))
     batches: list[list[int]] = []
     size = 0
