@@ -101,6 +101,7 @@ def _em_one(
     delta, v = np.empty(n_comp), np.empty(n_comp)
     # moments per component: N, Σηu, Σηv, Σηu², Σηuv, Σηv²
     moments = np.empty((n_comp, 6))
+    parts = np.empty((n_comp, 3))
     terms = np.empty((n_comp, 2 * max_winding + 1))
     previous = -np.inf
     ll = -np.inf
@@ -128,28 +129,28 @@ def _em_one(
                     term = constant - 0.5 * (a[j] * u + linear) * u
                     terms[j, k] = term
                     peak = max(peak, term)
+            # unnormalised Ση, Σηu, Ση u² of each component, and their total
             point = 0.0
-            for j in range(size):
-                for k in range(2 * n_wind[j] + 1):
-                    x = terms[j, k] - peak
-                    terms[j, k] = math.exp(x) if x > _NEGLIGIBLE else 0.0
-                    point += terms[j, k]
-            ll += sw[i] * (math.log(point) + peak)
-            scale = sw[i] / point
             for j in range(size):
                 e_sum, eu, euu = 0.0, 0.0, 0.0
                 for k in range(2 * n_wind[j] + 1):
-                    e = terms[j, k]
-                    u = delta[j] + _TWO_PI * (k - n_wind[j])
-                    e_sum += e
-                    eu += e * u
-                    euu += e * u * u
-                e_sum *= scale
-                eu *= scale
+                    x = terms[j, k] - peak
+                    if x > _NEGLIGIBLE:
+                        e = math.exp(x)
+                        u = delta[j] + _TWO_PI * (k - n_wind[j])
+                        e_sum += e
+                        eu += e * u
+                        euu += e * u * u
+                parts[j, 0], parts[j, 1], parts[j, 2] = e_sum, eu, euu
+                point += e_sum
+            ll += sw[i] * (math.log(point) + peak)
+            scale = sw[i] / point
+            for j in range(size):
+                e_sum, eu = parts[j, 0] * scale, parts[j, 1] * scale
                 moments[j, 0] += e_sum
                 moments[j, 1] += eu
                 moments[j, 2] += e_sum * v[j]
-                moments[j, 3] += euu * scale
+                moments[j, 3] += parts[j, 2] * scale
                 moments[j, 4] += eu * v[j]
                 moments[j, 5] += e_sum * v[j] * v[j]
         ll /= total
