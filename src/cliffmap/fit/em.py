@@ -27,18 +27,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtri
 
-from cliffmap.circular import TWO_PI, wrap_angle
+from cliffmap.circular import wrap_angle
 from cliffmap.fit.em_kernel import em_segments
 from cliffmap.fit.segments import Segments
 from cliffmap.swgmm import (
     MAX_WINDING,
-    _precision,
     component_log_density,
     logsumexp,
+    winding_range,
     windings,
 )
 
@@ -47,8 +48,6 @@ __all__ = [
     "Mixtures",
     "expectation_maximisation",
     "expectation_maximisation_many",
-    "log_terms",
-    "winding_counts",
 ]
 
 
@@ -89,10 +88,17 @@ def _e_step(
     covariances: NDArray[np.float64],
     tol_wind: float,
 ) -> tuple[float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Mean log-likelihood, responsibilities η (n, J, K) and residuals u, v."""
-    log_density, u, v = component_log_density(
-        theta, rho, means, covariances, windings(covariances, tol_wind)
-    )
+    r"""Mean log-likelihood, responsibilities η (n, J, K) and residuals u, v.
+
+    Component ``j`` sums its own windings :math:`|k| \le W_j`
+    (:func:`~cliffmap.swgmm.winding_range` of its σθ; the terms beyond are
+    below ``tol_wind`` of its mass), the windings of the widest for the array.
+    """
+    offsets = windings(covariances, tol_wind)
+    log_density, u, v = component_log_density(theta, rho, means, covariances, offsets)
+    own = winding_range(np.sqrt(np.maximum(covariances[:, 0, 0], 0.0)), tol_wind)
+    k = np.arange(offsets.size) - offsets.size // 2
+    log_density[:, np.abs(k)[None, :] > own[:, None]] = -np.inf
     log_joint = log_density + np.log(weights)[None, :, None]
     log_point = logsumexp(log_joint, axis=(1, 2))
     mean_ll = float(np.dot(sample_weight, log_point) / sample_weight.sum())
@@ -251,58 +257,6 @@ class Mixtures:
         return self.weights[i, :j], self.means[i, :j], self.covariances[i, :j]
 
 
-def winding_counts(sigma_theta: NDArray[np.float64], tol: float) -> NDArray[np.int64]:
-    """:func:`cliffmap.swgmm.winding_range` in array arithmetic."""
-    z = float(-ndtri(0.5 * tol))
-    with np.errstate(invalid="ignore"):
-        w = np.clip(np.ceil((z * sigma_theta / np.pi - 1.0) / 2.0), 0, MAX_WINDING)
-    return np.where(np.isfinite(sigma_theta), w, MAX_WINDING).astype(np.int64)
-
-
-def log_terms(
-    theta: NDArray[np.float64],
-    rho: NDArray[np.float64],
-    which: NDArray[np.int64],
-    means: NDArray[np.float64],
-    covariances: NDArray[np.float64],
-    log_weights: NDArray[np.float64],
-    n_windings: int,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    r"""Log of every (point, component, winding) term of SWGMMs, each point its own mixture.
-
-    .. math:: \log\pi_j + \log\mathcal{N}\big([\delta_{ij} + 2\pi k,
-              \rho_i - \mu_{j\rho}]; 0, \Sigma_j\big), \qquad |k| \le W
-
-    (eq. 3 with eq. 2's winding sum), for point ``i`` under mixture ``which[i]``.
-
-    Parameters
-    ----------
-    theta, rho : ndarray, shape (n,)
-    which : ndarray of int, shape (n,)
-        Mixture of each point.
-    means : ndarray, shape (M, J, 2)
-    covariances : ndarray, shape (M, J, 2, 2)
-    log_weights : ndarray, shape (M, J)
-        ``-inf`` for padding components.
-    n_windings : int
-        :math:`W`, enough for the widest component (:func:`winding_counts`).
-
-    Returns
-    -------
-    log_joint, u : ndarray, shape (n, J, K)
-        The terms and the unwrapped orientation residuals :math:`\delta_{ij} + 2\pi k`.
-    """
-    a, b, c, logdet = (x[which] for x in _precision(covariances))
-    delta = theta[:, None] - means[which, :, 0]
-    delta -= TWO_PI * np.floor(delta / TWO_PI + 0.5)  # wrapped to [-π, π), as angle_difference
-    u = delta[:, :, None] + TWO_PI * np.arange(-n_windings, n_windings + 1)
-    v = rho[:, None] - means[which, :, 1]
-    quad = a[:, :, None] * u * u + 2.0 * b[:, :, None] * u * v[:, :, None]
-    quad += (c * (v * v))[:, :, None]
-    log_joint = (-np.log(TWO_PI) - 0.5 * logdet + log_weights[which])[:, :, None] - 0.5 * quad
-    return log_joint, u
-
-
 def expectation_maximisation_many(
     data: Segments,
     mixtures: Mixtures,
@@ -333,23 +287,24 @@ def expectation_maximisation_many(
         np.ascontiguousarray(a[locations])
         for a in (mix.weights, mix.means, mix.covariances, mix.size)
     )
-    ll = em_segments(
-        part.theta,
-        part.rho,
-        part.weight,
-        part.starts,
-        w,
-        mu,
-        cov,
-        size,
-        max_iter,
-        tol,
-        reg_covar,
-        min_weight,
-        min_count,
-        float(-ndtri(0.5 * tol_wind)),
-        MAX_WINDING,
-    )
+    with numba.parallel_chunksize(1):
+        ll = em_segments(
+            part.theta,
+            part.rho,
+            part.weight,
+            part.starts,
+            w,
+            mu,
+            cov,
+            size,
+            max_iter,
+            tol,
+            reg_covar,
+            min_weight,
+            min_count,
+            float(-ndtri(0.5 * tol_wind)),
+            MAX_WINDING,
+        )
     mix.weights[locations], mix.means[locations], mix.covariances[locations] = w, mu, cov
     mix.size[locations] = size
     return ll
