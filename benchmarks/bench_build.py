@@ -31,6 +31,7 @@ import pandas as pd
 
 import cliffmap
 from cliffmap import build as build_module
+from cliffmap import tiles as tiles_module
 from cliffmap.circular import angle_difference
 from cliffmap.fit import batch
 from cliffmap.io import edinburgh, generic, readers
@@ -71,9 +72,9 @@ def cpu_s() -> float:
 
 timed(batch, "mean_shift_many", "mean shift")
 timed(batch, "expectation_maximisation_many", "EM")
-timed(build_module, "associate", "discretise")
-timed(build_module, "motion_times", "discretise")
-timed(build_module.CliffMap, "from_mixtures", "assembly")
+timed(tiles_module, "associate", "discretise")
+timed(tiles_module, "motion_times", "discretise")
+timed(tiles_module.CliffMap, "from_mixtures", "assembly")
 for _reader in (edinburgh, generic, readers):
     for _name in ("velocities_from_tracks", "from_velocity_components"):
         if hasattr(_reader, _name):
