@@ -255,8 +255,9 @@ def one_blas_thread() -> Iterator[None]:
     the map the same for every path, job and worker count; it is also faster,
     as the parallelism is over locations (3x on a busy ATC location).
     """
-    with threadpool_limits(limits=1, user_api="blas"), parallel_config(
-        backend="loky", inner_max_num_threads=1
+    with (
+        threadpool_limits(limits=1, user_api="blas"),
+        parallel_config(backend="loky", inner_max_num_threads=1),
     ):
         yield
 
