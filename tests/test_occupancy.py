@@ -23,7 +23,7 @@ from cliffmap.cliffmap import CliffMap, load
 from cliffmap.errors import InputError
 from cliffmap.impute import impute, sparse_map, trust_nw
 from cliffmap.observations import validate
-from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
+from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, mask_occupied
 from cliffmap.plot import plot_modes, plot_occupancy
 
 TWO_PI = 2 * np.pi
@@ -499,3 +499,13 @@ def test_tiled_builds_see_the_walls_as_the_build_in_memory(rng):
             build_tiled(plan, TableSource(obs), tile=size).dataset, whole.dataset
         )
     assert (whole.dataset["occupancy"] == OCCUPIED).any()
+
+
+def test_imputation_uses_the_walls_the_sparse_map_records():
+    sparse, grid = _sources_beside_a_wall(), _wall_grid()
+    recorded = CliffMap(mask_occupied(sparse.dataset, grid))
+    options = {"kernel": 0.5, "step": 0.25, "bounds": (0.75, 1.25, 2.0, 2.0), "n_samples": 200}
+    given = impute(sparse, "mc", occupancy=grid, **options)
+    xr.testing.assert_identical(impute(recorded, "mc", **options).dataset, given.dataset)
+    plain = impute(sparse, "mc", **options)
+    assert not plain.dataset.equals(given.dataset)

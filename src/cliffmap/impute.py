@@ -263,7 +263,8 @@ def impute(
     occupancy : OccupancyGrid, optional
         Walls: a target uses only the sources it has a line of sight to; the
         dense map records the grid and skips its occupied locations
-        (:func:`~cliffmap.occupancy.mask_occupied`).
+        (:func:`~cliffmap.occupancy.mask_occupied`).  Default: the grid the
+        sparse map records (a map built with walls is imputed with them).
     **fit_params
         For :class:`~cliffmap.fit.SWGMM`.
 
@@ -283,6 +284,8 @@ def impute(
     if sources.index.size == 0 or not (sources.p > 0).any():
         raise InputError("the sparse map has no location with a distribution to impute from")
     sparse_step = float(sparse.dataset.attrs.get("step", np.nan))
+    if occupancy is None:
+        occupancy = OccupancyGrid.from_dataset(sparse.dataset)
     if step is None:
         step = float(sparse.dataset.attrs.get("dense_step", sparse_step / 2))
     if not (np.isfinite(step) and step > 0):
