@@ -55,9 +55,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from cliffmap.circular import angle_difference, wrap_angle
+from cliffmap.grid import median_spacing
 from cliffmap.query import nearest_location
 
 if TYPE_CHECKING:
@@ -78,8 +78,7 @@ def cell_size(cliffmap: CliffMap) -> float:
         return float(attrs["step"])
     if cliffmap.n_locations < 2:
         return float(attrs.get("radius", np.nan))
-    xy = np.column_stack([cliffmap.x, cliffmap.y])
-    return float(np.median(cKDTree(xy).query(xy, k=2)[0][:, 1]))
+    return median_spacing(cliffmap.x, cliffmap.y)
 
 
 def _signed_angle(theta: ArrayLike) -> NDArray[np.float64]:

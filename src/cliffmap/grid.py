@@ -38,7 +38,14 @@ from scipy.spatial import cKDTree
 
 from cliffmap.errors import InputError
 
-__all__ = ["MAX_LOCATIONS", "Grid", "MotionTimes", "associate", "motion_times"]
+__all__ = [
+    "MAX_LOCATIONS",
+    "Grid",
+    "MotionTimes",
+    "associate",
+    "median_spacing",
+    "motion_times",
+]
 
 #: Largest regular grid accepted (a 0.1 m grid over 1 km², far beyond any
 #: real map, but small enough to fit in memory).
@@ -110,6 +117,14 @@ class Grid:
 
     def __len__(self) -> int:
         return int(self.x.size)
+
+
+def median_spacing(x: NDArray[np.float64], y: NDArray[np.float64]) -> float:
+    """Median distance from each location to its nearest other location, m (NaN below two)."""
+    if np.size(x) < 2:
+        return float("nan")
+    xy = np.column_stack([x, y])
+    return float(np.median(cKDTree(xy).query(xy, k=2)[0][:, 1]))
 
 
 def associate(

@@ -27,12 +27,12 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from cliffmap import swgmm
 from cliffmap.circular import TWO_PI
 from cliffmap.cliffmap import CliffMap
 from cliffmap.fileutil import atomic_path
+from cliffmap.grid import median_spacing
 from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 
 __all__ = [
@@ -137,18 +137,13 @@ def mode_table(cliffmap: CliffMap, min_weight: float = 0.05) -> pd.DataFrame:
     )
 
 
-def _spacing(x: NDArray[np.float64], y: NDArray[np.float64]) -> float:
-    """Median distance from a location to its nearest neighbour (1 m for one location)."""
-    if x.size < 2:
-        return 1.0
-    distance, _ = cKDTree(np.column_stack([x, y])).query(np.column_stack([x, y]), k=2)
-    return float(np.median(distance[:, 1])) or 1.0
-
-
 def map_step(cliffmap: CliffMap) -> float:
     """The map's grid step, or half the typical distance between arbitrary locations."""
     step = float(cliffmap.dataset.attrs.get("step", np.nan))
-    return step if np.isfinite(step) and step > 0 else _spacing(cliffmap.x, cliffmap.y) / 2
+    if np.isfinite(step) and step > 0:
+        return step
+    spacing = median_spacing(cliffmap.x, cliffmap.y)
+    return spacing / 2 if spacing > 0 else 0.5  # one location, or all at one point: 0.5 m
 
 
 def arrow_scale(cliffmap: CliffMap, speeds: NDArray[np.float64]) -> float:
