@@ -353,17 +353,22 @@ def load(path: str | os.PathLike[str]) -> CliffMap:
         newer format version than this release reads.
     """
     path = Path(path)
+    ds = read_netcdf(path)
+    _check_layout(ds, path)
+    return CliffMap(ds)
+
+
+def read_netcdf(path: Path) -> xr.Dataset:
+    """The whole dataset of a netCDF file, or a :class:`MapFormatError` naming the file."""
     if not path.is_file():
         raise MapFormatError("no such map file", path)
     try:
         with xr.open_dataset(path, engine="h5netcdf") as opened:
-            ds = opened.load()
+            return opened.load()
     except Exception as exc:  # h5py/h5netcdf raise many types on corrupt files
         raise MapFormatError(
             f"not a readable netCDF map ({type(exc).__name__}: {exc})", path
         ) from None
-    _check_layout(ds, path)
-    return CliffMap(ds)
 
 
 _VARIABLES = {

@@ -31,7 +31,7 @@ import xarray as xr
 from numpy.typing import ArrayLike, NDArray
 
 from cliffmap.build import build_map
-from cliffmap.cliffmap import CliffMap, _check_layout
+from cliffmap.cliffmap import CliffMap, _check_layout, read_netcdf
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.fileutil import atomic_path
 from cliffmap.grid import Grid
@@ -206,15 +206,7 @@ class TimeOfDayMaps:
     def load(cls, path: str | os.PathLike[str]) -> TimeOfDayMaps:
         """Read a file written by :meth:`save`; every window's map is checked like a map file."""
         path = Path(path)
-        if not path.is_file():
-            raise MapFormatError("no such map file", path)
-        try:
-            with xr.open_dataset(path, engine="h5netcdf") as opened:
-                ds = opened.load()
-        except Exception as exc:  # h5py/h5netcdf raise many types on corrupt files
-            raise MapFormatError(
-                f"not a readable netCDF file ({type(exc).__name__})", path
-            ) from None
+        ds = read_netcdf(path)
         if ds.attrs.get("format") != FORMAT:
             raise MapFormatError(f"not a time-of-day map file (no format='{FORMAT}')", path)
         maps = cls(ds)
