@@ -86,13 +86,18 @@ def _figure_path(path: str) -> Path:
     return out
 
 
+def _numbers(text: str) -> tuple[float, ...]:
+    """The comma-separated numbers of an option's value (none if one is not a number)."""
+    try:
+        return tuple(float(v) for v in text.split(","))
+    except ValueError:
+        return ()
+
+
 def _parse_bounds(text: str | None) -> tuple[float, float, float, float] | None:
     if text is None:
         return None
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        values = ()
+    values = _numbers(text)
     if len(values) != 4:
         raise InputError(f"--bounds must be x_min,x_max,y_min,y_max in metres, got {text!r}")
     return values  # type: ignore[return-value]
@@ -932,10 +937,7 @@ def stability(
 
 def _parse_sizes(text: str, option: str) -> tuple[float, ...]:
     """A comma-separated list of positive sizes in metres."""
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        values = ()
+    values = _numbers(text)
     if not values or not all(np.isfinite(v) and v > 0 for v in values):
         raise InputError(f"{option} must be positive sizes in metres, e.g. 1,4; got {text!r}")
     return values

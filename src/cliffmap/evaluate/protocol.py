@@ -63,7 +63,7 @@ from tqdm.auto import tqdm
 
 from cliffmap import swgmm
 from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, build_map
-from cliffmap.circular import TWO_PI, wrap_angle
+from cliffmap.circular import TWO_PI
 from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.evaluate.divergence import default_scale, knn_divergence
@@ -232,17 +232,13 @@ def location_observations(
     uniform θ, seeded by location, since an empty observation has no
     direction); otherwise only moving observations.
     """
-    speed = observations["speed"].to_numpy()
-    rows = np.ones(speed.size, dtype=bool) if include_empty else speed > 0
-    table = observations[rows]
-    loc, idx = associate(
+    table = observations if include_empty else observations[observations["speed"] > 0]
+    loc, idx = associate(  # sorted by location
         Grid.points(cliffmap.x, cliffmap.y),
         table["x"].to_numpy(),
         table["y"].to_numpy(),
         radius,
     )
-    order = np.argsort(loc, kind="stable")
-    loc, idx = loc[order], idx[order]
     X = np.column_stack([table["theta"].to_numpy()[idx], table["speed"].to_numpy()[idx]])
     starts = np.searchsorted(loc, np.arange(cliffmap.n_locations + 1))
     out = [X[starts[i] : starts[i + 1]] for i in range(cliffmap.n_locations)]
@@ -262,47 +258,56 @@ def _with_empties(
     return Y
 
 
-def _map_sampler(cliffmap: CliffMap, p_bar: NDArray[np.float64] | None) -> Sampler:
+def _map_sampler(cliffmap: CliffMap) -> Sampler:
     def draw(location: int, m: int, rng: np.random.Generator) -> NDArray[np.float64] | None:
         weights, means, covs = cliffmap.mixture(location)
         if weights.size == 0:
             return None
         Y, _ = swgmm.sample(m, weights, means, covs, rng)
-        return Y if p_bar is None else _with_empties(Y, p_bar[location], rng)
+        return Y
 
     return draw
 
 
-def _histogram_sampler(hist: HistogramMap, p_bar: NDArray[np.float64] | None) -> Sampler:
+def _histogram_sampler(hist: HistogramMap) -> Sampler:
     def draw(location: int, m: int, rng: np.random.Generator) -> NDArray[np.float64] | None:
-        if not hist.counts[location].sum() > 0:
-            return None
-        Y = hist.sample(location, m, rng)
-        return Y if p_bar is None else _with_empties(Y, p_bar[location], rng)
+        return hist.sample(location, m, rng) if hist.counts[location].sum() > 0 else None
 
     return draw
+
+
+def _with_motion_probability(draw: Sampler, p_bar: NDArray[np.float64] | None) -> Sampler:
+    """``draw``, its samples made empty by :func:`_with_empties` at each location's p̄ if given."""
+    if p_bar is None:
+        return draw
+
+    def with_empties(location: int, m: int, rng: np.random.Generator) -> NDArray | None:
+        Y = draw(location, m, rng)
+        return None if Y is None else _with_empties(Y, p_bar[location], rng)
+
+    return with_empties
 
 
 def _score(
     observed: list[NDArray[np.float64]],
     locations: NDArray[np.int64],
+    samples: NDArray[np.int64],
     draw: Sampler,
     protocol: Protocol,
     stream: tuple[int, ...],
-) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Sample sizes and divergences (bits) of one model at the listed locations."""
-    m_of = np.empty(locations.size, dtype=np.int64)
+) -> NDArray[np.float64]:
+    """Divergences (bits) of one model at the listed locations, from ``samples`` draws each.
+
+    The estimator takes θ modulo 2π itself (:func:`knn_divergence`).
+    """
     bits = np.full(locations.size, np.nan)
-    for j, location in enumerate(locations):
-        X = observed[location]
-        m_of[j] = m = max(len(X), protocol.min_samples)
+    for j, (location, m) in enumerate(zip(locations, samples, strict=True)):
         rng = np.random.default_rng([protocol.seed, *stream, int(location)])
-        Y = draw(int(location), m, rng)
-        if Y is None:
-            continue
-        Y[:, 0] = wrap_angle(Y[:, 0])
-        bits[j] = knn_divergence(X, Y, protocol.k, scale=default_scale(X, X), random_state=rng)
-    return m_of, bits
+        Y = draw(int(location), int(m), rng)
+        if Y is not None:
+            X = observed[location]
+            bits[j] = knn_divergence(X, Y, protocol.k, scale=default_scale(X, X), random_state=rng)
+    return bits
 
 
 def _millimetres(value: float | None) -> int:
@@ -321,6 +326,10 @@ class _Scorer:
     protocol: Protocol
     bar: tqdm
     frames: list[pd.DataFrame] = field(default_factory=list)
+    counts: NDArray[np.int64] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.counts = np.array([len(X) for X in self.observed], dtype=np.int64)
 
     def __call__(
         self,
@@ -331,8 +340,9 @@ class _Scorer:
         at: NDArray[np.int64],
     ) -> None:
         stream = (self.index, METHODS.index(method), _millimetres(spacing), _millimetres(kernel))
-        m, bits = _score(self.observed, at, draw, self.protocol, stream)
-        n = np.array([len(self.observed[i]) for i in at], dtype=np.int64)
+        n = self.counts[at]
+        m = np.maximum(n, self.protocol.min_samples)
+        bits = _score(self.observed, at, m, draw, self.protocol, stream)
         frame = {
             "day": self.day,
             "protocol": self.name,
@@ -420,8 +430,7 @@ def _score_protocol(
 ) -> None:
     """Every model of one protocol: dense CLiFF and histogram, then each sparse reconstruction."""
     protocol, dense = score.protocol, score.dense
-    n = np.array([len(X) for X in score.observed])
-    scored_at = np.flatnonzero(n >= max(protocol.min_observations, protocol.k + 1))
+    scored_at = np.flatnonzero(score.counts >= max(protocol.min_observations, protocol.k + 1))
     p_bar = dense.dataset["motion_probability"].to_numpy() if stations else None
     hist = HistogramMap.from_observations(
         Grid.points(dense.x, dense.y),
@@ -430,8 +439,10 @@ def _score_protocol(
         protocol.theta_bin,
         protocol.speed_bin,
     )
-    score("cliff", protocol.step, None, _map_sampler(dense, p_bar), scored_at)
-    score("histogram", protocol.step, None, _histogram_sampler(hist, p_bar), scored_at)
+    cliff = _with_motion_probability(_map_sampler(dense), p_bar)
+    score("cliff", protocol.step, None, cliff, scored_at)
+    histogram = _with_motion_probability(_histogram_sampler(hist), p_bar)
+    score("histogram", protocol.step, None, histogram, scored_at)
     if dense.grid_shape is None:
         return
     for spacing in protocol.spacings:
@@ -442,7 +453,7 @@ def _score_protocol(
         sparse = sparse_map(dense, spacing)
         evaluation.reconstructions[(score.name, spacing, "sparse", None)] = sparse
         interp = hist.interpolate(keep, spacing)
-        score("hist_interp", spacing, None, _histogram_sampler(interp, None), targets)
+        score("hist_interp", spacing, None, _histogram_sampler(interp), targets)
         for kernel in protocol.kernels:
             for method in ("mc", "nw"):
                 rebuilt = impute(
@@ -457,4 +468,4 @@ def _score_protocol(
                 if not (np.allclose(rebuilt.x, dense.x) and np.allclose(rebuilt.y, dense.y)):
                     raise RuntimeError("the imputed grid differs from the dense grid")
                 evaluation.reconstructions[(score.name, spacing, method, kernel)] = rebuilt
-                score(method, spacing, kernel, _map_sampler(rebuilt, None), targets)
+                score(method, spacing, kernel, _map_sampler(rebuilt), targets)

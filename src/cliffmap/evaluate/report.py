@@ -300,18 +300,19 @@ def write_report(
                 title = f"{day}: rebuilt from a {spacing:g} m sub-grid"
                 path = folder / f"reconstruction_{_slug(spacing)}m.png"
                 figure(path, reconstruction_figure(*parts, title))
-    text(directory / "REPORT.md", _report_text(evaluations, protocol, tables, table_kernel, notes))
+    report = _report_text(results, evaluations, protocol, tables, table_kernel, notes)
+    text(directory / "REPORT.md", report)
     return written
 
 
 def _report_text(
+    results: pd.DataFrame,
     evaluations: dict[str, DayEvaluation],
     protocol: Protocol,
     tables: dict[str, pd.DataFrame],
     table_kernel: float,
     notes: dict[str, str] | None,
 ) -> str:
-    results = pd.concat([e.results for e in evaluations.values()], ignore_index=True)
     counts = results.groupby("protocol")["n_observations"].describe()[["min", "50%", "max"]]
     samples = results.groupby("protocol")["n_samples"].describe()[["min", "50%", "max"]]
     paper = pd.DataFrame([PAPER_TABLE_I_MEAN], index=["paper (Table I mean)"])
