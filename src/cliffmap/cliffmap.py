@@ -248,22 +248,7 @@ class CliffMap:
         An existing file of the same name is replaced only once the new one is
         complete, so an interrupted save never leaves a half-written map.
         """
-        target = Path(path)
-        encoding = {
-            name: {"zlib": True, "complevel": 4}
-            for name, var in self.dataset.data_vars.items()
-            if var.dtype.kind == "f" and var.ndim > 1
-        }
-        # through the store rather than ``to_netcdf``, which imports dask.distributed
-        # (~0.4 s) only to look for a scheduler's lock; the values are computed first
-        dataset = self.dataset.compute()
-        with atomic_path(target) as tmp:
-            store = H5NetCDFStore.open(tmp, mode="w", lock=threading.Lock())
-            try:
-                dataset.dump_to_store(store, encoding=encoding)
-            finally:
-                store.close()
-        return target
+        return write_netcdf(self.dataset, Path(path))
 
     def equals(self, other: CliffMap) -> bool:
         """Whether both maps hold identical values and attributes."""
@@ -356,6 +341,25 @@ def load(path: str | os.PathLike[str]) -> CliffMap:
     ds = read_netcdf(path)
     _check_layout(ds, path)
     return CliffMap(ds)
+
+
+def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
+    """Write ``dataset`` as netCDF-4 atomically, its per-component float arrays compressed."""
+    encoding = {
+        name: {"zlib": True, "complevel": 4}
+        for name, var in dataset.data_vars.items()
+        if var.dtype.kind == "f" and "component" in var.dims
+    }
+    # through the store rather than ``to_netcdf``, which imports dask.distributed
+    # (~0.4 s) only to look for a scheduler's lock; the values are computed first
+    dataset = dataset.compute()
+    with atomic_path(target) as tmp:
+        store = H5NetCDFStore.open(tmp, mode="w", lock=threading.Lock())
+        try:
+            dataset.dump_to_store(store, encoding=encoding)
+        finally:
+            store.close()
+    return target
 
 
 def read_netcdf(path: Path) -> xr.Dataset:

@@ -31,9 +31,8 @@ import xarray as xr
 from numpy.typing import ArrayLike, NDArray
 
 from cliffmap.build import build_map
-from cliffmap.cliffmap import CliffMap, _check_layout, read_netcdf
+from cliffmap.cliffmap import CliffMap, _check_layout, read_netcdf, write_netcdf
 from cliffmap.errors import InputError, MapFormatError
-from cliffmap.fileutil import atomic_path
 from cliffmap.grid import Grid
 from cliffmap.observations import estimate_period, validate
 
@@ -192,15 +191,7 @@ class TimeOfDayMaps:
     # --------------------------------------------------------------- files
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write all windows to one netCDF-4 file, atomically."""
-        target = Path(path)
-        encoding = {
-            name: {"zlib": True, "complevel": 4}
-            for name, var in self.dataset.data_vars.items()
-            if var.dtype.kind == "f" and var.ndim > 2
-        }
-        with atomic_path(target) as tmp:
-            self.dataset.to_netcdf(tmp, engine="h5netcdf", encoding=encoding)
-        return target
+        return write_netcdf(self.dataset, Path(path))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TimeOfDayMaps:
