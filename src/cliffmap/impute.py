@@ -45,7 +45,7 @@ from numpy.typing import NDArray
 
 from cliffmap import swgmm
 from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, fit_locations
-from cliffmap.circular import wrap_angle
+from cliffmap.circular import circular_mean
 from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.grid import Grid
@@ -220,10 +220,9 @@ def _nadaraya_watson(
     draws = np.zeros((n_samples, active.size, 2))
     draws[rounds, slots] = sources.draw(active[slots], rng)
     w = k[active][None, :] * moving
-    total = w.sum(axis=1)
-    theta = np.arctan2((w * np.sin(draws[..., 0])).sum(1), (w * np.cos(draws[..., 0])).sum(1))
-    speed = (w * draws[..., 1]).sum(1) / total
-    X = np.column_stack([wrap_angle(theta), speed])
+    theta = circular_mean(draws[..., 0], weights=w, axis=1)
+    speed = (w * draws[..., 1]).sum(1) / w.sum(axis=1)
+    X = np.column_stack([theta, speed])
     return X, p_bar, trust_nw(distance, sigma)
 
 
