@@ -43,6 +43,7 @@ from xarray.backends import H5NetCDFStore
 from cliffmap import query
 from cliffmap.errors import MapFormatError
 from cliffmap.fileutil import atomic_path
+from cliffmap.grid import Grid
 
 __all__ = ["FORMAT_VERSION", "CliffMap", "load"]
 
@@ -184,6 +185,19 @@ class CliffMap:
         if "grid_nx" in attrs and "grid_ny" in attrs:
             return int(attrs["grid_ny"]), int(attrs["grid_nx"])
         return None
+
+    @property
+    def grid(self) -> Grid:
+        """The map's locations as a :class:`~cliffmap.grid.Grid`: regular if it was built on one.
+
+        Association with it (:func:`~cliffmap.grid.associate`) is then the
+        build's own, on the fast path of a regular grid.
+        """
+        step = float(self.dataset.attrs.get("step", np.nan))
+        shape = self.grid_shape
+        if shape is not None and np.isfinite(step) and step > 0:
+            return Grid(self.x, self.y, step, shape)
+        return Grid.points(self.x, self.y)
 
     def mixture(
         self, location: int

@@ -80,7 +80,7 @@ from cliffmap.circular import TWO_PI, angle_difference, wrap_angle
 from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
-from cliffmap.grid import Grid, associate, motion_times
+from cliffmap.grid import associate, motion_times
 from cliffmap.observations import validate
 from cliffmap.swgmm import _precision, logsumexp, winding_range
 
@@ -149,14 +149,6 @@ def _fit_params(ds: xr.Dataset) -> dict[str, Any]:
         params = {}
     defaults = SWGMM().get_params()
     return {k: v for k, v in params.items() if k in defaults} if isinstance(params, dict) else {}
-
-
-def _grid(cliffmap: CliffMap) -> Grid:
-    step = float(cliffmap.dataset.attrs.get("step", np.nan))
-    shape = cliffmap.grid_shape
-    if shape is not None and np.isfinite(step) and step > 0:
-        return Grid(cliffmap.x, cliffmap.y, step, shape)
-    return Grid.points(cliffmap.x, cliffmap.y)
 
 
 class _Mixtures:
@@ -488,7 +480,7 @@ def update_details(
     mu_all = np.stack([ds["mean_theta"].to_numpy(), ds["mean_speed"].to_numpy()], -1)
     cov_all = ds["covariance"].to_numpy()
 
-    grid = _grid(cliffmap)
+    grid = cliffmap.grid
     loc, idx = associate(grid, obs["x"].to_numpy(), obs["y"].to_numpy(), float(radius))
     speed = obs["speed"].to_numpy()
     moving = speed[idx] > 0

@@ -68,7 +68,7 @@ from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.evaluate.divergence import default_scale, knn_divergence
 from cliffmap.evaluate.histogram import HistogramMap
-from cliffmap.grid import Grid, associate
+from cliffmap.grid import associate
 from cliffmap.impute import impute, sparse_map, subgrid
 
 __all__ = [
@@ -234,7 +234,7 @@ def location_observations(
     """
     table = observations if include_empty else observations[observations["speed"] > 0]
     loc, idx = associate(  # sorted by location
-        Grid.points(cliffmap.x, cliffmap.y),
+        cliffmap.grid,
         table["x"].to_numpy(),
         table["y"].to_numpy(),
         radius,
@@ -433,7 +433,7 @@ def _score_protocol(
     scored_at = np.flatnonzero(score.counts >= max(protocol.min_observations, protocol.k + 1))
     p_bar = dense.dataset["motion_probability"].to_numpy() if stations else None
     hist = HistogramMap.from_observations(
-        Grid.points(dense.x, dense.y),
+        dense.grid,
         fit,
         protocol.radius,
         protocol.theta_bin,
