@@ -30,11 +30,11 @@ import numpy as np
 import pandas as pd
 
 import cliffmap
-from cliffmap import build as build_module
-from cliffmap import tiles as tiles_module
+from cliffmap.build import driver as build_module
+from cliffmap.build import tiles as tiles_module
 from cliffmap.circular import angle_difference
 from cliffmap.fit import batch
-from cliffmap.io import edinburgh, generic, readers
+from cliffmap.io.observations import edinburgh, generic, readers
 from cliffmap.observations import concatenate
 from cliffmap.swgmm import logpdf
 

@@ -6,7 +6,7 @@
 For the hours 9..19 of 24 Oct 2012, in order, every model folds in that hour's train split
 and is scored on the *next* hour's test split (other people, split by person id):
 
-* ``online λ`` — :func:`cliffmap.online.update` of the running map (decay λ), started
+* ``online λ`` — :func:`cliffmap.use.online.update` of the running map (decay λ), started
   from :func:`cliffmap.build_map` on hour 9;
 * ``refit all`` — :func:`cliffmap.build_map` on every train split so far;
 * ``refit hour`` — :func:`cliffmap.build_map` on that hour's train split alone;
@@ -35,10 +35,10 @@ import numpy as np
 import pandas as pd
 
 import cliffmap
-from cliffmap import online
 from cliffmap.grid import Grid
-from cliffmap.io import map_csv
+from cliffmap.io.maps import csv as map_csv
 from cliffmap.observations import concatenate
+from cliffmap.use import online
 
 HOURS = range(9, 20)
 STEP = RADIUS = 1.0

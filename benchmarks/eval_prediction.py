@@ -6,7 +6,7 @@ DATA_DIR is the shared data folder (default ``../shared/data`` beside the
 repository).  For each data set two maps are used: one built here with
 :func:`cliffmap.build_map` from training tracks, and the reference map that
 CLiFF-LHMP ships.  Predictions start 3.2 s into each test track
-(:func:`cliffmap.predict.split_tracks`), 20 rollouts per track, seed 0.
+(:func:`cliffmap.use.predict.split_tracks`), 20 rollouts per track, seed 0.
 
 * THÖR1 / THÖR3 (one run each, 2.5 Hz): track ids split 50/50 at random
   (seed 0); the map is built from one half (0.5 m grid, 0.5 m radius, as the
@@ -33,9 +33,9 @@ import numpy as np
 import pandas as pd
 
 import cliffmap
-from cliffmap.io.map_csv import read_csv
+from cliffmap.io.maps.csv import read_csv
 from cliffmap.observations import concatenate
-from cliffmap.predict import evaluate
+from cliffmap.use.predict import evaluate
 
 SEED = 0
 ATC_TEST_TRACKS = 400

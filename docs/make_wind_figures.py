@@ -21,7 +21,7 @@ import numpy as np
 import cliffmap
 from cliffmap import plot
 from cliffmap.evaluate.stability import stability
-from cliffmap.impute import impute
+from cliffmap.use.impute import impute
 
 folder = Path(sys.argv[1])
 GRID = {"step": 0.25, "bounds": (0.0, 4.0, 0.0, 3.5)}

@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from cliffmap.cli import cli
-from cliffmap.cliffmap import load
+from cliffmap.cli.commands import cli
+from cliffmap.map import load
 
 COMMANDS = ["build", "info", "plot", "export", "demo", "impute", "stability", "evaluate", "predict"]
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import mahalanobis as scipy_mahalanobis
 
-from cliffmap.cliffmap import CliffMap
-from cliffmap.cost import mahalanobis, path_cost
+from cliffmap.map import CliffMap
+from cliffmap.use.cost import mahalanobis, path_cost
 
 TWO_PI = 2 * np.pi
 
@@ -185,7 +185,7 @@ def test_path_with_headings_turns_in_place_and_refuses_a_bad_resolution():
 
 def test_path_cost_on_a_map_read_from_csv(tmp_path):
     """A CSV map has neither step nor radius: the pieces are its location spacing long."""
-    from cliffmap.io.map_csv import read_csv, write_csv
+    from cliffmap.io.maps.csv import read_csv, write_csv
 
     flow_map = one_flow(0.0)
     from_csv = read_csv(write_csv(flow_map, tmp_path / "map.csv"))

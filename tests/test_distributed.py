@@ -9,14 +9,14 @@ import xarray as xr
 from click.testing import CliRunner
 
 from cliffmap import build_map
-from cliffmap.build import build_tiled, plan_for_store, plan_for_table
-from cliffmap.cli import cli
+from cliffmap.build.driver import build_tiled, plan_for_store, plan_for_table
+from cliffmap.build.tiles import TableSource, split_tiles
+from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
 from cliffmap.grid import Grid
-from cliffmap.ingest import ingest
 from cliffmap.io import read
+from cliffmap.io.ingest import ingest
 from cliffmap.observations import concatenate, validate
-from cliffmap.tiles import TableSource, split_tiles
 
 TWO_PI = 2 * np.pi
 

@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from cliffmap.build import build_map
-from cliffmap.cli import cli
+from cliffmap.build.driver import build_map
+from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
 from cliffmap.evaluate.protocol import (
     COLUMNS,
@@ -19,7 +19,7 @@ from cliffmap.evaluate.protocol import (
     split_tracks,
 )
 from cliffmap.evaluate.report import SUMMARY_COLUMNS, summary, table_one
-from cliffmap.impute import sparse_map
+from cliffmap.use.impute import sparse_map
 
 TWO_PI = 2 * np.pi
 

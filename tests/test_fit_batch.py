@@ -8,7 +8,7 @@ import pytest
 
 import cliffmap
 from cliffmap import SWGMM, datasets
-from cliffmap import build as build_module
+from cliffmap.build import driver as build_module
 from cliffmap.circular import angle_difference
 from cliffmap.fit import expectation_maximisation
 from cliffmap.fit.batch import fit_many

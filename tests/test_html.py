@@ -19,12 +19,12 @@ import pytest
 from click.testing import CliRunner
 
 from cliffmap.circular import TWO_PI
-from cliffmap.cli import cli
-from cliffmap.cliffmap import CliffMap
-from cliffmap.plot import arrow_scale, mode_table
+from cliffmap.cli.commands import cli
+from cliffmap.map import CliffMap
+from cliffmap.plot.layers import arrow_scale, mode_table
 
 pytest.importorskip("plotly", reason="plotly not installed: pip install 'cliffmap[html]'")
-from cliffmap.io.map_html import DIV_ID, hover_texts, html_figure, write_html
+from cliffmap.io.maps.html import DIV_ID, hover_texts, html_figure, write_html
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = (

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from cliffmap.circular import angle_difference
-from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
-from cliffmap.impute import impute, sparse_map, trust_mc, trust_nw
+from cliffmap.map import CliffMap
+from cliffmap.use.impute import impute, sparse_map, trust_mc, trust_nw
 
 COV = np.diag([0.01, 0.005])
 

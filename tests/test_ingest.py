@@ -8,12 +8,12 @@ import pytest
 from click.testing import CliRunner
 
 from cliffmap import datasets
-from cliffmap.cli import cli, read_inputs
+from cliffmap.cli.commands import cli, read_inputs
 from cliffmap.errors import InputError
-from cliffmap.ingest import StepMedian, ingest
 from cliffmap.io import read
+from cliffmap.io.ingest import StepMedian, ingest
+from cliffmap.io.store import ObservationStore, is_store
 from cliffmap.observations import concatenate, estimate_period
-from cliffmap.store import ObservationStore, is_store
 
 
 def _atc_file(path, rng, n_tracks=40, steps=30, start=1351038020.0):
@@ -114,7 +114,7 @@ def test_a_bad_line_is_reported_as_reading_the_file_would(tmp_path, atc_files):
 
 def test_an_interrupted_ingest_keeps_the_old_store(tmp_path, atc_files, monkeypatch):
     old = ingest(atc_files[:1], tmp_path / "store")
-    import cliffmap.ingest as module
+    import cliffmap.io.ingest as module
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

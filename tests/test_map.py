@@ -6,10 +6,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cliffmap.build import build_map
+from cliffmap.build.driver import build_map
 from cliffmap.circular import angle_difference
-from cliffmap.cliffmap import FORMAT_VERSION, CliffMap, load
 from cliffmap.errors import InputError, MapFormatError
+from cliffmap.map import FORMAT_VERSION, CliffMap, load
 from cliffmap.observations import velocities_from_tracks
 
 TWO_PI = 2 * np.pi

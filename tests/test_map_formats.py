@@ -11,12 +11,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import cliffmap.io.map_csv as map_csv
-import cliffmap.io.map_xml as map_xml
-from cliffmap.cliffmap import CliffMap
+import cliffmap.io.maps.csv as map_csv
+import cliffmap.io.maps.xml as map_xml
 from cliffmap.errors import InputError, MapFormatError
-from cliffmap.io.map_csv import read_csv, write_csv
-from cliffmap.io.map_xml import read_xml, write_xml
+from cliffmap.io.maps.csv import read_csv, write_csv
+from cliffmap.io.maps.xml import read_xml, write_xml
+from cliffmap.map import CliffMap
 
 TWO_PI = 2.0 * np.pi
 COMPONENT_VARIABLES = ("weight", "mean_theta", "mean_speed", "covariance", "n_components")

@@ -15,16 +15,16 @@ import yaml
 from click.testing import CliRunner
 from PIL import Image
 
-from cliffmap import impute as impute_module
-from cliffmap.build import build_map
+from cliffmap.build.driver import build_map
 from cliffmap.circular import angle_difference
-from cliffmap.cli import cli
-from cliffmap.cliffmap import CliffMap, load
+from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
-from cliffmap.impute import impute, sparse_map, trust_nw
+from cliffmap.map import CliffMap, load
 from cliffmap.observations import validate
 from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, mask_occupied
-from cliffmap.plot import plot_modes, plot_occupancy
+from cliffmap.plot.layers import plot_modes, plot_occupancy
+from cliffmap.use import impute as impute_module
+from cliffmap.use.impute import impute, sparse_map, trust_nw
 
 TWO_PI = 2 * np.pi
 
@@ -487,8 +487,8 @@ def test_cli_bad_occupancy_is_one_line_and_no_output(tmp_path, walled_inputs):
 
 
 def test_tiled_builds_see_the_walls_as_the_build_in_memory(rng):
-    from cliffmap.build import build_tiled, plan_for_table
-    from cliffmap.tiles import TableSource
+    from cliffmap.build.driver import build_tiled, plan_for_table
+    from cliffmap.build.tiles import TableSource
 
     obs = validate(_two_flows_beside_a_wall(rng))
     options = {"step": 0.5, "radius": 1.0, "occupancy": _wall_grid()}

@@ -1,4 +1,4 @@
-"""Online updates (cliffmap.online): sufficient-statistics EM with decay, new components."""
+"""Online updates (cliffmap.use.online): sufficient-statistics EM with decay, new components."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import pandas as pd
 import pytest
 
 import cliffmap
-import cliffmap.io.map_csv
-from cliffmap import online
+import cliffmap.io.maps.csv
 from cliffmap.errors import InputError
+from cliffmap.use import online
 
 TWO_PI = 2 * np.pi
 
@@ -170,7 +170,7 @@ def test_atc_next_hour_improves_and_reference_maps_update(data_dir):
     assert both.sum() > 500
     assert np.mean(after[both]) > np.mean(before[both]) + 0.1
     # a foreign map (Zhu et al.'s online CSV: no moving count, no durations) can be updated
-    reference = cliffmap.io.map_csv.read_csv(
+    reference = cliffmap.io.maps.csv.read_csv(
         root / "reference_cliffmaps_online" / "atc_1024_9_10.csv", layout="online", invalid="drop"
     )
     with pytest.raises(InputError, match="radius"):

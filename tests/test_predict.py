@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 
 from cliffmap.circular import angle_difference
-from cliffmap.cliffmap import CliffMap
-from cliffmap.predict import (
+from cliffmap.map import CliffMap
+from cliffmap.use.predict import (
     Rollouts,
     constant_velocity,
     current_motion,
@@ -210,7 +210,7 @@ def test_evaluate_straight_walkers_in_their_own_flow_have_no_error():
 
 def test_evaluate_on_thor_with_the_reference_map(data_dir):
     from cliffmap.io import read
-    from cliffmap.io.map_csv import read_csv
+    from cliffmap.io.maps.csv import read_csv
 
     root = data_dir / "thor-cliff-lhmp"
     flow_map = read_csv(root / "reference_cliffmaps" / "thor1_cliff.csv", invalid="drop")
@@ -226,8 +226,8 @@ def test_evaluate_on_thor_with_the_reference_map(data_dir):
 def test_cli_predict_writes_seeded_rollouts_and_refuses_bad_input(tmp_path):
     from click.testing import CliRunner
 
-    from cliffmap.cli import cli
-    from cliffmap.io.map_csv import write_csv
+    from cliffmap.cli.commands import cli
+    from cliffmap.io.maps.csv import write_csv
 
     map_nc, map_csv = tmp_path / "flow.nc", tmp_path / "flow.csv"
     uniform_flow(0.3, extent=5.0).save(map_nc)
@@ -260,7 +260,7 @@ def test_cli_predict_writes_seeded_rollouts_and_refuses_bad_input(tmp_path):
 
 def test_sampler_locations_match_brute_force():
     """Highest q̄ within the radius, ties by distance, over random points and a random map."""
-    from cliffmap.predict import _Sampler
+    from cliffmap.use.predict import _Sampler
 
     rng = np.random.default_rng(5)
     n = 60
@@ -310,7 +310,7 @@ def test_rollouts_count_the_steps_guided_by_the_map():
 def test_cli_predict_refuses_an_empty_map_and_notes_tracks_off_the_map(tmp_path):
     from click.testing import CliRunner
 
-    from cliffmap.cli import cli
+    from cliffmap.cli.commands import cli
 
     empty = CliffMap.from_components([0.0, 1.0], [0.0, 0.0], [[], []], [[], []], [[], []],
                                      [0.5, 0.5], [1.0, 1.0], attrs={"step": 1.0})  # fmt: skip

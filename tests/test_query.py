@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cliffmap import swgmm
-from cliffmap.cliffmap import CliffMap
+from cliffmap.map import CliffMap
 
 TWO_PI = 2 * np.pi
 

@@ -14,7 +14,7 @@ import pytest
 
 from cliffmap.errors import InputError
 from cliffmap.io import FORMATS, detect_format, read
-from cliffmap.io.edinburgh import MAX_SPEED
+from cliffmap.io.observations.edinburgh import MAX_SPEED
 
 
 def _data_dir() -> Path | None:

@@ -7,8 +7,9 @@ import pytest
 from click.testing import CliRunner
 
 import cliffmap
-from cliffmap.cli import cli
-from cliffmap.io import map_csv, map_xml
+from cliffmap.cli.commands import cli
+from cliffmap.io.maps import csv as map_csv
+from cliffmap.io.maps import xml as map_xml
 
 pytestmark = pytest.mark.slow
 

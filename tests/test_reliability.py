@@ -14,8 +14,8 @@ import pandas as pd
 import pytest
 
 from cliffmap import SWGMM, build_map, datasets
-from cliffmap import build as build_module
-from cliffmap.cli import checkpoint_dir
+from cliffmap.build import driver as build_module
+from cliffmap.cli.commands import checkpoint_dir
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "cliffmap"
 

@@ -11,12 +11,12 @@ import pytest
 from click.testing import CliRunner
 
 from cliffmap.circular import angle_difference
-from cliffmap.cli import cli
-from cliffmap.cliffmap import load
+from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
 from cliffmap.io import detect_format, read
-from cliffmap.io.map_xml import read_xml
-from cliffmap.io.rosbag import PEOPLE_DEFINITIONS
+from cliffmap.io.maps.xml import read_xml
+from cliffmap.io.observations.rosbag import PEOPLE_DEFINITIONS
+from cliffmap.map import load
 
 rosbags = pytest.importorskip(
     "rosbags", reason="rosbags not installed: pip install 'cliffmap[ros]'"

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from cliffmap.cli import cli
-from cliffmap.cliffmap import CliffMap
+from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
 from cliffmap.evaluate.stability import discretised, stability, symmetric_kl
+from cliffmap.map import CliffMap
 
 
 def _map(thetas, x=None):

@@ -1,4 +1,4 @@
-"""Time-of-day maps (cliffmap.temporal) and the CLI of time: build --window, update."""
+"""Time-of-day maps (cliffmap.use.temporal) and the CLI of time: build --window, update."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import pytest
 from click.testing import CliRunner
 
 import cliffmap
-from cliffmap import online
-from cliffmap.cli import cli
+from cliffmap.cli.commands import cli
 from cliffmap.errors import MapFormatError
-from cliffmap.temporal import TimeOfDayMaps, time_of_day
+from cliffmap.use import online
+from cliffmap.use.temporal import TimeOfDayMaps, time_of_day
 
 TWO_PI = 2 * np.pi
 MIDNIGHT = 1_351_004_400.0  # 2012-10-24 00:00 in Osaka (UTC+9), Unix epoch s

@@ -8,11 +8,11 @@
 
 from cliffmap._version import __version__
 from cliffmap.build import build_map
-from cliffmap.cliffmap import CliffMap, load
 from cliffmap.datasets import example_path
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.fit import SWGMM
 from cliffmap.io import read
+from cliffmap.map import CliffMap, load
 
 __all__ = [
     "SWGMM",

@@ -175,7 +175,7 @@ class HistogramMap:
         """Rebuild every location from the kept ones by bilinear weights on their sub-grid.
 
         The kept locations form a regular sub-grid of ``spacing`` m from the
-        first location (as :func:`cliffmap.impute.sparse_map` keeps them);
+        first location (as :func:`cliffmap.use.impute.sparse_map` keeps them);
         each location blends the normalised histograms of the (up to) four
         kept nodes around it — the paper's "4 nearest histograms" baseline.
         Nodes outside the sub-grid or without observations are left out and

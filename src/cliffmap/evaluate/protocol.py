@@ -15,7 +15,7 @@ observations there and ``m`` samples drawn from each model of that location:
     locations (the 4-nearest-histogram reconstruction baseline);
 ``mc``, ``nw``
     the dense map rebuilt from its sparse sub-grid by Monte Carlo or
-    Nadaraya–Watson imputation (:mod:`cliffmap.impute`), for every kernel size
+    Nadaraya–Watson imputation (:mod:`cliffmap.use.impute`), for every kernel size
     of the sweep (Fig. 9).
 
 Reconstructions (``hist_interp``, ``mc``, ``nw``) are scored at the locations
@@ -62,14 +62,14 @@ from numpy.typing import NDArray
 from tqdm.auto import tqdm
 
 from cliffmap import swgmm
-from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, build_map
+from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS, build_map
 from cliffmap.circular import TWO_PI
-from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.evaluate.divergence import default_scale, knn_divergence
 from cliffmap.evaluate.histogram import HistogramMap
 from cliffmap.grid import associate
-from cliffmap.impute import impute, sparse_map, subgrid
+from cliffmap.map import CliffMap
+from cliffmap.use.impute import impute, sparse_map, subgrid
 
 __all__ = [
     "COLUMNS",

@@ -14,10 +14,10 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from cliffmap import plot as plots
-from cliffmap.cliffmap import CliffMap
 from cliffmap.evaluate.protocol import DayEvaluation, Protocol
 from cliffmap.fileutil import atomic_path
+from cliffmap.map import CliffMap
+from cliffmap.plot import layers as plots
 
 __all__ = [
     "PAPER_TABLE_I_MEAN",

@@ -27,8 +27,8 @@ from numpy.typing import NDArray
 
 from cliffmap import swgmm
 from cliffmap.circular import TWO_PI
-from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
+from cliffmap.map import CliffMap
 
 __all__ = ["MAX_STATES", "discretised", "stability", "symmetric_kl"]
 

@@ -1,26 +1,26 @@
-"""Observation readers: every supported file format to a validated observations table.
+"""Files in and out: observation readers (:mod:`cliffmap.io.observations`), map formats
+(:mod:`cliffmap.io.maps`) and the partitioned observation store (:mod:`cliffmap.io.store`,
+:mod:`cliffmap.io.ingest`).
+
+The observation readers' entry points are re-exported here:
 
 >>> from cliffmap.io import read
 >>> observations = read("tracks.24Aug.txt")            # doctest: +SKIP
-
-:func:`read` picks the reader by ``format`` (one of :data:`FORMATS`, default
-``"auto"``: :func:`detect_format`).  The tables are described in
-:mod:`cliffmap.observations`.
 """
 
-from cliffmap.io.detect import detect_format
-from cliffmap.io.edinburgh import read_edinburgh
-from cliffmap.io.generic import read_generic_csv
-from cliffmap.io.readers import (
+from cliffmap.io.observations import (
     FORMATS,
+    detect_format,
     read,
     read_atc,
+    read_edinburgh,
     read_eth_ucy,
+    read_generic_csv,
+    read_rosbag,
     read_station,
     read_thor,
     read_thor_magni,
 )
-from cliffmap.io.rosbag import read_rosbag
 
 __all__ = [
     "FORMATS",

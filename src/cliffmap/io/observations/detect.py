@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from cliffmap.errors import InputError
-from cliffmap.io.rosbag import looks_like_rosbag
-from cliffmap.io.tables import sniff_delimiter, split_line
-from cliffmap.io.text import read_bytes
+from cliffmap.io.observations.rosbag import looks_like_rosbag
+from cliffmap.io.observations.tables import sniff_delimiter, split_line
+from cliffmap.io.observations.text import read_bytes
 
 __all__ = ["detect_format", "refuse_map"]
 
@@ -64,7 +64,7 @@ def _refuse_map(data: bytes, lines: list[str], path: object) -> None:
 
 
 def _undecided(path: object, why: str) -> InputError:
-    from cliffmap.io.readers import FORMATS  # the registry imports this module
+    from cliffmap.io.observations.readers import FORMATS  # the registry imports this module
 
     choices = ", ".join(name for name in FORMATS if name != "auto")
     return InputError(

@@ -44,11 +44,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cliffmap import swgmm
-from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, fit_locations
+from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS, fit_locations
 from cliffmap.circular import circular_mean
-from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.grid import Grid
+from cliffmap.map import CliffMap
 from cliffmap.occupancy import OccupancyGrid, mask_occupied
 
 __all__ = ["MIN_MOVING", "impute", "sparse_map", "subgrid", "trust_mc", "trust_nw"]

@@ -44,7 +44,7 @@ import numpy as np
 import pandas as pd
 
 from cliffmap.errors import InputError
-from cliffmap.io._common import PEDESTRIAN_MAX_SPEED, choice, finish, positive
+from cliffmap.io.observations._common import PEDESTRIAN_MAX_SPEED, choice, finish, positive
 from cliffmap.observations import estimate_period, from_velocity_components, velocities_from_tracks
 
 __all__ = ["MESSAGE_TYPES", "PEOPLE_DEFINITIONS", "bag_path", "looks_like_rosbag", "read_rosbag"]

@@ -71,10 +71,10 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from cliffmap.circular import angle_difference, circular_mean, wrap_angle
-from cliffmap.cost import cell_size
+from cliffmap.use.cost import cell_size
 
 if TYPE_CHECKING:
-    from cliffmap.cliffmap import CliffMap
+    from cliffmap.map import CliffMap
 
 __all__ = [
     "BETA",

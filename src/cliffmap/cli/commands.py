@@ -368,7 +368,7 @@ def build(
     Finished tiles of locations are kept in a hidden folder beside the output
     (.MAP.nc.checkpoint) until the map is written; after an interruption,
     the same command with --resume fits only what is left.  With --window,
-    one map per window of the clock is written (cliffmap.temporal), without
+    one map per window of the clock is written (cliffmap.use.temporal), without
     checkpoints.
 
     INPUTS may instead be one observation store (`cliffmap ingest`): the map
@@ -376,7 +376,7 @@ def build(
     on Dask with --dask (a local cluster of --jobs workers) or --scheduler.
     The map is the same as from the files in memory.
     """
-    from cliffmap.build import DEFAULT_MIN_OBSERVATIONS, build_map
+    from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS, build_map
 
     out = _output_path(output)
     if window is not None and resume:
@@ -395,7 +395,7 @@ def build(
         "sensor": sensor,
         "occupancy": occupancy,
     }
-    from cliffmap.store import is_store
+    from cliffmap.io.store import is_store
 
     if any(is_store(p) for p in inputs) or use_dask or scheduler or tile:
         if resume or window is not None:
@@ -411,7 +411,7 @@ def build(
     else:
         observations = read_inputs(inputs, fmt, explicit, **common)
         if window is not None:
-            from cliffmap.temporal import TimeOfDayMaps
+            from cliffmap.use.temporal import TimeOfDayMaps
 
             maps = TimeOfDayMaps.build(
                 observations,
@@ -458,11 +458,11 @@ def _build_in_tiles(
     """
     import os
 
-    from cliffmap.build import build_tiled, plan_for_store, plan_for_table
-    from cliffmap.distributed import client_for
+    from cliffmap.build.distributed import client_for
+    from cliffmap.build.driver import build_tiled, plan_for_store, plan_for_table
+    from cliffmap.build.tiles import DEFAULT_TILE, TableSource
+    from cliffmap.io.store import ObservationStore, is_store
     from cliffmap.observations import validate
-    from cliffmap.store import ObservationStore, is_store
-    from cliffmap.tiles import DEFAULT_TILE, TableSource
 
     explicit, common = reader
     if is_store(inputs[0]) and len(inputs) == 1:
@@ -525,7 +525,7 @@ def ingest(
     whose velocities come from differencing tracks).  `cliffmap build STORE`
     then builds the map the files would give, tile by tile.
     """
-    from cliffmap.ingest import ingest as ingest_files
+    from cliffmap.io.ingest import ingest as ingest_files
 
     explicit = _parse_reader_options(reader_options)
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
@@ -619,9 +619,9 @@ def update(
     jobs: int,
     output: str,
 ) -> None:
-    """Fold the observations of INPUTS into MAP_FILE without refitting (cliffmap.online)."""
-    from cliffmap.cliffmap import load
-    from cliffmap.online import update_details
+    """Fold the observations of INPUTS into MAP_FILE without refitting (cliffmap.use.online)."""
+    from cliffmap.map import load
+    from cliffmap.use.online import update_details
 
     out = _output_path(output)
     old = load(map_file)
@@ -642,7 +642,7 @@ def update(
 @_user_errors
 def info(map_file: str, as_json: bool) -> None:
     """Describe a map: grid, fitted locations, components per location, p range."""
-    from cliffmap.cliffmap import load
+    from cliffmap.map import load
 
     facts = describe(load(map_file))
     if as_json:
@@ -723,10 +723,10 @@ def plot(
     """Draw a map layer to a figure file."""
     import matplotlib.pyplot as plt
 
-    from cliffmap import plot as plots
-    from cliffmap.cliffmap import load
     from cliffmap.grid import Grid, associate
+    from cliffmap.map import load
     from cliffmap.occupancy import OccupancyGrid
+    from cliffmap.plot import layers as plots
 
     out = _figure_path(output)
     cliffmap = load(map_file)
@@ -781,8 +781,10 @@ def plot(
 @_user_errors
 def export(map_file: str, target: str, output: str) -> None:
     """Export a map for other tools (ROS cliffmap_ros XML, CLiFF-LHMP CSV, HTML page)."""
-    from cliffmap.cliffmap import load
-    from cliffmap.io import map_csv, map_html, map_xml
+    from cliffmap.io.maps import csv as map_csv
+    from cliffmap.io.maps import html as map_html
+    from cliffmap.io.maps import xml as map_xml
+    from cliffmap.map import load
 
     out = _output_path(output)
     cliffmap = load(map_file)
@@ -849,9 +851,9 @@ def impute(
     output: str,
 ) -> None:
     """Rebuild a dense map from a sparse one (paper Sec. III-D), with trust factors."""
-    from cliffmap.cliffmap import load
-    from cliffmap.impute import impute as impute_map
-    from cliffmap.impute import sparse_map
+    from cliffmap.map import load
+    from cliffmap.use.impute import impute as impute_map
+    from cliffmap.use.impute import sparse_map
 
     out = _output_path(output)
     occupancy = _read_occupancy(occupancy_yaml)
@@ -909,10 +911,10 @@ def stability(
     """Stability map of several sessions' maps on one grid (paper eqs. 20-22): lower is steadier."""
     import matplotlib.pyplot as plt
 
-    from cliffmap import plot as plots
-    from cliffmap.cliffmap import load
     from cliffmap.evaluate.stability import stability as stability_of
     from cliffmap.fileutil import atomic_path
+    from cliffmap.map import load
+    from cliffmap.plot import layers as plots
 
     out = _figure_path(output)
     csv_out = _output_path(table) if table else None
@@ -1078,7 +1080,7 @@ def evaluate(
     maps of Figs. 6-8 and the reconstructions of Figs. 11-12.  --seed seeds
     the dithering and every draw of the evaluation.
     """
-    from cliffmap.build import DEFAULT_MIN_OBSERVATIONS
+    from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS
     from cliffmap.evaluate.protocol import PROTOCOLS, Protocol, evaluate_day
     from cliffmap.evaluate.report import write_report
 
@@ -1145,10 +1147,12 @@ def demo(directory: str, jobs: int, quiet: bool) -> None:
     figure_path = _figure_path(str(out / "map.png"))
     import matplotlib.pyplot as plt
 
-    from cliffmap import plot as plots
-    from cliffmap.build import build_map
+    from cliffmap.build.driver import build_map
     from cliffmap.datasets import example_path
-    from cliffmap.io import map_csv, map_xml, read
+    from cliffmap.io import read
+    from cliffmap.io.maps import csv as map_csv
+    from cliffmap.io.maps import xml as map_xml
+    from cliffmap.plot import layers as plots
 
     source = example_path()
     click.echo(f"reading {source.name} (Edinburgh Informatics Forum, Majecka 2009)", err=True)
@@ -1171,10 +1175,11 @@ def _read_any_map(path: str) -> Any:
     """A map from netCDF (ours), CSV (CLiFF-LHMP/online-mod) or XML (cliffmap_ros/MATLAB).
 
     Foreign maps are read with ``invalid="drop"``: the published ones carry
-    rounded, singular covariances (``cliffmap.io.map_csv``).
+    rounded, singular covariances (``cliffmap.io.maps.csv``).
     """
-    from cliffmap.cliffmap import load
-    from cliffmap.io import map_csv, map_xml
+    from cliffmap.io.maps import csv as map_csv
+    from cliffmap.io.maps import xml as map_xml
+    from cliffmap.map import load
 
     suffix = Path(path).suffix.lower()
     if suffix == ".csv":
@@ -1269,8 +1274,8 @@ def predict(
     seed (--seed) also seeds the rollouts.
     """
     from cliffmap.fileutil import atomic_path
-    from cliffmap.predict import NO_DISTRIBUTION
-    from cliffmap.predict import predict as predict_tracks
+    from cliffmap.use.predict import NO_DISTRIBUTION
+    from cliffmap.use.predict import predict as predict_tracks
 
     out = _output_path(output)
     cliffmap = _read_any_map(map_file)

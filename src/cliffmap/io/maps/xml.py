@@ -67,7 +67,7 @@ declaration is refused before anything is expanded (no "billion laughs",
 no external entities).  Malformed XML, a missing element and a value that is
 not a number raise :class:`~cliffmap.errors.MapFormatError` with the file,
 the line and the element.  Component checks, ``invalid`` and ``normalize``
-are as in :func:`cliffmap.io.map_csv.read_csv`.
+are as in :func:`cliffmap.io.maps.csv.read_csv`.
 """
 
 from __future__ import annotations
@@ -83,10 +83,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cliffmap import __version__
-from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import MapFormatError
 from cliffmap.fileutil import atomic_path
-from cliffmap.io.map_csv import (
+from cliffmap.io.maps.csv import (
     PQ_PAPER,
     PQ_RANGE_MESSAGE,
     Components,
@@ -95,6 +94,7 @@ from cliffmap.io.map_csv import (
     format_number,
     pq_out_of_range,
 )
+from cliffmap.map import CliffMap
 from cliffmap.swgmm import winding_range
 
 __all__ = ["read_xml", "write_xml"]

@@ -8,9 +8,9 @@ import numpy as np
 import pandas as pd
 
 from cliffmap.errors import InputError
-from cliffmap.io._common import choice, finish, positive
-from cliffmap.io.tables import column_namer, read_table, require, sniff_delimiter
-from cliffmap.io.text import read_text
+from cliffmap.io.observations._common import choice, finish, positive
+from cliffmap.io.observations.tables import column_namer, read_table, require, sniff_delimiter
+from cliffmap.io.observations.text import read_text
 from cliffmap.observations import estimate_period, from_velocity_components, velocities_from_tracks
 
 __all__ = ["read_generic_csv"]

@@ -9,9 +9,9 @@ they are fitted in parallel (``jobs``) in fixed tiles; every fit is
 deterministic, so the map is the same for every number of jobs.
 
 ``build_tiled`` builds the same map from observations that need not fit in
-memory (a :class:`~cliffmap.store.ObservationStore`), spatial tile by
+memory (a :class:`~cliffmap.io.store.ObservationStore`), spatial tile by
 spatial tile, locally or on a Dask cluster; both are the plan, discretise
-and assemble steps of :mod:`cliffmap.tiles`.
+and assemble steps of :mod:`cliffmap.build.tiles`.
 """
 
 from __future__ import annotations
@@ -29,15 +29,8 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
-from cliffmap.checkpoint import Checkpoint, fingerprint
-from cliffmap.cliffmap import CliffMap
-from cliffmap.errors import InputError
-from cliffmap.fit import SWGMM
-from cliffmap.fit.batch import fit_many
-from cliffmap.observations import estimate_period, validate
-from cliffmap.occupancy import OccupancyGrid
-from cliffmap.store import ObservationStore
-from cliffmap.tiles import (
+from cliffmap.build.checkpoint import Checkpoint, fingerprint
+from cliffmap.build.tiles import (
     COLUMNS,
     DEFAULT_TILE,
     Box,
@@ -49,6 +42,13 @@ from cliffmap.tiles import (
     make_plan,
     split_tiles,
 )
+from cliffmap.errors import InputError
+from cliffmap.fit import SWGMM
+from cliffmap.fit.batch import fit_many
+from cliffmap.io.store import ObservationStore
+from cliffmap.map import CliffMap
+from cliffmap.observations import estimate_period, validate
+from cliffmap.occupancy import OccupancyGrid
 
 __all__ = [
     "DEFAULT_MIN_OBSERVATIONS",
@@ -200,7 +200,7 @@ def build_map(
     progress : bool
         Show a progress bar on stderr.
     checkpoint : path, optional
-        Folder for per-tile checkpoints (:mod:`cliffmap.checkpoint`); the
+        Folder for per-tile checkpoints (:mod:`cliffmap.build.checkpoint`); the
         caller removes it once the map is saved.
     resume : bool
         Reuse the tiles already in ``checkpoint`` (an interrupted run of the
@@ -284,7 +284,7 @@ def plan_for_table(
     fit_params: dict[str, Any] | None = None,
     occupancy: OccupancyGrid | None = None,
 ) -> Plan:
-    """The :class:`~cliffmap.tiles.Plan` of a build of the validated table ``obs``.
+    """The :class:`~cliffmap.build.tiles.Plan` of a build of the validated table ``obs``.
 
     Defaults as :func:`build_map`: ``sensor`` and ``period`` from
     ``obs.attrs``, else ``"fixed"`` and the median time step within tracks
@@ -380,7 +380,7 @@ def build_tiled(
     """Build the map of ``plan`` tile by tile, each tile reading only its observations.
 
     The memory of a tile is that of the observations within its box and
-    halo, so a store larger than memory (:class:`~cliffmap.store.ObservationStore`)
+    halo, so a store larger than memory (:class:`~cliffmap.io.store.ObservationStore`)
     builds in bounded memory.  The map is identical to :func:`build_map` of
     the whole table, for every ``tile`` size and worker count.
 
@@ -389,7 +389,7 @@ def build_tiled(
     plan : Plan
     source : Source
         Where tiles read their observations (a store, or a
-        :class:`~cliffmap.tiles.TableSource`).
+        :class:`~cliffmap.build.tiles.TableSource`).
     tile : int
         Grid nodes per side of a tile.
     jobs : int
@@ -398,13 +398,13 @@ def build_tiled(
     progress : bool
         Show a progress bar on stderr.
     client : distributed.Client, optional
-        Run the tiles on this Dask cluster (:mod:`cliffmap.distributed`).
+        Run the tiles on this Dask cluster (:mod:`cliffmap.build.distributed`).
     """
     if jobs == 0 or jobs < -1:
         raise InputError(f"jobs must be a positive number of processes or -1 (all), not {jobs}")
     tiles = split_tiles(plan.grid, tile)
     if client is not None:
-        from cliffmap.distributed import run_tiles
+        from cliffmap.build.distributed import run_tiles
 
         done: Iterable[Tile] = run_tiles(client, plan, source, tiles)
     elif jobs == 1:

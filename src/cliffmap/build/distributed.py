@@ -1,11 +1,11 @@
 """Tiles of a build on a Dask cluster (``cliffmap build --dask`` / ``--scheduler``).
 
 The plan and the source are sent to every worker once (``scatter`` with
-``broadcast``); each task is one tile (:func:`cliffmap.build.fit_tile`),
+``broadcast``); each task is one tile (:func:`cliffmap.build.driver.fit_tile`),
 which reads its own observations and halo: from an
-:class:`~cliffmap.store.ObservationStore` on a file system the workers share,
+:class:`~cliffmap.io.store.ObservationStore` on a file system the workers share,
 or from the scattered table.  Only the tiles' counts and mixtures come back.
-The map is the one :func:`cliffmap.build.build_map` makes, whatever the
+The map is the one :func:`cliffmap.build.driver.build_map` makes, whatever the
 number of workers or the order tiles finish in.
 """
 
@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cliffmap.build.tiles import Plan, Source, Tile
 from cliffmap.errors import InputError
-from cliffmap.tiles import Plan, Source, Tile
 
 __all__ = ["client_for", "run_tiles"]
 
@@ -30,7 +30,7 @@ def run_tiles(
     """Fit every tile on the cluster of ``client``, yielding tiles as they finish."""
     from distributed import as_completed
 
-    from cliffmap.build import fit_tile
+    from cliffmap.build.driver import fit_tile
 
     plan_on_workers = client.scatter(plan, broadcast=True)
     source_on_workers = client.scatter(source, broadcast=True)

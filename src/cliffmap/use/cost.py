@@ -58,10 +58,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from cliffmap.circular import angle_difference, wrap_angle
 from cliffmap.grid import median_spacing
-from cliffmap.query import nearest_location
+from cliffmap.use.query import nearest_location
 
 if TYPE_CHECKING:
-    from cliffmap.cliffmap import CliffMap
+    from cliffmap.map import CliffMap
 
 __all__ = ["PathCost", "cell_size", "flow_cost", "mahalanobis", "path_cost"]
 

@@ -1,9 +1,9 @@
 """Ingest: observation files of any size to an observation store, in bounded memory.
 
 :func:`ingest` writes the observations table that
-:func:`cliffmap.cli.read_inputs` would make of the same files — the same
+:func:`cliffmap.cli.commands.read_inputs` would make of the same files — the same
 rows, values and order, the same ``attrs`` — as an
-:class:`~cliffmap.store.ObservationStore`, without ever holding it whole.
+:class:`~cliffmap.io.store.ObservationStore`, without ever holding it whole.
 
 * Formats whose every line is one velocity (:data:`ROW_WISE`: the ATC and
   THÖR files carry their own speed and angle) are read ``chunk_rows`` lines
@@ -43,9 +43,9 @@ import pandas as pd
 
 from cliffmap.errors import InputError
 from cliffmap.io import detect_format, read
-from cliffmap.io.text import GZIP_MAGIC
+from cliffmap.io.observations.text import GZIP_MAGIC
+from cliffmap.io.store import CELLS, METADATA, STORE_FORMAT, ObservationStore, cell_name
 from cliffmap.observations import OPTIONAL_COLUMNS
-from cliffmap.store import CELLS, METADATA, STORE_FORMAT, ObservationStore, cell_name
 
 __all__ = ["DEFAULT_CELL", "DEFAULT_CHUNK_ROWS", "ROW_WISE", "StepMedian", "ingest"]
 
@@ -237,7 +237,7 @@ def ingest(
     Parameters
     ----------
     paths : sequence of path
-        Input files, as for :func:`cliffmap.cli.read_inputs` (several files
+        Input files, as for :func:`cliffmap.cli.commands.read_inputs` (several files
         are sessions placed one after another,
         :func:`~cliffmap.observations.concatenate`).
     output : path

@@ -75,12 +75,12 @@ import xarray as xr
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from cliffmap.build import fit_locations
+from cliffmap.build.driver import fit_locations
 from cliffmap.circular import TWO_PI, angle_difference, wrap_angle
-from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
 from cliffmap.grid import associate, motion_times
+from cliffmap.map import CliffMap
 from cliffmap.observations import validate
 from cliffmap.swgmm import _precision, logsumexp, winding_range
 

@@ -1,8 +1,8 @@
 r"""One build in three pieces: a plan, tiles of locations, and the assembly.
 
 Every way of building a map — the whole table in memory, a store larger than
-memory read tile by tile (:mod:`cliffmap.store`), tiles run on a Dask cluster
-(:mod:`cliffmap.distributed`) — is the same three steps:
+memory read tile by tile (:mod:`cliffmap.io.store`), tiles run on a Dask cluster
+(:mod:`cliffmap.build.distributed`) — is the same three steps:
 
 1. a :class:`Plan`: the grid, and what p̄ and q̄ need from the whole
    recording (its first and last time, the sensor period; eqs. 6–7), fixed
@@ -10,8 +10,8 @@ memory read tile by tile (:mod:`cliffmap.store`), tiles run on a Dask cluster
 2. per tile of locations, :func:`discretise` the observations within
    ``radius`` of them (paper Sec. III-B) into counts, T_o, T_m and the
    moving (θ, ρ) samples of every location, then fit each location's SWGMM
-   (:func:`~cliffmap.build.fit_locations`);
-3. :func:`assemble` the tiles into the :class:`~cliffmap.cliffmap.CliffMap`.
+   (:func:`~cliffmap.build.driver.fit_locations`);
+3. :func:`assemble` the tiles into the :class:`~cliffmap.map.CliffMap`.
 
 A location's T_o, T_m, counts and samples depend only on the observations
 within ``radius`` of it, the plan, and their order; a tile therefore reads
@@ -35,10 +35,10 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from cliffmap._version import __version__
-from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
 from cliffmap.grid import Grid, MotionTimes, associate, motion_times
+from cliffmap.map import CliffMap
 from cliffmap.occupancy import OccupancyGrid, mask_occupied
 
 __all__ = [

@@ -1,10 +1,10 @@
 """A CLiFF-map as one self-contained interactive HTML page (plotly; works offline).
 
-The page draws the map as :func:`cliffmap.plot.plot_modes` does (paper
+The page draws the map as :func:`cliffmap.plot.layers.plot_modes` does (paper
 Fig. 10b): one arrow per mixture component with mixing factor above
 ``min_weight``, from its location along the mean orientation θ, length
-proportional to the mean speed ρ (:func:`cliffmap.plot.arrow_scale`),
-coloured by θ with the cyclic :data:`cliffmap.plot.ORIENTATION_CMAP`.
+proportional to the mean speed ρ (:func:`cliffmap.plot.layers.arrow_scale`),
+coloured by θ with the cyclic :data:`cliffmap.plot.layers.ORIENTATION_CMAP`.
 Hovering over a location shows its motion probability p̄ (paper eq. 6),
 observation ratio q̄ (eq. 7), trust, observation counts and every
 component: mixing factor π_j, mean θ (degrees) and ρ (m/s), the standard
@@ -24,10 +24,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cliffmap.circular import TWO_PI
-from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError
 from cliffmap.fileutil import atomic_path
-from cliffmap.plot import ORIENTATION_CMAP, arrow_scale, map_step, mode_table
+from cliffmap.map import CliffMap
+from cliffmap.plot.layers import ORIENTATION_CMAP, arrow_scale, map_step, mode_table
 
 __all__ = ["DIV_ID", "hover_texts", "html_figure", "write_html"]
 

@@ -30,10 +30,10 @@ import pandas as pd
 import xarray as xr
 from numpy.typing import ArrayLike, NDArray
 
-from cliffmap.build import build_map
-from cliffmap.cliffmap import CliffMap, _check_layout, read_netcdf, write_netcdf
+from cliffmap.build.driver import build_map
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.grid import Grid
+from cliffmap.map import CliffMap, _check_layout, read_netcdf, write_netcdf
 from cliffmap.observations import estimate_period, validate
 
 __all__ = ["DAY", "FORMAT", "TimeOfDayMaps", "time_of_day"]

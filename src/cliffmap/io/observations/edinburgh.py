@@ -19,8 +19,8 @@ import numpy as np
 import pandas as pd
 
 from cliffmap.errors import InputError
-from cliffmap.io._common import finish, flag, positive, seed
-from cliffmap.io.text import read_text
+from cliffmap.io.observations._common import finish, flag, positive, seed
+from cliffmap.io.observations.text import read_text
 from cliffmap.observations import velocities_from_tracks
 
 __all__ = ["IMAGE_HEIGHT", "MAX_SPEED", "read_edinburgh"]

@@ -30,9 +30,9 @@ from numpy.typing import NDArray
 
 from cliffmap import swgmm
 from cliffmap.circular import TWO_PI
-from cliffmap.cliffmap import CliffMap
 from cliffmap.fileutil import atomic_path
 from cliffmap.grid import median_spacing
+from cliffmap.map import CliffMap
 from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 
 __all__ = [

@@ -88,7 +88,7 @@ def pick_layout(
 def column_namer(
     delimiter: str | None, layouts: Sequence[Sequence[str]] | None = None
 ) -> Callable[[str], str]:
-    """A ``column_at`` for :func:`~cliffmap.io.text.read_text`.
+    """A ``column_at`` for :func:`~cliffmap.io.observations.text.read_text`.
 
     It names the field in which the text before an undecodable byte ends,
     by ``layouts`` (see :func:`pick_layout`) or, when None, by the header

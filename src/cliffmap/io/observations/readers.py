@@ -18,12 +18,19 @@ import numpy as np
 import pandas as pd
 
 from cliffmap.errors import InputError
-from cliffmap.io._common import PEDESTRIAN_MAX_SPEED, choice, finish, flag, positive, seed
-from cliffmap.io.detect import detect_format, refuse_map
-from cliffmap.io.edinburgh import read_edinburgh
-from cliffmap.io.generic import read_generic_csv
-from cliffmap.io.rosbag import read_rosbag
-from cliffmap.io.tables import (
+from cliffmap.io.observations._common import (
+    PEDESTRIAN_MAX_SPEED,
+    choice,
+    finish,
+    flag,
+    positive,
+    seed,
+)
+from cliffmap.io.observations.detect import detect_format, refuse_map
+from cliffmap.io.observations.edinburgh import read_edinburgh
+from cliffmap.io.observations.generic import read_generic_csv
+from cliffmap.io.observations.rosbag import read_rosbag
+from cliffmap.io.observations.tables import (
     column_namer,
     first_line,
     pick_layout,
@@ -31,7 +38,7 @@ from cliffmap.io.tables import (
     require,
     whole_numbers,
 )
-from cliffmap.io.text import read_text
+from cliffmap.io.observations.text import read_text
 from cliffmap.observations import dequantize as dequantize_values
 from cliffmap.observations import estimate_period, from_velocity_components, velocities_from_tracks
 

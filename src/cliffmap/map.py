@@ -40,10 +40,10 @@ import xarray as xr
 from numpy.typing import NDArray
 from xarray.backends import H5NetCDFStore
 
-from cliffmap import query
 from cliffmap.errors import MapFormatError
 from cliffmap.fileutil import atomic_path
 from cliffmap.grid import Grid
+from cliffmap.use import query
 
 __all__ = ["FORMAT_VERSION", "CliffMap", "load"]
 
@@ -212,7 +212,7 @@ class CliffMap:
 
     # --------------------------------------------------------------- queries
     def nearest(self, x: Any, y: Any) -> NDArray[np.int64]:
-        """Index of the location nearest to each point (:func:`cliffmap.query.nearest_location`)."""
+        """Index of the location nearest to each point (:func:`.query.nearest_location`)."""
         return query.nearest_location(self, x, y)
 
     def logpdf(
@@ -224,7 +224,7 @@ class CliffMap:
         interpolation: str = "nearest",
         bandwidth: float | None = None,
     ) -> NDArray[np.float64]:
-        """Log-density of velocities at points, broadcast (:func:`cliffmap.query.logpdf`)."""
+        """Log-density of velocities at points, broadcast (:func:`cliffmap.use.query.logpdf`)."""
         return query.logpdf(
             self, x, y, theta, speed, interpolation=interpolation, bandwidth=bandwidth
         )
@@ -244,15 +244,15 @@ class CliffMap:
     def sample(
         self, x: float, y: float, n: int, random_state: int | np.random.Generator | None = None
     ) -> NDArray[np.float64]:
-        """``n`` velocities (θ, ρ) drawn at the point (:func:`cliffmap.query.sample`)."""
+        """``n`` velocities (θ, ρ) drawn at the point (:func:`cliffmap.use.query.sample`)."""
         return query.sample(self, x, y, n, random_state)
 
     def modes(self, x: float, y: float, min_weight: float = 0.05) -> Any:
-        """Components at the point above ``min_weight`` (:func:`cliffmap.query.modes`)."""
+        """Components at the point above ``min_weight`` (:func:`cliffmap.use.query.modes`)."""
         return query.modes(self, x, y, min_weight)
 
     def dominant_flow(self, x: Any, y: Any) -> tuple[NDArray, NDArray, NDArray]:
-        """(θ, ρ, weight) of the heaviest component at points (:mod:`cliffmap.query`)."""
+        """(θ, ρ, weight) of the heaviest component at points (:mod:`cliffmap.use.query`)."""
         return query.dominant_flow(self, x, y)
 
     # ----------------------------------------------------------------- files
@@ -299,8 +299,8 @@ class CliffMap:
         return weights, means, covariances
 
     def flow_cost(self, x: Any, y: Any, theta: Any, speed: Any, **options: Any) -> NDArray:
-        """Down-The-CLiFF cost of velocities at points (:func:`cliffmap.cost.flow_cost`)."""
-        from cliffmap.cost import flow_cost
+        """Down-The-CLiFF cost of velocities at points (:func:`cliffmap.use.cost.flow_cost`)."""
+        from cliffmap.use.cost import flow_cost
 
         return flow_cost(self, x, y, theta, speed, **options)
 
@@ -335,7 +335,7 @@ def _describe(ds: xr.Dataset) -> None:
         "mean_theta": ("rad", "mean orientation, counter-clockwise from +x, [0, 2pi)"),
         "mean_speed": ("m s-1", "mean speed"),
         "covariance": ("", "covariance of (orientation [rad], speed [m/s])"),
-        "component_mass": ("1", "responsibility mass N_j, decayed (cliffmap.online)"),
+        "component_mass": ("1", "responsibility mass N_j, decayed (cliffmap.use.online)"),
     }
     for name, (units, long_name) in meta.items():
         if name in ds.variables:
@@ -407,7 +407,7 @@ _VARIABLES = {
 }
 
 
-#: Variables a map may have: the sufficient statistic of online updates (:mod:`cliffmap.online`).
+#: Variables a map may have: the sufficient statistic of online updates (:mod:`.use.online`).
 _OPTIONAL_VARIABLES = {"component_mass": ("location", "component")}
 
 

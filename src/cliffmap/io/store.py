@@ -1,7 +1,7 @@
 """An observation store: an observations table as spatially partitioned Parquet.
 
-Written by :func:`cliffmap.ingest.ingest`; read tile by tile by
-:func:`cliffmap.build.build_tiled`, so that a map can be built from more
+Written by :func:`cliffmap.io.ingest.ingest`; read tile by tile by
+:func:`cliffmap.build.driver.build_tiled`, so that a map can be built from more
 observations than fit in memory.  A store is a folder::
 
     STORE/cliffmap-observations.json   what a plan needs, and where it came from
@@ -11,7 +11,7 @@ observations than fit in memory.  A store is a folder::
 Each cell file holds the columns of an observations table
 (:mod:`cliffmap.observations`: ``time, x, y, theta, speed`` and the id
 column) plus ``row`` (source line), ``session`` (which input file) and
-``seq`` (the row's place in the table :func:`cliffmap.cli.read_inputs`
+``seq`` (the row's place in the table :func:`cliffmap.cli.commands.read_inputs`
 makes of the same files).  Times are stored as read; the clock shift that
 places the sessions one after another
 (:func:`~cliffmap.observations.concatenate`) is in the metadata and applied
@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from cliffmap.build.tiles import Box
 from cliffmap.errors import InputError
-from cliffmap.tiles import Box
 
 __all__ = ["METADATA", "STORE_FORMAT", "ObservationStore", "is_store"]
 
@@ -44,7 +44,7 @@ CELLS = "cells"
 
 
 def is_store(path: str | Path) -> bool:
-    """Whether ``path`` is a folder written by :func:`cliffmap.ingest.ingest`."""
+    """Whether ``path`` is a folder written by :func:`cliffmap.io.ingest.ingest`."""
     return (Path(path) / METADATA).is_file()
 
 
@@ -108,7 +108,7 @@ class ObservationStore:
         Only the cell files that meet the box are opened, and of them only
         the row groups whose x/y statistics meet it (Parquet predicate
         pushdown).  The result has the index ``row`` and the columns of the
-        table :func:`cliffmap.cli.read_inputs` makes of the same inputs, plus
+        table :func:`cliffmap.cli.commands.read_inputs` makes of the same inputs, plus
         ``session``; or only ``columns`` of them (and no index).
         """
         import pyarrow.dataset as ds

@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 from cliffmap import swgmm
 
 if TYPE_CHECKING:
-    from cliffmap.cliffmap import CliffMap
+    from cliffmap.map import CliffMap
 
 __all__ = ["dominant_flow", "logpdf", "modes", "nearest_location", "sample"]
 

@@ -89,9 +89,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cliffmap.circular import wrap_angle
-from cliffmap.cliffmap import CliffMap
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.fileutil import atomic_path
+from cliffmap.map import CliffMap
 
 __all__ = ["LAYOUTS", "Layout", "read_csv", "write_csv"]
 
@@ -202,7 +202,7 @@ LAYOUTS = {
 
 
 # ------------------------------------------------------------ shared helpers
-# Used by cliffmap.io.map_xml as well: the flat component table, its checks,
+# Used by cliffmap.io.maps.xml as well: the flat component table, its checks,
 # and the assembly of a map from it.
 
 

@@ -1,0 +1,1 @@
+"""Figures of maps and observations (:mod:`~cliffmap.plot.layers`)."""
