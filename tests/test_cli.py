@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from cliffmap.cli.commands import cli
-from cliffmap.map import load
+from cliffmap.io.maps.netcdf import load
 
 COMMANDS = ["build", "info", "plot", "export", "demo", "impute", "stability", "evaluate", "predict"]
 

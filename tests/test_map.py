@@ -9,7 +9,8 @@ import pytest
 from cliffmap.build.driver import build_map
 from cliffmap.circular import angle_difference
 from cliffmap.errors import InputError, MapFormatError
-from cliffmap.map import FORMAT_VERSION, CliffMap, load
+from cliffmap.io.maps.netcdf import FORMAT_VERSION, load
+from cliffmap.map import CliffMap
 from cliffmap.observations import velocities_from_tracks
 
 TWO_PI = 2 * np.pi

@@ -19,7 +19,8 @@ from cliffmap.build.driver import build_map
 from cliffmap.circular import angle_difference
 from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
-from cliffmap.map import CliffMap, load
+from cliffmap.io.maps.netcdf import load
+from cliffmap.map import CliffMap
 from cliffmap.observations import validate
 from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, mask_occupied
 from cliffmap.plot.layers import plot_modes, plot_occupancy

@@ -14,9 +14,9 @@ from cliffmap.circular import angle_difference
 from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
 from cliffmap.io import detect_format, read
+from cliffmap.io.maps.netcdf import load
 from cliffmap.io.maps.xml import read_xml
 from cliffmap.io.observations.rosbag import PEOPLE_DEFINITIONS
-from cliffmap.map import load
 
 rosbags = pytest.importorskip(
     "rosbags", reason="rosbags not installed: pip install 'cliffmap[ros]'"

@@ -12,7 +12,8 @@ from cliffmap.datasets import example_path
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.fit import SWGMM
 from cliffmap.io import read
-from cliffmap.map import CliffMap, load
+from cliffmap.io.maps.netcdf import load
+from cliffmap.map import CliffMap
 
 __all__ = [
     "SWGMM",

@@ -620,7 +620,7 @@ def update(
     output: str,
 ) -> None:
     """Fold the observations of INPUTS into MAP_FILE without refitting (cliffmap.use.online)."""
-    from cliffmap.map import load
+    from cliffmap.io.maps.netcdf import load
     from cliffmap.use.online import update_details
 
     out = _output_path(output)
@@ -642,7 +642,7 @@ def update(
 @_user_errors
 def info(map_file: str, as_json: bool) -> None:
     """Describe a map: grid, fitted locations, components per location, p range."""
-    from cliffmap.map import load
+    from cliffmap.io.maps.netcdf import load
 
     facts = describe(load(map_file))
     if as_json:
@@ -724,7 +724,7 @@ def plot(
     import matplotlib.pyplot as plt
 
     from cliffmap.grid import Grid, associate
-    from cliffmap.map import load
+    from cliffmap.io.maps.netcdf import load
     from cliffmap.occupancy import OccupancyGrid
     from cliffmap.plot import layers as plots
 
@@ -784,7 +784,7 @@ def export(map_file: str, target: str, output: str) -> None:
     from cliffmap.io.maps import csv as map_csv
     from cliffmap.io.maps import html as map_html
     from cliffmap.io.maps import xml as map_xml
-    from cliffmap.map import load
+    from cliffmap.io.maps.netcdf import load
 
     out = _output_path(output)
     cliffmap = load(map_file)
@@ -851,7 +851,7 @@ def impute(
     output: str,
 ) -> None:
     """Rebuild a dense map from a sparse one (paper Sec. III-D), with trust factors."""
-    from cliffmap.map import load
+    from cliffmap.io.maps.netcdf import load
     from cliffmap.use.impute import impute as impute_map
     from cliffmap.use.impute import sparse_map
 
@@ -913,7 +913,7 @@ def stability(
 
     from cliffmap.evaluate.stability import stability as stability_of
     from cliffmap.fileutil import atomic_path
-    from cliffmap.map import load
+    from cliffmap.io.maps.netcdf import load
     from cliffmap.plot import layers as plots
 
     out = _figure_path(output)
@@ -1179,7 +1179,7 @@ def _read_any_map(path: str) -> Any:
     """
     from cliffmap.io.maps import csv as map_csv
     from cliffmap.io.maps import xml as map_xml
-    from cliffmap.map import load
+    from cliffmap.io.maps.netcdf import load
 
     suffix = Path(path).suffix.lower()
     if suffix == ".csv":

@@ -33,7 +33,8 @@ from numpy.typing import ArrayLike, NDArray
 from cliffmap.build.driver import build_map
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.grid import Grid
-from cliffmap.map import CliffMap, _check_layout, read_netcdf, write_netcdf
+from cliffmap.io.maps.netcdf import check_layout, read_netcdf, write_netcdf
+from cliffmap.map import CliffMap
 from cliffmap.observations import estimate_period, validate
 
 __all__ = ["DAY", "FORMAT", "TimeOfDayMaps", "time_of_day"]
@@ -202,7 +203,7 @@ class TimeOfDayMaps:
             raise MapFormatError(f"not a time-of-day map file (no format='{FORMAT}')", path)
         maps = cls(ds)
         for index in range(ds.sizes.get("window", 0)):
-            _check_layout(maps.map_at_index(index).dataset, path)
+            check_layout(maps.map_at_index(index).dataset, path)
         return maps
 
     def __repr__(self) -> str:
