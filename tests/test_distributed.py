@@ -150,6 +150,36 @@ def test_cli_scheduler_and_store_give_the_same_file(tmp_path, rng, client):
     assert "--resume" in refused.output
 
 
+def test_cli_tiled_builds_with_the_progress_bar(tmp_path, rng, client, monkeypatch):
+    """The default progress bar on (no -q), redrawn at every update as on a terminal.
+
+    tqdm's ``update`` returns True when it redraws; the tiled build once took
+    that for the tile (AttributeError: 'bool' object has no attribute ...).
+    """
+    monkeypatch.setenv("TQDM_MININTERVAL", "0")  # redraw at every update, however fast
+    files = [_atc_like(tmp_path / "a.csv", rng, 1.35e9)]
+    runner = CliRunner()
+    store = str(tmp_path / "store")
+    result = runner.invoke(cli, ["ingest", *files, "-o", store])
+    assert result.exit_code == 0, result.output
+    assert "ingesting" in result.stderr
+    args = ["--step", "1", "--radius", "1", "-o"]
+    assert runner.invoke(cli, ["build", *files, "-q", *args, str(tmp_path / "m.nc")]).exit_code == 0
+    memory = (tmp_path / "m.nc").read_bytes()
+    builds = {
+        "store": [store],
+        "store -j 2": [store, "-j", "2"],
+        "scheduler": [store, "--scheduler", client.scheduler.address, "--tile", "3"],
+        "table --tile": [*files, "--tile", "3"],
+    }
+    for name, inputs in builds.items():
+        out = tmp_path / f"{name}.nc"
+        result = runner.invoke(cli, ["build", *inputs, *args, str(out)])
+        assert result.exit_code == 0, (name, result.output)
+        assert "tiles" in result.stderr, name  # the bar was drawn
+        assert out.read_bytes() == memory, name
+
+
 @pytest.mark.slow
 def test_atc_hours_on_a_cluster_equal_the_local_build(tmp_path, data_dir, client):
     folder = data_dir / "atc-20121024-1hz" / "split_data_random"

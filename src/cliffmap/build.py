@@ -414,4 +414,24 @@ def build_tiled(
         done = parallel(delayed(fit_tile)(plan, source, t) for t in tiles)
     bar = tqdm(total=len(plan.grid), desc="tiles", unit="loc", disable=not progress, leave=False)
     with bar:
-        return assemble(plan, (bar.update(t.locations.size) or t for t in done))
+        return assemble(plan, _counted(done, bar))
+
+
+def _counted(tiles: Iterable[Tile], bar: Any) -> Iterator[Tile]:
+    """Yield ``tiles`` as they come, advancing ``bar`` by each tile's locations.
+
+    Parameters
+    ----------
+    tiles : iterable of Tile
+        Fitted tiles.
+    bar : tqdm.tqdm
+        The progress bar (its ``update`` returns whether it redrew, not the tile).
+
+    Yields
+    ------
+    Tile
+        Each tile of ``tiles``, after the bar counted it.
+    """
+    for tile in tiles:
+        bar.update(tile.locations.size)
+        yield tile
