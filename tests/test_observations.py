@@ -73,6 +73,24 @@ def test_validate_names_the_row_of_a_bad_value():
         validate(frame, "f.csv")
 
 
+def test_concatenated_epoch_sessions_keep_their_times():
+    """Unix epoch times are one clock: kept; relative clocks follow every epoch session."""
+
+    def session(start):
+        frame = pd.DataFrame({"time": [start, start + 10.0], "x": 0.0, "y": 0.0, "theta": 0.0,
+                              "speed": 1.0, "track_id": [1, 1]})  # fmt: skip
+        frame.attrs.update(sensor="fixed", period=0.5, source="s")
+        return frame
+
+    nine, one_pm, run = session(1.35e9 + 9 * 3600), session(1.35e9 + 13 * 3600), session(0.0)
+    joined = concatenate([nine, one_pm])
+    assert joined["time"].tolist() == [*nine["time"], *one_pm["time"]]
+    assert joined.attrs["shifts"] == [0.0, 0.0]
+    joined = concatenate([run, nine, one_pm])  # the run after the last epoch session
+    assert joined["time"].tolist()[:2] == [1.35e9 + 13 * 3600 + 10.5, 1.35e9 + 13 * 3600 + 20.5]
+    assert joined.attrs["shifts"][1:] == [0.0, 0.0]
+
+
 def test_concatenated_sessions_do_not_overlap_in_time():
     a = pd.DataFrame({"time": [0.0, 10.0], "x": 0.0, "y": 0.0, "theta": 0.0, "speed": 1.0,
                       "track_id": [1, 1]})  # fmt: skip
@@ -81,6 +99,7 @@ def test_concatenated_sessions_do_not_overlap_in_time():
         f.attrs.update(sensor="fixed", period=0.5, source="s")
     both = concatenate([a, b])
     assert both["time"].tolist() == [0.0, 10.0, 10.5, 20.5]
+    assert both.attrs["shifts"] == [0.0, 10.5]
     assert both["track_id"].nunique() == 2
     b.attrs["sensor"] = "stations"
     with pytest.raises(InputError, match="different sensors"):

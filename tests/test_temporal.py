@@ -92,6 +92,37 @@ def write_atc(frame, path):
     return str(path)
 
 
+def test_cli_windows_of_several_files_keep_their_epoch_hours(rng, tmp_path):
+    """Files with epoch times are not shifted one after another: the hours stay."""
+    nine = flow(rng, 300, 0.0, MIDNIGHT + 9 * 3600)
+    one_pm = flow(rng, 300, np.pi, MIDNIGHT + 13 * 3600)
+    files = [write_atc(nine, tmp_path / "9.csv"), write_atc(one_pm, tmp_path / "13.csv")]
+    both = write_atc(pd.concat([nine, one_pm], ignore_index=True), tmp_path / "both.csv")
+    runner = CliRunner()
+    args = ["--format", "atc", "--step", "1", "--radius", "1", "-q", "--window", "3600"]
+    maps = {}
+    for name, inputs in {"two": files, "one": [both]}.items():
+        out = tmp_path / f"{name}.nc"
+        result = runner.invoke(
+            cli, ["build", *inputs, *args, "--utc-offset", "32400", "-o", str(out)]
+        )
+        assert result.exit_code == 0, result.output
+        assert "note" not in result.stderr  # nothing was shifted
+        maps[name] = TimeOfDayMaps.load(out)
+    np.testing.assert_array_equal(maps["two"].window_starts, [9 * 3600, 13 * 3600])
+    np.testing.assert_array_equal(maps["one"].window_starts, maps["two"].window_starts)
+    np.testing.assert_array_equal(maps["one"].dataset["n_moving"], maps["two"].dataset["n_moving"])
+    # times counted from a recording's start are shifted, and the user is told so
+    relative = [write_atc(flow(rng, 300, 0.0, 0.0), tmp_path / f"run{k}.csv") for k in (1, 2)]
+    result = runner.invoke(cli, ["build", *relative, *args, "-o", str(tmp_path / "r.nc")])
+    assert result.exit_code == 0, result.output
+    notes = [line for line in result.stderr.splitlines() if "note" in line]
+    assert len(notes) == 1, result.stderr
+    assert relative[1] in notes[0]
+    assert relative[0] not in notes[0]
+    assert "not Unix epoch times" in notes[0]
+
+
 @pytest.mark.slow
 def test_cli_build_window_and_update(morning_evening, rng, tmp_path):
     runner = CliRunner()

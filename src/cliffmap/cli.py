@@ -12,7 +12,7 @@ import inspect
 import json
 import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -140,7 +140,11 @@ def _reader_options(fmt: str, path: str, given: dict[str, Any], explicit: dict[s
 def read_inputs(
     paths: tuple[str, ...], fmt: str, explicit: dict[str, Any] | None = None, **given: Any
 ) -> pd.DataFrame:
-    """Read and concatenate every input file (sessions placed one after another)."""
+    """Read and concatenate every input file (sessions joined by ``concatenate``).
+
+    Files with Unix epoch times keep them; a note on stderr names the files
+    whose clock was moved to follow the inputs before them.
+    """
     from cliffmap.io import read
     from cliffmap.observations import concatenate
 
@@ -151,7 +155,30 @@ def read_inputs(
         if left_out:
             what = ", ".join(f"{v} {k}" for k, v in left_out.items())
             click.echo(f"cliffmap: note: {path}: left out {what}", err=True)
-    return concatenate(frames)
+    observations = concatenate(frames)
+    if len(frames) > 1:
+        _note_moved_clocks(paths, observations.attrs["shifts"])
+    return observations
+
+
+def _note_moved_clocks(paths: Sequence[str], shifts: Sequence[float]) -> None:
+    """One line on stderr naming the inputs whose times were shifted, if any.
+
+    Parameters
+    ----------
+    paths : sequence of str
+        The input files, in order.
+    shifts : sequence of float
+        The shift of each file's times, s
+        (:func:`cliffmap.observations.session_shifts`).
+    """
+    moved = [str(p) for p, shift in zip(paths, shifts, strict=True) if shift]
+    if moved:
+        click.echo(
+            f"cliffmap: note: {', '.join(moved)}: times are not Unix epoch times; shifted to "
+            "follow the other inputs (each starting one period after the latest end before it)",
+            err=True,
+        )
 
 
 class _Commands(click.Group):
@@ -544,6 +571,7 @@ def ingest(
         if left_out:
             what = ", ".join(f"{v} {k}" for k, v in left_out.items())
             click.echo(f"cliffmap: note: {path}: left out {what}", err=True)
+    _note_moved_clocks(inputs, store.metadata["shifts"])
     cells = len(store.metadata["cells"])
     click.echo(f"{output}: {len(store)} observations in {cells} cells", err=True)
 

@@ -44,7 +44,7 @@ import pandas as pd
 from cliffmap.errors import InputError
 from cliffmap.io import detect_format, read
 from cliffmap.io.text import GZIP_MAGIC
-from cliffmap.observations import OPTIONAL_COLUMNS
+from cliffmap.observations import OPTIONAL_COLUMNS, session_shifts
 from cliffmap.store import CELLS, METADATA, STORE_FORMAT, ObservationStore, cell_name
 
 __all__ = ["DEFAULT_CELL", "DEFAULT_CHUNK_ROWS", "ROW_WISE", "StepMedian", "ingest"]
@@ -238,8 +238,8 @@ def ingest(
     ----------
     paths : sequence of path
         Input files, as for :func:`cliffmap.cli.read_inputs` (several files
-        are sessions placed one after another,
-        :func:`~cliffmap.observations.concatenate`).
+        are sessions joined as :func:`~cliffmap.observations.concatenate`
+        joins them).
     output : path
         The store folder; written beside it and renamed into place when
         complete, so an interrupted ingest leaves no half store (an older
@@ -374,19 +374,16 @@ def _metadata(
 ) -> dict[str, Any]:
     """The store's metadata: the sessions and what :func:`concatenate` makes of them.
 
-    As :func:`~cliffmap.observations.concatenate`: session ``k > 0`` is
-    shifted to start one of its periods after the previous one ends,
-    ``shift = end + period_k - start_k`` (the end being the shifted last
-    time); the period is the smallest session's.
+    As :func:`~cliffmap.observations.concatenate`: sessions with Unix epoch
+    times keep them, the others are shifted to start one of their periods
+    after the sessions before them end
+    (:func:`~cliffmap.observations.session_shifts`); the period is the
+    smallest session's.
     """
     sensors = {s["sensor"] for s in sessions}
     if len(sensors) > 1:
         raise InputError(f"cannot combine inputs of different sensors: {sorted(sensors)}")
-    shifts, end = [], None
-    for s in sessions:
-        shift = 0.0 if end is None else end + s["period"] - s["time"][0]
-        shifts.append(shift)
-        end = s["time"][1] + shift
+    shifts = session_shifts([tuple(s["time"]) for s in sessions], [s["period"] for s in sessions])
     return {
         "format": STORE_FORMAT,
         "rows": sum(s["rows"] for s in sessions),

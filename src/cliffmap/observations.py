@@ -40,11 +40,13 @@ from cliffmap.errors import InputError
 __all__ = [
     "ABSURD_SPEED",
     "COLUMNS",
+    "EPOCH_START",
     "OPTIONAL_COLUMNS",
     "concatenate",
     "dequantize",
     "estimate_period",
     "from_velocity_components",
+    "session_shifts",
     "validate",
     "velocities_from_tracks",
 ]
@@ -55,6 +57,11 @@ COLUMNS = ("time", "x", "y", "theta", "speed")
 #: (mm/s read as m/s, say): nothing this library maps moves that fast.
 ABSURD_SPEED = 100.0
 OPTIONAL_COLUMNS = ("track_id", "station_id")
+
+#: A session whose first time is at least this (s; 1973-03-03 as a Unix epoch
+#: time) has absolute, Unix epoch times; earlier first times are taken as
+#: counted from the start of the recording (frame counters, run clocks).
+EPOCH_START = 1e8
 
 
 def _first_bad(mask: np.ndarray, frame: pd.DataFrame) -> int | None:
@@ -263,14 +270,52 @@ def velocities_from_tracks(
     return out
 
 
+def session_shifts(spans: list[tuple[float, float]], periods: list[float]) -> list[float]:
+    """How much :func:`concatenate` moves the clock of each session.
+
+    Sessions with Unix epoch times (first time at least :data:`EPOCH_START`)
+    keep them: they share one clock, so overlapping sessions (the train and
+    test halves of one hour) stay together and the time of day stays right.
+    Each other session (its clock counted from the start of its recording)
+    is moved to start one of its periods after the latest end so far: after
+    the end of every epoch-time session, and of the moved sessions before it
+    (the first one stays where it is when no session has epoch times).
+
+    Parameters
+    ----------
+    spans : list of (float, float)
+        First and last time of each session, s.
+    periods : list of float
+        Sampling period of each session, s.
+
+    Returns
+    -------
+    list of float
+        The shift of each session, s (0 for the sessions that keep their clock).
+    """
+    epoch = [start >= EPOCH_START for start, _ in spans]
+    ends = [stop for (_, stop), absolute in zip(spans, epoch, strict=True) if absolute]
+    end = max(ends) if ends else None
+    shifts = []
+    for (start, stop), period, absolute in zip(spans, periods, epoch, strict=True):
+        shift = 0.0 if absolute or end is None else end + period - start
+        if not absolute:
+            end = stop + shift
+        shifts.append(shift)
+    return shifts
+
+
 def concatenate(frames: list[pd.DataFrame]) -> pd.DataFrame:
     """Join observation tables of several recordings (sessions) into one.
 
-    Each session's clock is shifted so that it starts one period after the
-    previous one ends: sessions from a camera whose clock restarts every day
-    then add up to the total recording time instead of overlapping, which
-    keeps T_m, T_o and T_t (eqs. 6–7) right.  Track and station ids are made
-    distinct per session.
+    Sessions with Unix epoch times keep them; each session whose clock is
+    counted from the start of its recording is shifted to start one period
+    after the sessions before it end (:func:`session_shifts`): sessions from
+    a camera whose clock restarts every day then add up to the total
+    recording time instead of overlapping, which keeps T_m, T_o and T_t
+    (eqs. 6–7) right.  (Epoch-time sessions hours apart keep the hours
+    between them: a fixed sensor's T_t counts them.)  The shifts are kept in
+    ``attrs["shifts"]``.  Track and station ids are made distinct per session.
 
     Raises
     ------
@@ -283,12 +328,13 @@ def concatenate(frames: list[pd.DataFrame]) -> pd.DataFrame:
     if len(sensors) > 1:
         raise InputError(f"cannot combine inputs of different sensors: {sorted(sensors)}")
     periods = [float(f.attrs.get("period", 1.0)) for f in frames]
-    shifted, end = [], None
-    for k, frame in enumerate(frames):
+    spans = [(float(f["time"].min()), float(f["time"].max())) for f in frames]
+    shifts = session_shifts(spans, periods)
+    shifted = []
+    for k, (frame, shift) in enumerate(zip(frames, shifts, strict=True)):
         frame = frame.copy()
-        if end is not None:
-            frame["time"] += end + periods[k] - frame["time"].min()
-        end = float(frame["time"].max())
+        if shift:
+            frame["time"] += shift
         for column in OPTIONAL_COLUMNS:
             if column in frame:
                 frame[column] = [f"{k}:{v}" for v in frame[column]]
@@ -298,4 +344,5 @@ def concatenate(frames: list[pd.DataFrame]) -> pd.DataFrame:
     out.attrs["period"] = min(periods)
     out.attrs["source"] = ";".join(str(f.attrs.get("source", "")) for f in frames)
     out.attrs["dequantized"] = all(bool(f.attrs.get("dequantized")) for f in frames)
+    out.attrs["shifts"] = shifts
     return out

@@ -13,7 +13,7 @@ Each cell file holds the columns of an observations table
 column) plus ``row`` (source line), ``session`` (which input file) and
 ``seq`` (the row's place in the table :func:`cliffmap.cli.read_inputs`
 makes of the same files).  Times are stored as read; the clock shift that
-places the sessions one after another
+places sessions without Unix epoch times after the others
 (:func:`~cliffmap.observations.concatenate`) is in the metadata and applied
 on reading, with the same floating-point operation.
 
