@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
+import xarray as xr
 from click.testing import CliRunner
 
 import cliffmap
@@ -161,3 +164,81 @@ def test_cli_update_user_errors(morning_evening, tmp_path):
     )
     assert result.exit_code == 2
     assert not (tmp_path / "o.nc").exists()
+
+
+@pytest.fixture
+def tod_file(morning_evening, tmp_path):
+    """A time-of-day map file of two windows, 09:00-10:00 and 18:00-19:00."""
+    return str(build(morning_evening).save(tmp_path / "tod.nc"))
+
+
+def one_line_error(result, *fragments):
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1, result.output
+    assert lines[0].startswith("cliffmap: error:"), result.output
+    for fragment in fragments:
+        assert fragment in lines[0], result.output
+
+
+def test_window_labels_are_clock_spans():
+    starts = xr.Dataset(coords={"window_start": ("window", [0.0, 5430.0, 84600.0])})
+    maps = TimeOfDayMaps(starts.assign_attrs(window=1800.0))
+    assert maps.labels == ["00:00-00:30", "01:30:30-02:00:30", "23:30-24:00"]
+
+
+def test_cli_info_describes_the_windows(tod_file):
+    runner = CliRunner()
+    text = runner.invoke(cli, ["info", tod_file])
+    assert text.exit_code == 0, text.output
+    assert "window 0 (09:00-10:00): 9 locations with a distribution" in text.output
+    assert "window 1 (18:00-19:00): 9 locations with a distribution" in text.output
+    facts = json.loads(runner.invoke(cli, ["info", tod_file, "--json"]).output)
+    assert facts["grid"] == "3 x 3"
+    assert [w["label"] for w in facts["windows"]] == ["09:00-10:00", "18:00-19:00"]
+    assert facts["observations"] == sum(w["observations"] for w in facts["windows"])
+    one = json.loads(runner.invoke(cli, ["info", tod_file, "--json", "--window", "18:00"]).output)
+    evening = {k: v for k, v in facts["windows"][1].items() if k in one}
+    assert {"fitted_locations", "observations", "total_time_s"} <= set(evening)
+    assert evening == {k: one[k] for k in evening}
+    one_line_error(runner.invoke(cli, ["info", tod_file, "--window", "7"]), tod_file, "1 (18:00")
+
+
+def test_cli_plot_and_export_take_one_window(tod_file, tmp_path):
+    runner = CliRunner()
+    png = str(tmp_path / "w.png")
+    one_line_error(
+        runner.invoke(cli, ["plot", tod_file, "-o", png]),
+        tod_file,
+        "--window",
+        "0 (09:00-10:00), 1 (18:00-19:00)",
+    )
+    one_line_error(runner.invoke(cli, ["plot", tod_file, "-o", png, "--window", "12:00"]))
+    result = runner.invoke(cli, ["plot", tod_file, "-o", png, "--window", "1", "--dpi", "40"])
+    assert result.exit_code == 0, result.output
+    # the window's export is the export of that window's map as a map file
+    evening = TimeOfDayMaps.load(tod_file).map_at_index(1).save(tmp_path / "evening.nc")
+    for label, source in (("18:00-19:00", tod_file), (None, str(evening))):
+        window = ["--window", label] if label else []
+        out = tmp_path / f"{bool(label)}.csv"
+        result = runner.invoke(cli, ["export", source, "--to", "csv", "-o", str(out), *window])
+        assert result.exit_code == 0, result.output
+    assert (tmp_path / "True.csv").read_bytes() == (tmp_path / "False.csv").read_bytes()
+    one_line_error(runner.invoke(cli, ["export", tod_file, "--to", "xml", "-o", "x.xml"]))
+    csv = str(tmp_path / "x.csv")
+    for command in (["plot", "-o", png], ["export", "--to", "csv", "-o", csv]):
+        one_line_error(
+            runner.invoke(cli, [command[0], str(evening), *command[1:], "--window", "0"]),
+            "--window is for time-of-day map files",
+        )
+
+
+def test_cli_predict_with_a_window_map(tod_file, rng, tmp_path):
+    runner = CliRunner()
+    tracks = write_atc(flow(rng, 40, np.pi, MIDNIGHT + 18.5 * 3600, length=40), tmp_path / "t.csv")
+    args = ["predict", tod_file, tracks, "--format", "atc", "--horizon", "2", "--samples", "2"]
+    one_line_error(runner.invoke(cli, [*args, "-o", str(tmp_path / "p.csv")]), "--window")
+    result = runner.invoke(cli, [*args, "--window", "18:00", "-o", str(tmp_path / "p.csv")])
+    assert result.exit_code == 0, result.output
+    rollouts = pd.read_csv(tmp_path / "p.csv")
+    assert rollouts["track_id"].nunique() == 4

@@ -268,6 +268,16 @@ def _occupancy_option(command: Callable[..., Any]) -> Callable[..., Any]:
     )(command)
 
 
+def _window_option(command: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option(
+        "--window",
+        default=None,
+        metavar="LABEL_OR_INDEX",
+        help="Of a time-of-day map file (build --window): the window's map to use, by label "
+        "(09:00-10:00), its start (09:00) or index (0, 1, ...).",
+    )(command)
+
+
 def _read_occupancy(path: str | None) -> Any:
     """The occupancy grid of ``--occupancy`` (None without it)."""
     from cliffmap.occupancy import OccupancyGrid
@@ -621,6 +631,109 @@ def describe(cliffmap: Any) -> dict[str, Any]:
     }
 
 
+def describe_windows(maps: Any) -> dict[str, Any]:
+    """The facts `cliffmap info` prints of a time-of-day map file, as a dictionary.
+
+    Parameters
+    ----------
+    maps : cliffmap.temporal.TimeOfDayMaps
+
+    Returns
+    -------
+    dict
+        What all windows share (grid, step, ...; :func:`describe`), the
+        overall observations and time, and under ``"windows"`` each window's
+        index, label, start and the rest of its :func:`describe`.
+    """
+    per_window = [describe(maps.map_at_index(k)) for k in range(len(maps.window_starts))]
+    shared = ("locations", "grid", "step_m", "radius_m", "x_range_m", "y_range_m")
+    shared += ("sensor", "dequantized", "source", "format_version")
+    return {
+        "format": "time-of-day maps",
+        "window_s": float(maps.dataset.attrs["window"]),
+        "utc_offset_s": float(maps.dataset.attrs["utc_offset"]),
+        "time_base": maps.dataset.attrs.get("time_base"),
+        **{key: per_window[0][key] for key in shared},
+        "observations": sum(facts["observations"] for facts in per_window),
+        "total_time_s": float(sum(facts["total_time_s"] for facts in per_window)),
+        "windows": [
+            {
+                "index": k,
+                "label": label,
+                "window_start_s": float(start),
+                **{key: v for key, v in facts.items() if key not in shared},
+            }
+            for k, (label, start, facts) in enumerate(
+                zip(maps.labels, maps.window_starts, per_window, strict=True)
+            )
+        ],
+    }
+
+
+def _window_map(loaded: Any, window: str | None, path: str) -> Any:
+    """The one map a command works on: ``loaded`` itself, or its window ``window``.
+
+    Parameters
+    ----------
+    loaded : CliffMap or TimeOfDayMaps
+        What :func:`cliffmap.temporal.load_any` read from ``path``.
+    window : str or None
+        ``--window``: a window's label (``09:00-10:00``), start (``09:00``)
+        or index; required for, and only for, a time-of-day file.
+    path : str
+        The file, for the messages.
+
+    Raises
+    ------
+    InputError
+        No ``--window`` for a time-of-day file, one that names no window
+        (both list the windows), or ``--window`` for a single map.
+    """
+    from cliffmap.temporal import TimeOfDayMaps
+
+    if not isinstance(loaded, TimeOfDayMaps):
+        if window is not None:
+            raise InputError("--window is for time-of-day map files; this file is one map", path)
+        return loaded
+    labels = loaded.labels
+    available = ", ".join(f"{k} ({label})" for k, label in enumerate(labels))
+    if window is None:
+        raise InputError(
+            f"a time-of-day map file of {len(labels)} windows; pick one with --window "
+            f"(windows: {available})",
+            path,
+        )
+    index = _window_number(window.strip(), labels, loaded.window_starts)
+    if index is None:
+        raise InputError(f"no window {window!r} (windows: {available})", path)
+    return loaded.map_at_index(index)
+
+
+def _window_number(text: str, labels: list[str], starts: Any) -> int | None:
+    """Index of the window ``text`` names (index, label or start ``H:MM[:SS]``), or None."""
+    if text.isascii() and text.isdigit():
+        return int(text) if int(text) < len(labels) else None
+    if text in labels:
+        return labels.index(text)
+    parts = text.split(":")
+    try:
+        values = [float(part) for part in parts]
+    except ValueError:
+        return None
+    if not 2 <= len(values) <= 3:
+        return None
+    seconds = sum(v * unit for v, unit in zip(values, (3600, 60, 1), strict=False))
+    hits = np.flatnonzero(np.isclose(starts, seconds, rtol=0, atol=1e-6))
+    return int(hits[0]) if hits.size else None
+
+
+def _load_map(path: str, window: str | None) -> Any:
+    """The map of a map file, or of the ``--window`` of a time-of-day file (:func:`_window_map`)."""
+    from cliffmap.temporal import load_any
+
+    return _window_map(load_any(path), window, path)
+
+
 @cli.command()
 @click.argument("map_file", type=click.Path(dir_okay=False))
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
@@ -667,17 +780,34 @@ def update(
 @cli.command()
 @click.argument("map_file", type=click.Path(dir_okay=False))
 @click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
+@_window_option
 @_user_errors
-def info(map_file: str, as_json: bool) -> None:
-    """Describe a map: grid, fitted locations, components per location, p range."""
-    from cliffmap.cliffmap import load
+def info(map_file: str, as_json: bool, window: str | None) -> None:
+    """Describe a map: grid, fitted locations, components per location, p range.
 
-    facts = describe(load(map_file))
+    Of a time-of-day map file: its windows, each with its label and summary
+    (or, with --window, that window's map as a map is described).
+    """
+    from cliffmap.temporal import TimeOfDayMaps, load_any
+
+    loaded = load_any(map_file)
+    if isinstance(loaded, TimeOfDayMaps) and window is None:
+        facts = describe_windows(loaded)
+    else:
+        facts = describe(_window_map(loaded, window, map_file))
     if as_json:
         click.echo(json.dumps(facts, indent=2, default=lambda v: v.item()))
         return
     for key, value in facts.items():
-        click.echo(f"{key.replace('_', ' ')}: {value}")
+        if key != "windows":
+            click.echo(f"{key.replace('_', ' ')}: {value}")
+    for w in facts.get("windows", []):
+        click.echo(
+            f"window {w['index']} ({w['label']}): {w['fitted_locations']} locations with a "
+            f"distribution, {w['mean_components_per_fitted_location']:.2f} components per "
+            f"fitted location, {w['observations']} observations, "
+            f"total time {w['total_time_s']:g} s"
+        )
 
 
 def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd.DataFrame:
@@ -737,6 +867,7 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
     help="Format of --data (default: as built).",
 )
 @click.option("--dpi", type=click.IntRange(10, 1200), default=150, show_default=True)
+@_window_option
 @_user_errors
 def plot(
     map_file: str,
@@ -747,17 +878,17 @@ def plot(
     data: tuple[str, ...],
     fmt: str | None,
     dpi: int,
+    window: str | None,
 ) -> None:
     """Draw a map layer to a figure file."""
     import matplotlib.pyplot as plt
 
     from cliffmap import plot as plots
-    from cliffmap.cliffmap import load
     from cliffmap.grid import Grid, associate
     from cliffmap.occupancy import OccupancyGrid
 
     out = _figure_path(output)
-    cliffmap = load(map_file)
+    cliffmap = _load_map(map_file, window)
     walls = OccupancyGrid.from_dataset(cliffmap.dataset)
     if layer == "location":
         n_moving = cliffmap.dataset["n_moving"].to_numpy()
@@ -806,14 +937,14 @@ def plot(
     "html: interactive page (needs plotly).",
 )
 @click.option("-o", "--output", required=True, type=click.Path(), help="Output file.")
+@_window_option
 @_user_errors
-def export(map_file: str, target: str, output: str) -> None:
+def export(map_file: str, target: str, output: str, window: str | None) -> None:
     """Export a map for other tools (ROS cliffmap_ros XML, CLiFF-LHMP CSV, HTML page)."""
-    from cliffmap.cliffmap import load
     from cliffmap.io import map_csv, map_html, map_xml
 
     out = _output_path(output)
-    cliffmap = load(map_file)
+    cliffmap = _load_map(map_file, window)
     writers = {"xml": map_xml.write_xml, "csv": map_csv.write_csv, "html": map_html.write_html}
     writers[target](cliffmap, out)
     click.echo(f"{out}: {target}", err=True)
@@ -1195,21 +1326,23 @@ def demo(directory: str, jobs: int, quiet: bool) -> None:
         click.echo(str(out / name))
 
 
-def _read_any_map(path: str) -> Any:
+def _read_any_map(path: str, window: str | None = None) -> Any:
     """A map from netCDF (ours), CSV (CLiFF-LHMP/online-mod) or XML (cliffmap_ros/MATLAB).
 
     Foreign maps are read with ``invalid="drop"``: the published ones carry
-    rounded, singular covariances (``cliffmap.io.map_csv``).
+    rounded, singular covariances (``cliffmap.io.map_csv``).  Of a
+    time-of-day file, the map of ``window`` (:func:`_window_map`).
     """
-    from cliffmap.cliffmap import load
     from cliffmap.io import map_csv, map_xml
 
     suffix = Path(path).suffix.lower()
+    if suffix in (".csv", ".xml") and window is not None:
+        raise InputError("--window is for time-of-day map files; this file is one map", path)
     if suffix == ".csv":
         return map_csv.read_csv(path, invalid="drop")
     if suffix == ".xml":
         return map_xml.read_xml(path, invalid="drop")
-    return load(path)
+    return _load_map(path, window)
 
 
 @cli.command()
@@ -1272,6 +1405,7 @@ def _read_any_map(path: str) -> Any:
     type=click.Path(),
     help="CSV: track_id, sample, step, time, x, y.",
 )
+@_window_option
 @_user_errors
 def predict(
     map_file: str,
@@ -1290,18 +1424,20 @@ def predict(
     radius: float | None,
     outside: str,
     output: str,
+    window: str | None,
 ) -> None:
     """Predict where the people of TRACKS go next, from the end of each track.
 
-    MAP_FILE is a map (.nc, or a CLiFF-LHMP .csv / cliffmap_ros .xml).  The
-    seed (--seed) also seeds the rollouts.
+    MAP_FILE is a map (.nc, or a CLiFF-LHMP .csv / cliffmap_ros .xml), or a
+    time-of-day map file with --window.  The seed (--seed) also seeds the
+    rollouts.
     """
     from cliffmap.fileutil import atomic_path
     from cliffmap.predict import NO_DISTRIBUTION
     from cliffmap.predict import predict as predict_tracks
 
     out = _output_path(output)
-    cliffmap = _read_any_map(map_file)
+    cliffmap = _read_any_map(map_file, window)
     if method == "cliff" and not (cliffmap.dataset["n_components"] > 0).any():
         raise InputError(NO_DISTRIBUTION, map_file)
     explicit = _parse_reader_options(reader_options)

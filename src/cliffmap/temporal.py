@@ -36,7 +36,7 @@ from cliffmap.errors import InputError, MapFormatError
 from cliffmap.grid import Grid
 from cliffmap.observations import estimate_period, validate
 
-__all__ = ["DAY", "FORMAT", "TimeOfDayMaps", "time_of_day"]
+__all__ = ["DAY", "FORMAT", "TimeOfDayMaps", "load_any", "time_of_day"]
 
 #: Seconds in a day.
 DAY = 86400.0
@@ -132,6 +132,18 @@ class TimeOfDayMaps:
         """Start of each window that has a map, s of day."""
         return self.dataset["window_start"].to_numpy()
 
+    @property
+    def labels(self) -> list[str]:
+        """Each window's span of the clock, ``"HH:MM-HH:MM"`` (``"09:00-10:00"``).
+
+        Seconds are added (``"HH:MM:SS"``) where a bound is not a whole
+        minute; the last window of the day ends at ``"24:00"``.
+        """
+        window = float(self.dataset.attrs["window"])
+        return [
+            f"{_clock(start)}-{_clock(min(start + window, DAY))}" for start in self.window_starts
+        ]
+
     def window_index(self, time: ArrayLike) -> NDArray[np.int64]:
         """Index along ``window`` of the map answering at each time; -1 where none does."""
         window = float(self.dataset.attrs["window"])
@@ -200,6 +212,11 @@ class TimeOfDayMaps:
         ds = read_netcdf(path)
         if ds.attrs.get("format") != FORMAT:
             raise MapFormatError(f"not a time-of-day map file (no format='{FORMAT}')", path)
+        return cls._checked(ds, path)
+
+    @classmethod
+    def _checked(cls, ds: xr.Dataset, path: Path) -> TimeOfDayMaps:
+        """The maps of a time-of-day file's dataset, every window checked like a map file."""
         maps = cls(ds)
         for index in range(ds.sizes.get("window", 0)):
             _check_layout(maps.map_at_index(index).dataset, path)
@@ -209,3 +226,38 @@ class TimeOfDayMaps:
         hours = ", ".join(f"{s / 3600:g}" for s in self.window_starts)
         window = float(self.dataset.attrs["window"])
         return f"<TimeOfDayMaps: {self.window_starts.size} windows of {window:g} s, at h {hours}>"
+
+
+def load_any(path: str | os.PathLike[str]) -> CliffMap | TimeOfDayMaps:
+    """The map of a map file, or the maps of a time-of-day file, reading the file once.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A file written by :meth:`CliffMap.save` or :meth:`TimeOfDayMaps.save`.
+
+    Returns
+    -------
+    CliffMap or TimeOfDayMaps
+        Whichever the file holds (its ``format`` attribute), checked as
+        :func:`cliffmap.load` and :meth:`TimeOfDayMaps.load` check it.
+
+    Raises
+    ------
+    MapFormatError
+        The file is missing, not netCDF, or neither kind of map file.
+    """
+    path = Path(path)
+    ds = read_netcdf(path)
+    if ds.attrs.get("format") == FORMAT:
+        return TimeOfDayMaps._checked(ds, path)
+    _check_layout(ds, path)
+    return CliffMap(ds)
+
+
+def _clock(seconds: float) -> str:
+    """``"HH:MM"`` of ``seconds`` of the day, ``"HH:MM:SS"`` when not a whole minute."""
+    hours, rest = divmod(float(seconds), 3600.0)
+    minutes, secs = divmod(rest, 60.0)
+    text = f"{int(hours):02d}:{int(minutes):02d}"
+    return text if secs == 0 else f"{text}:{secs:02g}"
