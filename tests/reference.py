@@ -47,16 +47,26 @@ def modes_of(positions, bandwidth, radius=1.0):
     return np.array(modes)
 
 
-def swgmm_pdf_loop(X, weights, means, covs, windings=5):
-    """Density by the definition: explicit sum over components and windings."""
+def swgmm_pdf_loop(X, weights, means, covs, windings=5, truncated=True):
+    """Density by the definition: explicit sum over components and windings.
+
+    ``truncated``: each component renormalised to ρ ≥ 0 (divided by its mass
+    there, Φ(μ_ρ/σ_ρ)), and 0 at ρ < 0.
+    """
+    from scipy.stats import norm as normal
+
     X = np.atleast_2d(X)
     out = np.zeros(len(X))
     for w, mu, cov in zip(weights, means, covs, strict=True):
         inv = np.linalg.inv(cov)
         norm = 1.0 / (TWO_PI * np.sqrt(np.linalg.det(cov)))
+        if truncated:
+            norm /= normal.cdf(mu[1] / np.sqrt(cov[1][1]))
         for k in range(-windings, windings + 1):
             d = X - mu + np.array([TWO_PI * k, 0.0])
             out += w * norm * np.exp(-0.5 * np.einsum("ni,ij,nj->n", d, inv, d))
+    if truncated:
+        out[X[:, 1] < 0] = 0.0
     return out
 
 

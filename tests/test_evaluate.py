@@ -59,7 +59,10 @@ def crossing_tracks(seed: int = 0, n_tracks: int = 240) -> pd.DataFrame:
     return frame
 
 
-SMALL = Protocol(spacings=(1.0,), kernels=(0.5,), min_samples=200, virtual_samples=200)
+# the paper's fitting procedure: these tests check the paper's findings (Sec. IV-A)
+SMALL = Protocol(
+    spacings=(1.0,), kernels=(0.5,), min_samples=200, virtual_samples=200, method="paper"
+)
 
 
 @pytest.fixture(scope="module")

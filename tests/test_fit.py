@@ -8,10 +8,11 @@ from sklearn.base import clone
 
 from cliffmap import SWGMM
 from cliffmap.circular import angle_difference
-from cliffmap.fit import expectation_maximisation, mean_shift, silverman_bandwidth
+from cliffmap.errors import ConvergenceWarning
 from cliffmap.fit.estimator import NotFittedError
-from cliffmap.fit.selection import merge_groups, ridgeline_unimodal
+from cliffmap.fit.selection import merge_groups
 from conftest import TWO_PI, flow
+from oracles import expectation_maximisation, mean_shift, ridgeline_unimodal, silverman_bandwidth
 from reference import em_probability_space, mean_shift_per_point, modes_of
 
 
@@ -212,12 +213,29 @@ def test_merge_matches_moments_across_the_cut():
     np.testing.assert_allclose(mcov[0], [[0.01 + 0.0075, 0.0375], [0.0375, 0.01 + 0.1875]])
 
 
-def test_bic_selection_never_keeps_more_components(rng):
+@pytest.mark.parametrize("method", ["cv", "paper"])
+def test_both_methods_find_two_separate_flows(rng, method):
     X = np.vstack([flow(rng, 500, 1.0, 1.0, 0.35, 0.25), flow(rng, 300, 4.0, 0.8)])
-    ridge = SWGMM(selection="ridgeline").fit(X)
-    bic = SWGMM(selection="bic").fit(X)
-    assert bic.n_components_ <= ridge.n_components_
-    assert bic.n_components_ == 2
+    model = SWGMM(method=method).fit(X)
+    big = model.means_[model.weights_ > 0.1]
+    assert len(big) == 2
+    np.testing.assert_allclose(np.sort(big[:, 0]), [1.0, 4.0], atol=0.1)
+
+
+def test_cross_validation_keeps_precise_flows_precise_and_widens_scattered_ones(rng):
+    """Many people on two tight flows: the weak prior wins; six who each stray: the strong one."""
+    tight = np.vstack([flow(rng, 200, 2.0, 1.2, 0.05, 0.03), flow(rng, 200, 5.0, 1.2, 0.05, 0.03)])
+    model = SWGMM().fit(tight, groups=np.repeat(np.arange(80), 5))
+    assert model.prior_strength_ == pytest.approx(0.3)  # 5 per track: every sample is used
+    strong = SWGMM(prior_strengths=(3.0,)).fit(tight, groups=np.repeat(np.arange(80), 5))
+    assert model.n_components_ == strong.n_components_ == 2
+    weak_sd, strong_sd = (np.sqrt(m.covariances_[:, 0, 0]).max() for m in (model, strong))
+    assert weak_sd < 0.25 < 0.4 < strong_sd
+    centres = rng.normal(2.0, 0.4, 6)
+    scattered = np.vstack([flow(rng, 60, c, 1.2, 0.03, 0.03) for c in centres])
+    model = SWGMM().fit(scattered, groups=np.repeat(np.arange(6), 60))
+    assert model.prior_strength_ == pytest.approx(3.0 * 20)  # 60 per track: every 20th in CV
+    assert np.sqrt(model.covariances_[0, 0, 0]) > 0.2  # the people's spread, not one's
 
 
 # --------------------------------------------------------- estimator contract
@@ -225,6 +243,7 @@ def test_sklearn_contract(rng):
     X = flow(rng, 200, 1.0, 1.0)
     model = SWGMM(tol=1e-4, random_state=3)
     assert model.get_params()["tol"] == 1e-4
+    assert model._estimator_type == "density_estimator"
     copy = clone(model)
     assert copy.get_params() == model.get_params()
     assert model.fit(X) is model
@@ -234,12 +253,18 @@ def test_sklearn_contract(rng):
     assert samples.shape == (50, 2)
     assert labels.shape == (50,)
     np.testing.assert_array_equal(samples, again)  # random_state makes sampling repeatable
-    assert model.lower_bound_ == pytest.approx(model.score(X), abs=1e-4)
+    # the truncated density is at least the untruncated one EM maximised
+    assert model.score(X) >= model.lower_bound_ - 1e-3
+    assert model.n_features_in_ == 2
+    proba = model.predict_proba(X)
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0)
+    np.testing.assert_array_equal(model.predict(X), proba.argmax(axis=1))
+    assert model.aic(X) < model.bic(X)  # 2p < p log n for n = 200
 
 
 def test_parameters_without_scikit_learn_base():
-    model = SWGMM(tol=1e-3, selection="bic")
-    assert repr(model) == "SWGMM(tol=0.001, selection='bic')"
+    model = SWGMM(tol=1e-2, method="paper")
+    assert repr(model) == "SWGMM(method='paper', tol=0.01)"
     assert model.set_params(max_iter=7) is model
     assert model.get_params()["max_iter"] == 7
     assert clone(model).get_params() == model.get_params()
@@ -258,8 +283,54 @@ def test_fit_refuses_bad_input():
         SWGMM().fit(np.array([[0.0, 1.0], [np.nan, 1.0]]))
     with pytest.raises(ValueError, match="at least 2"):
         SWGMM().fit(np.array([[0.0, 1.0]]))
-    with pytest.raises(ValueError, match="selection"):
-        SWGMM(selection="magic").fit(np.array([[0.0, 1.0], [0.1, 1.1], [0.2, 0.9]]))
+    with pytest.raises(ValueError, match="negative"):
+        SWGMM().fit(np.array([[0.0, 1.0], [0.1, -1.1], [0.2, 0.9]]))
+
+
+@pytest.mark.parametrize(
+    ("params", "message"),
+    [
+        ({"method": "magic"}, "method"),
+        ({"max_iter": -5}, "max_iter"),
+        ({"max_iter": 2.5}, "max_iter"),
+        ({"bandwidth": (0, 0.1)}, "bandwidth"),
+        ({"bandwidth": (0.1,)}, "bandwidth"),
+        ({"reg_covar": -1}, "reg_covar"),
+        ({"min_weight": 2}, "min_weight"),
+        ({"tol": float("nan")}, "tol"),
+        ({"prior_strengths": ()}, "prior_strengths"),
+        ({"prior_strengths": (1.0, -2.0)}, "prior_strengths"),
+    ],
+)
+def test_bad_parameters_are_refused_before_any_work(params, message, monkeypatch):
+    import cliffmap.fit.estimator as estimator
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("fitted with bad parameters")
+
+    monkeypatch.setattr(estimator, "fit_many", no_work)
+    with pytest.raises(ValueError, match=message):
+        SWGMM(**params).fit(np.array([[0.0, 1.0], [0.1, 1.1], [0.2, 0.9]]))
+
+
+def test_an_unconverged_fit_warns(rng):
+    X = np.vstack([flow(rng, 300, 1.0, 1.0, 0.4, 0.3), flow(rng, 300, 2.0, 1.4, 0.4, 0.3)])
+    with pytest.warns(ConvergenceWarning, match="max_iter=1"):
+        SWGMM(max_iter=1, tol=0.0).fit(X)
+
+
+@pytest.mark.parametrize("n", [2, 3, 5, 10, 11])
+@pytest.mark.parametrize("tracks", ["one", "each", "none", "two"])
+def test_tiny_samples_fit_whatever_their_tracks(rng, n, tracks):
+    groups = {
+        "one": np.zeros(n),
+        "each": np.arange(n),
+        "none": None,
+        "two": np.repeat([0, 1], [n - 1, 1]),
+    }[tracks]
+    model = SWGMM().fit(flow(rng, n, 1.0, 1.0), groups=groups)
+    assert np.all(np.isfinite(model.covariances_))
+    assert np.all(np.linalg.eigvalsh(model.covariances_) > 0)
 
 
 def test_identical_observations_give_one_finite_component():

@@ -1,4 +1,4 @@
-"""The batched fit (cliffmap.fit.batch) against the per-location SWGMM.fit it must reproduce."""
+"""The one fitting path (cliffmap.fit.batch) against the NumPy oracles of each stage."""
 
 from __future__ import annotations
 
@@ -10,28 +10,39 @@ import cliffmap
 from cliffmap import SWGMM, datasets
 from cliffmap.build import driver as build_module
 from cliffmap.circular import angle_difference
-from cliffmap.fit import expectation_maximisation
 from cliffmap.fit.batch import fit_many
 from cliffmap.fit.em import Mixtures, expectation_maximisation_many
-from cliffmap.fit.mean_shift import _grid, _grids, _kernel_sums, _merge, silverman_bandwidth_many
+from cliffmap.fit.mean_shift import _grids, silverman_bandwidth_many
 from cliffmap.fit.mean_shift_kernel import kernel_sums, merge_windows
 from cliffmap.fit.segments import Segments
-from cliffmap.fit.selection import ridgeline_unimodal, ridgeline_unimodal_many
-from cliffmap.swgmm import logpdf
+from cliffmap.fit.selection import ridgeline_unimodal_many
 from conftest import TWO_PI, flow
+from oracles import (
+    _grid,
+    _kernel_sums,
+    _merge,
+    expectation_maximisation,
+    paper_fit,
+    ridgeline_unimodal,
+)
+
+PAPER = SWGMM(method="paper").validated_params()
+CV = SWGMM().validated_params()
 
 
-def _assert_same_fit(samples, params=None):
-    params = params or {}
-    fast = fit_many(samples, params)
-    for X, (w, mu, cov) in zip(samples, fast, strict=True):
-        model = SWGMM(**params).fit(X)
-        assert len(w) == model.n_components_
-        np.testing.assert_allclose(w, model.weights_, atol=1e-8)
-        np.testing.assert_allclose(angle_difference(mu[:, 0], model.means_[:, 0]), 0, atol=1e-8)
-        np.testing.assert_allclose(mu[:, 1], model.means_[:, 1], atol=1e-8)
-        np.testing.assert_allclose(cov, model.covariances_, atol=1e-8)
-        assert logpdf(X, w, mu, cov).mean() >= model.score(X) - 1e-10
+def _assert_matches_the_oracle(samples):
+    """The compiled paper procedure gives what the NumPy one gives, location by location."""
+    for X, fit in zip(samples, fit_many(samples, PAPER), strict=True):
+        w, mu, cov = paper_fit(X)
+        assert len(fit.weights) == len(w)
+        np.testing.assert_allclose(fit.weights, w, atol=1e-8)
+        np.testing.assert_allclose(angle_difference(fit.means[:, 0], mu[:, 0]), 0, atol=1e-8)
+        np.testing.assert_allclose(fit.means[:, 1], mu[:, 1], atol=1e-8)
+        np.testing.assert_allclose(fit.covariances, cov, atol=1e-8)
+
+
+def _mixtures(fits):
+    return [(f.weights, f.means, f.covariances) for f in fits]
 
 
 def _synthetic(rng):
@@ -46,13 +57,16 @@ def _synthetic(rng):
     ]
 
 
-def test_batched_fit_gives_the_per_location_mixtures_on_synthetic_flows(rng):
-    _assert_same_fit(_synthetic(rng))
+def test_the_paper_procedure_matches_its_numpy_oracle_on_synthetic_flows(rng):
+    _assert_matches_the_oracle(_synthetic(rng))
 
 
-@pytest.mark.parametrize("params", [{"selection": "none"}, {"bandwidth": (0.3, 0.15)}])
-def test_batched_fit_follows_the_fit_parameters(rng, params):
-    _assert_same_fit(_synthetic(rng)[:4], params)
+def test_fit_many_follows_a_given_bandwidth(rng):
+    samples = _synthetic(rng)[:4]
+    fits = fit_many(samples, {**PAPER, "bandwidth": (0.3, 0.15)})
+    assert all(np.array_equal(f.bandwidth, [0.3, 0.15]) for f in fits)
+    default = fit_many(samples, PAPER)
+    assert any(f.weights.size != g.weights.size for f, g in zip(fits, default, strict=True))
 
 
 def _day_samples(monkeypatch):
@@ -70,17 +84,18 @@ def _day_samples(monkeypatch):
 
 
 @pytest.mark.slow
-def test_batched_fit_gives_the_per_location_mixtures_on_a_real_day(monkeypatch):
+def test_the_paper_procedure_matches_its_numpy_oracle_on_a_real_day(monkeypatch):
     samples = _day_samples(monkeypatch)
     assert len(samples) > 300
-    _assert_same_fit(samples[::6])
+    _assert_matches_the_oracle(samples[::6])
 
 
-def test_a_location_does_not_depend_on_its_batch(rng):
+@pytest.mark.parametrize("params", [CV, PAPER], ids=["cv", "paper"])
+def test_a_location_does_not_depend_on_its_batch(rng, params):
     samples = _synthetic(rng)
-    together = fit_many(samples, {})
-    alone = [fit_many([X], {})[0] for X in samples]
-    backwards = fit_many(samples[::-1], {})[::-1]
+    together = _mixtures(fit_many(samples, params))
+    alone = [_mixtures(fit_many([X], params))[0] for X in samples]
+    backwards = _mixtures(fit_many(samples[::-1], params))[::-1]
     for a, b, c in zip(together, alone, backwards, strict=True):
         for x, y, z in zip(a, b, c, strict=True):
             assert np.array_equal(x, y)
@@ -101,7 +116,7 @@ def test_batched_em_matches_em_with_removals(rng):
         [X[:, 0] for X in samples], [X[:, 1] for X in samples], [np.ones(len(X)) for X in samples]
     )
     mix = Mixtures.pad(starts)
-    ll = expectation_maximisation_many(data, mix, np.arange(2), min_weight=0.05)
+    ll, _ = expectation_maximisation_many(data, mix, np.arange(2), min_weight=0.05)
     for i, (X, (w, mu, cov)) in enumerate(zip(samples, starts, strict=True)):
         ref = expectation_maximisation(X[:, 0], X[:, 1], w, mu, cov, min_weight=0.05)
         got = mix.get(i)
@@ -111,6 +126,33 @@ def test_batched_em_matches_em_with_removals(rng):
         np.testing.assert_allclose(got[2], ref.covariances, atol=1e-10)
         assert ll[i] == pytest.approx(ref.log_likelihood, abs=1e-12)
     assert mix.size[1] < 3  # the 5-point component was removed
+
+
+def test_batched_map_em_matches_the_numpy_map_em(rng):
+    """The inverse-Wishart MAP M-step, compiled and in NumPy, with different priors per location."""
+    samples = [flow(rng, 80, 1.0, 1.0, 0.05, 0.05), flow(rng, 300, 4.0, 0.6, 0.4, 0.2)]
+    start = (
+        np.array([0.5, 0.5]),
+        np.array([[0.9, 1.0], [1.1, 1.0]]),
+        np.array([np.eye(2) * 0.01] * 2),
+    )
+    prior_cov = np.array([np.diag([0.5, 0.2]), np.diag([1.0, 0.05])])
+    nu = np.array([5.0, 0.3])
+    data = Segments.concatenate(
+        [X[:, 0] for X in samples], [X[:, 1] for X in samples], [np.ones(len(X)) for X in samples]
+    )
+    mix = Mixtures.pad([start, start])
+    expectation_maximisation_many(data, mix, np.arange(2), prior_dof=nu, prior_cov=prior_cov)
+    for i, X in enumerate(samples):
+        ref = expectation_maximisation(
+            X[:, 0], X[:, 1], *start, prior_dof=nu[i], prior_cov=prior_cov[i]
+        )
+        got = mix.get(i)
+        np.testing.assert_allclose(got[0], ref.weights, atol=1e-10)
+        np.testing.assert_allclose(got[1], ref.means, atol=1e-10)
+        np.testing.assert_allclose(got[2], ref.covariances, atol=1e-10)
+    # the prior widens the tight flow: 5 pseudo-observations of Ψ against 40 of the data
+    assert mix.get(0)[2][:, 0, 0].min() > 0.05**2 + 5 / 45 * 0.5 * 0.5
 
 
 def test_batched_ridgeline_agrees_with_the_pairwise_test(rng):
@@ -136,9 +178,9 @@ def test_the_fit_does_not_depend_on_the_number_of_numba_threads(rng):
     threads = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
-        one = fit_many(samples, {})
+        one = _mixtures(fit_many(samples, CV))
         numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-        many = fit_many(samples, {})
+        many = _mixtures(fit_many(samples, CV))
     finally:
         numba.set_num_threads(threads)
     for a, b in zip(one, many, strict=True):
@@ -148,7 +190,7 @@ def test_the_fit_does_not_depend_on_the_number_of_numba_threads(rng):
 
 def test_batches_are_runs_of_whole_tiles_within_the_budget(rng):
     sizes = rng.integers(1, 40_000, 30)
-    tiles = [[np.zeros((n, 2))] for n in sizes]
+    tiles = [[(np.zeros((n, 2)), None)] for n in sizes]
     todo = [t for t in range(30) if t % 7]  # some tiles come from a checkpoint
     batches = build_module._batches(tiles, todo)
     assert [t for batch in batches for t in batch] == todo

@@ -29,7 +29,7 @@ def test_density_is_positive_and_integrates_to_one(component):
     mean, cov = component
     theta = np.linspace(0, TWO_PI, 361)
     s_rho = np.sqrt(cov[1, 1])
-    rho = np.linspace(mean[1] - 9 * s_rho, mean[1] + 9 * s_rho, 361)
+    rho = np.linspace(max(0.0, mean[1] - 9 * s_rho), mean[1] + 9 * s_rho, 361)
     tt, rr = np.meshgrid(theta, rho, indexing="ij")
     density = swgmm.pdf(np.column_stack([tt.ravel(), rr.ravel()]), [1.0], [mean], [cov])
     assert np.all(density >= 0)
@@ -65,6 +65,10 @@ def test_sampling_then_refitting_recovers_a_concentrated_component(component, se
     mean, cov = component
     cov = cov.copy()
     cov[0, 0] = min(cov[0, 0], 0.25)  # concentrated enough to be one flow
+    # EM fits the normal, not its truncation: recovery holds where ρ < 0 has no mass
+    cov[1, 1] = min(cov[1, 1], (mean[1] / 3.5) ** 2)
+    limit = 0.8 * np.sqrt(cov[0, 0] * cov[1, 1])
+    cov[0, 1] = cov[1, 0] = np.clip(cov[0, 1], -limit, limit)
     cov[0, 1] = cov[1, 0] = np.clip(
         cov[0, 1], -0.8 * np.sqrt(cov[0, 0] * cov[1, 1]), 0.8 * np.sqrt(cov[0, 0] * cov[1, 1])
     )

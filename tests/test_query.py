@@ -78,9 +78,10 @@ def test_kernel_logpdf_matches_brute_force(flow_map):
 
 def test_kernel_density_integrates_to_one(flow_map):
     theta = np.linspace(0, TWO_PI, 241)
-    speed = np.linspace(-1.0, 3.0, 241)
+    speed = np.linspace(0.0, 3.0, 241)
     tt, ss = np.meshgrid(theta, speed, indexing="ij")
     dens = flow_map.pdf(1.4, 0.6, tt, ss, interpolation="kernel")
+    assert flow_map.pdf(1.4, 0.6, 1.0, -0.1, interpolation="kernel") == 0.0
     total = np.trapezoid(np.trapezoid(dens, speed, axis=1), theta)
     assert total == pytest.approx(1.0, abs=2e-3)
 

@@ -42,17 +42,28 @@ def test_pdf_is_periodic_in_theta():
     )
 
 
+@pytest.mark.parametrize("mean_speed", [1.0, 0.1, -0.2])
 @pytest.mark.parametrize("sigma_theta", [0.05, 0.5, 2.0, 6.0, 15.0])
-def test_pdf_integrates_to_one_over_the_cylinder(sigma_theta):
+def test_pdf_integrates_to_one_over_the_observation_space(sigma_theta, mean_speed):
+    """θ ∈ [0, 2π), ρ ≥ 0: also for a component with much of its normal below ρ = 0."""
     cov = np.array([[sigma_theta**2, 0.3 * sigma_theta * 0.2], [0.3 * sigma_theta * 0.2, 0.04]])
-    mean = np.array([[6.0, 1.0]])
+    mean = np.array([[6.0, mean_speed]])
 
     def density(rho, theta):
         return swgmm.pdf([[theta, rho]], [1.0], mean, [cov])[0]
 
-    total, _ = integrate.dblquad(density, 0, TWO_PI, 1.0 - 2.0, 1.0 + 2.0, epsabs=1e-11)
-    # the speed range ±10σ holds all but 1e-23 of the mass
+    total, _ = integrate.dblquad(density, 0, TWO_PI, 0.0, mean_speed + 2.0, epsabs=1e-11)
+    # the speeds up to μ + 10σ hold all but 1e-23 of the mass
     assert total == pytest.approx(1.0, abs=1e-7)
+    assert swgmm.pdf([[1.0, -1e-9]], [1.0], mean, [cov])[0] == 0.0
+
+
+def test_speed_mass_is_the_normal_mass_above_zero():
+    means = np.array([[0.0, 1.0], [0.0, 0.0], [0.0, -0.3]])
+    covs = np.array([np.diag([0.1, 0.04])] * 3)
+    np.testing.assert_allclose(
+        np.exp(swgmm.log_speed_mass(means, covs)), stats.norm.sf(0, means[:, 1], 0.2)
+    )
 
 
 def test_winding_range_grows_with_sigma_theta():
@@ -88,7 +99,7 @@ def test_samples_match_the_pdf():
 
     # θ marginal: the CDF by integrating the density over ρ and θ on a fine grid
     theta = np.linspace(0, TWO_PI, 721)
-    rho = np.linspace(-1.5, 3.5, 401)
+    rho = np.linspace(0.0, 3.5, 701)
     tt, rr = np.meshgrid(theta, rho, indexing="ij")
     dens = swgmm.pdf(np.column_stack([tt.ravel(), rr.ravel()]), weights, means, covs)
     dens = dens.reshape(tt.shape)
@@ -98,10 +109,12 @@ def test_samples_match_the_pdf():
     ks = stats.kstest(X[:, 0], lambda t: np.interp(t, theta, cdf / cdf[-1]))
     assert ks.pvalue > 0.01
 
-    # ρ marginal is an ordinary normal mixture
+    # ρ marginal is a mixture of normals truncated to ρ ≥ 0
+    assert X[:, 1].min() >= 0
+
     def rho_cdf(r):
         return sum(
-            w * stats.norm.cdf(r, m[1], np.sqrt(c[1, 1]))
+            w * stats.truncnorm.cdf(r, -m[1] / np.sqrt(c[1, 1]), np.inf, m[1], np.sqrt(c[1, 1]))
             for w, m, c in zip(weights, means, covs, strict=True)
         )
 

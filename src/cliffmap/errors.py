@@ -9,7 +9,7 @@ so that callers can catch it.
 
 from __future__ import annotations
 
-__all__ = ["InputError", "MapFormatError"]
+__all__ = ["ConvergenceWarning", "InputError", "MapFormatError"]
 
 
 class InputError(ValueError):
@@ -54,3 +54,7 @@ class InputError(ValueError):
 
 class MapFormatError(InputError):
     """A map file that cannot be read: unknown version, corrupt, or malformed."""
+
+
+class ConvergenceWarning(UserWarning):
+    """EM stopped at ``max_iter`` before meeting ``tol`` (scikit-learn's warning of that name)."""

@@ -19,6 +19,14 @@ so that the neglected mass is below ``tol`` (:func:`winding_range`): one term
 for a concentrated component, more for a diffuse one.  Everything is computed
 in log space.
 
+Speeds are not negative, so each component is truncated at ρ = 0 and
+renormalised (:func:`component_logpdf`): the density integrates to one over
+what can be observed, :math:`[0, 2\pi) \times [0, \infty)`, and samples have
+ρ ≥ 0.  The parameters stay those of the untruncated normals (the ones the XML
+and CSV exports carry); a reader that ignores the truncation has the same
+shape with mass :math:`\Phi(\mu_{j\rho}/\sigma_{j\rho})` per component
+(:func:`log_speed_mass`).
+
 Hand-written: scikit-learn's mixtures and scipy's distributions have no
 wrapped dimension (see ``notes/ecosystem.md``).
 
@@ -37,12 +45,14 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import ndtri
+from scipy.special import log_ndtr, ndtri
 
 from cliffmap.circular import TWO_PI, angle_difference, wrap_angle
 
 __all__ = [
     "component_log_density",
+    "component_logpdf",
+    "log_speed_mass",
     "logpdf",
     "logsumexp",
     "pdf",
@@ -160,6 +170,51 @@ def _as_params(
     return w, mu, cov
 
 
+def log_speed_mass(means: ArrayLike, covariances: ArrayLike) -> NDArray[np.float64]:
+    r"""Log of each component's mass at ρ ≥ 0, :math:`\log\Phi(\mu_\rho/\sigma_\rho)`.
+
+    The ρ-marginal of a semi-wrapped normal is :math:`\mathcal{N}(\mu_\rho,
+    \sigma_\rho^2)` (the winding sum runs over θ only), so this is the mass a
+    reader that ignores the truncation gives to speeds that can be observed.
+    """
+    mu = np.asarray(means, dtype=float)
+    cov = np.asarray(covariances, dtype=float)
+    return log_ndtr(mu[..., 1] / np.sqrt(cov[..., 1, 1]))
+
+
+def component_logpdf(
+    X: ArrayLike, means: ArrayLike, covariances: ArrayLike, tol: float = 1e-12
+) -> NDArray[np.float64]:
+    r"""Log-density of each component, truncated to ρ ≥ 0 and renormalised.
+
+    .. math:: \log f_j(\theta, \rho) = \log \mathcal{N}^{SW}_{\mu_j,\Sigma_j}(\theta,\rho)
+              - \log\Phi(\mu_{j\rho}/\sigma_{j\rho}), \qquad \rho \ge 0,
+
+    and :math:`-\infty` for ρ < 0: a density on the observation space
+    :math:`[0, 2\pi) \times [0, \infty)` (DESIGN.md §3).
+
+    Parameters
+    ----------
+    X : array_like, shape (n, 2) or (2,)
+        Observations :math:`(\theta, \rho)`; θ may be any real angle.
+    means : array_like, shape (J, 2)
+    covariances : array_like, shape (J, 2, 2)
+    tol : float
+        Largest neglected mass of the winding sum (:func:`winding_range`).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n, J)
+    """
+    X = np.asarray(X, dtype=float).reshape(-1, 2)
+    mu = np.asarray(means, dtype=float).reshape(-1, 2)
+    cov = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
+    log_density, _, _ = component_log_density(X[:, 0], X[:, 1], mu, cov, windings(cov, tol))
+    out = logsumexp(log_density, axis=(2,)) - log_speed_mass(mu, cov)[None, :]
+    out[X[:, 1] < 0] = -np.inf
+    return out
+
+
 def logpdf(
     X: ArrayLike,
     weights: ArrayLike,
@@ -167,7 +222,8 @@ def logpdf(
     covariances: ArrayLike,
     tol: float = 1e-12,
 ) -> NDArray[np.float64]:
-    r"""Log-density of an SWGMM (paper eq. 3) at observations ``X``.
+    r"""Log-density of an SWGMM (paper eq. 3) at observations ``X``, each component
+    truncated to ρ ≥ 0 (:func:`component_logpdf`): :math:`\log\sum_j \pi_j f_j`.
 
     Parameters
     ----------
@@ -194,10 +250,12 @@ def logpdf(
     """
     X = np.asarray(X, dtype=float).reshape(-1, 2)
     w, mu, cov = _as_params(weights, means, covariances)
-    log_density, _, _ = component_log_density(X[:, 0], X[:, 1], mu, cov, windings(cov, tol))
     with np.errstate(divide="ignore"):
         log_w = np.log(w)
-    return logsumexp(log_density + log_w[None, :, None], axis=(1, 2))
+    out = np.full(X.shape[0], -np.inf)
+    seen = X[:, 1] >= 0
+    out[seen] = logsumexp(component_logpdf(X[seen], mu, cov, tol) + log_w[None, :], axis=(1,))
+    return out
 
 
 def logsumexp(a: NDArray[np.float64], axis: tuple[int, ...]) -> NDArray[np.float64]:
@@ -230,13 +288,15 @@ def sample(
     covariances: ArrayLike,
     random_state: int | np.random.Generator | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    r"""Draw ``n`` observations from an SWGMM.
+    r"""Draw ``n`` observations from an SWGMM truncated to ρ ≥ 0.
 
-    A component is drawn with probability :math:`\pi_j`, then a 2-D normal
-    sample from it, whose orientation is wrapped to :math:`[0, 2\pi)`: that is
-    exactly sampling the periodic sum of eq. 2.  The speed axis is the real
-    line of the model, so a component close to zero speed can give slightly
-    negative speeds.
+    A component is drawn with probability :math:`\pi_j`; its speed from the
+    normal :math:`\mathcal{N}(\mu_\rho, \sigma_\rho^2)` truncated to ρ ≥ 0, by
+    inversion in the upper tail, :math:`\rho = \mu_\rho - \sigma_\rho
+    \Phi^{-1}(u)`, :math:`u \sim U(0, \Phi(\mu_\rho/\sigma_\rho))` (stable
+    however little mass lies above 0); then the orientation from the normal
+    conditional on that speed, wrapped to :math:`[0, 2\pi)`, which is exactly
+    sampling the periodic sum of eq. 2.
 
     Returns
     -------
@@ -247,8 +307,12 @@ def sample(
     rng = np.random.default_rng(random_state)
     w, mu, cov = _as_params(weights, means, covariances)
     labels = rng.choice(w.size, size=n, p=w / w.sum())
-    chol = np.linalg.cholesky(cov)
-    z = rng.standard_normal((n, 2))
-    X = mu[labels] + np.einsum("nij,nj->ni", chol[labels], z)
-    X[:, 0] = wrap_angle(X[:, 0])
-    return X, labels
+    m, c = mu[labels], cov[labels]
+    sd_rho = np.sqrt(c[:, 1, 1])
+    upper = np.exp(log_speed_mass(m, c))
+    u = (1.0 - rng.uniform(size=n)) * upper  # in (0, Φ(μ/σ)]
+    rho = np.maximum(m[:, 1] - sd_rho * ndtri(u), 0.0)
+    slope = c[:, 0, 1] / c[:, 1, 1]
+    sd_theta = np.sqrt(np.maximum(c[:, 0, 0] - slope * c[:, 0, 1], 0.0))
+    theta = m[:, 0] + slope * (rho - m[:, 1]) + sd_theta * rng.standard_normal(n)
+    return np.column_stack([wrap_angle(theta), rho]), labels

@@ -36,15 +36,21 @@ Mixture = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 _FORMAT = "cliffmap-checkpoint-1"
 
 
-def fingerprint(samples: Sequence[NDArray[np.float64]], params: dict[str, Any], tile: int) -> str:
-    """SHA-256 over every location's samples, the fit parameters and the tile size."""
+def fingerprint(
+    samples: Sequence[NDArray[np.float64]],
+    groups: Sequence[NDArray[Any] | None],
+    params: dict[str, Any],
+    tile: int,
+) -> str:
+    """SHA-256 of the samples and track ids of every location, the fit parameters, tile size."""
     digest = hashlib.sha256()
     digest.update(json.dumps(params, sort_keys=True, default=str).encode())
     digest.update(f"tile={tile};locations={len(samples)}".encode())
-    for X in samples:
+    for X, g in zip(samples, groups, strict=True):
         block = np.ascontiguousarray(X, dtype=np.float64)
         digest.update(np.int64(block.shape[0]).tobytes())
         digest.update(block.tobytes())
+        digest.update(b"-" if g is None else "\x1f".join(map(str, g)).encode())
     return digest.hexdigest()
 
 

@@ -80,15 +80,19 @@ BATCH_OBSERVATIONS = 100_000
 MIN_BATCHES = 4
 
 
-def _fit_tiles(
-    tiles: list[list[NDArray[np.float64]]], params: dict[str, Any]
-) -> list[list[_Mixture]]:
+#: One location's samples (θ, ρ) and the track id of each (or None).
+_Samples = tuple[NDArray[np.float64], NDArray[Any] | None]
+
+
+def _fit_tiles(tiles: list[list[_Samples]], params: dict[str, Any]) -> list[list[_Mixture]]:
     """Fit consecutive tiles in one batch (:func:`cliffmap.fit.batch.fit_many`), per tile."""
-    fitted = iter(fit_many([X for tile in tiles for X in tile], params))
+    pairs = [pair for tile in tiles for pair in tile]
+    fits = fit_many([X for X, _ in pairs], params, [g for _, g in pairs])
+    fitted = iter((f.weights, f.means, f.covariances) for f in fits)
     return [[next(fitted) for _ in tile] for tile in tiles]
 
 
-def _batches(tiles: list[list[NDArray[np.float64]]], todo: list[int]) -> list[list[int]]:
+def _batches(tiles: list[list[_Samples]], todo: list[int]) -> list[list[int]]:
     """Split ``todo`` (tile indices, increasing) into runs of consecutive tiles.
 
     A run holds at most :data:`BATCH_OBSERVATIONS` observations (but at least
@@ -99,7 +103,7 @@ def _batches(tiles: list[list[NDArray[np.float64]]], todo: list[int]) -> list[li
     batches: list[list[int]] = []
     size = 0
     for t in todo:
-        n = sum(len(X) for X in tiles[t])
+        n = sum(len(X) for X, _ in tiles[t])
         if not batches or len(batches[-1]) == most or size + n > BATCH_OBSERVATIONS:
             batches.append([])
             size = 0
@@ -112,6 +116,7 @@ def fit_locations(
     samples: list[NDArray[np.float64]],
     params: dict[str, Any],
     *,
+    groups: list[NDArray[Any] | None] | None = None,
     jobs: int = 1,
     progress: bool = False,
     checkpoint: Checkpoint | None = None,
@@ -124,9 +129,13 @@ def fit_locations(
     each worker ``cores // jobs`` Numba threads, ``NUMBA_NUM_THREADS``), and
     every tile is written there as soon as its batch is done.  A location's
     mixture depends neither on its batch nor on the thread count, so the result
-    is the same for any ``jobs``.
+    is the same for any ``jobs``.  ``groups`` are the track ids of the samples
+    (the ``"cv"`` method holds out whole tracks); ``params`` are
+    :class:`~cliffmap.fit.SWGMM` parameters, validated here before any work.
     """
-    tiles = [samples[i : i + TILE] for i in range(0, len(samples), TILE)]
+    params = SWGMM(**params).validated_params()
+    pairs = list(zip(samples, groups or [None] * len(samples), strict=True))
+    tiles = [pairs[i : i + TILE] for i in range(0, len(pairs), TILE)]
     done: dict[int, list[_Mixture]] = {}
     if checkpoint is not None:
         for t, tile in enumerate(tiles):
@@ -211,7 +220,7 @@ def build_map(
         locations in occupied cells are skipped (kept, with no mixture and
         the variable ``occupancy`` = 1; see :func:`~cliffmap.occupancy.mask_occupied`).
     **fit_params
-        Passed to :class:`~cliffmap.fit.SWGMM` (e.g. ``selection="bic"``).
+        Passed to :class:`~cliffmap.fit.SWGMM` (e.g. ``method="paper"``).
 
     Returns
     -------
@@ -235,11 +244,16 @@ def build_map(
     tile = discretise(plan, obs)
     saved = None
     if checkpoint is not None:
-        key = fingerprint(tile.samples, SWGMM(**fit_params).get_params(), TILE)
+        key = fingerprint(tile.samples, tile.groups, SWGMM(**fit_params).get_params(), TILE)
         saved = Checkpoint(Path(checkpoint), key, resume=resume)
     with one_blas_thread():
         tile.mixtures = fit_locations(
-            tile.samples, fit_params, jobs=jobs, progress=progress, checkpoint=saved
+            tile.samples,
+            fit_params,
+            groups=tile.groups,
+            jobs=jobs,
+            progress=progress,
+            checkpoint=saved,
         )
     return assemble(plan, [tile])
 
@@ -361,10 +375,11 @@ def fit_tile(plan: Plan, source: Source, locations: NDArray[np.int64]) -> Tile:
 
     The tile comes back without its samples (only what :func:`assemble` needs).
     """
-    tile = discretise(plan, source.read(plan.halo(locations), COLUMNS), locations)
+    tracks = ("track_id",) if "track_id" in source.id_columns else ()
+    tile = discretise(plan, source.read(plan.halo(locations), COLUMNS + tracks), locations)
     with one_blas_thread():
-        tile.mixtures = fit_locations(tile.samples, plan.fit_params)
-    tile.samples = []
+        tile.mixtures = fit_locations(tile.samples, plan.fit_params, groups=tile.groups)
+    tile.samples, tile.groups = [], []
     return tile
 
 

@@ -39,6 +39,7 @@ from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
 from cliffmap.grid import Grid, MotionTimes, associate, motion_times
 from cliffmap.map import CliffMap
+from cliffmap.observations import OPTIONAL_COLUMNS
 from cliffmap.occupancy import OccupancyGrid, mask_occupied
 
 __all__ = [
@@ -133,7 +134,7 @@ def make_plan(
     """
     if min_observations < 0:
         raise InputError(f"min_observations must be >= 0, not {min_observations}")
-    params = SWGMM(**fit_params).get_params()  # unknown parameter names fail here, before any work
+    params = SWGMM(**fit_params).validated_params()  # bad parameters fail here, before any work
     if locations is not None:
         locs = np.asarray(locations, dtype=float).reshape(-1, 2)
         grid = Grid.points(locs[:, 0], locs[:, 1])
@@ -187,12 +188,17 @@ def split_tiles(grid: Grid, size: int = DEFAULT_TILE) -> list[NDArray[np.int64]]
     return [(r[:, None] * nx + c).ravel() for r in rows for c in columns]
 
 
-#: The columns :func:`discretise` reads.
+#: The columns :func:`discretise` reads (and ``track_id`` where the observations have one).
 COLUMNS = ("time", "x", "y", "theta", "speed")
 
 
 class Source(Protocol):
     """Where a tile's observations come from."""
+
+    @property
+    def id_columns(self) -> tuple[str, ...]:
+        """The optional id columns (``track_id``, ``station_id``) the observations have."""
+        ...
 
     def read(self, box: Box, columns: Sequence[str]) -> pd.DataFrame:
         """Every observation inside ``box`` (maybe more), in the global order."""
@@ -204,6 +210,11 @@ class TableSource:
     """An observations table in memory, read by box."""
 
     observations: pd.DataFrame
+
+    @property
+    def id_columns(self) -> tuple[str, ...]:
+        """The optional id columns the table has."""
+        return tuple(c for c in OPTIONAL_COLUMNS if c in self.observations)
 
     def read(self, box: Box, columns: Sequence[str] = COLUMNS) -> pd.DataFrame:
         """The rows inside ``box``, in table order."""
@@ -230,6 +241,8 @@ class Tile:
         Grid indices of the locations with enough moving observations.
     samples : list of ndarray, shape (n, 2)
         The (θ, ρ) samples of each fitted location, in observation order.
+    groups : list of (ndarray, shape (n,), or None)
+        The track id of each sample (None without tracks).
     mixtures : list of (weights, means, covariances)
         One per fitted location, after fitting.
     """
@@ -242,6 +255,7 @@ class Tile:
     total: float
     fitted: NDArray[np.int64]
     samples: list[NDArray[np.float64]]
+    groups: list[NDArray[Any] | None]
     mixtures: list[Mixture] = field(default_factory=list)
 
 
@@ -285,6 +299,11 @@ def discretise(
         np.column_stack([theta[starts[i] : starts[i + 1]], rho[starts[i] : starts[i + 1]]])
         for i in fitted
     ]
+    if "track_id" in observations:
+        track = observations["track_id"].to_numpy()[idx[moving]]
+        groups: list[NDArray[Any] | None] = [track[starts[i] : starts[i + 1]] for i in fitted]
+    else:
+        groups = [None] * fitted.size
     return Tile(
         locations,
         np.bincount(local, minlength=n),
@@ -294,6 +313,7 @@ def discretise(
         float(times.total),
         locations[fitted],
         samples,
+        groups,
     )
 
 

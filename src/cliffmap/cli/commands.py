@@ -42,6 +42,17 @@ def _interrupted() -> None:
     sys.exit(130)
 
 
+def _from_interrupt(exc: BaseException) -> bool:
+    """Whether Ctrl-C caused ``exc``: inside a compiled (Numba) loop it surfaces as a
+    chain of ``SystemError``s ending in the ``KeyboardInterrupt``."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, KeyboardInterrupt):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
 def _user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
     """Turn library errors a user caused into one line and exit status 2."""
 
@@ -56,6 +67,10 @@ def _user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
             _fail(f"{where}{exc.strerror or exc}")
         except KeyboardInterrupt:
             _interrupted()
+        except SystemError as exc:
+            if _from_interrupt(exc):
+                _interrupted()
+            raise
         return None
 
     return wrapper
@@ -322,11 +337,12 @@ def occupancy_note(cliffmap: Any) -> str | None:
     help="Fewest moving observations to fit a location (default 10).",
 )
 @click.option(
-    "--selection",
-    type=click.Choice(["ridgeline", "bic", "none"]),
-    default="ridgeline",
+    "--method",
+    type=click.Choice(["cv", "paper"]),
+    default="cv",
     show_default=True,
-    help="How the number of components is decided.",
+    help="How each location's mixture is fitted: cv (covariance prior chosen by "
+    "cross-validation over tracks) or paper (Sec. III-A: Silverman window, ridgeline merging).",
 )
 @click.option(
     "--sensor",
@@ -387,7 +403,7 @@ def build(
     bounds: str | None,
     at_stations: bool,
     min_observations: int | None,
-    selection: str,
+    method: str,
     sensor: str | None,
     jobs: int,
     quiet: bool,
@@ -442,7 +458,7 @@ def build(
             inputs,
             fmt,
             (explicit, common),
-            {**options, "fit_params": {"selection": selection}},
+            {**options, "fit_params": {"method": method}},
             {**run, "tile": tile},
         )
     else:
@@ -457,7 +473,7 @@ def build(
                 **options,
                 jobs=jobs,
                 progress=not quiet,
-                selection=selection,
+                method=method,
             )
             maps.save(out)
             click.echo(f"{out}: {maps!r}", err=True)
@@ -469,7 +485,7 @@ def build(
             progress=not quiet,
             checkpoint=checkpoint_dir(out),
             resume=resume,
-            selection=selection,
+            method=method,
         )
         recorded = json.dumps({**common, **explicit}, sort_keys=True)
     cliffmap.dataset.attrs["reader_options"] = recorded
@@ -1195,11 +1211,11 @@ def _day_name(path: str) -> str:
     help="Share of tracks scored when held out.",
 )
 @click.option(
-    "--selection",
-    type=click.Choice(["ridgeline", "bic", "none"]),
-    default="ridgeline",
+    "--method",
+    type=click.Choice(["cv", "paper"]),
+    default="cv",
     show_default=True,
-    help="How every mixture's number of components is decided.",
+    help="How every mixture is fitted (see cliffmap build --help).",
 )
 @click.option("--jobs", "-j", type=JOBS, default=1, show_default=True)
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
@@ -1226,7 +1242,7 @@ def evaluate(
     min_observations: int | None,
     protocol: str,
     test_fraction: float,
-    selection: str,
+    method: str,
     jobs: int,
     quiet: bool,
     dpi: int,
@@ -1262,7 +1278,7 @@ def evaluate(
         min_observations=min_observations or DEFAULT_MIN_OBSERVATIONS,
         test_fraction=test_fraction,
         seed=seed,
-        selection=selection,
+        method=method,
         protocols=PROTOCOLS if protocol == "both" else (protocol,),
     )
     out = Path(directory)

@@ -67,6 +67,7 @@ from cliffmap.circular import TWO_PI
 from cliffmap.errors import InputError
 from cliffmap.evaluate.divergence import default_scale, knn_divergence
 from cliffmap.evaluate.histogram import HistogramMap
+from cliffmap.fit.batch import METHODS as FIT_METHODS
 from cliffmap.grid import associate
 from cliffmap.map import CliffMap
 from cliffmap.use.impute import impute, sparse_map, subgrid
@@ -132,9 +133,9 @@ class Protocol:
         Share of the tracks scored in the held-out protocol.
     seed : int
         Seed of every random choice.
-    selection : {"ridgeline", "bic", "none"}
-        How every fitted mixture's number of components is decided
-        (:class:`~cliffmap.fit.SWGMM`), for the dense map and the imputations.
+    method : {"cv", "paper"}
+        How every mixture is fitted (:class:`~cliffmap.fit.SWGMM`), for the
+        dense map and the imputations.
     protocols : tuple of str
         Which of :data:`PROTOCOLS` to run.
     """
@@ -151,7 +152,7 @@ class Protocol:
     min_observations: int = DEFAULT_MIN_OBSERVATIONS
     test_fraction: float = 0.5
     seed: int = 0
-    selection: str = "ridgeline"
+    method: str = "cv"
     protocols: tuple[str, ...] = PROTOCOLS
 
     def __post_init__(self) -> None:
@@ -165,8 +166,8 @@ class Protocol:
                 raise InputError(f"{name} must be positive, not {getattr(self, name)}")
         if any(not s > 0 for s in (*self.spacings, *self.kernels)):
             raise InputError("spacings and kernels must be positive sizes in metres")
-        if self.selection not in ("ridgeline", "bic", "none"):
-            raise InputError(f"selection must be ridgeline, bic or none, not {self.selection!r}")
+        if self.method not in FIT_METHODS:
+            raise InputError(f"method must be one of {', '.join(FIT_METHODS)}, not {self.method!r}")
         if self.k < 1 or self.min_samples < 1 or self.virtual_samples < 1:
             raise InputError("k, min_samples and virtual_samples must be >= 1")
 
@@ -392,7 +393,7 @@ def evaluate_day(
         "radius": protocol.radius,
         "min_observations": protocol.min_observations,
         "jobs": jobs,
-        "selection": protocol.selection,
+        "method": protocol.method,
         **place,
     }
     full = build_map(observations, **options)
@@ -463,7 +464,7 @@ def _score_protocol(
                     n_samples=protocol.virtual_samples,
                     random_state=protocol.seed,
                     jobs=jobs,
-                    selection=protocol.selection,
+                    fit_params={"method": protocol.method},
                 )
                 if not (np.allclose(rebuilt.x, dense.x) and np.allclose(rebuilt.y, dense.y)):
                     raise RuntimeError("the imputed grid differs from the dense grid")

@@ -330,7 +330,7 @@ def _report_text(
         f"kernels σ: {', '.join(f'{k:g}' for k in protocol.kernels)} m; "
         f"{protocol.virtual_samples} virtual observations per imputed location",
         f"- histogram bins: {protocol.theta_bin:g} rad × {protocol.speed_bin:g} m/s; "
-        f"mixtures' components chosen by {protocol.selection}",
+        f"mixtures fitted by the {protocol.method!r} method",
         f"- k = {protocol.k}; samples per location m = max(n, {protocol.min_samples}); "
         f"seed {protocol.seed}",
         f"- held-out: {protocol.test_fraction:.0%} of the tracks scored, the rest fitted",

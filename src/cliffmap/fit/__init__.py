@@ -1,14 +1,6 @@
-"""Fitting one location's SWGMM: Mean Shift proposes, EM refines."""
+"""Fitting SWGMMs: Mean Shift proposes, EM refines, one compiled path (:mod:`.batch`)."""
 
-from cliffmap.fit.em import EMResult, expectation_maximisation
+from cliffmap.fit.batch import Fit, fit_many
 from cliffmap.fit.estimator import SWGMM
-from cliffmap.fit.mean_shift import MeanShiftResult, mean_shift, silverman_bandwidth
 
-__all__ = [
-    "SWGMM",
-    "EMResult",
-    "MeanShiftResult",
-    "expectation_maximisation",
-    "mean_shift",
-    "silverman_bandwidth",
-]
+__all__ = ["SWGMM", "Fit", "fit_many"]

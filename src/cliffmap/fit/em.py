@@ -25,182 +25,23 @@ mean log-likelihood changes by less than ``tol``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtri
 
-from cliffmap.circular import wrap_angle
 from cliffmap.fit.em_kernel import em_segments
 from cliffmap.fit.segments import Segments
 from cliffmap.swgmm import (
     MAX_WINDING,
-    component_log_density,
-    logsumexp,
-    winding_range,
-    windings,
 )
 
 __all__ = [
-    "EMResult",
     "Mixtures",
-    "expectation_maximisation",
     "expectation_maximisation_many",
 ]
-
-
-@dataclass
-class EMResult:
-    """Outcome of :func:`expectation_maximisation`.
-
-    Attributes
-    ----------
-    weights, means, covariances :
-        Fitted parameters, shapes (J,), (J, 2), (J, 2, 2).
-    log_likelihood : float
-        Mean (weighted) log-likelihood of the data under the fitted parameters.
-    history : list of float
-        Mean log-likelihood before each M-step, then of the final parameters.
-    removals : list of int
-        Indices into ``history`` after which components were removed.
-    n_iter : int
-    converged : bool
-    """
-
-    weights: NDArray[np.float64]
-    means: NDArray[np.float64]
-    covariances: NDArray[np.float64]
-    log_likelihood: float
-    history: list[float] = field(default_factory=list)
-    removals: list[int] = field(default_factory=list)
-    n_iter: int = 0
-    converged: bool = False
-
-
-def _e_step(
-    theta: NDArray[np.float64],
-    rho: NDArray[np.float64],
-    sample_weight: NDArray[np.float64],
-    weights: NDArray[np.float64],
-    means: NDArray[np.float64],
-    covariances: NDArray[np.float64],
-    tol_wind: float,
-) -> tuple[float, NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    r"""Mean log-likelihood, responsibilities η (n, J, K) and residuals u, v.
-
-    Component ``j`` sums its own windings :math:`|k| \le W_j`
-    (:func:`~cliffmap.swgmm.winding_range` of its σθ; the terms beyond are
-    below ``tol_wind`` of its mass), the windings of the widest for the array.
-    """
-    offsets = windings(covariances, tol_wind)
-    log_density, u, v = component_log_density(theta, rho, means, covariances, offsets)
-    own = winding_range(np.sqrt(np.maximum(covariances[:, 0, 0], 0.0)), tol_wind)
-    k = np.arange(offsets.size) - offsets.size // 2
-    log_density[:, np.abs(k)[None, :] > own[:, None]] = -np.inf
-    log_joint = log_density + np.log(weights)[None, :, None]
-    log_point = logsumexp(log_joint, axis=(1, 2))
-    mean_ll = float(np.dot(sample_weight, log_point) / sample_weight.sum())
-    eta = np.exp(log_joint - log_point[:, None, None])
-    return mean_ll, eta, u, v
-
-
-def _m_step(
-    rho: NDArray[np.float64],
-    sample_weight: NDArray[np.float64],
-    means: NDArray[np.float64],
-    eta: NDArray[np.float64],
-    u: NDArray[np.float64],
-    reg_covar: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Eqs. 9–11 on residuals; returns weights, means, covariances and N_j."""
-    eta = eta * sample_weight[:, None, None]
-    resp = eta.sum(axis=2)  # (n, J)
-    n_j = resp.sum(axis=0)
-    shift = np.einsum("njk,njk->j", eta, u) / n_j
-    mean_rho = (resp.T @ rho) / n_j
-    du = u - shift[None, :, None]
-    dv = rho[:, None] - mean_rho[None, :]
-    cov = np.empty((n_j.size, 2, 2))
-    cov[:, 0, 0] = np.einsum("njk,njk->j", eta, du * du) / n_j + reg_covar
-    cov[:, 0, 1] = cov[:, 1, 0] = np.einsum("njk,njk,nj->j", eta, du, dv) / n_j
-    cov[:, 1, 1] = np.einsum("nj,nj->j", resp, dv * dv) / n_j + reg_covar
-    new_means = np.column_stack([wrap_angle(means[:, 0] + shift), mean_rho])
-    return n_j / sample_weight.sum(), new_means, cov, n_j
-
-
-def expectation_maximisation(
-    theta: NDArray[np.float64],
-    rho: NDArray[np.float64],
-    weights: NDArray[np.float64],
-    means: NDArray[np.float64],
-    covariances: NDArray[np.float64],
-    *,
-    sample_weight: NDArray[np.float64] | None = None,
-    max_iter: int = 200,
-    tol: float = 1e-4,
-    reg_covar: float = 1e-6,
-    min_weight: float = 1e-3,
-    min_count: float = 3.0,
-    tol_wind: float = 1e-12,
-) -> EMResult:
-    """Refine SWGMM parameters by EM from an initial guess.
-
-    Parameters
-    ----------
-    theta, rho : ndarray, shape (n,)
-        Observations.
-    weights, means, covariances : ndarray
-        Initial parameters, shapes (J,), (J, 2), (J, 2, 2).
-    sample_weight : ndarray, shape (n,), optional
-        Weight (count) of each observation.
-    max_iter : int
-        Largest number of EM iterations.
-    tol : float
-        Convergence threshold on the change of the mean log-likelihood
-        (nats per observation).
-    reg_covar : float
-        Added to the covariance diagonal (rad², (m/s)²) to keep it positive definite.
-    min_weight : float
-        Components with a smaller mixing factor are removed.
-    min_count : float
-        Components explaining fewer (weighted) observations are removed: a
-        2-D Gaussian needs three points not to collapse onto them.  (Identical
-        values along one axis, e.g. a constant speed, are not a collapse:
-        ``reg_covar`` keeps that variance positive.)
-    tol_wind : float
-        Neglected mass of the winding sum.
-
-    Returns
-    -------
-    EMResult
-    """
-    sw = np.ones_like(theta) if sample_weight is None else np.asarray(sample_weight, float)
-    w, mu, cov = (np.array(a, dtype=float) for a in (weights, means, covariances))
-    w = w / w.sum()
-    result = EMResult(w, mu, cov, -np.inf)
-    previous = -np.inf
-    for iteration in range(max_iter + 1):
-        ll, eta, u, _ = _e_step(theta, rho, sw, w, mu, cov, tol_wind)
-        result.history.append(ll)
-        if abs(ll - previous) < tol or iteration == max_iter:
-            result.converged = iteration < max_iter
-            break
-        previous = ll
-        new_w, new_mu, new_cov, n_j = _m_step(rho, sw, mu, eta, u, reg_covar)
-        keep = (new_w >= min_weight) & (n_j >= min_count)
-        if not keep.any():
-            keep[np.argmax(n_j)] = True
-        if not keep.all():
-            result.removals.append(len(result.history))
-            previous = -np.inf
-            new_w = new_w[keep] / new_w[keep].sum()
-            new_mu, new_cov = new_mu[keep], new_cov[keep]
-        w, mu, cov = new_w, new_mu, new_cov
-        result.n_iter = iteration + 1
-    result.weights, result.means, result.covariances, result.log_likelihood = w, mu, cov, ll
-    return result
 
 
 @dataclass
@@ -251,6 +92,28 @@ class Mixtures:
         self.covariances[i, j:] = np.eye(2)
         self.covariances[i, :j] = covariances
 
+    def take(self, locations: NDArray[np.int64]) -> Mixtures:
+        """The mixtures of ``locations``, as a new object."""
+        return Mixtures(
+            self.weights[locations],
+            self.means[locations],
+            self.covariances[locations],
+            self.size[locations],
+        )
+
+    def put(self, locations: NDArray[np.int64], other: Mixtures) -> None:
+        """Replace the mixtures of ``locations`` by ``other``'s (as many, no more components)."""
+        j = other.weights.shape[1]
+        self.weights[locations, :j], self.weights[locations, j:] = other.weights, 0.0
+        self.means[locations, :j], self.covariances[locations, :j] = other.means, other.covariances
+        self.size[locations] = other.size
+
+    def copy(self) -> Mixtures:
+        """An independent copy."""
+        return Mixtures(
+            self.weights.copy(), self.means.copy(), self.covariances.copy(), self.size.copy()
+        )
+
     def get(self, i: int) -> tuple[NDArray, NDArray, NDArray]:
         """Location ``i``'s mixture, unpadded."""
         j = self.size[i]
@@ -267,8 +130,10 @@ def expectation_maximisation_many(
     reg_covar: float = 1e-6,
     min_weight: float = 1e-3,
     min_count: float = 3.0,
+    prior_dof: NDArray[np.float64] | None = None,
+    prior_cov: NDArray[np.float64] | None = None,
     tol_wind: float = 1e-12,
-) -> NDArray[np.float64]:
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """:func:`expectation_maximisation` at each of ``locations``, in place on ``mixtures``.
 
     Every location iterates exactly as :func:`expectation_maximisation` would
@@ -277,8 +142,10 @@ def expectation_maximisation_many(
 
     Returns
     -------
-    ndarray, shape (len(locations),)
+    log_likelihood : ndarray, shape (len(locations),)
         Mean log-likelihood of each location at its fitted parameters.
+    n_iter : ndarray of int, shape (len(locations),)
+        EM iterations run at each location.
     """
     locations = np.asarray(locations, dtype=np.int64)
     part, _ = data.take(locations)
@@ -288,7 +155,7 @@ def expectation_maximisation_many(
         for a in (mix.weights, mix.means, mix.covariances, mix.size)
     )
     with numba.parallel_chunksize(1):
-        ll = em_segments(
+        ll, n_iter = em_segments(
             part.theta,
             part.rho,
             part.weight,
@@ -302,9 +169,15 @@ def expectation_maximisation_many(
             reg_covar,
             min_weight,
             min_count,
+            np.zeros(locations.size)
+            if prior_dof is None
+            else np.ascontiguousarray(prior_dof, dtype=float),
+            np.zeros((locations.size, 2, 2))
+            if prior_cov is None
+            else np.ascontiguousarray(prior_cov),
             float(-ndtri(0.5 * tol_wind)),
             MAX_WINDING,
         )
     mix.weights[locations], mix.means[locations], mix.covariances[locations] = w, mu, cov
     mix.size[locations] = size
-    return ll
+    return ll, n_iter

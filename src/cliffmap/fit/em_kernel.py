@@ -10,7 +10,13 @@ observation :math:`i`, component :math:`j` and winding :math:`k`,
 * M-step (eqs. 9–11 on residuals): :math:`N_j = \sum w_i\eta_{ijk}`,
   :math:`\mu_{j\theta} \leftarrow \mathrm{wrap}(\mu_{j\theta} + \sum w\eta u / N_j)`,
   :math:`\mu_{j\rho} = \sum w\eta\rho / N_j`, the covariance the weighted
-  scatter of the residuals about the new mean plus ``reg_covar``;
+  scatter :math:`S_j` of the residuals about the new mean over :math:`N_j`, plus
+  ``reg_covar``; with a prior (``prior_dof`` :math:`\nu > 0`), the MAP estimate
+  under an inverse-Wishart prior of scale :math:`\nu\Psi`,
+  :math:`\Sigma_j = (S_j + \nu\Psi) / (N_j + \nu)` (Fraley & Raftery,
+  "Bayesian regularization for normal mixture estimation and model-based
+  clustering", J. Classif. 24, 2007, with the mean's prior flat): ν
+  pseudo-observations of covariance Ψ;
 * removal of components below ``min_weight`` or ``min_count``, then
   renormalisation; stop when the mean log-likelihood moves less than ``tol``.
 
@@ -73,9 +79,11 @@ def _em_one(
     reg_covar: float,
     min_weight: float,
     min_count: float,
+    prior_dof: float,
+    prior_cov: NDArray,
     z: float,
     max_winding: int,
-) -> tuple[float, int]:
+) -> tuple[float, int, int]:
     r"""EM at one location, in place on ``w, mu, cov`` (live components first).
 
     One pass over the observations per iteration: the E-step's terms of an
@@ -163,7 +171,8 @@ def _em_one(
         for j in range(size):
             if moments[j, 0] > moments[best, 0]:
                 best = j
-            if moments[j, 0] / total >= min_weight and moments[j, 0] >= min_count:
+            n_j = moments[j, 0]
+            if n_j / total >= min_weight and n_j >= min_count:
                 any_kept = True
         kept = 0
         for j in range(size):
@@ -180,10 +189,20 @@ def _em_one(
             if mu[kept, 0] >= _TWO_PI:
                 mu[kept, 0] = 0.0
             mu[kept, 1] = mu[j, 1] + dv
-            cov[kept, 0, 0] = moments[j, 3] / n_j - shift * shift + reg_covar
-            cov[kept, 0, 1] = moments[j, 4] / n_j - shift * dv
+            if prior_dof > 0.0:
+                # MAP under an inverse-Wishart prior: (scatter + ν Σ0) / (N_j + ν)
+                scale = 1.0 / (n_j + prior_dof)
+                s00 = moments[j, 3] - n_j * shift * shift
+                s01 = moments[j, 4] - n_j * shift * dv
+                s11 = moments[j, 5] - n_j * dv * dv
+                cov[kept, 0, 0] = (s00 + prior_dof * prior_cov[0, 0]) * scale + reg_covar
+                cov[kept, 0, 1] = (s01 + prior_dof * prior_cov[0, 1]) * scale
+                cov[kept, 1, 1] = (s11 + prior_dof * prior_cov[1, 1]) * scale + reg_covar
+            else:
+                cov[kept, 0, 0] = moments[j, 3] / n_j - shift * shift + reg_covar
+                cov[kept, 0, 1] = moments[j, 4] / n_j - shift * dv
+                cov[kept, 1, 1] = moments[j, 5] / n_j - dv * dv + reg_covar
             cov[kept, 1, 0] = cov[kept, 0, 1]
-            cov[kept, 1, 1] = moments[j, 5] / n_j - dv * dv + reg_covar
             kept += 1
         if kept < size:
             wsum = 0.0
@@ -201,7 +220,7 @@ def _em_one(
                 cov[j, 1, 1] = 1.0
             size = kept
             previous = -np.inf
-    return ll, size
+    return ll, size, iteration
 
 
 @numba.njit(cache=True, parallel=True)
@@ -219,19 +238,24 @@ def em_segments(
     reg_covar: float,
     min_weight: float,
     min_count: float,
+    prior_dof: NDArray,
+    prior_cov: NDArray,
     z: float,
     max_winding: int,
-) -> NDArray:
+) -> tuple[NDArray, NDArray]:
     """EM at every segment ``starts[l]:starts[l+1]``, in place on the padded mixtures.
 
-    Returns the mean log-likelihood of each location at its fitted parameters;
-    ``size`` is updated to the surviving components.
+    Returns the mean log-likelihood of each location at its fitted parameters
+    and the number of EM iterations (M-steps) it ran; ``size`` is updated to
+    the surviving components.  With ``max_iter=0`` nothing is fitted: the
+    mean log-likelihood of the data under the given mixtures is returned.
     """
     n_loc = starts.size - 1
     ll = np.empty(n_loc)
+    n_iter = np.empty(n_loc, dtype=np.int64)
     for loc in numba.prange(n_loc):
         s, e = starts[loc], starts[loc + 1]
-        ll[loc], size[loc] = _em_one(
+        ll[loc], size[loc], n_iter[loc] = _em_one(
             theta[s:e],
             rho[s:e],
             sw[s:e],
@@ -244,7 +268,9 @@ def em_segments(
             reg_covar,
             min_weight,
             min_count,
+            prior_dof[loc],
+            prior_cov[loc],
             z,
             max_winding,
         )
-    return ll
+    return ll, n_iter

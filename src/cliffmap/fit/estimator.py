@@ -1,127 +1,37 @@
 """`SWGMM`: the scikit-learn-style estimator of one location's flow model.
 
-Mean Shift proposes the number of components and their starting point, EM
-refines them (paper Sec. III-A).  The estimator follows scikit-learn's
-conventions: ``__init__`` only stores parameters, ``fit`` returns ``self``,
-learned attributes end in ``_``, ``score_samples`` is the log-density.  It
-does not inherit from scikit-learn (importing ``sklearn.base`` costs most of a
-second, half of a day's build): its own ``get_params``/``set_params`` are what
-``sklearn.base.clone``, grid searches and pipelines call, and the estimator type
-tag is the ``_estimator_type`` attribute ``DensityMixin`` sets.
+Mean Shift proposes the components and their starting point, EM refines them
+(paper Sec. III-A); :func:`cliffmap.fit.batch.fit_many` does both, the same
+compiled code that builds a map.  The estimator follows scikit-learn's
+conventions: ``__init__`` only stores parameters, which ``fit`` validates
+before any work; ``fit`` returns ``self``; learned attributes end in ``_``;
+``score_samples`` is the log-density.  It does not inherit from scikit-learn
+(importing ``sklearn.base`` costs most of a second, half of a day's build):
+its own ``get_params``/``set_params`` are what ``sklearn.base.clone``, grid
+searches and pipelines call, and ``__sklearn_tags__`` (which imports
+scikit-learn only when scikit-learn asks) declares a density estimator.
 """
 
 from __future__ import annotations
 
-import functools
 import inspect
-from collections.abc import Callable
+import numbers
+import warnings
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cliffmap import swgmm
-from cliffmap.circular import angle_difference, circular_mean, wrap_angle
-from cliffmap.fit.em import EMResult, expectation_maximisation
-from cliffmap.fit.mean_shift import mean_shift, summarise
-from cliffmap.fit.selection import merge_groups, ridgeline_unimodal
+from cliffmap.circular import wrap_angle
+from cliffmap.errors import ConvergenceWarning
+from cliffmap.fit.batch import METHODS, fit_many
 
-__all__ = ["SWGMM", "NotFittedError", "initial_parameters"]
-
-#: EM tolerance while components are being merged or eliminated; the chosen
-#: mixture is then refined to the estimator's ``tol``.
-COARSE_TOL = 1e-3
+__all__ = ["SWGMM", "NotFittedError"]
 
 
-def initial_parameters(
-    theta: NDArray[np.float64],
-    rho: NDArray[np.float64],
-    labels: NDArray[np.int64],
-    sample_weight: NDArray[np.float64],
-    bandwidth: NDArray[np.float64],
-    min_cluster_size: float,
-    min_weight: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Maximum-likelihood weight, mean and covariance of each mean-shift cluster.
-
-    Clusters with fewer than ``min_cluster_size`` (weighted) members, or less
-    than ``min_weight`` of the total, are pruned, and their members go to no
-    component (EM reassigns them).  A covariance is
-    never narrower than the mean-shift window (``diag(h²)`` is its floor), so
-    that a cluster of identical points still starts EM well-posed.
-    """
-    clusters = np.unique(labels)
-    sizes = np.array([sample_weight[labels == c].sum() for c in clusters])
-    kept = clusters[(sizes >= min_cluster_size) & (sizes >= min_weight * sizes.sum())]
-    if kept.size == 0:
-        kept = clusters[[np.argmax(sizes)]]
-    weights, means, covs = [], [], []
-    floor = np.diag(bandwidth**2)
-    for c in kept:
-        member = labels == c
-        w = sample_weight[member]
-        mu_theta = float(circular_mean(theta[member], w))
-        mu_rho = float(np.average(rho[member], weights=w))
-        d = np.column_stack([angle_difference(theta[member], mu_theta), rho[member] - mu_rho])
-        cov = (d * w[:, None]).T @ d / w.sum()
-        weights.append(w.sum())
-        means.append([mu_theta, mu_rho])
-        covs.append(cov + np.diag(np.maximum(np.diag(floor) - np.diag(cov), 0.0)))
-    weights_arr = np.asarray(weights)
-    return weights_arr / weights_arr.sum(), np.asarray(means), np.asarray(covs)
-
-
-def _merge_unimodal(em: EMResult, refine: Callable[..., EMResult]) -> EMResult:
-    """Merge unimodal pairs and refit, until every pair of components is bimodal.
-
-    Each round merges a set of disjoint unimodal pairs, closest first, then
-    reruns EM once.
-    """
-    while em.weights.size > 1:
-        used: set[int] = set()
-        chosen = []
-        for i, j in _pairs_by_distance(em.means, em.covariances):
-            if i in used or j in used:
-                continue
-            if ridgeline_unimodal(em.weights, em.means, em.covariances, i, j):
-                chosen.append((i, j))
-                used.update((i, j))
-        if not chosen:
-            break
-        w, mu, cov = em.weights, em.means, em.covariances
-        groups = [[i, j] for i, j in chosen] + [[k] for k in range(w.size) if k not in used]
-        em = refine(*merge_groups(w, mu, cov, groups))
-    return em
-
-
-def _eliminate_by_bic(em: EMResult, refine: Callable[..., EMResult], n: float) -> EMResult:
-    """Greedily drop the component whose removal lowers the BIC most, while it does."""
-
-    def bic(result: EMResult) -> float:
-        return -2.0 * n * result.log_likelihood + (6 * result.weights.size - 1) * np.log(n)
-
-    while em.weights.size > 1:
-        trials = []
-        for j in range(em.weights.size):
-            keep = np.arange(em.weights.size) != j
-            w = em.weights[keep] / em.weights[keep].sum()
-            trials.append(refine(w, em.means[keep], em.covariances[keep]))
-        best = min(trials, key=bic)
-        if bic(best) >= bic(em):
-            break
-        em = best
-    return em
-
-
-def _pairs_by_distance(means: NDArray, covariances: NDArray) -> list[tuple[int, int]]:
-    """All component pairs, closest first (Mahalanobis under the mean covariance)."""
-    pairs = []
-    for i in range(len(means)):
-        for j in range(i + 1, len(means)):
-            d = np.array([angle_difference(means[j, 0], means[i, 0]), means[j, 1] - means[i, 1]])
-            cov = 0.5 * (covariances[i] + covariances[j])
-            pairs.append((float(d @ np.linalg.solve(cov, d)), i, j))
-    return [(i, j) for _, i, j in sorted(pairs)]
+class NotFittedError(ValueError, AttributeError):
+    """A model used before ``fit`` (the bases of scikit-learn's error of that name)."""
 
 
 def _check_X(X: ArrayLike) -> NDArray[np.float64]:
@@ -133,66 +43,68 @@ def _check_X(X: ArrayLike) -> NDArray[np.float64]:
     return X
 
 
-class NotFittedError(ValueError, AttributeError):
-    """A model used before ``fit`` (the bases of scikit-learn's error of that name)."""
-
-
 class SWGMM:
     """Semi-Wrapped Gaussian Mixture Model over (orientation, speed).
 
     Parameters
     ----------
+    method : {"cv", "paper"}, default "cv"
+        ``"cv"``: mean shift at half Silverman's window, MAP-EM with an
+        inverse-Wishart prior whose strength is chosen per location by 2-fold
+        cross-validation by track; ``"paper"``: Silverman's window,
+        maximum-likelihood EM and ridgeline merging, as Sec. III-A and the
+        reference code (:mod:`cliffmap.fit.batch`; why "cv" is the default:
+        ``docs/estimator.md``).
     bandwidth : tuple of float or None, default None
         Mean-shift window ``(h_theta, h_rho)``; None uses Silverman's rule with
-        the circular standard deviation for θ (paper Sec. III-A-2).
+        the circular standard deviation for θ (paper Sec. III-A-2), halved for
+        ``"cv"``.
+    prior_strengths : tuple of float, default (0.3, 3.0)
+        ``"cv"``: the pseudo-observation counts ν of the covariance prior
+        among which cross-validation chooses, per cross-validation sample
+        (every ``k``-th observation, about 3 per track; the full fit uses
+        ``k ν``).
+    prior_scale : float, default 2.0
+        ``"cv"``: the prior covariance is ``diag((c σ̂θ)², (c σ̂ρ)²)`` of the
+        sample's own spread, ``c = prior_scale``.
     max_iter : int, default 200
         Largest number of EM iterations.
-    tol : float, default 1e-4
+    tol : float, default 1e-3
         EM stops when the mean log-likelihood changes by less than this
         (nats per observation).
     reg_covar : float, default 1e-6
         Added to covariance diagonals.
     min_weight : float, default 0.01
         Mean-shift clusters and EM components with a smaller mixing factor are
-        removed: with Silverman's bandwidth, mean shift finds a few-point
-        cluster in the tails of almost every flow, and EM shrinks each onto
-        its points.
+        removed.
     min_cluster_size : float, default 2
         Mean-shift clusters with fewer members do not become components (the
         original code prunes single-point clusters).
-    merge_radius : float, default 1.0
-        Mean-shift modes closer than this many bandwidths are merged.
-    selection : {"ridgeline", "bic", "none"}, default "ridgeline"
-        What disposes of the modes mean shift proposes
-        (:mod:`cliffmap.fit.selection`).  ``"ridgeline"`` merges components
-        whose pair is unimodal, as the reference code does; ``"bic"`` also
-        drops components while the BIC decreases; ``"none"`` keeps every
-        mean-shift cluster.
     max_points : int, default 50000
         EM runs on at most about this many points: a larger sample is first
-        summarised on cells of a quarter of the mean-shift bandwidth in each
-        axis (weighted cell means), which changes a component's variance by
-        about ``h²/192`` — far below its own — and keeps time and memory
-        linear and bounded for 10⁶ observations in one location.
+        summarised on cells of a quarter of the mean-shift window (weighted
+        cell means), which keeps time and memory linear for 10⁶ observations.
     random_state : int, Generator or None
         Seed for :meth:`sample`.  The fit itself is deterministic.
 
     Attributes
     ----------
     weights_ : ndarray, shape (J,)
+        Decreasing.
     means_ : ndarray, shape (J, 2)
         (θ in ``[0, 2π)``, ρ).
     covariances_ : ndarray, shape (J, 2, 2)
     n_components_ : int
+    n_features_in_ : int
+        Always 2.
     bandwidth_ : ndarray, shape (2,)
-    modes_ : ndarray, shape (M, 2)
-        The mean-shift modes that started EM.
+    prior_strength_ : float
+        The ν cross-validation chose (0 for ``"paper"``).
     converged_ : bool
     n_iter_ : int
     lower_bound_ : float
-        Mean log-likelihood of the training data at the fitted parameters.
-    log_likelihood_history_ : list of float
-        Mean log-likelihood at every EM iteration.
+        Mean log-likelihood of the training data under the untruncated mixture
+        EM fitted (:meth:`score` gives the truncated density's).
 
     Examples
     --------
@@ -207,29 +119,31 @@ class SWGMM:
 
     def __init__(
         self,
+        method: str = "cv",
         bandwidth: tuple[float, float] | None = None,
+        prior_strengths: tuple[float, ...] = (0.3, 3.0),
+        prior_scale: float = 2.0,
         max_iter: int = 200,
-        tol: float = 1e-4,
+        tol: float = 1e-3,
         reg_covar: float = 1e-6,
         min_weight: float = 0.01,
         min_cluster_size: float = 2,
-        merge_radius: float = 1.0,
-        selection: str = "ridgeline",
         max_points: int = 50_000,
         random_state: int | np.random.Generator | None = None,
     ) -> None:
+        self.method = method
         self.bandwidth = bandwidth
+        self.prior_strengths = prior_strengths
+        self.prior_scale = prior_scale
         self.max_iter = max_iter
         self.tol = tol
         self.reg_covar = reg_covar
         self.min_weight = min_weight
         self.min_cluster_size = min_cluster_size
-        self.merge_radius = merge_radius
-        self.selection = selection
         self.max_points = max_points
         self.random_state = random_state
 
-    _estimator_type = "DensityEstimator"
+    _estimator_type = "density_estimator"
 
     @classmethod
     def _param_names(cls) -> list[str]:
@@ -248,93 +162,123 @@ class SWGMM:
             setattr(self, name, value)
         return self
 
+    def __sklearn_tags__(self) -> Any:
+        """scikit-learn's tags: an unsupervised density estimator of 2-feature data."""
+        from sklearn.utils import InputTags, Tags, TargetTags
+
+        return Tags(
+            estimator_type="density_estimator",
+            target_tags=TargetTags(required=False),
+            input_tags=InputTags(two_d_array=True),
+        )
+
     def __repr__(self) -> str:
         defaults = type(self)().get_params()
         changed = {k: v for k, v in self.get_params().items() if repr(v) != repr(defaults[k])}
         return f"SWGMM({', '.join(f'{k}={v!r}' for k, v in changed.items())})"
 
+    def validated_params(self) -> dict[str, Any]:
+        """The parameters, checked; a ``ValueError`` names the first bad one.
+
+        Returns
+        -------
+        dict
+            Every parameter, ``bandwidth`` and ``prior_strengths`` as tuples of float.
+        """
+        p = self.get_params()
+
+        def number(name: str, low: float, high: float = np.inf, *, integer: bool = False) -> None:
+            value = p[name]
+            kind = numbers.Integral if integer else numbers.Real
+            if isinstance(value, bool) or not isinstance(value, kind) or not low <= value <= high:
+                what = "an integer" if integer else "a number"
+                raise ValueError(f"SWGMM {name} must be {what} in [{low}, {high}], not {value!r}")
+
+        if p["method"] not in METHODS:
+            raise ValueError(f"SWGMM method must be one of {METHODS}, not {p['method']!r}")
+        number("max_iter", 1, integer=True)
+        number("max_points", 100, integer=True)
+        number("tol", 0.0)
+        number("reg_covar", 0.0)
+        number("min_weight", 0.0, 0.5)
+        number("min_cluster_size", 1.0)
+        number("prior_scale", 1e-6, 1e6)
+        h = p["bandwidth"]
+        if h is not None:
+            h = tuple(np.asarray(h, dtype=float).ravel())
+            if len(h) != 2 or not all(np.isfinite(v) and 1e-6 <= v <= 1e3 for v in h):
+                raise ValueError(
+                    f"SWGMM bandwidth must be two numbers in [1e-6, 1e3] (rad, m/s), not {h!r}"
+                )
+        nu = tuple(np.asarray(p["prior_strengths"], dtype=float).ravel())
+        if not nu or not all(np.isfinite(v) and 0 < v <= 1e6 for v in nu):
+            raise ValueError(f"SWGMM prior_strengths must be positive numbers, not {nu!r}")
+        return {**p, "bandwidth": h, "prior_strengths": nu}
+
     def _check_is_fitted(self) -> None:
         if not hasattr(self, "weights_"):
             raise NotFittedError("this SWGMM is not fitted yet; call fit first")
 
-    def fit(self, X: ArrayLike, y: object = None, sample_weight: ArrayLike | None = None) -> SWGMM:
-        """Fit by Mean Shift then EM.
+    def fit(
+        self,
+        X: ArrayLike,
+        y: object = None,
+        sample_weight: ArrayLike | None = None,
+        groups: ArrayLike | None = None,
+    ) -> SWGMM:
+        """Fit by Mean Shift then EM (:func:`cliffmap.fit.batch.fit_many`).
 
         Parameters
         ----------
         X : array_like, shape (n, 2)
-            Observations (θ [rad], ρ [m/s]); n >= 2.
+            Observations (θ [rad], ρ [m/s] ≥ 0); n >= 2.
         y : ignored
         sample_weight : array_like, shape (n,), optional
             Positive weight (count) of each observation.
+        groups : array_like, shape (n,), optional
+            Track id of each observation: ``"cv"`` holds out whole tracks.
+            Without it, the rows are taken as a time series and held out in
+            alternate blocks of consecutive rows.
 
         Returns
         -------
         self
         """
+        params = self.validated_params()
         X = _check_X(X)
         sw = np.ones(len(X)) if sample_weight is None else np.asarray(sample_weight, float)
         if sw.shape != (len(X),) or not np.all(sw > 0):
             raise ValueError("sample_weight must be positive, one per observation")
-        if sw.sum() < 2:
-            raise ValueError("SWGMM needs at least 2 observations")
-        theta, rho = wrap_angle(X[:, 0]), X[:, 1]
-        ms = mean_shift(
-            theta,
-            rho,
-            None if self.bandwidth is None else np.asarray(self.bandwidth, dtype=float),
-            weights=sw,
-            merge_radius=self.merge_radius,
-        )
-        w0, mu0, cov0 = initial_parameters(
-            theta, rho, ms.labels, sw, ms.bandwidth, self.min_cluster_size, self.min_weight
-        )
-        if theta.size > self.max_points:
-            _, theta, rho, sw = summarise(theta, rho, sw, 0.25 * ms.bandwidth)
-        if self.selection not in ("ridgeline", "bic", "none"):
-            raise ValueError(
-                f"selection must be 'ridgeline', 'bic' or 'none', not {self.selection!r}"
+        if len(X) < 2:
+            raise ValueError(f"SWGMM needs at least 2 observations, got {len(X)}")
+        if np.any(X[:, 1] < 0):
+            raise ValueError("speeds (column 1 of X) must not be negative")
+        g = None if groups is None else np.asarray(groups)
+        if g is not None and g.shape != (len(X),):
+            raise ValueError("groups must have one entry per observation")
+        X = np.column_stack([wrap_angle(X[:, 0]), X[:, 1]])
+        result = fit_many([X], params, [g], [sw])[0]
+        self.weights_ = result.weights
+        self.means_ = result.means
+        self.covariances_ = result.covariances
+        self.n_components_ = int(result.weights.size)
+        self.n_features_in_ = 2
+        self.bandwidth_ = result.bandwidth
+        self.prior_strength_ = result.prior_strength
+        self.converged_ = result.converged
+        self.n_iter_ = result.n_iter
+        self.lower_bound_ = result.log_likelihood
+        if not result.converged:
+            warnings.warn(
+                f"EM did not converge in max_iter={params['max_iter']} iterations "
+                f"(tol={params['tol']}); raise max_iter or tol",
+                ConvergenceWarning,
+                stacklevel=2,
             )
-
-        def refine(w: NDArray, mu: NDArray, cov: NDArray, tol: float = self.tol) -> EMResult:
-            return expectation_maximisation(
-                theta,
-                rho,
-                w,
-                mu,
-                cov,
-                sample_weight=sw,
-                max_iter=self.max_iter,
-                tol=tol,
-                reg_covar=self.reg_covar,
-                min_weight=self.min_weight,
-            )
-
-        if self.selection == "none":
-            em = refine(w0, mu0, cov0)
-        else:
-            # choose the components with a coarse EM, then polish the survivors
-            coarse = functools.partial(refine, tol=max(self.tol, COARSE_TOL))
-            em = _merge_unimodal(coarse(w0, mu0, cov0), coarse)
-            if self.selection == "bic":
-                em = _eliminate_by_bic(em, coarse, float(sw.sum()))
-            em = refine(em.weights, em.means, em.covariances)
-        order = np.argsort(-em.weights, kind="stable")
-        self.weights_ = em.weights[order]
-        self.means_ = em.means[order]
-        self.covariances_ = em.covariances[order]
-        self.n_components_ = int(order.size)
-        self.bandwidth_ = ms.bandwidth
-        self.modes_ = ms.modes
-        self.converged_ = em.converged
-        self.n_iter_ = em.n_iter
-        self.lower_bound_ = em.log_likelihood
-        self.log_likelihood_history_ = em.history
-        self.removals_ = em.removals
         return self
 
     def score_samples(self, X: ArrayLike) -> NDArray[np.float64]:
-        """Log-density of each observation (eq. 3)."""
+        """Log-density of each observation (eq. 3, truncated to ρ ≥ 0)."""
         self._check_is_fitted()
         return swgmm.logpdf(_check_X(X), self.weights_, self.means_, self.covariances_)
 
@@ -342,14 +286,39 @@ class SWGMM:
         """Mean log-likelihood of ``X``."""
         return float(np.mean(self.score_samples(X)))
 
+    def predict_proba(self, X: ArrayLike) -> NDArray[np.float64]:
+        """Posterior probability of each component for each observation, shape (n, J)."""
+        self._check_is_fitted()
+        log_joint = swgmm.component_logpdf(_check_X(X), self.means_, self.covariances_)
+        log_joint = log_joint + np.log(self.weights_)[None, :]
+        peak = log_joint.max(axis=1, keepdims=True)
+        peak = np.where(np.isfinite(peak), peak, 0.0)
+        joint = np.exp(log_joint - peak)
+        total = joint.sum(axis=1, keepdims=True)
+        return np.divide(
+            joint, total, out=np.full_like(joint, 1.0 / joint.shape[1]), where=total > 0
+        )
+
+    def predict(self, X: ArrayLike) -> NDArray[np.int64]:
+        """Index of the most probable component of each observation."""
+        return np.argmax(self.predict_proba(X), axis=1)
+
     def sample(self, n_samples: int = 1) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """Draw ``n_samples`` observations; returns ``(X, labels)`` like GaussianMixture."""
         self._check_is_fitted()
         rng = np.random.default_rng(self.random_state)
         return swgmm.sample(n_samples, self.weights_, self.means_, self.covariances_, rng)
 
+    def _n_parameters(self) -> int:
+        """Free parameters: J−1 weights, 2J means, 3J covariance entries."""
+        return 6 * self.n_components_ - 1
+
     def bic(self, X: ArrayLike) -> float:
         """Bayesian information criterion, ``-2 log L + p log n`` with ``p = 6J - 1``."""
         X = _check_X(X)
-        n_params = 6 * self.n_components_ - 1
-        return float(-2.0 * self.score(X) * len(X) + n_params * np.log(len(X)))
+        return float(-2.0 * self.score(X) * len(X) + self._n_parameters() * np.log(len(X)))
+
+    def aic(self, X: ArrayLike) -> float:
+        """Akaike information criterion, ``-2 log L + 2p`` with ``p = 6J - 1``."""
+        X = _check_X(X)
+        return float(-2.0 * self.score(X) * len(X) + 2 * self._n_parameters())

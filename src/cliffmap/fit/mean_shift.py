@@ -31,22 +31,18 @@ neither wrap θ nor use a per-axis bandwidth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import NDArray
 
-from cliffmap.circular import TWO_PI, angle_difference, circular_std, wrap_angle
+from cliffmap.circular import TWO_PI, wrap_angle
 from cliffmap.fit.mean_shift_kernel import climb, kernel_sums, merge_windows
 from cliffmap.fit.segments import Segments
 
 __all__ = [
-    "MeanShiftResult",
     "circular_mean_by",
-    "mean_shift",
     "mean_shift_many",
-    "silverman_bandwidth",
     "silverman_bandwidth_many",
+    "spread_many",
     "summarise",
 ]
 
@@ -65,219 +61,23 @@ GRID_CELL = 0.5
 WINDOW_CELL = 0.5
 
 
-def silverman_bandwidth(
-    theta: NDArray[np.float64], rho: NDArray[np.float64], weights: NDArray[np.float64] | None = None
-) -> NDArray[np.float64]:
-    r"""Silverman's rule of thumb for each axis, :math:`h = (4\hat\sigma^5/3N)^{1/5}`.
-
-    Silverman, *Density Estimation for Statistics and Data Analysis*, 1986,
-    eq. 3.28, as used in paper Sec. III-A-2.  For θ, :math:`\hat\sigma` is the
-    circular standard deviation :math:`\sqrt{-2\ln \bar R}`; it is capped at π
-    (a uniform sample would give infinity).  ``N`` is the number of
-    observations (the sum of ``weights`` when given).
-
-    Returns
-    -------
-    numpy.ndarray, shape (2,)
-        :math:`(h_\theta, h_\rho)`, at least :data:`MIN_BANDWIDTH`.
-    """
-    w = np.ones_like(theta) if weights is None else np.asarray(weights, dtype=float)
-    n = float(np.sum(w))
-    sigma_theta = min(float(circular_std(theta, w)), np.pi)
-    mean_rho = np.sum(w * rho) / n
-    sigma_rho = float(np.sqrt(np.sum(w * (rho - mean_rho) ** 2) / n))
-    sigma = np.array([sigma_theta, sigma_rho])
-    h = sigma * (4.0 / (3.0 * n)) ** 0.2  # = (4σ⁵/3N)^(1/5), without overflowing σ⁵
-    return np.maximum(h, MIN_BANDWIDTH)
-
-
-@dataclass(frozen=True)
-class MeanShiftResult:
-    """Outcome of :func:`mean_shift`.
-
-    Attributes
-    ----------
-    modes : ndarray, shape (M, 2)
-        Mode positions (θ in ``[0, 2π)``, ρ), densest first.
-    labels : ndarray, shape (n,)
-        Index of the mode each observation climbed to.
-    density : ndarray, shape (M,)
-        Kernel density (unnormalised kernel sum) at each mode.
-    bandwidth : ndarray, shape (2,)
-        The window widths used.
-    n_iter : int
-        Iterations until every window stopped moving.
-    """
-
-    modes: NDArray[np.float64]
-    labels: NDArray[np.int64]
-    density: NDArray[np.float64]
-    bandwidth: NDArray[np.float64]
-    n_iter: int
-
-
-def _grid(
-    theta: NDArray[np.float64], rho: NDArray[np.float64], bandwidth: NDArray[np.float64]
-) -> tuple[int, float, float, int, float]:
-    """Grid over the cylinder: θ cells over [0, 2π), ρ cells over the data ± 5 h.
-
-    Cells are :data:`GRID_CELL` bandwidths, but at most :data:`MAX_CELLS` along an axis.
-    Returns ``(n_theta, cell_theta, rho0, n_rho, cell_rho)``.
-    """
-    n_theta, cell_theta, rho0, n_rho, cell_rho = _grids(
-        np.array([rho.min()]), np.array([rho.max()]), np.asarray(bandwidth, dtype=float)[None]
-    )[0]
-    return int(n_theta), float(cell_theta), float(rho0), int(n_rho), float(cell_rho)
-
-
 def _grids(
-    rho_min: NDArray[np.float64], rho_max: NDArray[np.float64], bandwidth: NDArray[np.float64]
+    rho_min: NDArray[np.float64],
+    rho_max: NDArray[np.float64],
+    bandwidth: NDArray[np.float64],
+    cell: float = GRID_CELL,
 ) -> NDArray[np.float64]:
-    """:func:`_grid` of many locations from their speed ranges, shape (L, 5)."""
-    n_theta = np.minimum(MAX_CELLS, np.maximum(4, np.ceil(TWO_PI / (GRID_CELL * bandwidth[:, 0]))))
+    """The kernel-sum grid of each location from its speed range, shape (L, 5).
+
+    Cells are ``cell`` bandwidths, but at most :data:`MAX_CELLS` along an axis;
+    a row is ``(n_theta, cell_theta, rho0, n_rho, cell_rho)``: θ cells over
+    [0, 2π), ρ cells over the data ± 5 h.
+    """
+    n_theta = np.minimum(MAX_CELLS, np.maximum(4, np.ceil(TWO_PI / (cell * bandwidth[:, 0]))))
     lo, hi = rho_min - 5 * bandwidth[:, 1], rho_max + 5 * bandwidth[:, 1]
-    cell_rho = np.maximum(GRID_CELL * bandwidth[:, 1], (hi - lo) / MAX_CELLS)
+    cell_rho = np.maximum(cell * bandwidth[:, 1], (hi - lo) / MAX_CELLS)
     n_rho = np.ceil((hi - lo) / cell_rho) + 1
     return np.column_stack([n_theta, TWO_PI / n_theta, lo, n_rho, cell_rho])
-
-
-def _corners(
-    theta: NDArray[np.float64], rho: NDArray[np.float64], grid: tuple[int, float, float, int, float]
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
-    """Lower grid corner (periodic in θ) and fractional offsets of each point."""
-    n_theta, cell_theta, rho0, n_rho, cell_rho = grid
-    ft = theta / cell_theta
-    fr = np.clip((rho - rho0) / cell_rho, 0.0, n_rho - 1.000001)
-    it, ir = np.floor(ft).astype(np.int64), np.floor(fr).astype(np.int64)
-    return it % n_theta, ir, ft - it, fr - ir
-
-
-def _interpolate(
-    fields: NDArray[np.float64],
-    theta: NDArray[np.float64],
-    rho: NDArray[np.float64],
-    grid: tuple,
-    offset: NDArray[np.int64] | int = 0,
-) -> NDArray[np.float64]:
-    """Bilinear interpolation of flattened ``fields`` (F, cells) at the points.
-
-    A grid's node ``(i_θ, i_ρ)`` is column ``offset + i_θ n_ρ + i_ρ``; the
-    grid entries and ``offset`` may be arrays, one per point (many grids
-    side by side, :func:`mean_shift_many`).
-    """
-    it, ir, at, ar = _corners(theta, rho, grid)
-    n_rho = grid[3]
-    base = offset + it * n_rho + ir
-    right = offset + ((it + 1) % grid[0]) * n_rho + ir
-    return (
-        fields[:, base] * ((1 - at) * (1 - ar))
-        + fields[:, right] * (at * (1 - ar))
-        + fields[:, base + 1] * ((1 - at) * ar)
-        + fields[:, right + 1] * (at * ar)
-    )
-
-
-def _kernel_sums(
-    theta: NDArray[np.float64],
-    rho: NDArray[np.float64],
-    weights: NDArray[np.float64],
-    bandwidth: NDArray[np.float64],
-    grid: tuple[int, float, float, int, float],
-) -> NDArray[np.float64]:
-    r"""Gaussian-filtered ``w``, ``w cos θ``, ``w sin θ``, ``w ρ`` on the grid.
-
-    Linear binning puts each observation's weight on its four grid corners;
-    the filter is periodic along θ (the wrapped kernel) and zero outside the
-    ρ range (which holds no data).
-    """
-    from scipy.ndimage import gaussian_filter  # here: a build (mean_shift_many) never needs it
-
-    n_theta, cell_theta, rho0, n_rho, cell_rho = grid
-    it, ir, at, ar = _corners(theta, rho, grid)
-    it1 = (it + 1) % n_theta
-    flat = np.concatenate(
-        [it * n_rho + ir, it1 * n_rho + ir, it * n_rho + ir + 1, it1 * n_rho + ir + 1]
-    )
-    share = np.concatenate([(1 - at) * (1 - ar), at * (1 - ar), (1 - at) * ar, at * ar])
-    mass = np.bincount(flat, np.tile(weights, 4) * share, minlength=n_theta * n_rho)
-    mass = mass.reshape(n_theta, n_rho)
-    node_theta = np.arange(n_theta) * cell_theta
-    node_rho = rho0 + np.arange(n_rho) * cell_rho
-    raw = np.stack(
-        [
-            mass,
-            mass * np.cos(node_theta)[:, None],
-            mass * np.sin(node_theta)[:, None],
-            mass * node_rho[None, :],
-        ]
-    )
-    sigma = (0.0, bandwidth[0] / cell_theta, bandwidth[1] / cell_rho)
-    return gaussian_filter(raw, sigma, mode=("constant", "wrap", "constant"), truncate=5.0)
-
-
-def mean_shift(
-    theta: NDArray[np.float64],
-    rho: NDArray[np.float64],
-    bandwidth: NDArray[np.float64] | None = None,
-    *,
-    weights: NDArray[np.float64] | None = None,
-    max_iter: int = 500,
-    tol: float = 1e-2,
-    merge_radius: float = 1.0,
-) -> MeanShiftResult:
-    """Find the modes of a sample on the cylinder by (binned) mean shift.
-
-    Parameters
-    ----------
-    theta, rho : ndarray, shape (n,)
-        Observations; θ in radians (any range), ρ in m/s.
-    bandwidth : ndarray, shape (2,), optional
-        :math:`(h_\\theta, h_\\rho)`; default :func:`silverman_bandwidth`.
-    weights : ndarray, shape (n,), optional
-        Observation weights (counts).
-    max_iter : int
-        Largest number of mean-shift steps.
-    tol : float
-        A window has converged when it moves less than ``tol`` bandwidths.
-    merge_radius : float
-        Converged windows closer than this many bandwidths (scaled distance,
-        θ wrapped) are one mode; the densest window names it.
-
-    Returns
-    -------
-    MeanShiftResult
-    """
-    theta = wrap_angle(theta)
-    rho = np.asarray(rho, dtype=float)
-    w = np.ones_like(theta) if weights is None else np.asarray(weights, dtype=float)
-    h = silverman_bandwidth(theta, rho, w) if bandwidth is None else np.asarray(bandwidth, float)
-    grid = _grid(theta, rho, h)
-    fields = _kernel_sums(theta, rho, w, h, grid).reshape(4, -1)
-
-    # one window per occupied window cell, started at its members' mean
-    cell, s_theta, s_rho, _ = summarise(theta, rho, w, WINDOW_CELL * h)
-
-    active = np.arange(s_theta.size)
-    n_iter = 0
-    while active.size and n_iter < max_iter:
-        n_iter += 1
-        d, c, s, r = _interpolate(fields, s_theta[active], s_rho[active], grid)
-        t_new, r_new = wrap_angle(np.arctan2(s, c)), r / d
-        step = np.hypot(
-            angle_difference(t_new, s_theta[active]) / h[0], (r_new - s_rho[active]) / h[1]
-        )
-        s_theta[active], s_rho[active] = t_new, r_new
-        active = active[step >= tol]
-    density = _interpolate(fields[:1], s_theta, s_rho, grid)[0]
-    modes, window_mode = _merge(s_theta, s_rho, density, h, merge_radius)
-    mode_density = _interpolate(fields[:1], modes[:, 0], modes[:, 1], grid)[0]
-    return MeanShiftResult(
-        modes=modes,
-        labels=window_mode[cell],
-        density=mode_density,
-        bandwidth=h,
-        n_iter=n_iter,
-    )
 
 
 def summarise(
@@ -313,47 +113,12 @@ def circular_mean_by(
     return wrap_angle(np.arctan2(s, c))
 
 
-def _merge(
-    s_theta: NDArray[np.float64],
-    s_rho: NDArray[np.float64],
-    density: NDArray[np.float64],
-    bandwidth: NDArray[np.float64],
-    radius: float,
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Merge converged windows closer than ``radius`` bandwidths, densest first.
+def spread_many(data: Segments) -> NDArray[np.float64]:
+    r"""Standard deviation of each segment, shape (L, 2): circular for θ, capped at π.
 
-    Windows that converged to the same point (within a tenth of a bandwidth)
-    are collapsed first, so the greedy pass runs over a handful of candidates.
+    :math:`\hat\sigma_\theta = \sqrt{-2\ln\bar R}` (Mardia & Jupp, *Directional
+    Statistics*, 2000, eq. 2.3.11) and the weighted standard deviation of ρ.
     """
-    n_theta = max(1, int(np.ceil(TWO_PI / (0.1 * bandwidth[0]))))
-    key = np.round(s_theta / (TWO_PI / n_theta)).astype(np.int64) % n_theta + n_theta * np.round(
-        s_rho / (0.1 * bandwidth[1])
-    ).astype(np.int64)
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-    best = np.full(first.size, -np.inf)
-    np.maximum.at(best, inverse, density)
-    order = np.argsort(-best, kind="stable")
-    candidate_mode = np.full(first.size, -1, dtype=np.int64)
-    centres: list[int] = []
-    for i in order:
-        t, r = s_theta[first[i]], s_rho[first[i]]
-        if centres:
-            c = first[np.asarray(centres)]
-            d = np.hypot(
-                angle_difference(s_theta[c], t) / bandwidth[0], (s_rho[c] - r) / bandwidth[1]
-            )
-            nearest = int(np.argmin(d))
-            if d[nearest] < radius:
-                candidate_mode[i] = nearest
-                continue
-        candidate_mode[i] = len(centres)
-        centres.append(int(i))
-    c = first[np.asarray(centres)]
-    return np.column_stack([s_theta[c], s_rho[c]]), candidate_mode[inverse]
-
-
-def silverman_bandwidth_many(data: Segments) -> NDArray[np.float64]:
-    """:func:`silverman_bandwidth` of every segment at once, shape (L, 2)."""
     w = data.weight
     n = data.sum(w)
     c = data.sum(w * np.cos(data.theta)) / n
@@ -361,9 +126,14 @@ def silverman_bandwidth_many(data: Segments) -> NDArray[np.float64]:
     with np.errstate(divide="ignore"):
         sigma_theta = np.minimum(np.sqrt(-2.0 * np.log(np.minimum(np.hypot(c, s), 1.0))), np.pi)
     mean_rho = data.sum(w * data.rho) / n
-    location = data.location
-    sigma_rho = np.sqrt(data.sum(w * (data.rho - mean_rho[location]) ** 2) / n)
-    h = np.column_stack([sigma_theta, sigma_rho]) * ((4.0 / (3.0 * n)) ** 0.2)[:, None]
+    sigma_rho = np.sqrt(data.sum(w * (data.rho - mean_rho[data.location]) ** 2) / n)
+    return np.column_stack([sigma_theta, sigma_rho])
+
+
+def silverman_bandwidth_many(data: Segments) -> NDArray[np.float64]:
+    """:func:`silverman_bandwidth` of every segment at once, shape (L, 2)."""
+    n = data.sum(data.weight)
+    h = spread_many(data) * ((4.0 / (3.0 * n)) ** 0.2)[:, None]
     return np.maximum(h, MIN_BANDWIDTH)
 
 
@@ -371,6 +141,7 @@ def mean_shift_many(
     data: Segments,
     bandwidth: NDArray[np.float64] | None = None,
     *,
+    scale: float = 1.0,
     max_iter: int = 500,
     tol: float = 1e-2,
     merge_radius: float = 1.0,
@@ -390,6 +161,12 @@ def mean_shift_many(
         Observations of ``L`` locations, θ in ``[0, 2π)``.
     bandwidth : ndarray, shape (2,), optional
         One window for every location; default Silverman's per location.
+    scale : float
+        Factor on Silverman's window (when ``bandwidth`` is None), at least
+        :data:`MIN_BANDWIDTH` after scaling.  The grid of kernel sums and the
+        cells that start windows keep their size in Silverman windows (a
+        narrower window is filtered on ``1 / scale`` times coarser cells), so
+        a narrower window finds more modes at the same cost.
     max_iter, tol, merge_radius :
         As :func:`mean_shift`.
 
@@ -401,11 +178,11 @@ def mean_shift_many(
     """
     n_loc = data.counts.size
     if bandwidth is None:
-        h = silverman_bandwidth_many(data)
+        h = np.maximum(scale * silverman_bandwidth_many(data), MIN_BANDWIDTH)
     else:
-        h = np.tile(np.asarray(bandwidth, dtype=float), (n_loc, 1))
+        h, scale = np.tile(np.asarray(bandwidth, dtype=float), (n_loc, 1)), 1.0
     rho_min = np.minimum.reduceat(data.rho, data.starts[:-1])
-    grid_of = _grids(rho_min, np.maximum.reduceat(data.rho, data.starts[:-1]), h)
+    grid_of = _grids(rho_min, np.maximum.reduceat(data.rho, data.starts[:-1]), h, GRID_CELL / scale)
     sizes = (grid_of[:, 0] * grid_of[:, 3]).astype(np.int64)
     offset = np.concatenate([[0], np.cumsum(sizes)[:-1]])
     flat = kernel_sums(
@@ -414,8 +191,9 @@ def mean_shift_many(
 
     # windows: one per occupied window cell of each location (as summarise)
     location = data.location
-    cell = WINDOW_CELL * h[location]
-    n_cell = np.ceil(TWO_PI / (WINDOW_CELL * h[:, 0])).astype(np.int64)[location]
+    window_cell = WINDOW_CELL / scale
+    cell = window_cell * h[location]
+    n_cell = np.ceil(TWO_PI / (window_cell * h[:, 0])).astype(np.int64)[location]
     i_theta = np.minimum((data.theta * (n_cell / TWO_PI)).astype(np.int64), n_cell - 1)
     key = i_theta + n_cell * np.floor((data.rho - rho_min[location]) / cell[:, 1]).astype(np.int64)
     key_offset = np.concatenate([[0], np.cumsum(np.maximum.reduceat(key, data.starts[:-1]) + 1)])

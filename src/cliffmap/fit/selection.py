@@ -27,38 +27,7 @@ from cliffmap import swgmm
 from cliffmap.circular import angle_difference, wrap_angle
 from cliffmap.fit.ridgeline_kernel import ridgeline_unimodal_pairs
 
-__all__ = ["merge_groups", "ridgeline_unimodal", "ridgeline_unimodal_many"]
-
-
-def ridgeline_unimodal(
-    weights: NDArray[np.float64],
-    means: NDArray[np.float64],
-    covariances: NDArray[np.float64],
-    i: int,
-    j: int,
-    n_alpha: int = 201,
-) -> bool:
-    """Whether the mixture of components ``i`` and ``j`` alone has one mode.
-
-    The semi-wrapped density of the pair is evaluated along the ridgeline; a
-    second local maximum (a rise of more than 1e-9 relative after a fall)
-    means two modes.
-    """
-    m1 = means[i].copy()
-    m2 = means[j].copy()
-    m2[0] = m1[0] + angle_difference(m2[0], m1[0])
-    p1, p2 = np.linalg.inv(covariances[i]), np.linalg.inv(covariances[j])
-    alpha = np.linspace(0.0, 1.0, n_alpha)[:, None, None]
-    precision = (1 - alpha) * p1 + alpha * p2
-    rhs = ((1 - alpha) * p1 @ m1[:, None] + alpha * p2 @ m2[:, None])[..., 0]
-    path = np.linalg.solve(precision, rhs[..., None])[..., 0]
-    pair_w = weights[[i, j]] / weights[[i, j]].sum()
-    log_density = swgmm.logpdf(path, pair_w, means[[i, j]], covariances[[i, j]])
-    slope = np.diff(log_density)
-    slope = slope[np.abs(slope) > 1e-9 * max(1.0, float(np.abs(log_density).max()))]
-    # unimodal: the slope changes sign at most once, from rising to falling
-    changes = np.count_nonzero(np.diff(np.sign(slope)) != 0)
-    return changes == 0 or (changes == 1 and slope[0] > 0)
+__all__ = ["merge_groups", "ridgeline_unimodal_many"]
 
 
 def merge_groups(

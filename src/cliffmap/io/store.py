@@ -102,6 +102,11 @@ class ObservationStore:
     def __len__(self) -> int:
         return int(self.metadata["rows"])
 
+    @property
+    def id_columns(self) -> tuple[str, ...]:
+        """The optional id columns (``track_id``, ``station_id``) the store holds."""
+        return tuple(self.metadata["id_columns"])
+
     def read(self, box: Box | None = None, columns: Sequence[str] | None = None) -> pd.DataFrame:
         """The observations inside ``box`` (default all), in table order.
 

@@ -238,7 +238,7 @@ def impute(
     jobs: int = 1,
     progress: bool = False,
     occupancy: OccupancyGrid | None = None,
-    **fit_params: Any,
+    fit_params: dict[str, Any] | None = None,
 ) -> CliffMap:
     """A dense map from a sparse one, by Monte Carlo or Nadaraya–Watson imputation.
 
@@ -264,8 +264,9 @@ def impute(
         dense map records the grid and skips its occupied locations
         (:func:`~cliffmap.occupancy.mask_occupied`).  Default: the grid the
         sparse map records (a map built with walls is imputed with them).
-    **fit_params
-        For :class:`~cliffmap.fit.SWGMM`.
+    fit_params : dict, optional
+        :class:`~cliffmap.fit.SWGMM` parameters of the imputed mixtures (e.g.
+        ``{"method": "paper"}``).
 
     Returns
     -------
@@ -319,7 +320,9 @@ def impute(
             X, p_bar[t], trust[t] = draw(visible, grid.x[t], grid.y[t], kernel, n_samples, rng)
         virtual.append(X)
     enough = [i for i, X in enumerate(virtual) if len(X) >= DEFAULT_MIN_OBSERVATIONS]
-    fitted = fit_locations([virtual[i] for i in enough], fit_params, jobs=jobs, progress=progress)
+    fitted = fit_locations(
+        [virtual[i] for i in enough], fit_params or {}, jobs=jobs, progress=progress
+    )
     mixture_of = {targets[i]: m for i, m in zip(enough, fitted, strict=True)}
     empty = (np.empty(0), np.empty((0, 2)), np.empty((0, 2, 2)))
     ds = sparse.dataset

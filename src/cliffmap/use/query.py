@@ -122,11 +122,15 @@ def logpdf(
 
 
 def _group_logsumexp(values: NDArray[np.float64], starts: NDArray[np.int64]) -> NDArray:
-    """``log Σ exp`` over consecutive groups of ``values`` beginning at ``starts``."""
+    """``log Σ exp`` over consecutive groups of ``values`` beginning at ``starts``.
+
+    A group of ``-inf`` only (no density there, e.g. a negative speed) gives ``-inf``.
+    """
     peak = np.maximum.reduceat(values, starts)
     peak = np.where(np.isfinite(peak), peak, 0.0)
     sizes = np.diff(np.append(starts, values.size))
-    return peak + np.log(np.add.reduceat(np.exp(values - np.repeat(peak, sizes)), starts))
+    with np.errstate(divide="ignore"):
+        return peak + np.log(np.add.reduceat(np.exp(values - np.repeat(peak, sizes)), starts))
 
 
 def sample(
