@@ -9,10 +9,11 @@ own (``--only`` runs one part).  A build prints read, velocities, discretise (as
 and p̄/q̄), mean shift, EM, the rest of the fit, assembly of the map and save, best of
 ``--repeats`` runs (the machine is shared), and the CPU time of the process.  On a sample
 of the same cells, the reference of ``tests/reference.py`` (per-point O(n²) mean shift,
-then EM in probability space, as the original code) is timed against the batched fit,
-with the number of modes, the largest mean difference and the mean log-likelihoods (ours
-at the default ``tol`` and at ``tol=1e-5``).  The reference runs only up to
-``--reference-max`` observations.  Not part of the test suite.
+then EM in probability space, as the original code) is timed against ``SWGMM().fit``
+(``method="cv"``, the default) and ``SWGMM(method="paper").fit``, with the numbers of
+components, the largest mean difference of the paper method and the mean log-likelihoods.
+The reference runs only up to ``--reference-max`` observations.  Not part of the test
+suite.
 """
 
 from __future__ import annotations
@@ -108,9 +109,7 @@ def build_table(
             flow_map.save(Path(tmp) / "map.nc")
         TIMES.setdefault("velocities", 0.0)
         TIMES["read"] -= TIMES["velocities"]
-        TIMES["rest of fit (clusters, ridgeline)"] = (
-            TIMES["fit"] - TIMES["mean shift"] - TIMES["EM"]
-        )
+        TIMES["rest of fit (clusters, merging)"] = TIMES["fit"] - TIMES["mean shift"] - TIMES["EM"]
         TIMES["rest of build"] = (
             TIMES["build"] - TIMES["fit"] - TIMES["discretise"] - TIMES["assembly"]
         )
@@ -124,7 +123,7 @@ def build_table(
           f"1 process, best of {repeats}")  # fmt: skip
     print("| stage | wall time [s] |\n|---|---|")
     for key in ("read", "velocities", "discretise", "mean shift", "EM",
-                "rest of fit (clusters, ridgeline)", "assembly", "rest of build", "save",
+                "rest of fit (clusters, merging)", "assembly", "rest of build", "save",
                 "total"):  # fmt: skip
         print(f"| {key} | {best[key]:.2f} |")
     print(f"CPU time (user) per run: {cpu:.2f} s; peak memory: {peak_mb():.0f} MB")
@@ -144,30 +143,30 @@ def _best_time(fn, repeats: int = 3) -> float:
 
 
 def compare(cells: list[np.ndarray]) -> None:
-    """The batched fit against the reference on the same cells."""
-    print("| n | ours [s] | reference [s] | speed-up | modes ours/ref | components ours/ref "
-          "| max mean diff (θ rad, ρ m/s) | mean log-lik ours / tol 1e-5 / ref |")  # fmt: skip
+    """``SWGMM().fit`` (both methods, the compiled path users run) against the reference."""
+    print("| n | cv [s] | paper [s] | reference [s] | speed-up cv / paper "
+          "| components cv/paper/ref | max mean diff paper-ref (θ rad, ρ m/s) "
+          "| mean log-lik cv / paper / ref |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|")
     for X in cells:
-        ((w, mu, cov),) = batch.fit_many([X], {})
-        ours = _best_time(lambda X=X: batch.fit_many([X], {}))
-        modes = len(cliffmap.SWGMM().fit(X).modes_)
-        ((w5, mu5, cov5),) = batch.fit_many([X], {"tol": 1e-5})
+        cv, paper = cliffmap.SWGMM().fit(X), cliffmap.SWGMM(method="paper").fit(X)
+        t_cv = _best_time(lambda X=X: cliffmap.SWGMM().fit(X))
+        t_paper = _best_time(lambda X=X: cliffmap.SWGMM(method="paper").fit(X))
         start = time.perf_counter()
         ref = reference_fit(X)
         reference = time.perf_counter() - start
-        ll_ours, ll_fine = logpdf(X, w, mu, cov).mean(), logpdf(X, w5, mu5, cov5).mean()
         ll_ref = logpdf(X, *ref[:3]).mean()
         diff = "–"
-        if len(w) == len(ref[0]):
+        if paper.n_components_ == len(ref[0]):
             order = np.argsort(ref[1][:, 0])
-            mine = mu[np.argsort(mu[:, 0])]
+            mine = paper.means_[np.argsort(paper.means_[:, 0])]
             d = np.abs(np.column_stack([angle_difference(mine[:, 0], ref[1][order, 0]),
                                         mine[:, 1] - ref[1][order, 1]]))  # fmt: skip
             diff = f"{d[:, 0].max():.3f}, {d[:, 1].max():.3f}"
-        print(f"| {len(X)} | {ours:.4f} | {reference:.2f} | {reference / ours:.0f}x "
-              f"| {modes}/{ref[3]} | {len(w)}/{len(ref[0])} | {diff} "
-              f"| {ll_ours:.4f} / {ll_fine:.4f} / {ll_ref:.4f} |")  # fmt: skip
+        print(f"| {len(X)} | {t_cv:.4f} | {t_paper:.4f} | {reference:.2f} "
+              f"| {reference / t_cv:.0f}x / {reference / t_paper:.0f}x "
+              f"| {cv.n_components_}/{paper.n_components_}/{len(ref[0])} | {diff} "
+              f"| {cv.score(X):.4f} / {paper.score(X):.4f} / {ll_ref:.4f} |")  # fmt: skip
 
 
 def synthetic(n: int, seed: int = 0) -> pd.DataFrame:
@@ -200,9 +199,9 @@ def one_location(sizes: list[int], ref_max: int) -> None:
     compare([X for X in samples if len(X) <= ref_max])
     print("| n | fit [s] | components | peak memory [MB] |\n|---|---|---|---|")
     for X in samples:
-        ((w, _, _),) = batch.fit_many([X], {})
-        seconds = _best_time(lambda X=X: batch.fit_many([X], {}))
-        print(f"| {len(X)} | {seconds:.3f} | {len(w)} | {peak_mb():.0f} |")
+        model = cliffmap.SWGMM().fit(X)
+        seconds = _best_time(lambda X=X: cliffmap.SWGMM().fit(X))
+        print(f"| {len(X)} | {seconds:.3f} | {model.n_components_} | {peak_mb():.0f} |")
 
 
 def run_part(part: str, args: argparse.Namespace) -> None:
