@@ -281,3 +281,44 @@ def test_no_arguments_prints_help(runner):
     result = runner.invoke(cli, [])
     assert result.exit_code == 0
     assert "Usage:" in result.output
+
+
+def test_info_into_a_closed_pipe_is_quiet(runner, csv_input, tmp_path):
+    """`cliffmap info map.nc | head`: the reader stops; no "Broken pipe" error."""
+    out = tmp_path / "m.nc"
+    assert _build(runner, csv_input, out).exit_code == 0
+    process = subprocess.Popen(
+        [sys.executable, "-m", "cliffmap", "info", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    process.stdout.close()  # before the command writes anything
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == 141
+    assert err == b""
+
+
+def test_location_plot_of_an_empty_location_names_a_fitted_one(runner, csv_input, tmp_path):
+    out = tmp_path / "m.nc"
+    assert _build(runner, csv_input, out, "--bounds", "0,8,0,3").exit_code == 0
+    m = load(out)
+    empty = int(np.flatnonzero(m.dataset["n_components"].to_numpy() == 0)[0])
+    png = tmp_path / "l.png"
+    result = runner.invoke(cli, ["plot", str(out), "--layer", "location", "--location", str(empty),
+                                 "-o", str(png)])  # fmt: skip
+    _one_line_error(result, f"location {empty}", "no fitted distribution", "nearest")
+    assert not png.exists()
+    fitted = int(np.flatnonzero(m.dataset["n_components"].to_numpy() > 0)[0])
+    at = f"{m.x[fitted]},{m.y[fitted]}"
+    result = runner.invoke(
+        cli, ["plot", str(out), "--layer", "location", "--at", at, "-o", str(png)]
+    )
+    assert result.exit_code == 0, result.output
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_dask_without_the_extra_is_one_line(runner, csv_input, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    out = tmp_path / "m.nc"
+    _one_line_error(_build(runner, csv_input, out, "--dask"), "pip install 'cliffmap[dask]'")
+    assert not out.exists()

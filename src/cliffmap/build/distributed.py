@@ -51,9 +51,14 @@ def client_for(scheduler: str | None = None, workers: int = 1) -> Iterator[Any]:
     Raises
     ------
     InputError
-        The scheduler cannot be reached.
+        Dask is not installed, or the scheduler cannot be reached.
     """
-    from distributed import Client, LocalCluster
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise InputError(
+            "--dask and --scheduler need Dask: pip install 'cliffmap[dask]'"
+        ) from None
 
     if scheduler is not None:
         try:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import inspect
 import json
+import os
 import shutil
 import sys
 from collections.abc import Callable, Sequence
@@ -42,6 +43,13 @@ def _interrupted() -> None:
     sys.exit(130)
 
 
+def _quiet_exit_on_closed_pipe() -> None:
+    """Leave without a message when stdout's reader has gone (Python docs, "Note on SIGPIPE")."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    sys.exit(141)  # 128 + SIGPIPE, as a program killed by it
+
+
 def _from_interrupt(exc: BaseException) -> bool:
     """Whether Ctrl-C caused ``exc``: inside a compiled (Numba) loop it surfaces as a
     chain of ``SystemError``s ending in the ``KeyboardInterrupt``."""
@@ -62,6 +70,8 @@ def _user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
             return command(*args, **kwargs)
         except InputError as exc:
             _fail(str(exc))
+        except BrokenPipeError:  # `cliffmap info map.nc | head`: the reader stopped reading
+            _quiet_exit_on_closed_pipe()
         except OSError as exc:  # a file the user named cannot be read or written
             where = f"{exc.filename}: " if exc.filename else ""
             _fail(f"{where}{exc.strerror or exc}")
@@ -116,6 +126,37 @@ def _parse_bounds(text: str | None) -> tuple[float, float, float, float] | None:
     if len(values) != 4:
         raise InputError(f"--bounds must be x_min,x_max,y_min,y_max in metres, got {text!r}")
     return values  # type: ignore[return-value]
+
+
+def _location_index(cliffmap: Any, location: int | None, at: str | None) -> int:
+    """The location ``--location`` or ``--at`` names (default the busiest), which has a mixture."""
+    if location is not None and at is not None:
+        raise InputError("give --location or --at, not both")
+    n_components = cliffmap.dataset["n_components"].to_numpy()
+    if at is not None:
+        point = _numbers(at)
+        if len(point) != 2:
+            raise InputError(f"--at must be X,Y in metres, got {at!r}")
+        index = int(np.ravel(cliffmap.nearest(*point))[0])
+    elif location is None:
+        index = int(np.argmax(cliffmap.dataset["n_moving"].to_numpy()))
+    else:
+        index = location
+    if not 0 <= index < cliffmap.n_locations:
+        raise InputError(f"--location must be in 0..{cliffmap.n_locations - 1}")
+    if n_components[index] == 0:
+        fitted = np.flatnonzero(n_components > 0)
+        if fitted.size == 0:
+            raise InputError("no location of this map has a fitted distribution")
+        near = fitted[np.argmin(np.hypot(cliffmap.x[fitted] - cliffmap.x[index],
+                                         cliffmap.y[fitted] - cliffmap.y[index]))]  # fmt: skip
+        moving = int(cliffmap.dataset["n_moving"].to_numpy()[index])
+        raise InputError(
+            f"location {index} at ({cliffmap.x[index]:g}, {cliffmap.y[index]:g}) has no fitted "
+            f"distribution ({moving} moving observations); the nearest that has one is "
+            f"{near} at ({cliffmap.x[near]:g}, {cliffmap.y[near]:g})"
+        )
+    return index
 
 
 def _parse_reader_options(pairs: tuple[str, ...]) -> dict[str, Any]:
@@ -870,6 +911,13 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
     help="Location layer: index of the location (default: the busiest).",
 )
 @click.option(
+    "--at",
+    "at",
+    default=None,
+    metavar="X,Y",
+    help="Location layer: the location nearest to this point, m (instead of --location).",
+)
+@click.option(
     "--data",
     multiple=True,
     type=click.Path(),  # a ROS2 bag is a folder
@@ -891,6 +939,7 @@ def plot(
     layer: str,
     min_weight: float,
     location: int | None,
+    at: str | None,
     data: tuple[str, ...],
     fmt: str | None,
     dpi: int,
@@ -907,10 +956,7 @@ def plot(
     cliffmap = _load_map(map_file, window)
     walls = OccupancyGrid.from_dataset(cliffmap.dataset)
     if layer == "location":
-        n_moving = cliffmap.dataset["n_moving"].to_numpy()
-        index = int(np.argmax(n_moving)) if location is None else location
-        if not 0 <= index < cliffmap.n_locations:
-            raise InputError(f"--location must be in 0..{cliffmap.n_locations - 1}")
+        index = _location_index(cliffmap, location, at)
         samples = None
         if data or cliffmap.dataset.attrs.get("source"):
             obs = _observations_for(cliffmap.dataset, data, fmt)
