@@ -322,3 +322,12 @@ def test_dask_without_the_extra_is_one_line(runner, csv_input, tmp_path, monkeyp
     out = tmp_path / "m.nc"
     _one_line_error(_build(runner, csv_input, out, "--dask"), "pip install 'cliffmap[dask]'")
     assert not out.exists()
+
+
+def test_info_prints_short_numbers_and_says_what_it_counts(runner, csv_input, tmp_path):
+    out = tmp_path / "m.nc"
+    assert _build(runner, csv_input, out, "--radius", "0.4").exit_code == 0
+    text = runner.invoke(cli, ["info", str(out)]).output
+    assert "radius m: 0.4\n" in text
+    assert "observations at locations: " in text  # pairs, not input velocities
+    assert not any(len(v) > 12 for line in text.splitlines() for v in line.split() if "." in v)

@@ -196,10 +196,12 @@ def test_cli_info_describes_the_windows(tod_file):
     facts = json.loads(runner.invoke(cli, ["info", tod_file, "--json"]).output)
     assert facts["grid"] == "3 x 3"
     assert [w["label"] for w in facts["windows"]] == ["09:00-10:00", "18:00-19:00"]
-    assert facts["observations"] == sum(w["observations"] for w in facts["windows"])
+    assert facts["observations_at_locations"] == sum(
+        w["observations_at_locations"] for w in facts["windows"]
+    )
     one = json.loads(runner.invoke(cli, ["info", tod_file, "--json", "--window", "18:00"]).output)
     evening = {k: v for k, v in facts["windows"][1].items() if k in one}
-    assert {"fitted_locations", "observations", "total_time_s"} <= set(evening)
+    assert {"fitted_locations", "observations_at_locations", "total_time_s"} <= set(evening)
     assert evening == {k: one[k] for k in evening}
     one_line_error(runner.invoke(cli, ["info", tod_file, "--window", "7"]), tod_file, "1 (18:00")
 

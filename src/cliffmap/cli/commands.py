@@ -667,10 +667,12 @@ def describe(cliffmap: Any) -> dict[str, Any]:
     q = ds["observation_ratio"].to_numpy()
     counts = np.bincount(n)
     shape = cliffmap.grid_shape
+    step = ds.attrs.get("step")
+    step = None if step is None or not np.isfinite(float(step)) else float(step)
     return {
         "locations": int(n.size),
-        "grid": None if shape is None else f"{shape[1]} x {shape[0]}",
-        "step_m": ds.attrs.get("step"),
+        "grid": "none (explicit locations)" if shape is None else f"{shape[1]} x {shape[0]}",
+        "step_m": step,
         "radius_m": ds.attrs.get("radius"),
         "x_range_m": [float(cliffmap.x.min()), float(cliffmap.x.max())],
         "y_range_m": [float(cliffmap.y.min()), float(cliffmap.y.max())],
@@ -679,13 +681,25 @@ def describe(cliffmap: Any) -> dict[str, Any]:
         "mean_components_per_fitted_location": float(n[n > 0].mean()) if (n > 0).any() else 0.0,
         "motion_probability_range": [float(np.nanmin(p)), float(np.nanmax(p))],
         "observation_ratio_range": [float(np.nanmin(q)), float(np.nanmax(q))],
-        "observations": int(ds["n_observations"].to_numpy().clip(0).sum()),
+        # an observation within the radius of several locations counts at each
+        "observations_at_locations": int(ds["n_observations"].to_numpy().clip(0).sum()),
         "sensor": ds.attrs.get("sensor"),
         "total_time_s": ds.attrs.get("total_time"),
         "dequantized": bool(ds.attrs.get("dequantized", 0)),
         "source": ds.attrs.get("source"),
         "format_version": ds.attrs.get("format_version"),
     }
+
+
+def _short(value: Any) -> str:
+    """A fact as `info` prints it: floats to 6 significant digits (0.4, not 0.39999999999999997)."""
+    if isinstance(value, float | np.floating):
+        return f"{value:.6g}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_short(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {_short(v)}" for k, v in value.items()) + "}"
+    return str(value)
 
 
 def describe_windows(maps: Any) -> dict[str, Any]:
@@ -711,7 +725,7 @@ def describe_windows(maps: Any) -> dict[str, Any]:
         "utc_offset_s": float(maps.dataset.attrs["utc_offset"]),
         "time_base": maps.dataset.attrs.get("time_base"),
         **{key: per_window[0][key] for key in shared},
-        "observations": sum(facts["observations"] for facts in per_window),
+        "observations_at_locations": sum(f["observations_at_locations"] for f in per_window),
         "total_time_s": float(sum(facts["total_time_s"] for facts in per_window)),
         "windows": [
             {
@@ -856,13 +870,13 @@ def info(map_file: str, as_json: bool, window: str | None) -> None:
         click.echo(json.dumps(facts, indent=2, default=lambda v: v.item()))
         return
     for key, value in facts.items():
-        if key != "windows":
-            click.echo(f"{key.replace('_', ' ')}: {value}")
+        if key != "windows" and value is not None:
+            click.echo(f"{key.replace('_', ' ')}: {_short(value)}")
     for w in facts.get("windows", []):
         click.echo(
             f"window {w['index']} ({w['label']}): {w['fitted_locations']} locations with a "
             f"distribution, {w['mean_components_per_fitted_location']:.2f} components per "
-            f"fitted location, {w['observations']} observations, "
+            f"fitted location, {w['observations_at_locations']} observations at locations, "
             f"total time {w['total_time_s']:g} s"
         )
 
