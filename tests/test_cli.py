@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -330,4 +331,6 @@ def test_info_prints_short_numbers_and_says_what_it_counts(runner, csv_input, tm
     text = runner.invoke(cli, ["info", str(out)]).output
     assert "radius m: 0.4\n" in text
     assert "observations at locations: " in text  # pairs, not input velocities
-    assert not any(len(v) > 12 for line in text.splitlines() for v in line.split() if "." in v)
+    numbers = re.findall(r"(?<![\w/.])-?\d+\.\d+(?:e-?\d+)?", text)
+    assert numbers
+    assert all(len(v.lstrip("-").replace(".", "")) <= 7 for v in numbers), numbers
