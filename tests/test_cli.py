@@ -333,4 +333,4 @@ def test_info_prints_short_numbers_and_says_what_it_counts(runner, csv_input, tm
     assert "observations at locations: " in text  # pairs, not input velocities
     numbers = re.findall(r"(?<![\w/.])-?\d+\.\d+(?:e-?\d+)?", text)
     assert numbers
-    assert all(len(v.lstrip("-").replace(".", "")) <= 7 for v in numbers), numbers
+    assert all(len(v.replace(".", "").lstrip("-0")) <= 6 for v in numbers), numbers
