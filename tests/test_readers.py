@@ -775,3 +775,17 @@ def test_random_damage_gives_input_error_only(tmp_path, fmt):
             check_table(frame, fmt, path, sensor="stations" if fmt == "station" else "fixed")
             continue
         assert problem.path == str(path)
+
+
+def test_generic_csv_finds_a_time_column_and_counts_frames(tmp_path):
+    path = tmp_path / "log.csv"
+    path.write_text("time,x,y,vx,vy\n0,1,1,1,0\n1,1.5,1,1,0.1\n2,2,1.1,0.9,0\n")
+    assert read(path, format="csv", vx="vx", vy="vy")["time"].tolist() == [0.0, 1.0, 2.0]
+    frames = tmp_path / "frames.csv"
+    frames.write_text("frame,x,y,vx,vy\n0,1,1,1,0\n9,1.5,1,1,0.1\n18,2,1.1,0.9,0\n")
+    got = read(frames, format="csv", t="frame", vx="vx", vy="vy", frame_rate=9)
+    assert got["time"].tolist() == [0.0, 1.0, 2.0]
+    nameless = tmp_path / "when.csv"
+    nameless.write_text("when,x,y,vx,vy\n0,1,1,1,0\n")
+    with pytest.raises(InputError, match=r"when.csv.*missing column\(s\) 't'"):
+        read(nameless, format="csv", vx="vx", vy="vy")

@@ -56,9 +56,7 @@ def client_for(scheduler: str | None = None, workers: int = 1) -> Iterator[Any]:
     try:
         from distributed import Client, LocalCluster
     except ImportError:
-        raise InputError(
-            "--dask and --scheduler need Dask: pip install 'cliffmap[dask]'"
-        ) from None
+        raise InputError("--dask and --scheduler need Dask: pip install 'cliffmap[dask]'") from None
 
     if scheduler is not None:
         try:

@@ -188,6 +188,10 @@ def _reader_options(fmt: str, path: str, given: dict[str, Any], explicit: dict[s
     if unknown:
         known = ", ".join(p for p in accepted if p != "path") or "none"
         raise InputError(f"the {name} reader has no option {', '.join(unknown)} (options: {known})")
+    if given.get("frame_rate") is not None and "frame_rate" not in accepted:
+        raise InputError(
+            f"--frame-rate does not apply to the {name} format (its times are seconds)"
+        )
     options = {k: v for k, v in given.items() if v is not None and k in accepted}
     options.update(explicit)
     return options
@@ -305,7 +309,13 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
                 multiple=True,
                 metavar="KEY=VALUE",
                 help="Reader option, repeatable: e.g. for --format csv "
-                "--option vx=u --option vy=v --option time_unit=ms.",
+                "--option vx=u --option vy=v --option time_unit=ms. The keys: csv: x, y, "
+                "t (default t or time), vx, vy, speed, angle, track, delimiter, position_unit, "
+                "speed_unit, time_unit, frame_rate, angle_unit, angle_convention, max_speed; "
+                "edinburgh: pixel_size, frame_rate, dequantize, random_state, max_speed; "
+                "atc, thor, lhmp: max_speed; thor-magni: max_speed, max_gap; eth-ucy: "
+                "frame_rate; station: time_unit, resolution, dequantize, random_state; "
+                "rosbag: topics, time, velocity, max_speed, max_gap (README, docs/interop.md).",
             ),
         ]
     ):

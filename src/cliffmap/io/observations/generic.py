@@ -19,6 +19,8 @@ POSITION_UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 SPEED_UNITS = {"m/s": 1.0, "mm/s": 1e-3, "km/h": 1 / 3.6}
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 ANGLE_UNITS = {"rad": 1.0, "deg": np.pi / 180}
+#: Time columns looked for, in order, when the ``t`` option does not name one.
+TIME_COLUMNS = ("t", "time")
 ANGLE_CONVENTIONS = {"ccw-from-x": (0.0, 1.0), "cw-from-north": (np.pi / 2, -1.0)}
 """``theta = offset + sign * angle``: compass bearings (0 = +y, 90° = +x) to ccw from +x."""
 
@@ -37,7 +39,7 @@ def read_generic_csv(
     *,
     x: str = "x",
     y: str = "y",
-    t: str = "t",
+    t: str | None = None,
     vx: str | None = None,
     vy: str | None = None,
     speed: str | None = None,
@@ -47,6 +49,7 @@ def read_generic_csv(
     position_unit: str = "m",
     speed_unit: str = "m/s",
     time_unit: str = "s",
+    frame_rate: float | None = None,
     angle_unit: str = "rad",
     angle_convention: str = "ccw-from-x",
     max_speed: float | None = None,
@@ -62,8 +65,10 @@ def read_generic_csv(
     ----------
     path : str or pathlib.Path
         The file; line 1 is the header.
-    x, y, t : str
-        Columns of the position (x right, y up) and time.
+    x, y : str
+        Columns of the position (x right, y up).
+    t : str, optional
+        Column of the time; default ``t``, else ``time`` (:data:`TIME_COLUMNS`).
     vx, vy : str, optional
         Columns of the velocity components.
     speed, angle : str, optional
@@ -77,6 +82,9 @@ def read_generic_csv(
     speed_unit : {"m/s", "mm/s", "km/h"}
         Unit of ``speed``, ``vx`` and ``vy``.
     time_unit : {"s", "ms", "us", "ns"}
+    frame_rate : float, optional
+        The time column counts video frames at this rate (frames per second):
+        ``time = t / frame_rate``; not with ``time_unit``.
     angle_unit : {"rad", "deg"}
         Angles outside ±2π rad (±360°) are an error.
     angle_convention : {"ccw-from-x", "cw-from-north"}
@@ -103,6 +111,10 @@ def read_generic_csv(
     metres = choice("position_unit", position_unit, POSITION_UNITS, path)
     metres_per_second = choice("speed_unit", speed_unit, SPEED_UNITS, path)
     seconds = choice("time_unit", time_unit, TIME_UNITS, path)
+    if frame_rate is not None:
+        if time_unit != "s":
+            raise InputError("give frame_rate or time_unit, not both", path)
+        seconds = 1.0 / positive("frame_rate", frame_rate, path)
     radians = choice("angle_unit", angle_unit, ANGLE_UNITS, path)
     offset, sign = choice("angle_convention", angle_convention, ANGLE_CONVENTIONS, path)
     components = _pair({"vx": vx, "vy": vy}, path)
@@ -117,10 +129,13 @@ def read_generic_csv(
     if max_speed is not None:
         max_speed = positive("max_speed", max_speed, path)
     velocity = [vx, vy] if components else [speed, angle] if polar else []
-    numeric = [t, x, y, *velocity]
     text = read_text(
         path, lambda before: column_namer(delimiter or sniff_delimiter(before))(before)
     )
+    if t is None:  # the first of TIME_COLUMNS the header has (else the reader names "t")
+        header = text.split("\n", 1)[0].split(delimiter or sniff_delimiter(text))
+        t = next((c for c in TIME_COLUMNS if c in {h.strip() for h in header}), TIME_COLUMNS[0])
+    numeric = [t, x, y, *velocity]
     table = read_table(
         text,
         path,
