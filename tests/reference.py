@@ -101,7 +101,7 @@ def reference_fit(X, *, em_iter=50):
     dropped; each remaining cluster starts EM at its moments.  Returns
     ``(weights, means, covariances, number of modes)``.
     """
-    from cliffmap.fit import silverman_bandwidth
+    from oracles import silverman_bandwidth
 
     h = silverman_bandwidth(X[:, 0], X[:, 1])
     positions = mean_shift_per_point(X[:, 0], X[:, 1], h)
