@@ -65,3 +65,10 @@ def test_stability_command(tmp_path):
     assert result.exit_code == 0, result.output
     assert out.read_bytes()[:4] == b"\x89PNG"
     assert table.read_text().splitlines()[0] == "x,y,stability"
+
+
+def test_maps_of_different_stations_are_refused_with_the_recipe():
+    """Two sessions of stations at other places: the error says how to put them on one grid."""
+    a, b = _map([0.3, 1.0], x=[0.0, 1.0]), _map([0.3, 1.0], x=[0.0, 1.5])
+    with pytest.raises(InputError, match="cliffmap impute .* --step .* --bounds"):
+        stability([a, b])

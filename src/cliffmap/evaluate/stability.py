@@ -102,7 +102,11 @@ def stability(
             [other.x, other.y], [first.x, first.y], atol=1e-6
         )
         if not same:
-            raise InputError("the maps do not share their locations (build them on one grid)")
+            raise InputError(
+                "the maps do not share their locations: build them on one grid (the same "
+                "--step and --bounds), or rebuild maps of stations on one grid first, e.g. "
+                "cliffmap impute s.nc --step 0.25 --bounds 0,4,0,3.5 -o dense.nc"
+            )
     if max_speed is None:
         max_speed = max(_speed_reach(m) for m in maps)
     states = [discretised(m, theta_bin, speed_bin, max_speed) for m in maps]
