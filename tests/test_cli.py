@@ -102,13 +102,18 @@ def test_build_info_plot_export(runner, csv_input, tmp_path):
     text = runner.invoke(cli, ["info", str(out)])
     assert "fitted locations: 20" in text.output
 
-    for layer in ("modes", "motion", "observations", "location"):
+    data = ["--data", str(csv_input)]  # read as the map recorded: csv with vx, vy
+    for layer, extra in (("modes", []), ("motion", []), ("observations", data), ("location", [])):
         png = tmp_path / f"{layer}.png"
         result = runner.invoke(
-            cli, ["plot", str(out), "-o", str(png), "--layer", layer, "--dpi", "40"]
+            cli, ["plot", str(out), "-o", str(png), "--layer", layer, "--dpi", "40", *extra]
         )
         assert result.exit_code == 0, result.output
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a map never makes cliffmap read a file: its source is a name, not a path to follow
+    assert load(out).dataset.attrs["source"] == csv_input.name
+    result = runner.invoke(cli, ["plot", str(out), "-o", str(png), "--layer", "observations"])
+    _one_line_error(result, "--data")
 
     dense = tmp_path / "dense.nc"
     result = runner.invoke(

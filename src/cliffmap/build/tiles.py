@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -151,7 +152,8 @@ def make_plan(
         "min_observations": int(min_observations),
         "fit_parameters": json.dumps(params, sort_keys=True),
         "dequantized": int(bool(source_attrs.get("dequantized", False))),
-        "source": str(source_attrs.get("source", "")),
+        # file names only: a map carries no paths of the machine it was built on
+        "source": ";".join(Path(s).name for s in str(source_attrs.get("source", "")).split(";")),
         "input_format": str(source_attrs.get("format", "")),
         "cliffmap_version": __version__,
     }

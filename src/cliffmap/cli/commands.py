@@ -892,20 +892,25 @@ def info(map_file: str, as_json: bool, window: str | None) -> None:
 
 
 def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd.DataFrame:
-    paths = data or tuple(p for p in str(map_ds.attrs.get("source", "")).split(";") if p)
-    if not paths:
-        raise InputError("the map does not name its input; pass it with --data")
-    if data:
-        return read_inputs(paths, fmt or "auto")
+    """The observation files the user passed with ``--data``, read as the map's inputs were.
+
+    A map never makes cliffmap open a file: its ``source`` attribute is a name
+    for people, not a path to follow.  Without ``--fmt`` the files are read
+    with the format and reader options the map recorded.
+    """
+    if not data:
+        raise InputError("this layer draws observations: pass their file with --data FILE")
+    if fmt is not None:
+        return read_inputs(data, fmt)
     built_with = str(map_ds.attrs.get("input_format") or "auto")
     try:
         options = json.loads(str(map_ds.attrs.get("reader_options", "{}")))
     except json.JSONDecodeError:
         options = None
     if not isinstance(options, dict) or built_with not in FORMATS:
-        raise InputError("the map's record of its input is damaged; pass the input with --data")
+        return read_inputs(data, "auto")
     # the reader accepted these when the map was built; pass each where it is taken
-    return read_inputs(paths, built_with, **options)
+    return read_inputs(data, built_with, **options)
 
 
 @cli.command()
@@ -945,7 +950,8 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
     "--data",
     multiple=True,
     type=click.Path(),  # a ROS2 bag is a folder
-    help="Observation file(s) for the observations/location layers (default: the map's own input).",
+    help="Observation file(s) for the observations layer (required) and the location layer "
+    "(optional: its data points); read as the map's inputs were unless --format is given.",
 )
 @click.option(
     "--format",
@@ -982,7 +988,7 @@ def plot(
     if layer == "location":
         index = _location_index(cliffmap, location, at)
         samples = None
-        if data or cliffmap.dataset.attrs.get("source"):
+        if data:
             obs = _observations_for(cliffmap.dataset, data, fmt)
             here = Grid.points(cliffmap.x[[index]], cliffmap.y[[index]])
             _, idx = associate(
