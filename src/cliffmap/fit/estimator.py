@@ -14,8 +14,10 @@ scikit-learn only when scikit-learn asks) declares a density estimator.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import numbers
+import sys
 import warnings
 from typing import Any
 
@@ -31,15 +33,109 @@ __all__ = ["SWGMM", "NotFittedError"]
 
 
 class NotFittedError(ValueError, AttributeError):
-    """A model used before ``fit`` (the bases of scikit-learn's error of that name)."""
+    """A model used before ``fit`` (the bases of scikit-learn's error of that name).
+
+    When scikit-learn is loaded, the error raised is also an instance of
+    ``sklearn.exceptions.NotFittedError`` (:func:`_not_fitted_error`).
+    """
 
 
-def _check_X(X: ArrayLike) -> NDArray[np.float64]:
-    X = np.asarray(X, dtype=float)
-    if X.ndim != 2 or X.shape[1] != 2:
-        raise ValueError(f"X must have shape (n, 2) of (theta, rho); got {X.shape}")
+@functools.cache
+def _sklearn_not_fitted_error() -> type[NotFittedError]:
+    """The subclass of both :class:`NotFittedError` and scikit-learn's, made on first use."""
+    from sklearn.exceptions import NotFittedError as SklearnBase
+
+    class SklearnNotFittedError(NotFittedError, SklearnBase):
+        """:class:`NotFittedError` that ``except sklearn.exceptions.NotFittedError`` catches."""
+
+    # pickled by name, cliffmap.fit.estimator.SklearnNotFittedError (module __getattr__)
+    SklearnNotFittedError.__qualname__ = SklearnNotFittedError.__name__
+    return SklearnNotFittedError
+
+
+def __getattr__(name: str) -> Any:
+    if name == "SklearnNotFittedError":
+        return _sklearn_not_fitted_error()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _not_fitted_error() -> NotFittedError:
+    """The error of a model used before ``fit``.
+
+    scikit-learn (grid searches, ``check_is_fitted`` callers) catches its own
+    ``NotFittedError``.  Code that can name that class has imported
+    ``sklearn.exceptions``, so the error is made a subclass of it exactly
+    then, and importing :mod:`cliffmap` never imports scikit-learn.
+    """
+    message = "this SWGMM is not fitted yet; call fit first"
+    if "sklearn.exceptions" in sys.modules:
+        return _sklearn_not_fitted_error()(message)
+    return NotFittedError(message)
+
+
+def _check_X(
+    X: ArrayLike, *, min_samples: int = 0, n_features: int | None = None
+) -> NDArray[np.float64]:
+    """``X`` as a float array of shape (n, 2), or an error in scikit-learn's words.
+
+    Parameters
+    ----------
+    X : array_like, shape (n, 2)
+        (θ, ρ) rows.
+    min_samples : int, default 0
+        Fewest rows accepted.
+    n_features : int or None, default None
+        The fitted model's ``n_features_in_``, for the message of a method
+        called on a fitted model; None for ``fit``.
+
+    Returns
+    -------
+    ndarray, shape (n, 2)
+
+    Raises
+    ------
+    TypeError
+        Sparse ``X`` (dense arrays only), or entries that are not numbers.
+    ValueError
+        Complex entries, ``X`` not 2-D, NaN or infinite entries, fewer than
+        ``min_samples`` rows, or not 2 columns (scikit-learn's order of checks).
+    """
+    sparse = sys.modules.get("scipy.sparse")  # loaded if X is sparse
+    if sparse is not None and sparse.issparse(X):
+        raise TypeError(
+            "SWGMM does not accept sparse X; pass a dense array of (θ, ρ) rows (X.toarray())"
+        )
+    X = np.asarray(X)
+    if np.iscomplexobj(X):
+        raise ValueError("Complex data not supported: X holds (θ [rad], ρ [m/s]) rows")
+    X = X.astype(float, copy=False)
+    if X.ndim != 2:
+        raise ValueError(
+            f"Expected a 2-D X of (θ, ρ) rows, got a {X.ndim}-D array of shape {X.shape}. "
+            "Reshape your data: X.reshape(1, -1) if it is one observation"
+        )
     if not np.isfinite(X).all():
         raise ValueError("X contains NaN or infinite values")
+    n, k = X.shape
+    if n < min_samples:
+        raise ValueError(
+            f"SWGMM needs at least {min_samples} observation(s), got {n} sample(s) "
+            f"(shape={X.shape})"
+        )
+    if n_features is not None and k != n_features:
+        raise ValueError(
+            f"X has {k} features, but SWGMM is expecting {n_features} features as input (θ, ρ)"
+        )
+    if k < 2:
+        raise ValueError(
+            f"X has {k} feature(s) (shape={X.shape}) while a minimum of 2 is required: "
+            "the columns are (θ, ρ)"
+        )
+    if k > 2:
+        raise ValueError(
+            f"X has {k} feature(s) (shape={X.shape}) but SWGMM takes exactly 2: "
+            "the columns are (θ, ρ)"
+        )
     return X
 
 
@@ -163,13 +259,22 @@ class SWGMM:
         return self
 
     def __sklearn_tags__(self) -> Any:
-        """scikit-learn's tags: an unsupervised density estimator of 2-feature data."""
+        """scikit-learn's tags: an unsupervised density estimator of dense 2-feature data.
+
+        ``positive_only``: speeds (column 1) must not be negative, so
+        scikit-learn's checks shift their data to ``X >= 0``; orientations
+        may be negative (they are wrapped).
+
+        Returns
+        -------
+        sklearn.utils.Tags
+        """
         from sklearn.utils import InputTags, Tags, TargetTags
 
         return Tags(
             estimator_type="density_estimator",
             target_tags=TargetTags(required=False),
-            input_tags=InputTags(two_d_array=True),
+            input_tags=InputTags(two_d_array=True, positive_only=True),
         )
 
     def __repr__(self) -> str:
@@ -217,7 +322,12 @@ class SWGMM:
 
     def _check_is_fitted(self) -> None:
         if not hasattr(self, "weights_"):
-            raise NotFittedError("this SWGMM is not fitted yet; call fit first")
+            raise _not_fitted_error()
+
+    def _check_X_fitted(self, X: ArrayLike, min_samples: int = 0) -> NDArray[np.float64]:
+        """``X`` for a fitted model's method: fitted first, then :func:`_check_X`."""
+        self._check_is_fitted()
+        return _check_X(X, min_samples=min_samples, n_features=self.n_features_in_)
 
     def fit(
         self,
@@ -231,10 +341,12 @@ class SWGMM:
         Parameters
         ----------
         X : array_like, shape (n, 2)
-            Observations (θ [rad], ρ [m/s] ≥ 0); n >= 2.
+            Observations (θ [rad], ρ [m/s] ≥ 0), finite; n >= 2, and at least
+            2 of positive weight.
         y : ignored
         sample_weight : array_like, shape (n,), optional
-            Positive weight (count) of each observation.
+            Non-negative weight (count) of each observation; a zero weight
+            drops the observation, as scikit-learn's convention is.
         groups : array_like, shape (n,), optional
             Track id of each observation: ``"cv"`` holds out whole tracks.
             Without it, the rows are taken as a time series and held out in
@@ -243,19 +355,47 @@ class SWGMM:
         Returns
         -------
         self
+
+        Raises
+        ------
+        ValueError
+            A bad parameter (:meth:`validated_params`), ``X``,
+            ``sample_weight`` or ``groups``.
+        TypeError
+            Sparse ``X``, or entries of ``X`` that are not numbers.
+
+        Warns
+        -----
+        ConvergenceWarning
+            EM stopped at ``max_iter`` iterations.
         """
         params = self.validated_params()
-        X = _check_X(X)
-        sw = np.ones(len(X)) if sample_weight is None else np.asarray(sample_weight, float)
-        if sw.shape != (len(X),) or not np.all(sw > 0):
-            raise ValueError("sample_weight must be positive, one per observation")
-        if len(X) < 2:
-            raise ValueError(f"SWGMM needs at least 2 observations, got {len(X)}")
+        X = _check_X(X, min_samples=2)
         if np.any(X[:, 1] < 0):
-            raise ValueError("speeds (column 1 of X) must not be negative")
+            raise ValueError(
+                "Negative values in data passed to SWGMM.fit: speeds (column 1 of X) "
+                "must be non-negative"
+            )
+        sw = np.ones(len(X)) if sample_weight is None else np.asarray(sample_weight, float)
+        if sw.shape != (len(X),):
+            raise ValueError(
+                f"sample_weight must have one weight per observation, shape ({len(X)},), "
+                f"got {sw.shape}"
+            )
+        if not np.all(np.isfinite(sw) & (sw >= 0)):
+            raise ValueError("sample_weight must be finite and non-negative")
         g = None if groups is None else np.asarray(groups)
         if g is not None and g.shape != (len(X),):
-            raise ValueError("groups must have one entry per observation")
+            raise ValueError(f"groups must have one entry per observation, got {g.shape}")
+        if not np.any(sw):
+            raise ValueError("sample_weight must contain at least one non-zero weight")
+        keep = sw > 0
+        if keep.sum() < 2:
+            raise ValueError(
+                f"SWGMM needs at least 2 observations of positive weight, got {keep.sum()}"
+            )
+        if not keep.all():
+            X, sw, g = X[keep], sw[keep], None if g is None else g[keep]
         X = np.column_stack([wrap_angle(X[:, 0]), X[:, 1]])
         result = fit_many([X], params, [g], [sw])[0]
         self.weights_ = result.weights
@@ -278,18 +418,51 @@ class SWGMM:
         return self
 
     def score_samples(self, X: ArrayLike) -> NDArray[np.float64]:
-        """Log-density of each observation (eq. 3, truncated to ρ ≥ 0)."""
-        self._check_is_fitted()
-        return swgmm.logpdf(_check_X(X), self.weights_, self.means_, self.covariances_)
+        """Log-density of each observation (eq. 3, truncated to ρ ≥ 0).
+
+        Parameters
+        ----------
+        X : array_like, shape (n, 2)
+            (θ, ρ) rows, finite.
+
+        Returns
+        -------
+        ndarray, shape (n,)
+            ``-inf`` where ρ < 0.
+        """
+        X = self._check_X_fitted(X)
+        return swgmm.logpdf(X, self.weights_, self.means_, self.covariances_)
 
     def score(self, X: ArrayLike, y: object = None) -> float:
-        """Mean log-likelihood of ``X``."""
+        """Mean log-likelihood of ``X``, what grid searches maximise.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, 2)
+            (θ, ρ) rows, finite; n >= 1.
+        y : ignored
+
+        Returns
+        -------
+        float
+        """
+        X = self._check_X_fitted(X, min_samples=1)
         return float(np.mean(self.score_samples(X)))
 
     def predict_proba(self, X: ArrayLike) -> NDArray[np.float64]:
-        """Posterior probability of each component for each observation, shape (n, J)."""
-        self._check_is_fitted()
-        log_joint = swgmm.component_logpdf(_check_X(X), self.means_, self.covariances_)
+        """Posterior probability of each component for each observation.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, 2)
+            (θ, ρ) rows, finite.
+
+        Returns
+        -------
+        ndarray, shape (n, J)
+        """
+        X = self._check_X_fitted(X)
+        log_joint = swgmm.component_logpdf(X, self.means_, self.covariances_)
         log_joint = log_joint + np.log(self.weights_)[None, :]
         peak = log_joint.max(axis=1, keepdims=True)
         peak = np.where(np.isfinite(peak), peak, 0.0)
@@ -300,7 +473,17 @@ class SWGMM:
         )
 
     def predict(self, X: ArrayLike) -> NDArray[np.int64]:
-        """Index of the most probable component of each observation."""
+        """Index of the most probable component of each observation.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, 2)
+            (θ, ρ) rows, finite.
+
+        Returns
+        -------
+        ndarray, shape (n,)
+        """
         return np.argmax(self.predict_proba(X), axis=1)
 
     def sample(self, n_samples: int = 1) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
@@ -315,10 +498,10 @@ class SWGMM:
 
     def bic(self, X: ArrayLike) -> float:
         """Bayesian information criterion, ``-2 log L + p log n`` with ``p = 6J - 1``."""
-        X = _check_X(X)
+        X = self._check_X_fitted(X, min_samples=1)
         return float(-2.0 * self.score(X) * len(X) + self._n_parameters() * np.log(len(X)))
 
     def aic(self, X: ArrayLike) -> float:
         """Akaike information criterion, ``-2 log L + 2p`` with ``p = 6J - 1``."""
-        X = _check_X(X)
+        X = self._check_X_fitted(X, min_samples=1)
         return float(-2.0 * self.score(X) * len(X) + 2 * self._n_parameters())
