@@ -26,7 +26,15 @@ Two methods (``params["method"]``):
     component fitted to a few people from being narrower than other people's
     velocities are; cross-validation lets a precise, busy flow keep it weak.
     Observations without a track (``groups`` None, or one group) are split
-    into alternate blocks of consecutive rows (a time series).
+    into alternate blocks of consecutive rows (a time series).  The
+    cross-validation fits see every k-th observation of their fold (about
+    :data:`CV_PER_TRACK` per track: a track's neighbouring velocities are
+    nearly equal) for at most :data:`CV_MAX_ITER` iterations; the full fit,
+    started from the chosen fold's mixture, uses k·ν, the same strength per
+    sampled observation.  Finally the closest pair of components is merged
+    while that lowers the BIC with the effective sample size n / k
+    (:func:`_merge_by_bic`), so that the weak prior does not leave one flow
+    split into near-copies (the paper's toy examples keep their components).
 ``"paper"``
     Paper Sec. III-A: Silverman's window, maximum-likelihood EM, then pairs of
     components whose mixture is unimodal along their ridgeline are merged and
@@ -421,15 +429,16 @@ def _merge_by_bic(data: Segments, mix: Mixtures, n: NDArray[np.float64]) -> NDAr
     r"""Merge each location's closest pair of components while that lowers its BIC, in place.
 
     :math:`\mathrm{BIC} = -2 n\bar\ell + (6J - 1)\log n` with :math:`\bar\ell`
-    the mean log-density of the n (weighted) observations under the truncated
-    mixture; the pair is the closest by Mahalanobis distance under their mean
+    the mean log-density of the location's observations under the truncated
+    mixture and ``n`` its effective sample size (observations over the
+    cross-validation stride: a track's near-equal velocities count as a
+    few); the pair is the closest by Mahalanobis distance under their mean
     covariance, merged by moments (:func:`_merge_pairs`) and not refitted, so a
     merge accepted here is one a refit would accept too.  A weak prior lets EM
     split one flow into near-copies that predict other people as well as the
     flow does; this gives the flow back, and leaves distinct flows apart (the
-    paper's toy examples, ``tests/test_fit.py``).  Observations of one track
-    count as many, so a busy location keeps the components its many velocities
-    support.  Returns the locations that merged.
+    paper's toy examples, ``tests/test_fit.py``).  Returns the locations that
+    merged.
     """
     log_n = np.log(n)
     bic = -2.0 * n * truncated_log_likelihood(data, mix) + (6 * mix.size - 1) * log_n
