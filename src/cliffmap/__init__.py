@@ -4,25 +4,41 @@
 >>> observations = cliffmap.read(cliffmap.example_path(), format="edinburgh")  # doctest: +SKIP
 >>> flow_map = cliffmap.build_map(observations, step=0.5, radius=0.5)        # doctest: +SKIP
 >>> flow_map.save("forum.nc")                                                # doctest: +SKIP
+
+The names below are imported when first used (PEP 562), so ``import cliffmap``
+loads neither Numba nor xarray, and sets nothing in the process.
 """
 
-from cliffmap._version import __version__
-from cliffmap.build import build_map
-from cliffmap.datasets import example_path
-from cliffmap.errors import InputError, MapFormatError
-from cliffmap.fit import SWGMM
-from cliffmap.io import read
-from cliffmap.io.maps.netcdf import load
-from cliffmap.map import CliffMap
+from __future__ import annotations
 
-__all__ = [
-    "SWGMM",
-    "CliffMap",
-    "InputError",
-    "MapFormatError",
-    "__version__",
-    "build_map",
-    "example_path",
-    "load",
-    "read",
-]
+import importlib
+from typing import Any
+
+from cliffmap._version import __version__
+
+#: Public name → the module that defines it.
+_EXPORTS = {
+    "SWGMM": "cliffmap.fit.estimator",
+    "CliffMap": "cliffmap.map",
+    "InputError": "cliffmap.errors",
+    "MapFormatError": "cliffmap.errors",
+    "build_map": "cliffmap.build.driver",
+    "example_path": "cliffmap.datasets",
+    "load": "cliffmap.io.maps.netcdf",
+    "read": "cliffmap.io.observations.readers",
+}
+
+__all__ = ["__version__", *sorted(_EXPORTS)]
+
+
+def __getattr__(name: str) -> Any:
+    """Import a public name on first use (PEP 562)."""
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'cliffmap' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
