@@ -195,6 +195,7 @@ def one_location(sizes: list[int], ref_max: int) -> None:
             np.column_stack([rng.normal(3.0, 0.5, n - half), rng.normal(1.3, 0.3, n - half)]),
         ])  # fmt: skip
         X[:, 0] %= 2 * np.pi
+        X[:, 1] = np.abs(X[:, 1])  # speeds: a few normal draws fall below 0
         samples.append(X)
     compare([X for X in samples if len(X) <= ref_max])
     print("| n | fit [s] | components | peak memory [MB] |\n|---|---|---|---|")
