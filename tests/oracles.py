@@ -2,9 +2,10 @@
 
 The library fits with one compiled path (:mod:`cliffmap.fit.batch`); these
 are the same algorithms written with NumPy arrays, location by location, as
-the previous releases ran them: EM in log space (paper eqs. 8-11), binned mean
-shift on the cylinder (Sec. III-A-2) and the ridgeline test of a pair
-(Ray & Lindsay 2005).  The compiled kernels must agree with them; the
+the previous releases ran them: EM in log space (paper eqs. 8-11), the online
+update's anchored EM (every location at once, :mod:`cliffmap.use.online`),
+binned mean shift on the cylinder (Sec. III-A-2) and the ridgeline test of a
+pair (Ray & Lindsay 2005).  The compiled kernels must agree with them; the
 straightforward O(n^2) mean shift and probability-space EM of
 ``reference.py`` check these in turn.
 """
@@ -25,7 +26,7 @@ from cliffmap.fit.mean_shift import (
     summarise,
 )
 from cliffmap.fit.selection import merge_groups
-from cliffmap.swgmm import component_log_density, logsumexp, winding_range, windings
+from cliffmap.swgmm import _precision, component_log_density, logsumexp, winding_range, windings
 
 
 def silverman_bandwidth(
@@ -433,6 +434,251 @@ def expectation_maximisation(
         result.n_iter = iteration + 1
     result.weights, result.means, result.covariances, result.log_likelihood = w, mu, cov, ll
     return result
+
+
+class PaddedMixtures:
+    """Padded per-location mixtures, shapes (L, K, ...); live components have weights > 0."""
+
+    def __init__(self, w: NDArray, mu: NDArray, cov: NDArray) -> None:
+        self.w, self.mu, self.cov = w, mu, cov
+
+    @property
+    def active(self) -> NDArray[np.bool_]:
+        return self.w > 0
+
+    def head(self, n: int) -> PaddedMixtures:
+        """The first ``n`` components of every location."""
+        return PaddedMixtures(self.w[:, :n], self.mu[:, :n], self.cov[:, :n])
+
+    def safe(self) -> tuple[NDArray, NDArray]:
+        """Means and covariances with padding replaced by harmless finite values."""
+        active = self.active
+        mu = np.where(active[..., None], self.mu, 0.0)
+        cov = np.where(active[..., None, None], self.cov, np.eye(2))
+        return mu, cov
+
+
+def _pair_groups(pair_loc: NDArray, mix: PaddedMixtures) -> list[tuple[NDArray, NDArray, int]]:
+    """Pairs grouped by what their location needs: ``(pair indices, offsets 2πk, width)``.
+
+    Each location sums the windings its widest component needs
+    (:func:`cliffmap.swgmm.windings`) over its first ``width`` components (up
+    to its last live one).
+    """
+    _, cov = mix.safe()
+    var = np.where(mix.active, cov[..., 0, 0], 0.0).max(axis=1, initial=0.0)
+    n_comp = mix.w.shape[1]
+    width = (mix.active * np.arange(1, n_comp + 1)).max(axis=1, initial=0)
+    key = (winding_range(np.sqrt(var)) * (n_comp + 1) + width)[pair_loc]
+    groups = []
+    for k in np.unique(key):
+        w = int(k) // (n_comp + 1)
+        groups.append(
+            (np.flatnonzero(key == k), TWO_PI * np.arange(-w, w + 1.0), int(k) % (n_comp + 1))
+        )
+    return groups
+
+
+def _pair_terms(
+    theta: NDArray, rho: NDArray, pair_loc: NDArray, mix: PaddedMixtures, offsets: NDArray
+) -> tuple[NDArray, NDArray, NDArray]:
+    r"""Per (pair, component, winding): log π + log N and the residuals u, v.
+
+    :math:`\log\pi_j + \log\mathcal N([u_{pjk}, v_{pj}]; 0, \Sigma_j)` of eq. 8, for
+    the components of each pair's own location (padding: ``-inf``).
+    """
+    mu, cov = mix.safe()
+    a, b, c, logdet = (t[pair_loc] for t in _precision(cov))
+    u = angle_difference(theta[:, None], mu[pair_loc, :, 0])[..., None] + offsets
+    v = rho[:, None] - mu[pair_loc, :, 1]
+    quad = a[..., None] * u * u + 2 * b[..., None] * u * v[..., None] + (c * v * v)[..., None]
+    with np.errstate(divide="ignore"):
+        log_w = np.log(mix.w)[pair_loc]
+    log_joint = log_w[..., None] - np.log(TWO_PI) - 0.5 * logdet[..., None] - 0.5 * quad
+    return log_joint, u, v
+
+
+def _anchored_e_step(
+    theta: NDArray, rho: NDArray, pair_loc: NDArray, mix: PaddedMixtures
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    r"""Eq. 8 on the batch, summed over windings as soon as possible.
+
+    Returns the log-density of each pair, and per (pair, component) the
+    responsibility :math:`\sum_k\eta_{pjk}`, :math:`\sum_k\eta_{pjk}u_{pjk}`,
+    :math:`\sum_k\eta_{pjk}u_{pjk}^2` and the speed residual :math:`v_{pj}`.
+    """
+    shape = (theta.size, mix.w.shape[1])
+    log_point = np.empty(theta.size)
+    resp, eu, euu, v = (np.zeros(shape) for _ in range(4))
+    for sel, offsets, n in _pair_groups(pair_loc, mix):
+        log_joint, u, v[sel, :n] = _pair_terms(
+            theta[sel], rho[sel], pair_loc[sel], mix.head(n), offsets
+        )
+        log_point[sel] = logsumexp(log_joint, axis=(1, 2))
+        eta = np.exp(log_joint - log_point[sel, None, None])
+        resp[sel, :n], eu[sel, :n] = eta.sum(axis=2), (eta * u).sum(axis=2)
+        euu[sel, :n] = (eta * u * u).sum(axis=2)
+    return log_point, resp, eu, euu, v
+
+
+def _anchor_term(anchor: tuple[NDArray, NDArray, NDArray], mix: PaddedMixtures) -> NDArray:
+    r"""The anchors' complete-data log-likelihood per location.
+
+    :math:`\sum_j A_j[\log\pi_j + \log\mathcal N(a_j; \mu_j, \Sigma_j)
+    - \frac12\mathrm{tr}(\Sigma_j^{-1}S_j)]`.
+    """
+    mass, mean, scatter = anchor
+    mu, cov = mix.safe()
+    a, b, c, logdet = _precision(cov)
+    e = np.stack([angle_difference(mean[..., 0], mu[..., 0]), mean[..., 1] - mu[..., 1]], -1)
+    m2 = np.where((mass > 0)[..., None, None], scatter, 0.0) + e[..., :, None] * e[..., None, :]
+    trace = a * m2[..., 0, 0] + 2 * b * m2[..., 0, 1] + c * m2[..., 1, 1]
+    with np.errstate(divide="ignore"):
+        log_w = np.log(mix.w)
+    term = log_w - np.log(TWO_PI) - 0.5 * logdet - 0.5 * trace
+    return (mass * np.where(mass > 0, term, 0.0)).sum(axis=1)
+
+
+def _anchored_m_step(
+    resp: NDArray,
+    eu: NDArray,
+    euu: NDArray,
+    v: NDArray,
+    starts: NDArray,
+    anchor: tuple[NDArray, NDArray, NDArray],
+    mix: PaddedMixtures,
+    reg_covar: float,
+) -> tuple[PaddedMixtures, NDArray]:
+    """Pool anchor and batch moments about the current means; returns the mixtures and N_j."""
+    mass_a, mean_a, scatter_a = anchor
+
+    def location_sums(values: NDArray) -> NDArray:
+        return np.add.reduceat(values, starts, axis=0)
+
+    n_b = location_sums(resp)
+    s_u = location_sums(eu)
+    s_v = location_sums(resp * v)
+    s_uu = location_sums(euu)
+    s_uv = location_sums(eu * v)
+    s_vv = location_sums(resp * v * v)
+    mu, _ = mix.safe()
+    e_u = angle_difference(mean_a[..., 0], mu[..., 0])
+    e_v = mean_a[..., 1] - mu[..., 1]
+    scatter = np.where((mass_a > 0)[..., None, None], scatter_a, 0.0)
+    total = mass_a + n_b
+    ok = total > 0
+    n = np.where(ok, total, 1.0)
+    m_u = (mass_a * e_u + s_u) / n
+    m_v = (mass_a * e_v + s_v) / n
+    cov = np.empty_like(mix.cov)
+    cov[..., 0, 0] = (mass_a * (scatter[..., 0, 0] + e_u * e_u) + s_uu) / n - m_u * m_u
+    cov[..., 0, 1] = (mass_a * (scatter[..., 0, 1] + e_u * e_v) + s_uv) / n - m_u * m_v
+    cov[..., 1, 1] = (mass_a * (scatter[..., 1, 1] + e_v * e_v) + s_vv) / n - m_v * m_v
+    cov[..., 1, 0] = cov[..., 0, 1]
+    cov[..., 0, 0] += reg_covar
+    cov[..., 1, 1] += reg_covar
+    new_mu = np.stack([wrap_angle(mu[..., 0] + m_u), mu[..., 1] + m_v], axis=-1)
+    keep = ok & mix.active
+    w = np.where(keep, total, 0.0)
+    w = w / np.where(w.sum(axis=1, keepdims=True) > 0, w.sum(axis=1, keepdims=True), 1.0)
+    new = PaddedMixtures(
+        w,
+        np.where(keep[..., None], new_mu, mix.mu),
+        np.where(keep[..., None, None], cov, mix.cov),
+    )
+    return new, np.where(keep, total, 0.0)
+
+
+@dataclass
+class AnchoredEMResult:
+    """Outcome of :func:`anchored_expectation_maximisation`, per location.
+
+    Attributes
+    ----------
+    mixtures : PaddedMixtures
+        Fitted mixtures; removed components have weight 0 and keep their place.
+    mass : ndarray, shape (L, K)
+        :math:`N_j` of the last M-step (:math:`\\pi_j M` where none ran), 0 if removed.
+    history : ndarray, shape (L, max_iter + 1)
+        The objective :math:`F` at every E-step; NaN after a location's last.
+    objective : ndarray, shape (L,)
+        :math:`F` per batch pair at the fitted parameters.
+    n_iter : ndarray of int, shape (L,)
+        M-steps run.
+    """
+
+    mixtures: PaddedMixtures
+    mass: NDArray[np.float64]
+    history: NDArray[np.float64]
+    objective: NDArray[np.float64]
+    n_iter: NDArray[np.int64]
+
+
+def anchored_expectation_maximisation(
+    theta: NDArray[np.float64],
+    rho: NDArray[np.float64],
+    pair_loc: NDArray[np.int64],
+    mix: PaddedMixtures,
+    anchor: tuple[NDArray, NDArray, NDArray],
+    *,
+    max_iter: int,
+    tol: float,
+    reg_covar: float = 1e-6,
+    min_weight: float = 1e-3,
+    min_count: float = 3.0,
+) -> AnchoredEMResult:
+    r"""The online update's anchored EM, every location at once (pairs sorted by location).
+
+    Anchors ``(A, a, S)``, shapes (L, K), (L, K, 2), (L, K, 2, 2), hold the
+    moments of old data per component (:math:`A_j = 0`: none); the M-step
+    pools them with the batch's about the current mean, and EM increases
+    :math:`F = \log p(\text{batch}) + \sum_j A_j[\log\pi_j + \log\mathcal N(a_j;
+    \mu_j, \Sigma_j) - \frac12\mathrm{tr}(\Sigma_j^{-1}S_j)]`.  Each location
+    stops on its own, when its :math:`F` per pair moves less than ``tol``.
+    A component whose :math:`N_j` is below ``min_count``, or whose share of
+    the location's :math:`M = n + \sum_j A_j` is below ``min_weight``, is
+    removed with its anchor (the heaviest stays if none passes), and that
+    location's convergence test starts again.  ``mix`` is not changed.
+    """
+    n_loc = mix.w.shape[0]
+    mix = PaddedMixtures(mix.w.copy(), mix.mu.copy(), mix.cov.copy())
+    starts = np.searchsorted(pair_loc, np.arange(n_loc))
+    n_pairs = np.bincount(pair_loc, minlength=n_loc).astype(float)
+    mass_a = np.where(mix.active, anchor[0], 0.0)
+    anchored = mass_a > 0
+    anchor = (mass_a, np.where(anchored[..., None], anchor[1], 0.0), anchor[2])
+    mass = mix.w / mix.w.sum(axis=1, keepdims=True) * (n_pairs + mass_a.sum(axis=1))[:, None]
+    history = np.full((n_loc, max_iter + 1), np.nan)
+    objective = np.full(n_loc, np.nan)
+    n_iter = np.zeros(n_loc, dtype=np.int64)
+    previous = np.full(n_loc, -np.inf)
+    running = np.ones(n_loc, dtype=bool)
+    for iteration in range(max_iter + 1):
+        log_point, resp, eu, euu, v = _anchored_e_step(theta, rho, pair_loc, mix)
+        value = np.add.reduceat(log_point, starts) + _anchor_term(anchor, mix)
+        history[running, iteration] = value[running]
+        mean = value / n_pairs
+        stop = running & ((np.abs(mean - previous) < tol) | (iteration == max_iter))
+        objective[stop] = mean[stop]
+        running &= ~stop
+        if not running.any():
+            break
+        previous = np.where(running, mean, previous)
+        new, n_j = _anchored_m_step(resp, eu, euu, v, starts, anchor, mix, reg_covar)
+        total = n_pairs + anchor[0].sum(axis=1)
+        keep = mix.active & (n_j / total[:, None] >= min_weight) & (n_j >= min_count)
+        none = ~keep.any(axis=1)
+        keep[none, np.argmax(n_j[none], axis=1)] = True
+        removed = running & (keep != mix.active).any(axis=1)
+        previous[removed] = -np.inf
+        w = np.where(keep, n_j, 0.0)
+        new.w = w / w.sum(axis=1, keepdims=True)
+        r = running
+        mix.w[r], mix.mu[r], mix.cov[r] = new.w[r], new.mu[r], new.cov[r]
+        mass[r] = w[r]
+        anchor[0][r] = np.where(keep[r], anchor[0][r], 0.0)
+        n_iter[r] += 1
+    return AnchoredEMResult(mix, mass, history, objective, n_iter)
 
 
 def ridgeline_unimodal(

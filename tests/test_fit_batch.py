@@ -18,9 +18,11 @@ from cliffmap.fit.segments import Segments
 from cliffmap.fit.selection import ridgeline_unimodal_many
 from conftest import TWO_PI, flow
 from oracles import (
+    PaddedMixtures,
     _grid,
     _kernel_sums,
     _merge,
+    anchored_expectation_maximisation,
     expectation_maximisation,
     paper_fit,
     ridgeline_unimodal,
@@ -153,6 +155,87 @@ def test_batched_map_em_matches_the_numpy_map_em(rng):
         np.testing.assert_allclose(got[2], ref.covariances, atol=1e-10)
     # the prior widens the tight flow: 5 pseudo-observations of Ψ against 40 of the data
     assert mix.get(0)[2][:, 0, 0].min() > 0.05**2 + 5 / 45 * 0.5 * 0.5
+
+
+def test_batched_anchored_em_matches_the_numpy_anchored_em(rng):
+    """The online update's EM: anchors pooled in the M-step, per-location stops, removals."""
+    samples = [
+        np.vstack([flow(rng, 200, 1.0, 1.0), flow(rng, 150, 1.4, 1.2)]),  # no anchors
+        np.vstack([flow(rng, 150, 0.05, 1.0, 0.2), flow(rng, 30, 3.0, 0.6)]),  # across the cut
+        np.vstack([flow(rng, 100, 2.0, 1.2), flow(rng, 100, 5.0, 0.8)]),  # anchored and new
+        flow(rng, 120, 1.0, 1.0),  # a small anchor and an empty component are removed
+    ]
+    cov = np.array([np.eye(2) * 0.05] * 3)
+    starts = [
+        (np.array([0.5, 0.5]), np.array([[0.8, 1.1], [1.6, 1.0]]), cov[:2]),
+        (np.array([0.7, 0.3]), np.array([[6.2, 1.0], [3.0, 0.6]]), cov[:2]),
+        (np.array([0.6, 0.4]), np.array([[2.1, 1.1], [5.0, 0.8]]), cov[:2]),
+        (np.array([0.8, 0.1, 0.1]), np.array([[1.0, 1.0], [3.5, 1.5], [5.5, 0.3]]), cov),
+    ]
+    mass_a = np.array([[0, 0, 0], [400, 100, 0], [50, 0, 0], [300, 1.5, 0]], dtype=float)
+    mean_a = np.full((4, 3, 2), np.nan)  # read only where there is an anchor
+    mean_a[1, :2] = [[6.25, 1.05], [3.1, 0.55]]
+    mean_a[2, 0] = [2.0, 1.25]
+    mean_a[3, :2] = [[0.9, 1.1], [3.5, 1.5]]
+    scatter_a = np.tile(np.array([[0.03, 0.005], [0.005, 0.01]]), (4, 3, 1, 1))
+    data = Segments.concatenate(
+        [X[:, 0] for X in samples], [X[:, 1] for X in samples], [np.ones(len(X)) for X in samples]
+    )
+    mix, options = Mixtures.pad(starts), {"max_iter": 60, "tol": 1e-8, "min_weight": 0.01}
+    mass, history = np.empty((4, 3)), np.full((4, 61), np.nan)
+    objective, n_iter = expectation_maximisation_many(
+        data,
+        mix,
+        np.arange(4),
+        anchor_mass=mass_a,
+        anchor_mean=mean_a,
+        anchor_scatter=scatter_a,
+        mass=mass,
+        history=history,
+        **options,
+    )
+    start = Mixtures.pad(starts)
+    ref = anchored_expectation_maximisation(
+        data.theta,
+        data.rho,
+        data.location,
+        PaddedMixtures(start.weights, start.means, start.covariances),
+        (mass_a, mean_a, scatter_a),
+        **options,
+    )
+    assert n_iter.tolist() == ref.n_iter.tolist()
+    assert 0 < n_iter.min() < n_iter.max() < 60  # every location stopped on its own
+    np.testing.assert_allclose(objective, ref.objective, rtol=1e-10)
+    for i in range(4):
+        live = ref.mixtures.w[i] > 0
+        w, mu, cov = mix.get(i)
+        assert len(w) == live.sum()
+        np.testing.assert_allclose(w, ref.mixtures.w[i, live], atol=1e-10)
+        np.testing.assert_allclose(
+            angle_difference(mu[:, 0], ref.mixtures.mu[i, live, 0]), 0, atol=1e-10
+        )
+        np.testing.assert_allclose(mu[:, 1], ref.mixtures.mu[i, live, 1], atol=1e-10)
+        np.testing.assert_allclose(cov, ref.mixtures.cov[i, live], atol=1e-10)
+        np.testing.assert_allclose(mass[i, : len(w)], ref.mass[i, live], rtol=1e-10)
+        assert np.all(mass[i, len(w) :] == 0)
+        steps = slice(0, n_iter[i] + 1)
+        np.testing.assert_allclose(history[i, steps], ref.history[i, steps], rtol=1e-10)
+        assert np.isnan(history[i, n_iter[i] + 1 :]).all()
+    # the anchors count in N_j and pull the means: the first, across the cut, between both
+    np.testing.assert_allclose(mass[1].sum(), 180 + 500, rtol=1e-12)
+    assert 0 < angle_difference(mix.get(1)[1][0, 0], 6.25) < angle_difference(0.05, 6.25) / 2
+    # removals: the 1.5-strong anchor and the empty component; their mass leaves
+    assert mix.size.tolist() == [2, 2, 2, 1]
+    np.testing.assert_allclose(mass[3, 0], 120 + 300, rtol=1e-12)
+    # F never decreases (at location 3 after the first M-step, which removed two components)
+    for i, first in enumerate([0, 0, 0, 1]):
+        f = history[i, first : n_iter[i] + 1]
+        assert np.all(np.diff(f) >= -1e-9 * np.abs(f[:-1]))
+    # without anchors, it is the plain EM
+    w, mu, cov = starts[0]
+    plain = expectation_maximisation(samples[0][:, 0], samples[0][:, 1], w, mu, cov, **options)
+    np.testing.assert_allclose(mix.get(0)[2], plain.covariances, atol=1e-10)
+    np.testing.assert_allclose(history[0, : n_iter[0] + 1] / 350, plain.history, rtol=1e-12)
 
 
 def test_batched_ridgeline_agrees_with_the_pairwise_test(rng):

@@ -21,6 +21,11 @@ component that ends up with less than ``min_count`` (weighted) observations
 or a mixing factor below ``min_weight`` is removed and the rest renormalised;
 the log-likelihood is monotone between removals.  Iteration stops when the
 mean log-likelihood changes by less than ``tol``.
+
+Components may carry anchors, the moments of data seen before (the online
+update, :mod:`cliffmap.use.online`): the M-step pools them with the batch's,
+and the objective gains their complete-data log-likelihood
+(:func:`expectation_maximisation_many`).
 """
 
 from __future__ import annotations
@@ -132,20 +137,83 @@ def expectation_maximisation_many(
     min_count: float = 3.0,
     prior_dof: NDArray[np.float64] | None = None,
     prior_cov: NDArray[np.float64] | None = None,
+    anchor_mass: NDArray[np.float64] | None = None,
+    anchor_mean: NDArray[np.float64] | None = None,
+    anchor_scatter: NDArray[np.float64] | None = None,
+    mass: NDArray[np.float64] | None = None,
+    history: NDArray[np.float64] | None = None,
     tol_wind: float = 1e-12,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """:func:`expectation_maximisation` at each of ``locations``, in place on ``mixtures``.
+    r"""EM (module docstring) at each of ``locations``, in place on ``mixtures``.
 
-    Every location iterates exactly as :func:`expectation_maximisation` would
-    (same E- and M-steps, removals, convergence test), in compiled loops
-    (:mod:`cliffmap.fit.em_kernel`).
+    Every location iterates on its own (its E- and M-steps, removals and
+    convergence test), in compiled loops (:mod:`cliffmap.fit.em_kernel`).
+
+    Anchors hold the moments of data seen before, per component: a mass
+    :math:`A_j`, mean :math:`a_j` and scatter :math:`S_j`.  The M-step pools
+    them with the batch's moments about the current mean :math:`\mu_j`, with
+    :math:`e_j = (\mathrm{wrap}(a_{j\theta} - \mu_{j\theta}), a_{j\rho} -
+    \mu_{j\rho})`:
+
+    .. math:: N_j = A_j + \sum_{ik} w_i\eta_{ijk}, \quad
+              \mu_j \leftarrow \mu_j + \big(A_je_j + \textstyle\sum_{ik}
+              w_i\eta_{ijk}[u_{ijk}, v_{ij}]\big) / N_j,
+
+    .. math:: \Sigma_j = \big(A_j(S_j + e_je_j^T) + \textstyle\sum_{ik}
+              w_i\eta_{ijk}[u, v][u, v]^T\big) / N_j - m_jm_j^T, \quad
+              \pi_j = N_j / M,
+
+    :math:`m_j` the mean's shift and :math:`M = \sum_i w_i + \sum_j A_j` the
+    total mass; EM then increases :math:`F = \sum_i w_i\log p(\theta_i,
+    \rho_i) + \sum_j A_j[\log\pi_j + \log\mathcal N(a_j; \mu_j, \Sigma_j) -
+    \tfrac12\mathrm{tr}(\Sigma_j^{-1}S_j)]` (between removals), tests
+    convergence on :math:`F / \sum_i w_i` (per observation of the batch) and
+    removes a component, with its anchor, whose :math:`N_j / M` is below
+    ``min_weight`` or :math:`N_j` below ``min_count``.  Without anchors
+    :math:`F` is the log-likelihood.
+
+    Parameters
+    ----------
+    data : Segments
+        Observations of every location (only those of ``locations`` are read).
+    mixtures : Mixtures
+        Starting mixtures of every location; those of ``locations`` are replaced.
+    locations : ndarray of int
+        Locations to fit, increasing.
+    max_iter, tol : int, float
+        At most ``max_iter`` M-steps; stop when the mean objective changes by
+        less than ``tol`` (nats per unit of sample weight).
+    reg_covar : float
+        Added to the covariance diagonal.
+    min_weight, min_count : float
+        Removal floors of :math:`N_j / M` and :math:`N_j`.
+    prior_dof, prior_cov : ndarray, shapes (len(locations),), (len(locations), 2, 2), optional
+        Inverse-Wishart prior per location: :math:`\nu` (0: none) and
+        :math:`\Psi`; the covariance is :math:`(S_j + \nu\Psi) / (N_j + \nu)`
+        with :math:`S_j` the scatter (anchors included) about the new mean.
+    anchor_mass : ndarray, shape (len(locations), J), optional
+        :math:`A_j` of each component (0 or absent: no anchor); J is the
+        padded number of components of ``mixtures``.
+    anchor_mean, anchor_scatter : ndarray, shapes (len(locations), J, 2), (len(locations), J, 2, 2)
+        :math:`a_j` (θ, ρ) and :math:`S_j`, read where :math:`A_j > 0`;
+        required with ``anchor_mass``.
+    mass : ndarray of float, shape (len(locations), J), optional
+        Overwritten with :math:`N_j` of the last M-step (:math:`\pi_j M`
+        where none ran; 0 on padding), ordered as the fitted mixtures.
+    history : ndarray of float, shape (len(locations), H), optional
+        Receives :math:`F` itself (a sum, not a mean) at each of the first H
+        E-steps of a location (one before every M-step, one at the end:
+        ``n_iter + 1`` of them); later entries are left as they are.
+    tol_wind : float
+        Neglected mass of the winding sums.
 
     Returns
     -------
-    log_likelihood : ndarray, shape (len(locations),)
-        Mean log-likelihood of each location at its fitted parameters.
+    objective : ndarray, shape (len(locations),)
+        Mean objective :math:`F / \sum_i w_i` of each location at its fitted
+        parameters: without anchors, the mean log-likelihood.
     n_iter : ndarray of int, shape (len(locations),)
-        EM iterations run at each location.
+        EM iterations (M-steps) run at each location.
     """
     locations = np.asarray(locations, dtype=np.int64)
     part, _ = data.take(locations)
@@ -154,6 +222,16 @@ def expectation_maximisation_many(
         np.ascontiguousarray(a[locations])
         for a in (mix.weights, mix.means, mix.covariances, mix.size)
     )
+    n_loc, n_comp = w.shape
+    if anchor_mass is None:
+        anchors = np.zeros((n_loc, n_comp)), np.zeros((n_loc, n_comp, 2)), np.zeros(cov.shape)
+    else:
+        anchors = tuple(
+            np.array(a, dtype=float, order="C") for a in (anchor_mass, anchor_mean, anchor_scatter)
+        )
+    if mass is None:
+        mass = np.empty((n_loc, n_comp))
+    mass[...] = 0.0
     with numba.parallel_chunksize(1):
         ll, n_iter = em_segments(
             part.theta,
@@ -169,14 +247,13 @@ def expectation_maximisation_many(
             reg_covar,
             min_weight,
             min_count,
-            np.zeros(locations.size)
-            if prior_dof is None
-            else np.ascontiguousarray(prior_dof, dtype=float),
-            np.zeros((locations.size, 2, 2))
-            if prior_cov is None
-            else np.ascontiguousarray(prior_cov),
+            np.zeros(n_loc) if prior_dof is None else np.ascontiguousarray(prior_dof, dtype=float),
+            np.zeros((n_loc, 2, 2)) if prior_cov is None else np.ascontiguousarray(prior_cov),
+            *anchors,
             float(-ndtri(0.5 * tol_wind)),
             MAX_WINDING,
+            mass,
+            np.empty((n_loc, 0)) if history is None else history,
         )
     mix.weights[locations], mix.means[locations], mix.covariances[locations] = w, mu, cov
     mix.size[locations] = size

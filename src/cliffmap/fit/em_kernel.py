@@ -1,8 +1,8 @@
-r"""Compiled EM for many locations: :func:`~cliffmap.fit.em.expectation_maximisation`, one loop.
+r"""Compiled EM for many locations (:func:`~cliffmap.fit.em.expectation_maximisation_many`).
 
-The same iteration as the NumPy version, location after location, written as
-scalar loops that Numba compiles (and caches beside this file): for
-observation :math:`i`, component :math:`j` and winding :math:`k`,
+The iteration of the NumPy oracles in ``tests/oracles.py``, location after
+location, written as scalar loops that Numba compiles (and caches beside this
+file): for observation :math:`i`, component :math:`j` and winding :math:`k`,
 
 * E-step (eq. 8): :math:`\ell_{ijk} = \log\pi_j + \log\mathcal{N}([u_{ijk},
   v_{ij}]; 0, \Sigma_j)`, :math:`\eta_{ijk} = \exp(\ell_{ijk} - \max) / \sum`,
@@ -17,8 +17,25 @@ observation :math:`i`, component :math:`j` and winding :math:`k`,
   "Bayesian regularization for normal mixture estimation and model-based
   clustering", J. Classif. 24, 2007, with the mean's prior flat): ν
   pseudo-observations of covariance Ψ;
-* removal of components below ``min_weight`` or ``min_count``, then
-  renormalisation; stop when the mean log-likelihood moves less than ``tol``.
+* anchors (the online update, :mod:`cliffmap.use.online`): component *j* may
+  carry the moments of data seen before, a mass :math:`A_j` with mean
+  :math:`a_j` and scatter :math:`S_j` (:math:`A_j = 0`: none).  They join the
+  batch's moments about the current mean: with :math:`e_j =
+  (\mathrm{wrap}(a_{j\theta} - \mu_{j\theta}), a_{j\rho} - \mu_{j\rho})`,
+  :math:`N_j = A_j + \sum w\eta`, :math:`\sum w\eta u \leftarrow A_je_{j\theta}
+  + \sum w\eta u`, :math:`\sum w\eta v \leftarrow A_je_{j\rho} + \sum w\eta v`,
+  :math:`\sum w\eta [u, v][u, v]^T \leftarrow A_j(S_j + e_je_j^T) + \sum w\eta
+  [u, v][u, v]^T`, and :math:`\pi_j = N_j / M` with the total mass
+  :math:`M = \sum_i w_i + \sum_j A_j`.  This is EM for the objective
+  :math:`F = \sum_i w_i\log p(\theta_i, \rho_i) + \sum_j A_j[\log\pi_j +
+  \log\mathcal N(a_j; \mu_j, \Sigma_j) - \tfrac12\mathrm{tr}(\Sigma_j^{-1}S_j)]`
+  (the old data's complete-data log-likelihood added); with every
+  :math:`A_j = 0` it is plain EM and :math:`F` the log-likelihood;
+* removal of components with :math:`N_j / M` below ``min_weight`` or
+  :math:`N_j` below ``min_count`` (their anchors leave :math:`M` with them),
+  then renormalisation; stop when the objective per unit of sample weight,
+  :math:`F / \sum_i w_i` (without anchors, the mean log-likelihood), moves
+  less than ``tol``.
 
 Per observation and component this is a few dozen flops and one ``exp`` per
 winding in a single pass, with no temporaries: the NumPy version spends ~40
@@ -81,28 +98,43 @@ def _em_one(
     min_count: float,
     prior_dof: float,
     prior_cov: NDArray,
+    anchor_mass: NDArray,
+    anchor_mean: NDArray,
+    anchor_scatter: NDArray,
     z: float,
     max_winding: int,
+    mass: NDArray,
+    history: NDArray,
 ) -> tuple[float, int, int]:
-    r"""EM at one location, in place on ``w, mu, cov`` (live components first).
+    r"""EM at one location, in place on ``w, mu, cov`` and the anchors (live components first).
 
     One pass over the observations per iteration: the E-step's terms of an
     observation are turned into responsibilities at once and added to the
     weighted moments of the residuals about the current means,
     :math:`N_j, \sum\eta u, \sum\eta v, \sum\eta u^2, \sum\eta uv, \sum\eta v^2`
-    (:math:`v = \rho - \mu_{j\rho}`); the M-step reads the new means and the
+    (:math:`v = \rho - \mu_{j\rho}`); the anchors' moments about the same
+    means are added to them, and the M-step reads the new means and the
     scatter about them off these sums (:math:`\Sigma = E[dd^T] - E[d]E[d]^T`).
+    The anchors are compacted with the components they belong to; ``mass``
+    receives :math:`N_j` of the last M-step (:math:`\pi_j` times the total
+    mass before any), ``history`` the objective at each E-step, as far as
+    it is long.
     """
     n = theta.size
     n_comp = w.shape[0]
-    total = 0.0
+    batch = 0.0
     for i in range(n):
-        total += sw[i]
+        batch += sw[i]
+    anchored = 0.0
+    for j in range(size):
+        anchored += anchor_mass[j]
+    total = batch + anchored
     wsum = 0.0
     for j in range(size):
         wsum += w[j]
     for j in range(size):
         w[j] /= wsum
+        mass[j] = w[j] * total
     a, b, c, norm = np.empty(n_comp), np.empty(n_comp), np.empty(n_comp), np.empty(n_comp)
     n_wind = np.empty(n_comp, dtype=np.int64)
     # residuals of the current observation: wrapped δ_j and v_j
@@ -161,7 +193,26 @@ def _em_one(
                 moments[j, 3] += parts[j, 2] * scale
                 moments[j, 4] += eu * v[j]
                 moments[j, 5] += e_sum * v[j] * v[j]
-        ll /= total
+        # the anchors: their complete-data log-likelihood and moments about the current means
+        for j in range(size):
+            mass_j = anchor_mass[j]
+            if mass_j > 0.0:
+                d = anchor_mean[j, 0] - mu[j, 0] + math.pi
+                e_u = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
+                e_v = anchor_mean[j, 1] - mu[j, 1]
+                m00 = anchor_scatter[j, 0, 0] + e_u * e_u
+                m01 = anchor_scatter[j, 0, 1] + e_u * e_v
+                m11 = anchor_scatter[j, 1, 1] + e_v * e_v
+                ll += mass_j * (norm[j] - 0.5 * (a[j] * m00 + 2.0 * b[j] * m01 + c[j] * m11))
+                moments[j, 0] += mass_j
+                moments[j, 1] += mass_j * e_u
+                moments[j, 2] += mass_j * e_v
+                moments[j, 3] += mass_j * m00
+                moments[j, 4] += mass_j * m01
+                moments[j, 5] += mass_j * m11
+        if iteration < history.size:
+            history[iteration] = ll
+        ll /= batch
         if abs(ll - previous) < tol or iteration == max_iter:
             break
         previous = ll
@@ -184,6 +235,12 @@ def _em_one(
             shift = moments[j, 1] / n_j
             dv = moments[j, 2] / n_j
             w[kept] = n_j / total
+            mass[kept] = n_j
+            anchor_mass[kept] = anchor_mass[j]
+            anchor_mean[kept, 0], anchor_mean[kept, 1] = anchor_mean[j, 0], anchor_mean[j, 1]
+            for r in range(2):
+                for q in range(2):
+                    anchor_scatter[kept, r, q] = anchor_scatter[j, r, q]
             t = mu[j, 0] + shift
             mu[kept, 0] = t - _TWO_PI * math.floor(t / _TWO_PI)
             if mu[kept, 0] >= _TWO_PI:
@@ -210,8 +267,14 @@ def _em_one(
                 wsum += w[j]
             for j in range(kept):
                 w[j] /= wsum
+            anchored = 0.0
+            for j in range(kept):
+                anchored += anchor_mass[j]
+            total = batch + anchored
             for j in range(kept, size):
                 w[j] = 0.0
+                mass[j] = 0.0
+                anchor_mass[j] = 0.0
                 mu[j, 0] = 0.0
                 mu[j, 1] = 0.0
                 cov[j, 0, 0] = 1.0
@@ -240,15 +303,23 @@ def em_segments(
     min_count: float,
     prior_dof: NDArray,
     prior_cov: NDArray,
+    anchor_mass: NDArray,
+    anchor_mean: NDArray,
+    anchor_scatter: NDArray,
     z: float,
     max_winding: int,
+    mass: NDArray,
+    history: NDArray,
 ) -> tuple[NDArray, NDArray]:
     """EM at every segment ``starts[l]:starts[l+1]``, in place on the padded mixtures.
 
-    Returns the mean log-likelihood of each location at its fitted parameters
-    and the number of EM iterations (M-steps) it ran; ``size`` is updated to
-    the surviving components.  With ``max_iter=0`` nothing is fitted: the
-    mean log-likelihood of the data under the given mixtures is returned.
+    Returns the objective per unit of sample weight of each location at its
+    fitted parameters (without anchors, the mean log-likelihood) and the
+    number of EM iterations (M-steps) it ran; ``size`` is updated to the
+    surviving components, the anchors are compacted with them, ``mass``
+    (L, J) receives their masses :math:`N_j` and ``history`` (L, H) the
+    objective :math:`F` itself at the first H E-steps.  With ``max_iter=0``
+    nothing is fitted: the objective under the given mixtures is returned.
     """
     n_loc = starts.size - 1
     ll = np.empty(n_loc)
@@ -270,7 +341,12 @@ def em_segments(
             min_count,
             prior_dof[loc],
             prior_cov[loc],
+            anchor_mass[loc],
+            anchor_mean[loc],
+            anchor_scatter[loc],
             z,
             max_winding,
+            mass[loc],
+            history[loc],
         )
     return ll, n_iter
