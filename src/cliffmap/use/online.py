@@ -20,9 +20,10 @@ the masses of its final EM.
 
 Update with decay :math:`\lambda \in [0, 1]`.  The old statistics are scaled by
 :math:`\lambda` (the anchor :math:`A_j = \lambda N_j`, mean :math:`a_j`,
-scatter :math:`S_j`), then EM iterates on the batch: the E-step is eq. 8 on the
-batch observations; the M-step pools anchor and batch moments about the
-current mean :math:`\mu_j^{(t)}`, with :math:`e_j = \mathrm{wrap}(a_j -
+scatter :math:`S_j`), then the map build's EM iterates on the batch, with the
+anchors (:func:`cliffmap.fit.em.expectation_maximisation_many`): the E-step is
+eq. 8 on the batch observations; the M-step pools anchor and batch moments
+about the current mean :math:`\mu_j^{(t)}`, with :math:`e_j = \mathrm{wrap}(a_j -
 \mu_j^{(t)})` and :math:`u_{ijk}, v_{ij}` the batch residuals (as in
 :mod:`cliffmap.fit.em`):
 
@@ -36,7 +37,9 @@ current mean :math:`\mu_j^{(t)}`, with :math:`e_j = \mathrm{wrap}(a_j -
 This is EM for the objective :math:`F = \log p(\text{batch}) + \sum_j A_j
 [\log\pi_j + \log\mathcal N(a_j; \mu_j, \Sigma_j) - \tfrac12
 \mathrm{tr}(\Sigma_j^{-1}S_j)]` (the old data's complete-data
-log-likelihood), so :math:`F` never decreases.  :math:`\lambda = 1` weighs
+log-likelihood), so :math:`F` never decreases between removals.  Each
+location iterates until its :math:`F` per batch pair changes by less than
+``tol``.  :math:`\lambda = 1` weighs
 every observation ever seen alike; :math:`\lambda < 1` forgets geometrically
 (an observation ``n`` batches old weighs :math:`\lambda^n`), so the map follows
 a flow that changed.
@@ -48,9 +51,11 @@ location is not explained by the map.  Where a location has at least
 (:math:`(1 - \text{novelty})` of its batch observations), an
 :class:`~cliffmap.fit.SWGMM` (mean shift, EM) is fitted to them alone and its
 components join the mixture with no anchor; this is also how a location
-without a mixture gets one.  After EM, components with a mixing factor below
-``min_weight`` or a mass below ``min_count`` are removed and the rest
-renormalised.
+without a mixture gets one.  EM removes a component, with its anchor, as
+soon as its mass :math:`N_j` falls below ``min_count`` or its share
+:math:`N_j / \sum_c N_c` below ``min_weight`` (the map build's rule), and
+renormalises the rest; so are, after it, the components of locations the
+batch does not touch whose decayed mass fell below ``min_count``.
 
 p̄ and q̄.  The durations behind eqs. 6–7 are decayed alike:
 :math:`T \leftarrow \lambda T + T_\text{batch}` for :math:`T_o, T_m, T_t`,
@@ -58,9 +63,9 @@ the batch's own durations from :func:`cliffmap.grid.motion_times` on the
 map's locations and radius.  ``n_observations`` and ``n_moving`` count every
 observation folded in, undecayed.
 
-All steps are vectorised over (location, observation) pairs: one EM runs for
-every touched location at once; only the new-component fits loop over
-locations.
+EM runs compiled, every touched location in one call; the novelty test is
+vectorised over (location, observation) pairs; only the new-component fits
+loop over locations.
 """
 
 from __future__ import annotations
@@ -76,13 +81,14 @@ from numpy.typing import NDArray
 from scipy.stats import chi2
 
 from cliffmap.build.driver import fit_locations
-from cliffmap.circular import TWO_PI, angle_difference, wrap_angle
+from cliffmap.circular import angle_difference
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
+from cliffmap.fit.em import Mixtures, expectation_maximisation_many
+from cliffmap.fit.segments import Segments
 from cliffmap.grid import associate, motion_times
 from cliffmap.map import CliffMap
 from cliffmap.observations import validate
-from cliffmap.swgmm import _precision, logsumexp, winding_range
 
 __all__ = ["MASS", "UpdateResult", "component_mass", "update", "update_details"]
 
@@ -123,11 +129,12 @@ class UpdateResult:
     objective : list of float
         The objective :math:`F` of the module docstring, summed over the
         touched locations and divided by the batch's moving pairs, at every
-        EM iteration (non-decreasing).
+        EM iteration (a location that has converged counts with its last
+        value; non-decreasing between removals).
     n_new_components : int
         Components added from unexplained observations.
     n_removed_components : int
-        Components removed after EM.
+        Components removed, by EM or after it.
     """
 
     map: CliffMap
@@ -161,10 +168,6 @@ class _Mixtures:
     def active(self) -> NDArray[np.bool_]:
         return self.w > 0
 
-    def head(self, n: int) -> _Mixtures:
-        """The first ``n`` components of every location."""
-        return _Mixtures(self.w[:, :n], self.mu[:, :n], self.cov[:, :n])
-
     def safe(self) -> tuple[NDArray, NDArray]:
         """Means and covariances with padding replaced by harmless finite values."""
         active = self.active
@@ -173,137 +176,30 @@ class _Mixtures:
         return mu, cov
 
 
-def _pair_groups(pair_loc: NDArray, mix: _Mixtures) -> list[tuple[NDArray, NDArray, int]]:
-    """Pairs grouped by what their location needs: ``(pair indices, offsets 2πk, width)``.
-
-    Each location sums the windings its widest component needs
-    (:func:`cliffmap.swgmm.windings`), not the widest of the whole map, over
-    its first ``width`` components (up to its last active one), not the
-    padding of the busiest location.
-    """
-    _, cov = mix.safe()
-    var = np.where(mix.active, cov[..., 0, 0], 0.0).max(axis=1, initial=0.0)
-    n_comp = mix.w.shape[1]
-    width = (mix.active * np.arange(1, n_comp + 1)).max(axis=1, initial=0)
-    key = (winding_range(np.sqrt(var)) * (n_comp + 1) + width)[pair_loc]
-    groups = []
-    for k in np.unique(key):
-        w = int(k) // (n_comp + 1)
-        groups.append(
-            (np.flatnonzero(key == k), TWO_PI * np.arange(-w, w + 1.0), int(k) % (n_comp + 1))
-        )
-    return groups
-
-
-def _pair_terms(
-    theta: NDArray, rho: NDArray, pair_loc: NDArray, mix: _Mixtures, offsets: NDArray
-) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    r"""Per (pair, component, winding): log π + log N, the residuals u, v and the quadratic form.
-
-    :math:`\log\pi_j + \log\mathcal N([u_{pjk}, v_{pj}]; 0, \Sigma_j)` of eq. 8, for
-    the components of each pair's own location (padding: ``-inf``).
-    """
-    mu, cov = mix.safe()
-    a, b, c, logdet = (t[pair_loc] for t in _precision(cov))
-    u = angle_difference(theta[:, None], mu[pair_loc, :, 0])[..., None] + offsets
-    v = rho[:, None] - mu[pair_loc, :, 1]
-    quad = a[..., None] * u * u + 2 * b[..., None] * u * v[..., None] + (c * v * v)[..., None]
-    with np.errstate(divide="ignore"):
-        log_w = np.log(mix.w)[pair_loc]
-    log_joint = log_w[..., None] - np.log(TWO_PI) - 0.5 * logdet[..., None] - 0.5 * quad
-    return log_joint, u, v, quad
-
-
-def _e_step(
+def _nearest_mahalanobis(
     theta: NDArray, rho: NDArray, pair_loc: NDArray, mix: _Mixtures
-) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
-    r"""Eq. 8 on the batch, summed over windings as soon as possible.
+) -> NDArray[np.float64]:
+    r"""Smallest squared Mahalanobis distance of each pair to a component of its location.
 
-    Returns the log-density of each pair, and per (pair, component) the
-    responsibility :math:`\sum_k\eta_{pjk}`, :math:`\sum_k\eta_{pjk}u_{pjk}`,
-    :math:`\sum_k\eta_{pjk}u_{pjk}^2` and the speed residual :math:`v_{pj}`.
+    Over every winding: the quadratic form of :math:`[\delta + 2\pi k, v]`
+    (:math:`\delta = \mathrm{wrap}(\theta - \mu_\theta)`, :math:`v = \rho -
+    \mu_\rho`) is a parabola in the orientation residual about its
+    conditional mean :math:`\beta v`, :math:`\beta = \sigma_{\theta\rho} /
+    \sigma_{\rho\rho}`, so the nearest winding to it is the smallest:
+
+    .. math:: \min_k d^2 = \frac{\mathrm{wrap}(\delta - \beta v)^2}{\sigma_{\theta\theta}
+              - \beta\sigma_{\theta\rho}} + \frac{v^2}{\sigma_{\rho\rho}}.
+
+    ``inf`` where a location has no component.
     """
-    shape = (theta.size, mix.w.shape[1])
-    log_point = np.empty(theta.size)
-    resp, eu, euu, v = (np.zeros(shape) for _ in range(4))
-    for sel, offsets, n in _pair_groups(pair_loc, mix):
-        log_joint, u, v[sel, :n], _ = _pair_terms(
-            theta[sel], rho[sel], pair_loc[sel], mix.head(n), offsets
-        )
-        log_point[sel] = logsumexp(log_joint, axis=(1, 2))
-        eta = np.exp(log_joint - log_point[sel, None, None])
-        resp[sel, :n], eu[sel, :n] = eta.sum(axis=2), (eta * u).sum(axis=2)
-        euu[sel, :n] = (eta * u * u).sum(axis=2)
-    return log_point, resp, eu, euu, v
-
-
-def _location_sums(values: NDArray, starts: NDArray) -> NDArray:
-    """Sum of ``values`` over each location's consecutive pairs (pairs sorted by location)."""
-    return np.add.reduceat(values, starts, axis=0)
-
-
-def _anchor_term(anchor: tuple[NDArray, NDArray, NDArray], mix: _Mixtures) -> NDArray:
-    r"""The anchors' complete-data log-likelihood per location.
-
-    :math:`\sum_j A_j[\log\pi_j + \log\mathcal N(a_j; \mu_j, \Sigma_j)
-    - \frac12\mathrm{tr}(\Sigma_j^{-1}S_j)]`.
-    """
-    mass, mean, scatter = anchor
     mu, cov = mix.safe()
-    a, b, c, logdet = _precision(cov)
-    e = np.stack([angle_difference(mean[..., 0], mu[..., 0]), mean[..., 1] - mu[..., 1]], -1)
-    m2 = np.where((mass > 0)[..., None, None], scatter, 0.0) + e[..., :, None] * e[..., None, :]
-    trace = a * m2[..., 0, 0] + 2 * b * m2[..., 0, 1] + c * m2[..., 1, 1]
-    with np.errstate(divide="ignore"):
-        log_w = np.log(mix.w)
-    term = log_w - np.log(TWO_PI) - 0.5 * logdet - 0.5 * trace
-    return (mass * np.where(mass > 0, term, 0.0)).sum(axis=1)
-
-
-def _m_step(
-    resp: NDArray,
-    eu: NDArray,
-    euu: NDArray,
-    v: NDArray,
-    starts: NDArray,
-    anchor: tuple[NDArray, NDArray, NDArray],
-    mix: _Mixtures,
-    reg_covar: float,
-) -> tuple[_Mixtures, NDArray]:
-    """Pool anchor and batch moments about the current means (module docstring)."""
-    mass_a, mean_a, scatter_a = anchor
-    n_b = _location_sums(resp, starts)
-    s_u = _location_sums(eu, starts)
-    s_v = _location_sums(resp * v, starts)
-    s_uu = _location_sums(euu, starts)
-    s_uv = _location_sums(eu * v, starts)
-    s_vv = _location_sums(resp * v * v, starts)
-    mu, _ = mix.safe()
-    e_u = angle_difference(mean_a[..., 0], mu[..., 0])
-    e_v = mean_a[..., 1] - mu[..., 1]
-    scatter = np.where((mass_a > 0)[..., None, None], scatter_a, 0.0)
-    total = mass_a + n_b
-    ok = total > 0
-    n = np.where(ok, total, 1.0)
-    m_u = (mass_a * e_u + s_u) / n
-    m_v = (mass_a * e_v + s_v) / n
-    cov = np.empty_like(mix.cov)
-    cov[..., 0, 0] = (mass_a * (scatter[..., 0, 0] + e_u * e_u) + s_uu) / n - m_u * m_u
-    cov[..., 0, 1] = (mass_a * (scatter[..., 0, 1] + e_u * e_v) + s_uv) / n - m_u * m_v
-    cov[..., 1, 1] = (mass_a * (scatter[..., 1, 1] + e_v * e_v) + s_vv) / n - m_v * m_v
-    cov[..., 1, 0] = cov[..., 0, 1]
-    cov[..., 0, 0] += reg_covar
-    cov[..., 1, 1] += reg_covar
-    new_mu = np.stack([wrap_angle(mu[..., 0] + m_u), mu[..., 1] + m_v], axis=-1)
-    keep = ok & mix.active
-    w = np.where(keep, total, 0.0)
-    w = w / np.where(w.sum(axis=1, keepdims=True) > 0, w.sum(axis=1, keepdims=True), 1.0)
-    new = _Mixtures(
-        w,
-        np.where(keep[..., None], new_mu, mix.mu),
-        np.where(keep[..., None, None], cov, mix.cov),
-    )
-    return new, np.where(keep, total, 0.0)
+    mu, cov = mu[pair_loc], cov[pair_loc]
+    s00, s01, s11 = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    v = rho[:, None] - mu[..., 1]
+    beta = s01 / s11
+    u = angle_difference(theta[:, None] - beta * v, mu[..., 0])
+    d2 = u * u / (s00 - beta * s01) + v * v / s11
+    return np.where(mix.active[pair_loc], d2, np.inf).min(axis=1, initial=np.inf)
 
 
 def _pad_components(values: NDArray, k: int, fill: float) -> NDArray:
@@ -329,12 +225,7 @@ def _add_novel_components(
     anchor plus its share of the explained pairs, a new one's share of the
     unexplained pairs.
     """
-    nearest = np.full(theta.size, np.inf)  # smallest Mahalanobis² to any component
-    for sel, offsets, n in _pair_groups(pair_loc, mix):
-        quad = _pair_terms(theta[sel], rho[sel], pair_loc[sel], mix.head(n), offsets)[3]
-        quad = np.where(mix.active[pair_loc[sel], :n][..., None], quad, np.inf)
-        nearest[sel] = quad.min(axis=(1, 2), initial=np.inf)
-    novel = nearest > chi2.ppf(novelty, 2)
+    novel = _nearest_mahalanobis(theta, rho, pair_loc, mix) > chi2.ppf(novelty, 2)
     n_loc = mix.w.shape[0]
     n_novel = np.bincount(pair_loc[novel], minlength=n_loc)
     n_pairs = np.bincount(pair_loc, minlength=n_loc)
@@ -359,14 +250,7 @@ def _add_novel_components(
         w[row, new], mu[row, new], cov[row, new] = weights * n_novel[row], means, covs
     w /= np.where(w.sum(axis=1, keepdims=True) > 0, w.sum(axis=1, keepdims=True), 1.0)
     anchor = tuple(_pad_components(a, k, 0) for a in anchor)  # type: ignore[assignment]
-    # active components first, so that a location's E-step spans only its own
-    order = np.argsort(w <= 0, axis=1, kind="stable")
-
-    def take(values: NDArray) -> NDArray:
-        return np.take_along_axis(values, order.reshape(order.shape + (1,) * (values.ndim - 2)), 1)
-
-    mixtures = _Mixtures(take(w), take(mu), take(cov))
-    return mixtures, tuple(map(take, anchor)), sum(len(f[0]) for f in fitted)  # type: ignore
+    return _Mixtures(w, mu, cov), anchor, sum(len(f[0]) for f in fitted)
 
 
 def _compact(
@@ -395,23 +279,56 @@ def _em(
     max_iter: int,
     tol: float,
     reg_covar: float,
+    min_weight: float,
+    min_count: float,
 ) -> tuple[_Mixtures, NDArray, list[float]]:
     """EM of the module docstring on locations that all have pairs (sorted by location).
 
-    Returns the mixtures, their masses and the objective per pair at every iteration.
+    The map build's compiled EM with anchors
+    (:func:`cliffmap.fit.em.expectation_maximisation_many`).  Returns the
+    mixtures (live components first), their masses :math:`N_j` and the
+    objective at every iteration, summed over the locations (one that has
+    converged keeps its last value) and divided by the pairs.
     """
-    starts = np.searchsorted(pair_loc, np.arange(mix.w.shape[0]))
-    mass = anchor[0] * mix.active
-    objective: list[float] = []
-    for _ in range(max_iter + 1):
-        log_point, resp, eu, euu, v = _e_step(theta, rho, pair_loc, mix)
-        value = log_point.sum() + _anchor_term(anchor, mix).sum()
-        objective.append(float(value / theta.size))
-        converged = len(objective) > 1 and abs(objective[-1] - objective[-2]) < tol
-        if converged or len(objective) == max_iter + 1:
-            break
-        mix, mass = _m_step(resp, eu, euu, v, starts, anchor, mix, reg_covar)
-    return mix, mass, objective
+    n_loc, n_comp = mix.w.shape
+    # live components first, as the kernel wants them
+    order = np.argsort(~mix.active, axis=1, kind="stable")
+
+    def take(values: NDArray) -> NDArray:
+        return np.take_along_axis(values, order.reshape(order.shape + (1,) * (values.ndim - 2)), 1)
+
+    mix = _Mixtures(take(mix.w), take(mix.mu), take(mix.cov))
+    mass_a, mean_a, scatter_a = map(take, anchor)
+    mu, cov = mix.safe()
+    fit = Mixtures(mix.w, mu, cov, mix.active.sum(axis=1).astype(np.int64))
+    starts = np.searchsorted(pair_loc, np.arange(n_loc + 1))
+    data = Segments(theta, rho, np.ones(theta.size), starts)
+    mass = np.empty((n_loc, n_comp))
+    history = np.empty((n_loc, max_iter + 1))
+    _, n_iter = expectation_maximisation_many(
+        data,
+        fit,
+        np.arange(n_loc),
+        anchor_mass=mass_a * mix.active,
+        anchor_mean=mean_a,
+        anchor_scatter=scatter_a,
+        mass=mass,
+        history=history,
+        max_iter=max_iter,
+        tol=tol,
+        reg_covar=reg_covar,
+        min_weight=min_weight,
+        min_count=min_count,
+    )
+    steps = np.minimum(np.arange(n_iter.max() + 1), n_iter[:, None])
+    objective = np.take_along_axis(history, steps, 1).sum(axis=0) / theta.size
+    live = fit.weights > 0
+    fitted = _Mixtures(
+        fit.weights,
+        np.where(live[..., None], fit.means, np.nan),
+        np.where(live[..., None, None], fit.covariances, np.nan),
+    )
+    return fitted, mass, objective.tolist()
 
 
 def update_details(
@@ -438,10 +355,11 @@ def update_details(
     decay : float
         :math:`\lambda \in [0, 1]`, the weight of the old statistics.
     max_iter, tol : int, float
-        EM stops after ``max_iter`` iterations or when the objective per
-        batch pair changes by less than ``tol`` nats.  A few iterations
-        suffice: on ATC hour 10 folded into hour 9, the held-out NLL of hour
-        11 is 1.587 after 2, 1.582 after 5, 1.579 after 20 iterations.
+        EM stops at a location after ``max_iter`` iterations or when its
+        objective per batch pair changes by less than ``tol`` nats.  A few
+        iterations suffice: on ATC hour 10 folded into hour 9 (1 m grid and
+        radius), the held-out NLL of hour 11 is 1.576 after 2, 1.570 after
+        5, 1.566 after 20 iterations.
     novelty : float
         Probability of the χ²₂ ellipse outside which an observation is
         unexplained by a component.
@@ -449,7 +367,7 @@ def update_details(
         Fewest unexplained moving observations for new components; default
         the map's ``min_observations`` attribute, else 10.
     min_count : float
-        Components with less (decayed) mass are removed.
+        Components with less (decayed) mass :math:`N_j` are removed.
     radius : float, optional
         Association radius, m; default the map's ``radius`` attribute (maps
         read from foreign CSV files have none).
@@ -477,6 +395,7 @@ def update_details(
     obs = validate(observations)
     mass = component_mass(cliffmap) * decay
     w_all = np.where(_used(ds), ds["weight"].to_numpy(), 0.0)
+    n_before = int((w_all > 0).sum())
     mu_all = np.stack([ds["mean_theta"].to_numpy(), ds["mean_speed"].to_numpy()], -1)
     cov_all = ds["covariance"].to_numpy()
 
@@ -507,6 +426,8 @@ def update_details(
                 max_iter=max_iter,
                 tol=tol,
                 reg_covar=reg_covar,
+                min_weight=min_weight,
+                min_count=min_count,
             )
             mix.w[rows], mix.mu[rows], mix.cov[rows], new_mass[rows] = (
                 sub.w,
@@ -526,12 +447,12 @@ def update_details(
         mu_all[touched] = _pad_components(mix.mu, k, np.nan)
         cov_all[touched] = _pad_components(mix.cov, k, np.nan)
 
-    before = int((w_all > 0).sum())
+    # EM removed the touched locations' components below the floors; the others' masses decayed
     keep = (w_all >= min_weight) & (mass >= min_count)
     w_all = np.where(keep, w_all, 0.0)
     sums = w_all.sum(axis=1, keepdims=True)
     w_all = w_all / np.where(sums > 0, sums, 1.0)
-    n_removed = before - int((w_all > 0).sum())
+    n_removed = n_before + n_new - int((w_all > 0).sum())
     w_all, mu_all, cov_all, mass, n_comp = _compact(w_all, mu_all, cov_all, mass)
 
     times = _batch_times(ds, loc, obs["time"].to_numpy()[idx], moving, len(grid), obs)
