@@ -70,5 +70,5 @@ def test_stability_command(tmp_path):
 def test_maps_of_different_stations_are_refused_with_the_recipe():
     """Two sessions of stations at other places: the error says how to put them on one grid."""
     a, b = _map([0.3, 1.0], x=[0.0, 1.0]), _map([0.3, 1.0], x=[0.0, 1.5])
-    with pytest.raises(InputError, match="cliffmap impute .* --step .* --bounds"):
+    with pytest.raises(InputError, match=r"cliffmap impute .* --step .* --bounds"):
         stability([a, b])
