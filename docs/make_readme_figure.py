@@ -14,7 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 import cliffmap
-from cliffmap import plot
+from cliffmap.plot import layers as plot
 
 observations = cliffmap.read(sys.argv[1])
 flow_map = cliffmap.load(sys.argv[2])

@@ -19,8 +19,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import cliffmap
-from cliffmap import plot
 from cliffmap.evaluate.stability import stability
+from cliffmap.plot import layers as plot
 from cliffmap.use.impute import impute
 
 folder = Path(sys.argv[1])
