@@ -10,6 +10,12 @@ from click.testing import CliRunner
 from cliffmap.build.driver import build_map
 from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
+from cliffmap.evaluate.histogram import (
+    FLOOR_WEIGHT,
+    HistogramGrid,
+    HistogramMap,
+    histogram_logpdf,
+)
 from cliffmap.evaluate.protocol import (
     COLUMNS,
     Protocol,
@@ -114,6 +120,22 @@ def test_results_have_every_method_and_are_deterministic(day, evaluation):
     assert (results["n_samples"] >= np.maximum(results["n_observations"], 200)).all()
     again = evaluate_day(day, SMALL, day="synthetic")
     pd.testing.assert_frame_equal(results, again.results)
+
+
+def test_an_empty_histogram_bin_gets_the_floor_not_minus_infinity():
+    grid = HistogramGrid.make(2.0, theta_bin=np.pi / 2, speed_bin=1.0)
+    counts = np.zeros(grid.shape)
+    counts[0, 0] = 4.0
+    scale = 2.0
+    at = (np.zeros(1), np.zeros(1))  # one location
+    hmap = HistogramMap(grid, counts[None], *at, speed_scale=scale)
+    X = np.array([[0.5, 0.5], [3.0, 1.5], [0.5, 7.0]])  # a full bin, an empty one, beyond
+    broad = np.sqrt(2 / np.pi) / scale * np.exp(-0.5 * (X[:, 1] / scale) ** 2) / TWO_PI
+    got = hmap.logpdf(np.zeros(3, dtype=int), X)
+    full = (1 - FLOOR_WEIGHT) / (np.pi / 2 * 1.0)  # all the counts in one bin of π/2 × 1
+    np.testing.assert_allclose(got, np.log([full, 0, 0] + FLOOR_WEIGHT * broad))
+    assert np.isneginf(histogram_logpdf(grid, counts, X, scale, floor_weight=0.0)[1:]).all()
+    assert np.isnan(HistogramMap(grid, 0 * counts[None], *at, scale).logpdf([0], X[:1]))
 
 
 def test_reconstructions_are_scored_off_the_sub_grid(evaluation):

@@ -1,5 +1,5 @@
 """Evaluating flow maps (Kucner et al. 2017, Sec. IV): the k-NN divergence of eq. 19 and
-the histogram baseline."""
+the histogram baseline, with its log-density."""
 
 from cliffmap.evaluate.divergence import (
     DivergenceResult,
@@ -12,6 +12,7 @@ from cliffmap.evaluate.histogram import (
     HistogramMap,
     bilinear_weights,
     histogram,
+    histogram_logpdf,
     sample_histogram,
 )
 
@@ -22,6 +23,7 @@ __all__ = [
     "bilinear_weights",
     "default_scale",
     "histogram",
+    "histogram_logpdf",
     "knn_divergence",
     "knn_divergence_details",
     "sample_histogram",

@@ -9,6 +9,23 @@ map linearly (bilinear weights on the sparse grid).
 
 Sampling draws a bin with probability proportional to its count, then a point
 uniformly inside it — the density the histogram stands for.
+
+Its log-density (:func:`histogram_logpdf`, :meth:`HistogramMap.logpdf`), the
+second judge of the evaluation, is that piecewise-uniform density mixed with a
+small share of a broad one, so that an empty bin is not :math:`-\infty`:
+
+.. math:: q(\theta, \rho) = (1 - \varepsilon)\,\frac{c_b}{C\,|b|}
+          + \varepsilon\,\frac{1}{2\pi}\,\frac{\sqrt{2/\pi}}{s}\,
+          e^{-\rho^2 / (2 s^2)}, \qquad \rho \ge 0,
+
+with :math:`c_b` the count of the bin :math:`b` holding :math:`(\theta, \rho)`
+(0 beyond the last speed edge), :math:`C` the histogram's total, :math:`|b|`
+the bin's area (rad·m/s), :math:`\varepsilon` = :data:`FLOOR_WEIGHT` (1 %) and
+the broad density uniform in θ times a half-normal in ρ of scale
+:math:`s = 2\sqrt{\overline{\rho^2}}`, twice the root-mean-square speed of the
+moving observations the histograms were built from (:func:`broad_speed_scale`).
+The floor costs at most :math:`-\log(1 - \varepsilon) \approx 0.01` nats where
+the histogram has counts.  Sampling draws from the histogram alone.
 """
 
 from __future__ import annotations
@@ -23,13 +40,22 @@ from cliffmap.circular import TWO_PI, wrap_angle
 from cliffmap.grid import Grid, associate
 
 __all__ = [
+    "FLOOR_WEIGHT",
     "HistogramGrid",
     "HistogramMap",
     "bilinear_weights",
+    "broad_speed_scale",
     "histogram",
     "histogram_cells",
+    "histogram_logpdf",
     "sample_histogram",
 ]
+
+#: Share ε of the broad density in a histogram's log-density (module docstring).
+FLOOR_WEIGHT = 0.01
+
+#: The broad density's half-normal scale, in root-mean-square speeds of the data.
+FLOOR_SCALE = 2.0
 
 
 @dataclass(frozen=True)
@@ -112,6 +138,87 @@ def sample_histogram(
     return np.column_stack([wrap_angle(theta), speed])
 
 
+def broad_speed_scale(speed: ArrayLike) -> float:
+    r"""Scale :math:`s = 2\sqrt{\overline{\rho^2}}` of the broad density's half-normal in ρ.
+
+    Twice (:data:`FLOOR_SCALE`) the root-mean-square of the given speeds (the
+    moving observations a histogram is built from); 1 m/s if there are none
+    or all are 0.
+    """
+    s = np.asarray(speed, dtype=float)
+    rms = float(np.sqrt(np.mean(s**2))) if s.size else 0.0
+    return FLOOR_SCALE * rms if rms > 0 else 1.0
+
+
+def _logpdf(
+    grid: HistogramGrid,
+    counts: NDArray[np.float64],
+    locations: NDArray[np.int64],
+    X: NDArray[np.float64],
+    speed_scale: float,
+    floor_weight: float,
+) -> NDArray[np.float64]:
+    """Log-density (module docstring) of each row of ``X`` under histogram ``locations[i]``.
+
+    ``counts`` has shape ``(L, *grid.shape)``; NaN where a histogram is all
+    zero, ``-inf`` where ρ < 0.
+    """
+    if not 0 <= floor_weight < 1:
+        raise ValueError(f"floor_weight must be in [0, 1), not {floor_weight}")
+    flat = counts.reshape(counts.shape[0], -1)
+    totals = flat.sum(axis=1)[locations]
+    cells = histogram_cells(grid, X[:, 0], X[:, 1])
+    rho = X[:, 1]
+    inside = (rho >= 0) & (rho < grid.speed_edges[-1])
+    mass = np.where(inside, flat[locations, cells], 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_hist = np.log(mass / (totals * grid.bin_area.ravel()[cells]))
+        log_broad = (
+            0.5 * np.log(2 / np.pi) - np.log(speed_scale) - 0.5 * (rho / speed_scale) ** 2
+        ) - np.log(TWO_PI)
+        out = np.logaddexp(np.log1p(-floor_weight) + log_hist, np.log(floor_weight) + log_broad)
+    out[rho < 0] = -np.inf
+    out[totals <= 0] = np.nan
+    return out
+
+
+def histogram_logpdf(
+    grid: HistogramGrid,
+    counts: NDArray[np.float64],
+    X: ArrayLike,
+    speed_scale: float,
+    floor_weight: float = FLOOR_WEIGHT,
+) -> NDArray[np.float64]:
+    r"""Log-density of one histogram with the broad floor (module docstring), at ``X``.
+
+    .. math:: \log\Big((1 - \varepsilon)\,\frac{c_b}{C\,|b|} + \varepsilon\,
+              \frac{1}{2\pi}\,\frac{\sqrt{2/\pi}}{s}\,e^{-\rho^2/(2s^2)}\Big)
+
+    Parameters
+    ----------
+    grid : HistogramGrid
+    counts : ndarray, shape ``grid.shape``
+        Non-negative weights, not all zero (counts or a blend of histograms).
+    X : array_like, shape (n, 2)
+        Observations (θ, ρ); θ any real angle.
+    speed_scale : float
+        The broad density's scale s, m/s (:func:`broad_speed_scale`).
+    floor_weight : float
+        Its share ε in [0, 1); 0 gives the bare histogram (``-inf`` in empty bins).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,)
+        Nats; ``-inf`` where ρ < 0.
+    """
+    flat = np.asarray(counts, dtype=float)
+    if flat.shape != grid.shape or not (flat >= 0).all() or flat.sum() <= 0:
+        raise ValueError("counts must be non-negative, not all zero, with the grid's shape")
+    X = np.asarray(X, dtype=float).reshape(-1, 2)
+    at = np.zeros(len(X), dtype=np.int64)
+    return _logpdf(grid, flat[None], at, X, speed_scale, floor_weight)
+
+
 def bilinear_weights(
     x: float, y: float, x0: float, y0: float, spacing: float
 ) -> tuple[list[tuple[int, int]], NDArray[np.float64]]:
@@ -141,12 +248,16 @@ class HistogramMap:
         Moving observations within the radius of each location, binned.
     x, y : ndarray, shape (L,)
         The locations.
+    speed_scale : float
+        Scale s of the broad density of :meth:`logpdf`, m/s
+        (:func:`broad_speed_scale` of every moving observation binned).
     """
 
     grid: HistogramGrid
     counts: NDArray[np.float64]
     x: NDArray[np.float64]
     y: NDArray[np.float64]
+    speed_scale: float
 
     @classmethod
     def from_observations(
@@ -169,7 +280,8 @@ class HistogramMap:
             loc * (n_theta * n_speed) + cell, minlength=len(locations) * n_theta * n_speed
         )
         counts = flat.reshape(len(locations), n_theta, n_speed).astype(float)
-        return cls(grid, counts, locations.x, locations.y)
+        scale = broad_speed_scale(moving["speed"].to_numpy())
+        return cls(grid, counts, locations.x, locations.y, scale)
 
     def interpolate(self, keep: NDArray[np.bool_], spacing: float) -> HistogramMap:
         """Rebuild every location from the kept ones by bilinear weights on their sub-grid.
@@ -202,10 +314,30 @@ class HistogramMap:
             total = sum(w for _, w in used)
             for j, w in used:
                 out[i] += (w / total) * shares[j]
-        return HistogramMap(self.grid, out, self.x, self.y)
+        return HistogramMap(self.grid, out, self.x, self.y, self.speed_scale)
 
     def sample(
         self, location: int, n: int, random_state: int | np.random.Generator | None = None
     ) -> NDArray[np.float64]:
         """``n`` draws (θ, ρ) from one location's histogram (:func:`sample_histogram`)."""
         return sample_histogram(self.grid, self.counts[location], n, random_state)
+
+    def logpdf(
+        self, locations: ArrayLike, X: ArrayLike, floor_weight: float = FLOOR_WEIGHT
+    ) -> NDArray[np.float64]:
+        """Log-density of each observation ``X[i]`` under the histogram of ``locations[i]``.
+
+        The histogram mixed with ε = ``floor_weight`` of the broad density
+        (:func:`histogram_logpdf`, scale :attr:`speed_scale`).
+
+        Returns
+        -------
+        numpy.ndarray, shape (n,)
+            Nats; NaN where the location's histogram is empty (no
+            distribution), ``-inf`` where ρ < 0.
+        """
+        at = np.asarray(locations, dtype=np.int64).ravel()
+        X = np.asarray(X, dtype=float).reshape(-1, 2)
+        if at.size != len(X):
+            raise ValueError("locations and X must have one entry per observation")
+        return _logpdf(self.grid, self.counts, at, X, self.speed_scale, floor_weight)
