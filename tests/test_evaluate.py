@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from cliffmap import swgmm
 from cliffmap.build.driver import build_map
 from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
@@ -122,6 +123,21 @@ def test_results_have_every_method_and_are_deterministic(day, evaluation):
     pd.testing.assert_frame_equal(results, again.results)
 
 
+def test_log_likelihood_is_finite_where_the_divergence_is(day, evaluation):
+    results = evaluation.results
+    np.testing.assert_array_equal(
+        np.isfinite(results["loglik_nats"]), np.isfinite(results["divergence_bits"])
+    )
+    # held out: the dense map's own density of the held-out tracks' velocities
+    _, scored = split_tracks(day, SMALL.test_fraction, SMALL.seed)
+    dense = evaluation.dense["held-out"]
+    observed = location_observations(dense, scored, SMALL.radius, include_empty=False)
+    rows = results[(results["protocol"] == "held-out") & (results["method"] == "cliff")]
+    for location, nats in rows[["location", "loglik_nats"]].to_numpy()[::20]:
+        X = observed[int(location)]
+        assert nats == pytest.approx(swgmm.logpdf(X, *dense.mixture(int(location))).mean())
+
+
 def test_an_empty_histogram_bin_gets_the_floor_not_minus_infinity():
     grid = HistogramGrid.make(2.0, theta_bin=np.pi / 2, speed_bin=1.0)
     counts = np.zeros(grid.shape)
@@ -201,6 +217,7 @@ def test_station_data_scores_empty_observations():
     assert len(cliff) == 4
     assert (cliff["n_observations"] == n).all()
     assert cliff["divergence_bits"].max() < 0.5  # empties matched by p̄
+    assert np.isfinite(result["loglik_nats"]).all()  # of the moving observations
 
 
 def test_evaluate_command(tmp_path, day):

@@ -1,9 +1,28 @@
 r"""The paper's evaluation protocol (Kucner et al. 2017, Sec. IV-A, Table I; DESIGN.md §5).
 
 For one recording (a day), at every location of a dense map (0.5 m step,
-0.5 m radius) with at least ``min_observations`` observations, the k-NN
-divergence of eq. 19 (bits, d = 2, θ periodic) is measured between the
-observations there and ``m`` samples drawn from each model of that location:
+0.5 m radius) with at least ``min_observations`` observations, each model of
+that location is judged twice against the observations there:
+
+``divergence_bits``
+    the paper's judge: the k-NN divergence of eq. 19 (bits, d = 2, θ
+    periodic) between the observations and ``m`` samples drawn from the model;
+``loglik_nats``
+    the mean log-density of the observations under the model,
+    :math:`\frac{1}{n'} \sum_{i=1}^{n'} \log q(\theta_i, \rho_i)` (nats per
+    observation) over the location's :math:`n'` *moving* observations
+    (ρ > 0; a no-motion observation has no direction, and the models are
+    densities of motion).  Held out, its expectation is
+    :math:`E_p[\log q] = -H(p) - \mathrm{KL}(p \| q)`, with p the
+    distribution of the scored observations: the difference between two
+    models is an unbiased estimate of the difference of their divergences
+    from the flow, with no sampling from the model and no neighbour search.
+    In-sample it is the fit's own training log-likelihood.
+    A histogram's density is mixed with 1 % of a broad one so that an empty
+    bin is not :math:`-\infty` (:mod:`cliffmap.evaluate.histogram`); the
+    mixtures' densities are positive at every ρ > 0 and are used as they are.
+
+The models:
 
 ``cliff``
     the dense CLiFF-map;
@@ -102,9 +121,14 @@ COLUMNS = [
     "n_observations",
     "n_samples",
     "divergence_bits",
+    "loglik_nats",
 ]
 
 Sampler = Callable[[int, int, np.random.Generator], "NDArray[np.float64] | None"]
+
+#: ``logpdf(locations, X)``: log-density of each observation ``X[i]`` (θ, ρ) under
+#: the model of ``locations[i]``, NaN where the model has no distribution there.
+LogDensity = Callable[["NDArray[np.int64]", "NDArray[np.float64]"], "NDArray[np.float64]"]
 
 
 @dataclass(frozen=True)
@@ -180,8 +204,9 @@ class DayEvaluation:
     ----------
     results : pandas.DataFrame
         One row per (protocol, method, spacing, kernel, location), columns
-        :data:`COLUMNS`; ``divergence_bits`` is NaN where the model has no
-        distribution at a location that has observations.
+        :data:`COLUMNS`; ``divergence_bits`` and ``loglik_nats`` are NaN where
+        the model has no distribution at a location that has observations,
+        and ``loglik_nats`` also where none of them is moving.
     dense : dict
         Protocol → the dense CLiFF-map fitted in it.
     reconstructions : dict
@@ -277,6 +302,15 @@ def _histogram_sampler(hist: HistogramMap) -> Sampler:
     return draw
 
 
+def _map_logpdf(cliffmap: CliffMap) -> LogDensity:
+    """The map's own :meth:`~cliffmap.map.CliffMap.logpdf`, evaluated at each location's point."""
+
+    def logpdf(locations: NDArray[np.int64], X: NDArray[np.float64]) -> NDArray[np.float64]:
+        return cliffmap.logpdf(cliffmap.x[locations], cliffmap.y[locations], X[:, 0], X[:, 1])
+
+    return logpdf
+
+
 def _with_motion_probability(draw: Sampler, p_bar: NDArray[np.float64] | None) -> Sampler:
     """``draw``, its samples made empty by :func:`_with_empties` at each location's p̄ if given."""
     if p_bar is None:
@@ -311,6 +345,26 @@ def _score(
     return bits
 
 
+def _mean_loglik(
+    moving: list[NDArray[np.float64]], locations: NDArray[np.int64], logpdf: LogDensity
+) -> NDArray[np.float64]:
+    r"""Mean log-density (nats) of each listed location's moving observations under one model.
+
+    .. math:: \bar\ell_l = \frac{1}{n'_l} \sum_{i=1}^{n'_l} \log q_l(\theta_{li}, \rho_{li})
+
+    NaN where the model has no distribution at the location or it has no
+    moving observation.
+    """
+    sizes = np.array([len(moving[location]) for location in locations], dtype=np.int64)
+    if sizes.sum() == 0:
+        return np.full(locations.size, np.nan)
+    X = np.concatenate([moving[location] for location in locations])
+    logp = logpdf(np.repeat(locations, sizes), X)
+    row = np.repeat(np.arange(locations.size), sizes)
+    totals = np.bincount(row, weights=logp, minlength=locations.size)
+    return np.divide(totals, sizes, out=np.full(locations.size, np.nan), where=sizes > 0)
+
+
 def _millimetres(value: float | None) -> int:
     return 0 if value is None else round(1000 * value)
 
@@ -328,9 +382,11 @@ class _Scorer:
     bar: tqdm
     frames: list[pd.DataFrame] = field(default_factory=list)
     counts: NDArray[np.int64] = field(init=False)
+    moving: list[NDArray[np.float64]] = field(init=False)
 
     def __post_init__(self) -> None:
         self.counts = np.array([len(X) for X in self.observed], dtype=np.int64)
+        self.moving = [X[X[:, 1] > 0] for X in self.observed]
 
     def __call__(
         self,
@@ -338,12 +394,14 @@ class _Scorer:
         spacing: float,
         kernel: float | None,
         draw: Sampler,
+        logpdf: LogDensity,
         at: NDArray[np.int64],
     ) -> None:
         stream = (self.index, METHODS.index(method), _millimetres(spacing), _millimetres(kernel))
         n = self.counts[at]
         m = np.maximum(n, self.protocol.min_samples)
         bits = _score(self.observed, at, m, draw, self.protocol, stream)
+        nats = _mean_loglik(self.moving, at, logpdf)
         frame = {
             "day": self.day,
             "protocol": self.name,
@@ -356,6 +414,7 @@ class _Scorer:
             "n_observations": n,
             "n_samples": m,
             "divergence_bits": bits,
+            "loglik_nats": nats,
         }
         self.frames.append(pd.DataFrame(frame, columns=COLUMNS))
         self.bar.update()
@@ -441,9 +500,9 @@ def _score_protocol(
         protocol.speed_bin,
     )
     cliff = _with_motion_probability(_map_sampler(dense), p_bar)
-    score("cliff", protocol.step, None, cliff, scored_at)
+    score("cliff", protocol.step, None, cliff, _map_logpdf(dense), scored_at)
     histogram = _with_motion_probability(_histogram_sampler(hist), p_bar)
-    score("histogram", protocol.step, None, histogram, scored_at)
+    score("histogram", protocol.step, None, histogram, hist.logpdf, scored_at)
     if dense.grid_shape is None:
         return
     for spacing in protocol.spacings:
@@ -454,7 +513,7 @@ def _score_protocol(
         sparse = sparse_map(dense, spacing)
         evaluation.reconstructions[(score.name, spacing, "sparse", None)] = sparse
         interp = hist.interpolate(keep, spacing)
-        score("hist_interp", spacing, None, _histogram_sampler(interp), targets)
+        score("hist_interp", spacing, None, _histogram_sampler(interp), interp.logpdf, targets)
         for kernel in protocol.kernels:
             for method in ("mc", "nw"):
                 rebuilt = impute(
@@ -469,4 +528,5 @@ def _score_protocol(
                 if not (np.allclose(rebuilt.x, dense.x) and np.allclose(rebuilt.y, dense.y)):
                     raise RuntimeError("the imputed grid differs from the dense grid")
                 evaluation.reconstructions[(score.name, spacing, method, kernel)] = rebuilt
-                score(method, spacing, kernel, _map_sampler(rebuilt), targets)
+                draw, logpdf = _map_sampler(rebuilt), _map_logpdf(rebuilt)
+                score(method, spacing, kernel, draw, logpdf, targets)
