@@ -25,7 +25,7 @@ from cliffmap.evaluate.protocol import (
     location_observations,
     split_tracks,
 )
-from cliffmap.evaluate.report import SUMMARY_COLUMNS, summary, table_one
+from cliffmap.evaluate.report import JUDGES, SUMMARY_COLUMNS, summary, table_one
 from cliffmap.use.impute import sparse_map
 
 TWO_PI = 2 * np.pi
@@ -128,6 +128,7 @@ def test_log_likelihood_is_finite_where_the_divergence_is(day, evaluation):
     np.testing.assert_array_equal(
         np.isfinite(results["loglik_nats"]), np.isfinite(results["divergence_bits"])
     )
+    assert np.isfinite(summary(results)["mean_loglik_nats"]).all()
     # held out: the dense map's own density of the held-out tracks' velocities
     _, scored = split_tracks(day, SMALL.test_fraction, SMALL.seed)
     dense = evaluation.dense["held-out"]
@@ -167,13 +168,15 @@ def test_reconstructions_are_scored_off_the_sub_grid(evaluation):
 
 
 def test_scores_rank_the_models_as_the_data_say(evaluation):
-    def means(protocol):
+    def means(protocol, judge="mean_divergence_bits"):
         rows = evaluation.results[evaluation.results["protocol"] == protocol]
-        return summary(rows).set_index("method")["mean_divergence_bits"]
+        return summary(rows).set_index("method")[judge]
 
     held_out, in_sample = means("held-out"), means("in-sample")
     # a two-component flow: the mixture generalises; a coarse histogram (1 m/s bins) does not
     assert held_out["cliff"] < held_out["histogram"] - 1.0
+    nats = means("held-out", "mean_loglik_nats")
+    assert nats["cliff"] > nats["histogram"] + 1.0
     # in-sample the fitted mixture is close to its own data, closer than to other tracks
     assert in_sample["cliff"] < 0.2 < held_out["cliff"]
     # Monte Carlo keeps both flows where they cross; NW's averages blur them
@@ -192,6 +195,11 @@ def test_summary_and_table_one_shapes(evaluation):
     assert list(one.columns) == ["CLiFF", "Hist.", "Hist. interp 1m", "MC 1m", "NW 1m"]
     assert one.loc["Mean", "CLiFF"] == pytest.approx(
         cliff[cliff["protocol"] == "in-sample"]["divergence_bits"].mean()
+    )
+    nats = table_one(summary(rows[rows["protocol"] == "in-sample"]), 0.5, "mean_loglik_nats")
+    assert list(nats.columns) == list(one.columns)
+    assert nats.loc["Mean", "CLiFF"] == pytest.approx(
+        cliff[cliff["protocol"] == "in-sample"]["loglik_nats"].mean()
     )
 
 
@@ -274,11 +282,21 @@ def test_evaluate_command(tmp_path, day):
         "day1/reconstruction_1m.png",
     ):
         assert (out / name).stat().st_size > 0, name
-    assert "dequantized" in (out / "REPORT.md").read_text()
+    report = (out / "REPORT.md").read_text()
+    assert "dequantized" in report
+    assert "## Which judge decides" in report
+    for _, title in JUDGES.values():
+        assert report.count(title) == 2  # both protocols
+        assert title in (out / "table1_heldout.md").read_text()
+    one = pd.read_csv(out / "table1_heldout.csv")
+    assert list(one.columns[:2]) == ["judge", "day"]
+    assert list(one["judge"].unique()) == ["divergence_bits", "loglik_nats"]
+    assert "loglik_nats" in pd.read_csv(out / "divergence.csv").columns
 
 
 def test_summary_compares_models_on_the_locations_all_of_them_scored():
     def rows(method, spacing, kernel, bits):
+        bits = np.asarray(bits)
         return pd.DataFrame(
             {
                 "day": "d",
@@ -292,6 +310,7 @@ def test_summary_compares_models_on_the_locations_all_of_them_scored():
                 "n_observations": 10,
                 "n_samples": 500,
                 "divergence_bits": bits,
+                "loglik_nats": -bits,
             }
         )
 
@@ -307,5 +326,6 @@ def test_summary_compares_models_on_the_locations_all_of_them_scored():
     assert table.loc[("histogram", np.nan), "mean_divergence_bits"] == 2.0
     assert table.loc[("mc", 1.0), "mean_divergence_bits"] == 3.0
     assert (table["n_locations"] == 2).all()
+    np.testing.assert_array_equal(table["mean_loglik_nats"], -table["mean_divergence_bits"])
     alone = summary(results, common=False).set_index(["method", "kernel_m"])
     assert alone.loc[("histogram", np.nan), "mean_divergence_bits"] == pytest.approx(13 / 3)

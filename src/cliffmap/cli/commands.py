@@ -1249,11 +1249,14 @@ def evaluate(
 ) -> None:
     """Rerun the paper's evaluation (Sec. IV-A, Table I) on each input day, into --out.
 
-    Each INPUT is one recording (a day).  Writes divergence.csv (every
-    location), summary.csv and Table I (in-sample, the paper's protocol, and
-    held-out), REPORT.md, and per day the box plots of Fig. 9, the divergence
-    maps of Figs. 6-8 and the reconstructions of Figs. 11-12.  --seed seeds
-    the dithering and every draw of the evaluation.
+    Each INPUT is one recording (a day).  Every model is judged at every
+    location by the paper's k-NN divergence (bits) and by the mean
+    log-likelihood of the moving observations there (nats; held out, the
+    judge that decides).  Writes divergence.csv (every location), summary.csv
+    and Table I (in-sample, the paper's protocol, and held-out), REPORT.md,
+    and per day the box plots of Fig. 9, the divergence maps of Figs. 6-8 and
+    the reconstructions of Figs. 11-12.  --seed seeds the dithering and every
+    draw of the evaluation.
     """
     from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS
     from cliffmap.evaluate.protocol import PROTOCOLS, Protocol, evaluate_day

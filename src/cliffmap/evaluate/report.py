@@ -14,12 +14,14 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from cliffmap.evaluate.histogram import FLOOR_WEIGHT
 from cliffmap.evaluate.protocol import DayEvaluation, Protocol
 from cliffmap.fileutil import atomic_path
 from cliffmap.map import CliffMap
 from cliffmap.plot import layers as plots
 
 __all__ = [
+    "JUDGES",
     "PAPER_TABLE_I_MEAN",
     "SUMMARY_COLUMNS",
     "divergence_maps_figure",
@@ -32,7 +34,27 @@ __all__ = [
 ]
 
 #: Columns of ``summary.csv``.
-SUMMARY_COLUMNS = ["day", "method", "spacing_m", "kernel_m", "mean_divergence_bits", "n_locations"]
+SUMMARY_COLUMNS = [
+    "day",
+    "method",
+    "spacing_m",
+    "kernel_m",
+    "mean_divergence_bits",
+    "n_locations",
+    "mean_loglik_nats",
+]
+
+#: The two judges of Table I: column of :func:`summary` → (short name, title).
+JUDGES = {
+    "mean_divergence_bits": (
+        "divergence_bits",
+        "k-NN divergence (eq. 19), bits; lower is better",
+    ),
+    "mean_loglik_nats": (
+        "loglik_nats",
+        "mean log-likelihood, nats per moving observation; higher is better",
+    ),
+}
 
 #: The "Mean" row of the paper's Table I (bits; nine September days, MATLAB code).
 PAPER_TABLE_I_MEAN = {
@@ -48,14 +70,18 @@ PAPER_TABLE_I_MEAN = {
 
 
 def summary(results: pd.DataFrame, common: bool = True) -> pd.DataFrame:
-    """Mean divergence and number of scored locations per (day, method, spacing, kernel).
+    """Mean divergence, number of scored locations and mean log-likelihood per
+    (day, method, spacing, kernel).
 
     With ``common`` (the default), each mean is over the locations that every
     model it is compared with could score: the dense CLiFF-map and histogram
     share one set, and so do all reconstructions from one sub-grid (every
     method and kernel) — a model that leaves a hard location without a
     distribution is not rewarded for it.  Otherwise each mean is over the
-    locations that model scored.  Rows keep the order of first appearance.
+    locations that model scored.  ``mean_loglik_nats`` is the mean of
+    ``loglik_nats`` over the same locations as the divergence (a location
+    without a moving observation, possible with station data, is left out of
+    it).  Rows keep the order of first appearance.
     """
     keys = ["day", "method", "spacing_m", "kernel_m"]
     scored = results[np.isfinite(results["divergence_bits"])]
@@ -68,19 +94,28 @@ def summary(results: pd.DataFrame, common: bool = True) -> pd.DataFrame:
         per_location = frame.groupby(["day", "protocol", "_group", "location"])["_model"]
         scored = scored[(per_location.transform("nunique") == models).to_numpy()]
     table = (
-        scored.groupby(keys, sort=False, dropna=False)["divergence_bits"]
-        .agg(mean_divergence_bits="mean", n_locations="count")
+        scored.groupby(keys, sort=False, dropna=False)
+        .agg(
+            mean_divergence_bits=("divergence_bits", "mean"),
+            n_locations=("divergence_bits", "count"),
+            mean_loglik_nats=("loglik_nats", "mean"),
+        )
         .reset_index()
     )
     return table[SUMMARY_COLUMNS]
 
 
-def table_one(table: pd.DataFrame, kernel: float) -> pd.DataFrame:
-    """The shape of the paper's Table I: one row per day and a mean row, in bits.
+def table_one(
+    table: pd.DataFrame, kernel: float, judge: str = "mean_divergence_bits"
+) -> pd.DataFrame:
+    """The shape of the paper's Table I: one row per day and a mean row, of one judge.
 
     ``table`` is a :func:`summary` of one protocol; the MC and NW columns are
-    those of the given kernel size (the full sweep is in ``table`` itself).
+    those of the given kernel size (the full sweep is in ``table`` itself);
+    ``judge`` is a key of :data:`JUDGES` (bits, the paper's, or nats).
     """
+    if judge not in JUDGES:
+        raise ValueError(f"judge must be one of {', '.join(JUDGES)}, not {judge!r}")
     columns: dict[str, pd.Series] = {}
 
     def column(name: str, method: str, spacing: float | None, with_kernel: bool) -> None:
@@ -89,7 +124,7 @@ def table_one(table: pd.DataFrame, kernel: float) -> pd.DataFrame:
             rows = rows[np.isclose(rows["spacing_m"], spacing)]
         if with_kernel:
             rows = rows[np.isclose(rows["kernel_m"], kernel)]
-        columns[name] = rows.set_index("day")["mean_divergence_bits"]
+        columns[name] = rows.set_index("day")[judge]
 
     column("CLiFF", "cliff", None, False)
     column("Hist.", "histogram", None, False)
@@ -216,10 +251,12 @@ def write_report(
 ) -> list[Path]:
     """Write every table and figure of an evaluation into ``directory`` (each file atomically).
 
-    Files: ``divergence.csv`` (every per-location score), ``summary.csv`` (the
-    paper's in-sample protocol, :data:`SUMMARY_COLUMNS`), ``summary_heldout.csv``,
-    ``table1.md``/``table1.csv`` (and ``_heldout``), ``REPORT.md`` (settings,
-    sample counts, wall times, both tables beside the paper's), and per day
+    Files: ``divergence.csv`` (every per-location score, both judges),
+    ``summary.csv`` (the paper's in-sample protocol, :data:`SUMMARY_COLUMNS`),
+    ``summary_heldout.csv``, ``table1.md``/``table1.csv`` (and ``_heldout``;
+    one block per judge of :data:`JUDGES`, the CSV's first column naming it),
+    ``REPORT.md`` (which judge decides, settings, sample counts, wall times,
+    the tables beside the paper's), and per day
     ``<day>/kernels_<protocol>.png`` (Fig. 9), ``<day>/divergence_dense.png``
     (Fig. 6), ``<day>/divergence_<s>m.png`` (Figs. 7–8) and
     ``<day>/reconstruction_<s>m.png`` (Figs. 11–12).
@@ -246,16 +283,19 @@ def write_report(
 
     results = pd.concat([e.results for e in evaluations.values()], ignore_index=True)
     csv(directory / "divergence.csv", results)
-    tables = {}
+    tables: dict[str, dict[str, pd.DataFrame]] = {}
     for name, suffix in (("in-sample", ""), ("held-out", "_heldout")):
         rows = results[results["protocol"] == name]
         if rows.empty:
             continue
         table = summary(rows)
         csv(directory / f"summary{suffix}.csv", table)
-        tables[name] = table_one(table, table_kernel)
-        csv(directory / f"table1{suffix}.csv", tables[name], index=True)
-        text(directory / f"table1{suffix}.md", markdown_table(tables[name]) + "\n")
+        tables[name] = {judge: table_one(table, table_kernel, judge) for judge in JUDGES}
+        both = pd.concat(
+            {JUDGES[judge][0]: one for judge, one in tables[name].items()}, names=["judge"]
+        )
+        csv(directory / f"table1{suffix}.csv", both, index=True)
+        text(directory / f"table1{suffix}.md", _judge_blocks(tables[name]) + "\n")
 
     for day, evaluation in evaluations.items():
         folder = directory / day
@@ -305,11 +345,18 @@ def write_report(
     return written
 
 
+def _judge_blocks(tables: dict[str, pd.DataFrame]) -> str:
+    """Table I of each judge (:data:`JUDGES`) under its title, as markdown."""
+    return "\n\n".join(
+        f"**{JUDGES[judge][1]}**\n\n{markdown_table(table)}" for judge, table in tables.items()
+    )
+
+
 def _report_text(
     results: pd.DataFrame,
     evaluations: dict[str, DayEvaluation],
     protocol: Protocol,
-    tables: dict[str, pd.DataFrame],
+    tables: dict[str, dict[str, pd.DataFrame]],
     table_kernel: float,
     notes: dict[str, str] | None,
 ) -> str:
@@ -319,8 +366,24 @@ def _report_text(
     lines = [
         "# cliffmap evaluate",
         "",
-        "Divergence (eq. 19, k-NN, bits, d = 2, θ periodic) between the observations at each",
-        "location and samples drawn from each model there (Kucner et al. 2017, Sec. IV-A).",
+        "Two judges of each model at each location: the divergence of the paper (eq. 19, k-NN,",
+        "bits, d = 2, θ periodic) between the observations there and samples drawn from the",
+        "model (Kucner et al. 2017, Sec. IV-A), and the mean log-density of the moving",
+        "observations there under the model (nats per observation).",
+        "",
+        "## Which judge decides",
+        "",
+        "The held-out log-likelihood (Table I, held-out, nats; higher is better). At a",
+        "location, its expectation is E_p[log q] = -H(p) - KL(p || q) for the flow p there and",
+        "a model q fitted to other tracks: H(p) is the same for every model, so the difference",
+        "between two models' log-likelihoods is an unbiased estimate of the difference of their",
+        "divergences from the flow, computed from the observations and the model's density",
+        "alone. The k-NN divergence estimates the same divergence through samples drawn from",
+        "the model and nearest-neighbour distances on axes scaled per location, with a bias",
+        "that depends on the sample sizes and on the model; how well each judge ranks models",
+        "of known divergence is measured in docs/evaluation.md, section 'Which judge'.",
+        "In-sample, both judges reward a model that reproduces its own data (a fine",
+        "histogram): those tables are the paper's protocol, for comparison, not a verdict.",
         "",
         "## Settings",
         "",
@@ -338,6 +401,12 @@ def _report_text(
         "- reconstructions are scored at the rebuilt locations only (not on the sub-grid)",
         "- each mean is over the locations that every model it is compared with scored",
         "  (dense: CLiFF and histogram; one sub-grid: every reconstruction and kernel)",
+        "- log-likelihood: of the moving observations only (speed > 0; a no-motion",
+        "  observation has no direction and the models are densities of motion); a",
+        f"  histogram's density is mixed with {FLOOR_WEIGHT:.0%} of a broad density (uniform",
+        "  in θ, half-normal in ρ of scale twice the root-mean-square moving speed of the",
+        "  fitted observations), so an empty bin is not -inf; the mixtures' densities are",
+        "  used as they are; the k-NN judge samples the histograms without that floor",
         "",
         "Observations per scored location (min / median / max):",
         "",
@@ -353,11 +422,11 @@ def _report_text(
     for day, evaluation in evaluations.items():
         note = (notes or {}).get(day, "")
         lines.append(f"- {day}: {evaluation.seconds:.1f} s{'; ' + note if note else ''}")
-    for name, table in tables.items():
-        lines += ["", f"## Table I, {name}", "", markdown_table(table)]
+    for name, by_judge in tables.items():
+        lines += ["", f"## Table I, {name}", "", _judge_blocks(by_judge)]
     lines += [
         "",
-        "For comparison, the paper's mean row (nine September 2009 days, its own code):",
+        "For comparison, the paper's mean row (nine September 2009 days, its own code; bits):",
         "",
         markdown_table(paper),
         "",
