@@ -7,9 +7,16 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from cliffmap import swgmm
 from cliffmap.build.driver import build_map
 from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
+from cliffmap.evaluate.histogram import (
+    FLOOR_WEIGHT,
+    HistogramGrid,
+    HistogramMap,
+    histogram_logpdf,
+)
 from cliffmap.evaluate.protocol import (
     COLUMNS,
     Protocol,
@@ -18,7 +25,7 @@ from cliffmap.evaluate.protocol import (
     location_observations,
     split_tracks,
 )
-from cliffmap.evaluate.report import SUMMARY_COLUMNS, summary, table_one
+from cliffmap.evaluate.report import JUDGES, SUMMARY_COLUMNS, summary, table_one
 from cliffmap.use.impute import sparse_map
 
 TWO_PI = 2 * np.pi
@@ -116,6 +123,38 @@ def test_results_have_every_method_and_are_deterministic(day, evaluation):
     pd.testing.assert_frame_equal(results, again.results)
 
 
+def test_log_likelihood_is_finite_where_the_divergence_is(day, evaluation):
+    results = evaluation.results
+    np.testing.assert_array_equal(
+        np.isfinite(results["loglik_nats"]), np.isfinite(results["divergence_bits"])
+    )
+    assert np.isfinite(summary(results)["mean_loglik_nats"]).all()
+    # held out: the dense map's own density of the held-out tracks' velocities
+    _, scored = split_tracks(day, SMALL.test_fraction, SMALL.seed)
+    dense = evaluation.dense["held-out"]
+    observed = location_observations(dense, scored, SMALL.radius, include_empty=False)
+    rows = results[(results["protocol"] == "held-out") & (results["method"] == "cliff")]
+    for location, nats in rows[["location", "loglik_nats"]].to_numpy()[::20]:
+        X = observed[int(location)]
+        assert nats == pytest.approx(swgmm.logpdf(X, *dense.mixture(int(location))).mean())
+
+
+def test_an_empty_histogram_bin_gets_the_floor_not_minus_infinity():
+    grid = HistogramGrid.make(2.0, theta_bin=np.pi / 2, speed_bin=1.0)
+    counts = np.zeros(grid.shape)
+    counts[0, 0] = 4.0
+    scale = 2.0
+    at = (np.zeros(1), np.zeros(1))  # one location
+    hmap = HistogramMap(grid, counts[None], *at, speed_scale=scale)
+    X = np.array([[0.5, 0.5], [3.0, 1.5], [0.5, 7.0]])  # a full bin, an empty one, beyond
+    broad = np.sqrt(2 / np.pi) / scale * np.exp(-0.5 * (X[:, 1] / scale) ** 2) / TWO_PI
+    got = hmap.logpdf(np.zeros(3, dtype=int), X)
+    full = (1 - FLOOR_WEIGHT) / (np.pi / 2 * 1.0)  # all the counts in one bin of π/2 × 1
+    np.testing.assert_allclose(got, np.log([full, 0, 0] + FLOOR_WEIGHT * broad))
+    assert np.isneginf(histogram_logpdf(grid, counts, X, scale, floor_weight=0.0)[1:]).all()
+    assert np.isnan(HistogramMap(grid, 0 * counts[None], *at, scale).logpdf([0], X[:1]))
+
+
 def test_reconstructions_are_scored_off_the_sub_grid(evaluation):
     dense = evaluation.dense["in-sample"]
     kept = sparse_map(dense, 1.0)
@@ -129,13 +168,15 @@ def test_reconstructions_are_scored_off_the_sub_grid(evaluation):
 
 
 def test_scores_rank_the_models_as_the_data_say(evaluation):
-    def means(protocol):
+    def means(protocol, judge="mean_divergence_bits"):
         rows = evaluation.results[evaluation.results["protocol"] == protocol]
-        return summary(rows).set_index("method")["mean_divergence_bits"]
+        return summary(rows).set_index("method")[judge]
 
     held_out, in_sample = means("held-out"), means("in-sample")
     # a two-component flow: the mixture generalises; a coarse histogram (1 m/s bins) does not
     assert held_out["cliff"] < held_out["histogram"] - 1.0
+    nats = means("held-out", "mean_loglik_nats")
+    assert nats["cliff"] > nats["histogram"] + 1.0
     # in-sample the fitted mixture is close to its own data, closer than to other tracks
     assert in_sample["cliff"] < 0.2 < held_out["cliff"]
     # Monte Carlo keeps both flows where they cross; NW's averages blur them
@@ -154,6 +195,11 @@ def test_summary_and_table_one_shapes(evaluation):
     assert list(one.columns) == ["CLiFF", "Hist.", "Hist. interp 1m", "MC 1m", "NW 1m"]
     assert one.loc["Mean", "CLiFF"] == pytest.approx(
         cliff[cliff["protocol"] == "in-sample"]["divergence_bits"].mean()
+    )
+    nats = table_one(summary(rows[rows["protocol"] == "in-sample"]), 0.5, "mean_loglik_nats")
+    assert list(nats.columns) == list(one.columns)
+    assert nats.loc["Mean", "CLiFF"] == pytest.approx(
+        cliff[cliff["protocol"] == "in-sample"]["loglik_nats"].mean()
     )
 
 
@@ -179,6 +225,7 @@ def test_station_data_scores_empty_observations():
     assert len(cliff) == 4
     assert (cliff["n_observations"] == n).all()
     assert cliff["divergence_bits"].max() < 0.5  # empties matched by p̄
+    assert np.isfinite(result["loglik_nats"]).all()  # of the moving observations
 
 
 def test_evaluate_command(tmp_path, day):
@@ -235,11 +282,21 @@ def test_evaluate_command(tmp_path, day):
         "day1/reconstruction_1m.png",
     ):
         assert (out / name).stat().st_size > 0, name
-    assert "dequantized" in (out / "REPORT.md").read_text()
+    report = (out / "REPORT.md").read_text()
+    assert "dequantized" in report
+    assert "## Which judge decides" in report
+    for _, title in JUDGES.values():
+        assert report.count(title) == 2  # both protocols
+        assert title in (out / "table1_heldout.md").read_text()
+    one = pd.read_csv(out / "table1_heldout.csv")
+    assert list(one.columns[:2]) == ["judge", "day"]
+    assert list(one["judge"].unique()) == ["divergence_bits", "loglik_nats"]
+    assert "loglik_nats" in pd.read_csv(out / "divergence.csv").columns
 
 
 def test_summary_compares_models_on_the_locations_all_of_them_scored():
     def rows(method, spacing, kernel, bits):
+        bits = np.asarray(bits)
         return pd.DataFrame(
             {
                 "day": "d",
@@ -253,6 +310,7 @@ def test_summary_compares_models_on_the_locations_all_of_them_scored():
                 "n_observations": 10,
                 "n_samples": 500,
                 "divergence_bits": bits,
+                "loglik_nats": -bits,
             }
         )
 
@@ -268,5 +326,6 @@ def test_summary_compares_models_on_the_locations_all_of_them_scored():
     assert table.loc[("histogram", np.nan), "mean_divergence_bits"] == 2.0
     assert table.loc[("mc", 1.0), "mean_divergence_bits"] == 3.0
     assert (table["n_locations"] == 2).all()
+    np.testing.assert_array_equal(table["mean_loglik_nats"], -table["mean_divergence_bits"])
     alone = summary(results, common=False).set_index(["method", "kernel_m"])
     assert alone.loc[("histogram", np.nan), "mean_divergence_bits"] == pytest.approx(13 / 3)
