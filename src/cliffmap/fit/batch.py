@@ -173,7 +173,8 @@ def fit_many(
         nu, mix = _cross_validate(data, folds, stride, start, em, strengths, prior_cov)
         nu = nu * stride  # the same strength per thinned observation on all the data
         ll, n_iter = em(data, mix, every, params["tol"], nu, prior_cov)
-        merged = _merge_by_bic(data, mix, data.sum(data.weight) / stride)
+        every_kth = _subset(data, _thinned(data, np.ones(data.theta.size, dtype=bool), stride))
+        merged = _merge_by_bic(every_kth, mix, every_kth.sum(every_kth.weight))
         if merged.size:
             ll[merged], n_iter[merged] = em(data, mix, merged, params["tol"], nu, prior_cov)
     else:
@@ -304,8 +305,8 @@ def _cross_validate(
 
     Each fold's EM sees every ``stride``-th of its observations, in order:
     neighbouring observations of one track are nearly equal, and what is
-    being chosen is how far other tracks stray.  It is scored on every
-    held-out observation.  Also returns, per location,
+    being chosen is how far other tracks stray; it is scored on every
+    ``stride``-th held-out observation.  Also returns, per location,
     the first fold's mixture of the chosen strength: the final EM starts there.
     """
     n_loc = data.counts.size
@@ -315,7 +316,8 @@ def _cross_validate(
     first_fold: list[Mixtures] = []
     for held_out in (True, False):
         keep = in_second != held_out
-        train, test = _subset(data, keep & _thinned(data, keep, stride)), _subset(data, ~keep)
+        train = _subset(data, keep & _thinned(data, keep, stride))
+        test = _subset(data, ~keep & _thinned(data, ~keep, stride))
         for k, nu in enumerate(strengths):
             mix = start.copy()
             em(train, mix, every, COARSE_TOL, np.full(n_loc, nu), prior_cov, CV_MAX_ITER)
