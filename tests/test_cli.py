@@ -350,3 +350,13 @@ def test_import_and_help_load_neither_numba_nor_xarray():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize(
+    "module",
+    ["cliffmap.io.ingest", "cliffmap.io.store", "cliffmap.build.tiles", "cliffmap.use.online",
+     "cliffmap.evaluate.protocol", "cliffmap.map", "cliffmap.fit"],
+)  # fmt: skip
+def test_each_module_imports_first_in_a_fresh_interpreter(module):
+    """No import cycle hides behind the package's lazy names (`cliffmap ingest` once hit one)."""
+    subprocess.run([sys.executable, "-c", f"import {module}"], check=True, capture_output=True)
