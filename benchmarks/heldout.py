@@ -1,12 +1,12 @@
 """Held-out-by-person log-likelihood of per-location velocity densities.
 
     python benchmarks/heldout.py [--data edinburgh,atc,...] [--days 24Aug,25Aug]
-        [--hours 9,10,11] [--models paper,bic,kde,hist] [--seed 0]
+        [--hours 9,10,11] [--models cv,paper,kde,hist] [--seed 0]
         [--max-locations N] [--stability] [--csv OUT] [--data-dir DIR]
 
 The judge of a per-location distribution over (orientation θ ∈ [0, 2π),
 speed ρ > 0): how much density it gives to the velocities of people it has
-never seen (docs/heldout.md has the measured tables).  Other scripts import
+never seen (docs/estimator.md has the measured tables).  Other scripts import
 it to evaluate a new estimator::
 
     import heldout
@@ -54,12 +54,17 @@ Models
     ``groups`` keyword it also receives the track id (wind: block id) of each
     training observation.  Built in (:func:`models`):
 
+    ``cv``
+        ``cliffmap.SWGMM()``, the package's default (``method="cv"``); its
+        ``fit`` takes ``groups``, so its cross-validation holds out the
+        training half's tracks.
     ``paper``
-        ``cliffmap.SWGMM()``, the package's default.
-    ``bic``
-        ``cliffmap.SWGMM(selection="bic")``.
+        ``cliffmap.SWGMM(method="paper")``, the paper's Sec. III-A.
     ``swgmm:KEY=VALUE:...``
-        ``cliffmap.SWGMM(KEY=VALUE, ...)``, any constructor arguments.
+        ``cliffmap.SWGMM(KEY=VALUE, ...)``, any constructor arguments; a
+        value is an int, else a float, else a string, and ``A/B/...`` is a
+        tuple of them (``swgmm:prior_strengths=0.3/3``,
+        ``swgmm:bandwidth=0.2/0.1``).
     ``kde``
         :class:`CylinderKDE`: a wrapped-normal kernel in θ times a Gaussian
         kernel in ρ reflected at 0, both bandwidths chosen per location by
@@ -964,12 +969,17 @@ class Histogram:
         return X, np.where(broad, -1, cells)
 
 
-ALIASES = {"paper": "swgmm", "bic": "swgmm:selection=bic"}
+ALIASES = {"cv": "swgmm", "paper": "swgmm:method=paper"}
 """Short names of ``cliffmap.SWGMM`` specifications (:func:`models`)."""
 
 
-def _value(text: str) -> int | float | str:
-    """A constructor argument from the command line: int, else float, else the string."""
+def _value(text: str) -> int | float | str | tuple:
+    """A constructor argument from the command line: int, else float, else the string.
+
+    ``A/B/...`` is the tuple of its parts' values.
+    """
+    if "/" in text:
+        return tuple(_value(part) for part in text.split("/"))
     for kind in (int, float):
         try:
             return kind(text)
@@ -986,8 +996,8 @@ def models(names: Sequence[str], *, speed_scale: float = 1.0, seed: int = 0) -> 
     names : sequence of str
         ``kde``, ``hist``, ``hist-raw``, or ``swgmm[:KEY=VALUE[:KEY=VALUE...]]``:
         ``cliffmap.SWGMM`` with these constructor arguments (e.g.
-        ``swgmm:method=paper``); ``paper`` means ``swgmm`` (the package's
-        default) and ``bic`` means ``swgmm:selection=bic`` (:data:`ALIASES`).
+        ``swgmm:prior_scale=3``); ``cv`` means ``swgmm`` (the package's
+        default) and ``paper`` means ``swgmm:method=paper`` (:data:`ALIASES`).
     speed_scale : float
         Multiplies the KDE's speed bandwidths and the histogram's speed bin.
     seed : int
@@ -1088,7 +1098,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--data", default="edinburgh", help="comma-separated data sets")
     parser.add_argument("--days", default=",".join(EDINBURGH_DAYS), help="Edinburgh days")
     parser.add_argument("--hours", default=",".join(map(str, ATC_HOURS)), help="ATC hours")
-    parser.add_argument("--models", default="paper,bic,kde,hist", help="comma-separated models")
+    parser.add_argument("--models", default="cv,paper,kde,hist", help="comma-separated models")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-locations", type=int, default=None)
     parser.add_argument("--stability", action="store_true", help="also measure stability")
