@@ -7,6 +7,7 @@ import pytest
 from click.testing import CliRunner
 
 import cliffmap
+from cliffmap import swgmm
 from cliffmap.cli.commands import cli
 from cliffmap.io.maps import csv as map_csv
 from cliffmap.io.maps import xml as map_xml
@@ -83,3 +84,43 @@ def test_on_other_tracks_the_mixture_beats_the_histogram():
     evaluation = evaluate_day(observations, Protocol(spacings=(), protocols=("held-out",)))
     mean = summary(evaluation.results).set_index("method")["mean_divergence_bits"]
     assert mean["cliff"] < mean["histogram"] - 0.1
+
+
+def _integral(weights, means, covariances):
+    """∫₀^∞∫₀^{2π} p dθ dρ of one location's density, on a grid fitted to its narrowest component.
+
+    θ: periodic midpoint rule at half the smallest σθ|ρ (spectrally accurate);
+    ρ: 8-point Gauss-Legendre on panels two smallest σρ|θ wide, up to
+    max(μρ + 10 σρ).  ``benchmarks/check_density.py`` is the finer version.
+    """
+    c00, c01, c11 = covariances[:, 0, 0], covariances[:, 0, 1], covariances[:, 1, 1]
+    n_theta = int(np.ceil(2 * np.pi / (np.sqrt(c00 - c01**2 / c11).min() / 2)))
+    theta = (np.arange(n_theta) + 0.5) * 2 * np.pi / n_theta
+    top = float(np.max(means[:, 1] + 10 * np.sqrt(c11)))
+    n_panels = int(np.ceil(top / (2 * np.sqrt(c11 - c01**2 / c00).min())))
+    nodes, node_weights = np.polynomial.legendre.leggauss(8)
+    half = 0.5 * top / n_panels
+    rho = ((np.arange(n_panels) * 2 + 1) * half)[:, None] + half * nodes[None, :]
+    points = np.column_stack([np.tile(theta, rho.size), np.repeat(rho.ravel(), n_theta)])
+    p = swgmm.pdf(points, weights, means, covariances).reshape(rho.size, n_theta)
+    return float((p.sum(axis=1) * 2 * np.pi / n_theta) @ np.tile(half * node_weights, n_panels))
+
+
+def test_density_integrates_to_one_at_every_fitted_location():
+    """The bundled day's map, default estimator: each location's density (truncated at ρ = 0)
+    integrates to 1 over [0, 2π) × [0, ∞), and its samples have ρ ≥ 0 and θ in [0, 2π)."""
+    flow_map = cliffmap.build_map(cliffmap.read(cliffmap.example_path()), step=0.5, radius=0.5)
+    fitted = np.flatnonzero(flow_map.dataset["n_components"].to_numpy() > 0)
+    assert fitted.size > 600
+    rng = np.random.default_rng(0)
+    errors = []
+    for location in fitted:
+        weights, means, covariances = flow_map.mixture(location)
+        errors.append(abs(_integral(weights, means, covariances) - 1.0))
+        X, _ = swgmm.sample(2000, weights, means, covariances, rng)
+        assert X[:, 1].min() >= 0, location
+        assert np.all((X[:, 0] >= 0) & (X[:, 0] < 2 * np.pi)), location
+    worst = int(np.argmax(errors))
+    assert errors[worst] < 1e-3, (fitted[worst], errors[worst])
+    X = flow_map.sample(flow_map.x[fitted[worst]], flow_map.y[fitted[worst]], 5000, rng)
+    assert X[:, 1].min() >= 0
