@@ -360,3 +360,17 @@ def test_import_and_help_load_neither_numba_nor_xarray():
 def test_each_module_imports_first_in_a_fresh_interpreter(module):
     """No import cycle hides behind the package's lazy names (`cliffmap ingest` once hit one)."""
     subprocess.run([sys.executable, "-c", f"import {module}"], check=True, capture_output=True)
+
+
+def test_a_first_build_says_it_is_compiling(runner, csv_input, tmp_path, monkeypatch):
+    """A fresh install compiles the kernels in the first fit: the user is told, not left waiting."""
+    from cliffmap.build import driver
+
+    monkeypatch.setattr(driver, "_kernels_cached", lambda: False)
+    args = ["build", str(csv_input), "--format", "csv", "--option", "vx=vx", "--option", "vy=vy",
+            "--step", "1", "--radius", "1", "-o", str(tmp_path / "m.nc")]  # fmt: skip
+    result = runner.invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    assert "compiling the fitting kernels" in result.output
+    quiet = runner.invoke(cli, [*args, "-q"])
+    assert "compiling" not in quiet.output

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -112,6 +113,14 @@ def _batches(tiles: list[list[_Samples]], todo: list[int]) -> list[list[int]]:
     return batches
 
 
+def _kernels_cached() -> bool:
+    """Whether Numba has cached the compiled EM beside its source (else the first fit compiles)."""
+    from cliffmap.fit import em_kernel
+
+    cache = Path(em_kernel.__file__).parent / "__pycache__"
+    return any(cache.glob("em_kernel.em_segments-*.nbi"))
+
+
 def fit_locations(
     samples: list[NDArray[np.float64]],
     params: dict[str, Any],
@@ -143,6 +152,11 @@ def fit_locations(
             if loaded is not None:
                 done[t] = loaded
     todo = [t for t in range(len(tiles)) if t not in done]
+    if progress and not _kernels_cached():
+        tqdm.write(
+            "cliffmap: compiling the fitting kernels, once per install (up to a minute)...",
+            file=sys.stderr,
+        )
     bar = tqdm(total=len(samples), desc="fitting", unit="loc", disable=not progress, leave=False)
     with bar:
         bar.update(sum(len(tiles[t]) for t in done))
