@@ -329,3 +329,17 @@ def test_summary_compares_models_on_the_locations_all_of_them_scored():
     np.testing.assert_array_equal(table["mean_loglik_nats"], -table["mean_divergence_bits"])
     alone = summary(results, common=False).set_index(["method", "kernel_m"])
     assert alone.loc[("histogram", np.nan), "mean_divergence_bits"] == pytest.approx(13 / 3)
+
+
+def test_a_sub_grid_with_no_distribution_is_skipped_with_a_note(day, capsys):
+    """An area smaller than the sub-grid: MC and NW have nothing to rebuild from, and say so."""
+    away = day[(day["x"] > 1.5) | (day["y"] > 1.5)]  # nothing near the sub-grid's corner
+    away.attrs.update(day.attrs)
+    protocol = Protocol(
+        spacings=(8.0,), kernels=(0.5,), min_samples=100, virtual_samples=100,
+        protocols=("in-sample",), method="paper",
+    )  # fmt: skip
+    results = evaluate_day(away, protocol, day="corner").results
+    assert "hist_interp" in set(results["method"])
+    assert not {"mc", "nw"} & set(results["method"])
+    assert "no location of the 8 m sub-grid has a distribution" in capsys.readouterr().err

@@ -71,6 +71,7 @@ Choices the paper leaves open, stated here:
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -514,6 +515,15 @@ def _score_protocol(
         evaluation.reconstructions[(score.name, spacing, "sparse", None)] = sparse
         interp = hist.interpolate(keep, spacing)
         score("hist_interp", spacing, None, _histogram_sampler(interp), interp.logpdf, targets)
+        if not (sparse.dataset["n_components"].to_numpy() > 0).any():
+            # an area smaller than the sub-grid: nothing to rebuild from
+            tqdm.write(
+                f"cliffmap: note: {score.day}: no location of the {spacing:g} m sub-grid has a "
+                "distribution; MC and NW not scored there",
+                file=sys.stderr,
+            )
+            score.bar.update(2 * len(protocol.kernels))
+            continue
         for kernel in protocol.kernels:
             for method in ("mc", "nw"):
                 rebuilt = impute(
