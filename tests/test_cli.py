@@ -342,11 +342,11 @@ def test_info_prints_short_numbers_and_says_what_it_counts(runner, csv_input, tm
 
 
 def test_import_and_help_load_neither_numba_nor_xarray():
-    """`import cliffmap` and `cliffmap --help` are light (PEP 562 lazy names)."""
+    """`import cliffmap` and `cliffmap --help` are light (PEP 562 lazy names): no pandas either."""
     code = (
         "import sys, cliffmap; from click.testing import CliRunner; "
         "from cliffmap.cli import cli; assert CliRunner().invoke(cli, ['--help']).exit_code == 0; "
-        "print(sorted(m for m in ('numba', 'xarray', 'sklearn') if m in sys.modules))"
+        "print(sorted(m for m in ('numba', 'xarray', 'sklearn', 'pandas') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"

@@ -789,3 +789,10 @@ def test_generic_csv_finds_a_time_column_and_counts_frames(tmp_path):
     nameless.write_text("when,x,y,vx,vy\n0,1,1,1,0\n")
     with pytest.raises(InputError, match=r"when.csv.*missing column\(s\) 't'"):
         read(nameless, format="csv", vx="vx", vy="vy")
+
+
+def test_the_format_names_are_the_readers():
+    """`--format`'s choices (cliffmap.io.FORMAT_NAMES, light) are the keys of FORMATS."""
+    from cliffmap.io import FORMAT_NAMES
+
+    assert tuple(FORMATS) == FORMAT_NAMES

@@ -15,15 +15,17 @@ import shutil
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 import numpy as np
-import pandas as pd
 
 from cliffmap._version import __version__
 from cliffmap.errors import InputError
-from cliffmap.io import FORMATS
+from cliffmap.io import FORMAT_NAMES
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["main"]
 
@@ -180,7 +182,7 @@ def _reader_options(fmt: str, path: str, given: dict[str, Any], explicit: dict[s
     takes them; ``explicit`` are the user's ``--option KEY=VALUE``, which must
     all be known to the reader.
     """
-    from cliffmap.io import detect_format
+    from cliffmap.io import FORMATS, detect_format
 
     name = detect_format(path) if fmt == "auto" else fmt
     accepted = inspect.signature(FORMATS[name]).parameters
@@ -280,7 +282,7 @@ def _input_options(command: Callable[..., Any]) -> Callable[..., Any]:
             click.option(
                 "--format",
                 "fmt",
-                type=click.Choice(sorted(FORMATS)),
+                type=click.Choice(sorted(FORMAT_NAMES)),
                 default="auto",
                 show_default=True,
                 help="Input format.",
@@ -907,7 +909,7 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
         options = json.loads(str(map_ds.attrs.get("reader_options", "{}")))
     except json.JSONDecodeError:
         options = None
-    if not isinstance(options, dict) or built_with not in FORMATS:
+    if not isinstance(options, dict) or built_with not in FORMAT_NAMES:
         return read_inputs(data, "auto")
     # the reader accepted these when the map was built; pass each where it is taken
     return read_inputs(data, built_with, **options)
@@ -956,7 +958,7 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
 @click.option(
     "--format",
     "fmt",
-    type=click.Choice(sorted(FORMATS)),
+    type=click.Choice(sorted(FORMAT_NAMES)),
     default=None,
     help="Format of --data (default: as built).",
 )
@@ -1182,6 +1184,8 @@ def stability(
     )
     plots.save_figure(figure, out, dpi=dpi)
     if csv_out is not None:
+        import pandas as pd
+
         frame = pd.DataFrame({"x": maps[0].x, "y": maps[0].y, "stability": values})
         with atomic_path(csv_out) as tmp:
             frame.to_csv(tmp, index=False)
