@@ -7,6 +7,7 @@ import os
 import re
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pandas as pd
@@ -374,3 +375,20 @@ def test_a_first_build_says_it_is_compiling(runner, csv_input, tmp_path, monkeyp
     assert "compiling the fitting kernels" in result.output
     quiet = runner.invoke(cli, [*args, "-q"])
     assert "compiling" not in quiet.output
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["info", "nothere.nc"], ["plot", "nothere.nc", "-o", "x.png"], ["export", "nothere.nc",
+     "--to", "xml", "-o", "x.xml"], ["impute", "nothere.nc", "-o", "d.nc"]],
+)  # fmt: skip
+def test_a_missing_map_file_is_a_quick_one_line_error(args, tmp_path):
+    """Checked before any heavy import: well under half a second on a quiet machine."""
+    started = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-m", "cliffmap", *args], capture_output=True, text=True, cwd=tmp_path
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip().endswith("nothere.nc: no such map file")
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert time.perf_counter() - started < 3.0  # generous: a shared CI machine

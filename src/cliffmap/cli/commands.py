@@ -35,6 +35,19 @@ JOBS = click.IntRange(min=-1)  # -1 = all cores; 0 is refused in _jobs
 LAYERS = ("modes", "motion", "trust", "observations", "location")
 
 
+class _MapFile(click.Path):
+    """A map file argument that must exist: checked before any heavy import, so that a
+    mistyped name is a quick one-line error."""
+
+    def __init__(self) -> None:
+        super().__init__(dir_okay=False)
+
+    def convert(self, value: Any, param: Any, ctx: Any) -> Any:
+        if not Path(value).is_file():
+            self.fail(f"{value}: no such map file", param, ctx)
+        return super().convert(value, param, ctx)
+
+
 def _fail(message: str) -> None:
     click.echo(f"cliffmap: error: {message}", err=True)
     sys.exit(2)
@@ -818,7 +831,7 @@ def _load_map(path: str, window: str | None) -> Any:
 
 
 @cli.command()
-@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.argument("map_file", type=_MapFile())
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @_input_options
 @click.option(
@@ -861,7 +874,7 @@ def update(
 
 
 @cli.command()
-@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.argument("map_file", type=_MapFile())
 @click.option("--json", "as_json", is_flag=True, help="Print as JSON.")
 @_window_option
 @_user_errors
@@ -916,7 +929,7 @@ def _observations_for(map_ds: Any, data: tuple[str, ...], fmt: str | None) -> pd
 
 
 @cli.command()
-@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.argument("map_file", type=_MapFile())
 @click.option(
     "-o", "--output", required=True, type=click.Path(), help="Figure file (.png, .pdf, .svg)."
 )
@@ -1021,7 +1034,7 @@ def plot(
 
 
 @cli.command()
-@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.argument("map_file", type=_MapFile())
 @click.option(
     "--to",
     "target",
@@ -1047,7 +1060,7 @@ def export(map_file: str, target: str, output: str, window: str | None) -> None:
 
 
 @cli.command()
-@click.argument("sparse_file", type=click.Path(dir_okay=False))
+@click.argument("sparse_file", type=_MapFile())
 @click.option(
     "--method",
     type=click.Choice(["mc", "nw"]),
@@ -1132,7 +1145,7 @@ def impute(
 
 
 @cli.command()
-@click.argument("map_files", nargs=-1, required=True, type=click.Path(dir_okay=False))
+@click.argument("map_files", nargs=-1, required=True, type=_MapFile())
 @click.option("-o", "--output", required=True, type=click.Path(), help="Figure file (.png, ...).")
 @click.option(
     "--theta-bin",
@@ -1450,7 +1463,7 @@ def _read_any_map(path: str, window: str | None = None) -> Any:
 
 
 @cli.command()
-@click.argument("map_file", type=click.Path(dir_okay=False))
+@click.argument("map_file", type=_MapFile())
 @click.argument("tracks", nargs=-1, required=True, type=click.Path())  # a ROS2 bag is a folder
 @_input_options
 @click.option(
