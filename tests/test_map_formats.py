@@ -124,8 +124,13 @@ def test_unknown_p_and_q_round_trip_as_nan(sample_map, tmp_path):
     ds["observation_ratio"][:] = np.nan
     unknown = CliffMap(ds)
     xml_path = write_xml(unknown, tmp_path / "map.xml")
-    p_elements = ET.parse(xml_path).getroot().findall("locations/location/p")
-    assert all(p.text in (None, "") for p in p_elements)  # empty: cliffmap_ros assumes 1
+    root = ET.parse(xml_path).getroot()
+    for tag in ("p", "q"):
+        elements = root.findall(f"locations/location/{tag}")
+        assert elements
+        # a number for every reader (the 2019 cliffmap_ros throws on an empty <p/>; the
+        # current one would assume 1), marked unknown for ours
+        assert all(float(e.text) == 1.0 and e.get("unknown") == "true" for e in elements)
     for back in (read_xml(xml_path), read_csv(write_csv(unknown, tmp_path / "map.csv"))):
         assert np.isnan(back.dataset["motion_probability"]).all()
         assert np.isnan(back.dataset["observation_ratio"]).all()

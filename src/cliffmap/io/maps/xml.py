@@ -48,7 +48,10 @@ What ``cliffmap_server`` reads, from ``CLiFFMap::readFromXML`` in
   and ``inf``: those never appear where the ROS reader looks.
 
 We write numbers with :func:`repr` (read back as the same doubles).  An
-unknown p̄ or q̄ is written as an empty element (ROS then assumes 1).  Our own
+unknown p̄ or q̄ (NaN, e.g. q̄ of an imputed location) is written as
+``<p unknown="true">1.0</p>``: the value the current ROS reader would assume
+for an empty one, as a number the 2019 reader, which throws on an empty
+``<p/>``, parses too; our reader reads it back as NaN.  Our own
 extra information goes into attributes, which the ROS reader ignores: on
 ``<map>``, ``generator`` and ``pq_semantics`` (what p and q mean); on
 ``<location>``, ``trust``, ``n_observations``, ``n_moving``,
@@ -202,7 +205,10 @@ def _location_element(
     _text(pose, "y", format_number(per_loc["y"][i]))
     for tag, name in (("p", "motion_probability"), ("q", "observation_ratio")):
         value = per_loc[name][i]
-        _text(element, tag, "" if np.isnan(value) else format_number(value))
+        if np.isnan(value):  # a number every reader parses (ROS would assume 1 anyway)
+            _text(element, tag, "1.0").set("unknown", "true")
+        else:
+            _text(element, tag, format_number(value))
     element.extend(_distribution_element(comps, k) for k in ks)
     return element
 
@@ -291,8 +297,9 @@ class _Document:
         return self.value(self.child(parent, tag, where), where, kind)
 
     def optional_number(self, parent: ET.Element, tag: str, where: str) -> float:
+        """The number in ``<tag>``; NaN when it is missing, empty or marked ``unknown``."""
         found = parent.find(tag)
-        if found is None or not (found.text or "").strip():
+        if found is None or not (found.text or "").strip() or found.get("unknown") == "true":
             return float("nan")
         return self.value(found, where)
 
