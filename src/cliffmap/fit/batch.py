@@ -53,13 +53,13 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import log_ndtr
 
 from cliffmap.circular import angle_difference, wrap_angle
 from cliffmap.fit.em import Mixtures, expectation_maximisation_many
 from cliffmap.fit.mean_shift import circular_mean_by, mean_shift_many, spread_many, summarise
 from cliffmap.fit.segments import Segments
 from cliffmap.fit.selection import merge_groups, ridgeline_unimodal_many
+from cliffmap.swgmm import log_speed_mass
 
 __all__ = ["COARSE_TOL", "METHODS", "Fit", "fit_many", "initial_parameters_many"]
 
@@ -168,9 +168,9 @@ def fit_many(
         prior_cov = _prior_covariance(data, h, params["prior_scale"])
         strengths = np.asarray(params["prior_strengths"], dtype=float)
         g = [None] * n_loc if groups is None else groups
-        folds = [_folds(len(X), g[i]) for i, X in enumerate(samples)]
-        stride = np.array([_stride(len(X), g[i]) for i, X in enumerate(samples)])
-        nu, mix = _cross_validate(data, folds, stride, start, em, strengths, prior_cov)
+        folds, strides = zip(*(_cv_split(len(X), g[i]) for i, X in enumerate(samples)), strict=True)
+        stride = np.array(strides)
+        nu, mix = _cross_validate(data, list(folds), stride, start, em, strengths, prior_cov)
         nu = nu * stride  # the same strength per thinned observation on all the data
         ll, n_iter = em(data, mix, every, params["tol"], nu, prior_cov)
         every_kth = _subset(data, _thinned(data, np.ones(data.theta.size, dtype=bool), stride))
@@ -251,35 +251,29 @@ class _EM:
         )
 
 
-def _stride(n: int, groups: NDArray[Any] | None) -> int:
-    """Every how many observations a cross-validation fit takes.
+def _cv_split(n: int, groups: NDArray[Any] | None) -> tuple[NDArray[np.bool_], int]:
+    """Which observations form the second fold, and every how many a fold's fit takes.
 
-    About :data:`CV_PER_TRACK` per track at the location, at most
-    :data:`CV_POINTS` in all; without tracks, only the latter.
+    The folds: half the tracks (by a hash of their rank) when there are
+    tracks; else every other of :data:`CV_BLOCKS` blocks of consecutive rows:
+    neighbours in a time series stay together, and rows sorted by anything
+    still fall in both folds.  The stride: about :data:`CV_PER_TRACK`
+    observations per track at the location, at most :data:`CV_POINTS` in
+    all; without tracks, only the latter.
     """
-    tracks = 0 if groups is None else np.unique(np.asarray(groups)).size
-    per_track = n // (tracks * CV_PER_TRACK) if tracks > 1 else 1
-    return max(1, int(per_track), -(-n // CV_POINTS))
-
-
-def _folds(n: int, groups: NDArray[Any] | None) -> NDArray[np.bool_]:
-    """Which observations form the second fold.
-
-    Half the tracks (by a hash of their rank) when there are tracks; else
-    every other of :data:`CV_BLOCKS` blocks of consecutive rows: neighbours in
-    a time series stay together, and rows sorted by anything still fall in
-    both folds.
-    """
+    stride = max(1, -(-n // CV_POINTS))
     if groups is not None:
         _, code = np.unique(np.asarray(groups), return_inverse=True)
-        if code.max() > 0:
+        tracks = int(code.max()) + 1
+        if tracks > 1:
+            stride = max(stride, n // (tracks * CV_PER_TRACK))
             # Fibonacci hashing of the track's rank: ids given out alternately
             # (one flow even, the other odd) still fall in both folds
             hashed = (code.astype(np.uint64) + np.uint64(1)) * np.uint64(0x9E3779B97F4A7C15)
             fold = (hashed >> np.uint64(63)).astype(bool)
             if fold.any() and not fold.all():
-                return fold
-    return (np.arange(n) * min(CV_BLOCKS, n) // n) % 2 == 1
+                return fold, stride
+    return (np.arange(n) * min(CV_BLOCKS, n) // n) % 2 == 1, stride
 
 
 def _prior_covariance(
@@ -362,8 +356,8 @@ def truncated_log_likelihood(data: Segments, mix: Mixtures) -> NDArray[np.float6
     """
     scored = mix.copy()
     live = np.arange(scored.weights.shape[1])[None, :] < scored.size[:, None]
-    sd = np.sqrt(np.where(live, scored.covariances[:, :, 1, 1], 1.0))
-    inverse_mass = np.where(live, np.exp(-log_ndtr(scored.means[:, :, 1] / sd)), 0.0)
+    # padding has identity covariances, so its (unused) mass is finite
+    inverse_mass = np.where(live, np.exp(-log_speed_mass(scored.means, scored.covariances)), 0.0)
     scaled = scored.weights * inverse_mass
     log_z = np.log(scaled.sum(axis=1))
     scored.weights[:] = scaled / np.exp(log_z)[:, None]
@@ -459,24 +453,36 @@ def _merge_by_bic(data: Segments, mix: Mixtures, n: NDArray[np.float64]) -> NDAr
     return np.flatnonzero(merged)
 
 
-def _closest_pairs(mix: Mixtures) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Each location's pair ``(a, b)``, ``a < b``, closest by Mahalanobis distance.
+def _pairs_by_distance(
+    mix: Mixtures, locations: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Every pair ``(i, j)``, ``i < j``, of live components of ``locations``, closest first.
 
-    The distance is under the pair's mean covariance.
-
-    Every location must have at least two components; ties go to the first pair.
+    Returned as ``(location, i, j)`` sorted by location, then by the Mahalanobis
+    distance between the two means under the pair's mean covariance (θ
+    wrapped), ties in ``(i, j)`` order.
     """
     i, j = np.triu_indices(mix.weights.shape[1], 1)
-    loc = np.repeat(np.arange(mix.size.size), i.size)
-    i, j = np.tile(i, mix.size.size), np.tile(j, mix.size.size)
+    loc = np.repeat(locations, i.size)
+    i, j = np.tile(i, locations.size), np.tile(j, locations.size)
     real = j < mix.size[loc]
     loc, i, j = loc[real], i[real], j[real]
     mi, mj = mix.means[loc, i], mix.means[loc, j]
     d = np.column_stack([angle_difference(mj[:, 0], mi[:, 0]), mj[:, 1] - mi[:, 1]])
     mean_cov = 0.5 * (mix.covariances[loc, i] + mix.covariances[loc, j])
     distance = np.einsum("pi,pi->p", d, np.linalg.solve(mean_cov, d[..., None])[..., 0])
-    order = np.lexsort((np.arange(loc.size), distance, loc))
-    first = order[np.searchsorted(loc[order], np.arange(mix.size.size))]
+    order = np.lexsort((j, i, distance, loc))
+    return loc[order], i[order], j[order]
+
+
+def _closest_pairs(mix: Mixtures) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Each location's closest pair ``(a, b)`` (:func:`_pairs_by_distance`).
+
+    Every location must have at least two components.
+    """
+    every = np.arange(mix.size.size)
+    loc, i, j = _pairs_by_distance(mix, every)
+    first = np.searchsorted(loc, every)
     return i[first], j[first]
 
 
@@ -516,20 +522,9 @@ def _merge_unimodal_round(mix: Mixtures, locations: NDArray[np.int64]) -> NDArra
     each location merges a set of disjoint unimodal pairs into their
     moment-matched unions.  Returns the locations that merged something.
     """
-    n_comp = mix.weights.shape[1]
-    i, j = np.triu_indices(n_comp, 1)
-    loc = np.repeat(locations, i.size)
-    i, j = np.tile(i, locations.size), np.tile(j, locations.size)
-    real = j < mix.size[loc]
-    loc, i, j = loc[real], i[real], j[real]
+    loc, i, j = _pairs_by_distance(mix, locations)
     if loc.size == 0:
         return loc
-    mi, mj = mix.means[loc, i], mix.means[loc, j]
-    d = np.column_stack([angle_difference(mj[:, 0], mi[:, 0]), mj[:, 1] - mi[:, 1]])
-    mean_cov = 0.5 * (mix.covariances[loc, i] + mix.covariances[loc, j])
-    distance = np.einsum("pi,pi->p", d, np.linalg.solve(mean_cov, d[..., None])[..., 0])
-    order = np.lexsort((j, i, distance, loc))
-    loc, i, j = loc[order], i[order], j[order]
     unimodal = ridgeline_unimodal_many(
         np.column_stack([mix.weights[loc, i], mix.weights[loc, j]]),
         np.stack([mix.means[loc, i], mix.means[loc, j]], axis=1),
