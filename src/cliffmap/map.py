@@ -1,6 +1,7 @@
 r"""The CLiFF-map: one SWGMM per location, with p̄, q̄ and how they were obtained.
 
-The map is data, not code (DESIGN.md §4): an :class:`xarray.Dataset` with
+The map is data, not code (:ref:`def-map-data`, ``docs/definitions.md``): an
+:class:`xarray.Dataset` with
 dimensions ``location`` and ``component`` (padded to the largest mixture;
 padding has weight 0 and NaN parameters), held by the thin :class:`CliffMap`.
 

@@ -2,17 +2,17 @@
 
 An observations table is a :class:`pandas.DataFrame` with the columns
 
-=============  =====  =====================================================
-column         unit   meaning
-=============  =====  =====================================================
-``time``       s      when the velocity was observed
-``x``, ``y``   m      where (x right, y up)
-``theta``      rad    orientation of motion, ``[0, 2π)``, counter-clockwise
-                      from +x
-``speed``      m/s    ``>= 0``; ``0`` means "observed, no motion"
-``track_id``          optional: the tracked object the velocity belongs to
-``station_id``        optional: the fixed measurement point (wind data)
-=============  =====  =====================================================
+==============  =====  =====================================================
+column          unit   meaning
+==============  =====  =====================================================
+``time``        s      when the velocity was observed
+``x``, ``y``    m      where (x right, y up)
+``theta``       rad    orientation of motion, ``[0, 2π)``, counter-clockwise
+                       from +x
+``speed``       m/s    ``>= 0``; ``0`` means "observed, no motion"
+``track_id``           optional: the tracked object the velocity belongs to
+``station_id``         optional: the fixed measurement point (wind data)
+==============  =====  =====================================================
 
 Its index holds the 1-based line of the source file the row came from (name
 ``"row"``), so that every later check can point at the offending line.  Its
@@ -161,7 +161,7 @@ def dequantize(values: np.ndarray, resolution: float, rng: np.random.Generator) 
     """Undo rounding to a grid of ``resolution`` by adding uniform noise of ±½ step.
 
     Whole-pixel positions make one-frame velocities take few distinct values;
-    dithering restores a continuous distribution (DESIGN.md §5, "Quantization").
+    dithering restores a continuous distribution (:ref:`def-quantization`, ``docs/definitions.md``).
     """
     return values + rng.uniform(-0.5 * resolution, 0.5 * resolution, size=np.shape(values))
 

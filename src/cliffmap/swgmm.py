@@ -28,7 +28,7 @@ shape with mass :math:`\Phi(\mu_{j\rho}/\sigma_{j\rho})` per component
 (:func:`log_speed_mass`).
 
 Hand-written: scikit-learn's mixtures and scipy's distributions have no
-wrapped dimension (see ``notes/ecosystem.md``).
+wrapped dimension (:ref:`def-hand-written`, ``docs/definitions.md``).
 
 References
 ----------
@@ -191,7 +191,7 @@ def component_logpdf(
               - \log\Phi(\mu_{j\rho}/\sigma_{j\rho}), \qquad \rho \ge 0,
 
     and :math:`-\infty` for ρ < 0: a density on the observation space
-    :math:`[0, 2\pi) \times [0, \infty)` (DESIGN.md §3).
+    :math:`[0, 2\pi) \times [0, \infty)` (:ref:`def-truncation`, ``docs/definitions.md``).
 
     Parameters
     ----------

@@ -33,12 +33,12 @@ Ties (exactly duplicated samples, e.g. from quantised sensors) give
 :math:`\rho_k = 0` or :math:`\nu_k = 0`, hence ``inf`` or ``nan``; see the
 ``ties`` parameter of :func:`knn_divergence`.  A tie policy only makes the
 number finite: on quantised data the estimate mostly measures the grid, so
-dequantise the observations first (``DESIGN.md`` §5) and report
+dequantise the observations first (:ref:`def-quantization`, ``docs/definitions.md``) and report
 :attr:`DivergenceResult.n_ties` next to the value.
 
 Hand-written on scipy rather than using the ``universal-divergence`` package:
 that one is Euclidean only, loops in Python per sample and returns ``nan`` on
-ties (``notes/ecosystem.md`` §3); it serves as a test oracle.
+ties (:ref:`def-knn`, ``docs/definitions.md``); it serves as a test oracle.
 
 References
 ----------
@@ -336,7 +336,7 @@ def knn_divergence_details(
 
     Same parameters as :func:`knn_divergence`, which returns only
     ``.value``.  Report ``n``, ``m`` and ``n_ties`` next to every divergence:
-    the estimator is biased on small samples (``notes/ecosystem.md`` §3).
+    the estimator is biased on small samples (:ref:`def-knn`, ``docs/definitions.md``).
 
     Returns
     -------
@@ -492,8 +492,8 @@ def knn_divergence(
         (n = 500, m = 800, k = 2) whose continuous estimate is -0.003 bits,
         rounded to a 0.1 grid (1261 of 1300 samples tied): -1.11 bits with
         ``"jitter"``, +0.09 bits with ``"drop"`` (n = 120, m = 136 left).
-        Dequantise the observations first (``DESIGN.md`` §5).  The number of
-        tied samples is in :attr:`DivergenceResult.n_ties`
+        Dequantise the observations first (:ref:`def-quantization`,
+        ``docs/definitions.md``).  The number of tied samples is in :attr:`DivergenceResult.n_ties`
         (:func:`knn_divergence_details`).
     random_state : int, numpy.random.Generator or None
         Seed of the jitter (only used when there are ties).

@@ -1,4 +1,6 @@
-r"""The paper's evaluation protocol (Kucner et al. 2017, Sec. IV-A, Table I; DESIGN.md §5).
+r"""The paper's evaluation protocol (Kucner et al. 2017, Sec. IV-A, Table I).
+
+In-sample and held out by track: :ref:`def-held-out` in ``docs/definitions.md``.
 
 For one recording (a day), at every location of a dense map (0.5 m step,
 0.5 m radius) with at least ``min_observations`` observations, each model of
@@ -435,7 +437,7 @@ def evaluate_day(
     ----------
     observations : pandas.DataFrame
         The day's observations (:func:`cliffmap.read`), dequantized where the
-        positions are whole pixels (DESIGN.md §5).
+        positions are whole pixels (:ref:`def-quantization`, ``docs/definitions.md``).
     protocol : Protocol, optional
         The settings; default :class:`Protocol` ().
     day : str

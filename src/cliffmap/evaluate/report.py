@@ -433,7 +433,7 @@ def _report_text(
         markdown_table(paper),
         "",
         "Compare orderings and gaps, not digits: the absolute bits depend on the",
-        "estimator's scaling, the samples drawn and the dequantization (DESIGN.md §5).",
+        "estimator's scaling, the samples drawn and the dequantization (docs/definitions.md).",
         "",
     ]
     return "\n".join(lines)

@@ -22,7 +22,8 @@ components, nor for trust, counts or times: those are **not written**, and a
 map read back holds only the locations that had a mixture.  An unknown p̄ or
 q̄ is written ``nan`` and read back as NaN.
 
-What p and q mean (DESIGN.md §3).  Files written by :func:`write_csv` hold the
+What p and q mean (:ref:`def-p-q`, ``docs/definitions.md``).  Files written by
+:func:`write_csv` hold the
 paper's p̄ = T_m / T_o and q̄ = T_o / T_t (Kucner et al. 2017, eqs. 6–7).  The
 CLiFF-LHMP reference maps hold other quantities in the same columns: column 10
 ("motion_ratio") is 1 on every row and column 11 ("observation_ratio") is a

@@ -1,6 +1,6 @@
 r"""CLiFF-maps as the XML of the MATLAB CLiFF-map code and of ROS ``cliffmap_ros``.
 
-The layout (DESIGN.md §4; MATLAB ``@DynamicMap/SaveXML.m``)::
+The layout (:ref:`def-exports`, ``docs/definitions.md``; MATLAB ``@DynamicMap/SaveXML.m``)::
 
     <map version="0.1">
       <parameters>

@@ -183,7 +183,7 @@ def read_edinburgh(
         Frames per second (dataset page: "about 9"); ``time = frame / frame_rate``.
     dequantize : bool
         Dither each whole-pixel coordinate by seeded uniform ±½ pixel before
-        differencing (DESIGN.md §5, "Quantization"); steps with no pixel
+        differencing (:ref:`def-quantization`, ``docs/definitions.md``); steps with no pixel
         displacement stay zero-speed ("no motion") observations.
     random_state : int or numpy.random.Generator, optional
         Seed of the dithering.

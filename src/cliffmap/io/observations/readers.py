@@ -277,7 +277,7 @@ def read_station(
     The anemometer reports u and v in steps of 0.01 m/s, with typical speeds
     of 0.05 m/s: undithered, the (θ, ρ) pairs sit on a coarse polar lattice
     and EM fits its points.  So u and v are dithered by uniform ±½
-    ``resolution`` (DESIGN.md §5, "Quantization"); a reading of exactly
+    ``resolution`` (:ref:`def-quantization`, ``docs/definitions.md``); a reading of exactly
     (0, 0) stays "no motion".
 
     Parameters
