@@ -53,7 +53,19 @@ class InputError(ValueError):
 
 
 class MapFormatError(InputError):
-    """A map file that cannot be read: unknown version, corrupt, or malformed."""
+    """A map file that cannot be read: unknown version, corrupt, or malformed.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong with the file.
+    path : str or os.PathLike, optional
+        The map file.
+    row : int, optional
+        1-based line number, for text formats.
+    column : str, optional
+        Field or column name.
+    """
 
 
 class ConvergenceWarning(UserWarning):

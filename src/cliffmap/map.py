@@ -91,6 +91,30 @@ class CliffMap:
 
         ``weights[l]`` is a sequence of J_l mixing factors, ``means[l]`` J_l
         pairs (θ, ρ), ``covariances[l]`` J_l 2×2 matrices; J_l may be 0.
+
+        Parameters
+        ----------
+        x, y : array_like, shape (L,)
+            Location positions, m.
+        weights : sequence of L sequences of float
+            Mixing factors of each location's components.
+        means : sequence of L array_like, shape (J_l, 2)
+            Component means (θ rad, ρ m/s).
+        covariances : sequence of L array_like, shape (J_l, 2, 2)
+            Component covariances, (θ, ρ) order.
+        motion_probability : array_like, shape (L,)
+            p̄ of each location (NaN: unknown).
+        observation_ratio : array_like, shape (L,)
+            q̄ of each location (NaN: unknown).
+        trust : array_like, shape (L,), optional
+            Trust factor; default 1 (measured).
+        n_observations, n_moving : array_like of int, shape (L,), optional
+            Observations within the radius and those of them moving; default -1 (unknown).
+        observed_time, motion_time : array_like, shape (L,), optional
+            :math:`T_o` and :math:`T_m`, s; default NaN.
+        attrs : dict, optional
+            Dataset attributes (``step``, ``radius``, ``total_time``, ...) added to
+            ``format`` and ``format_version``.
         """
         x = np.asarray(x, dtype=float)
         n_loc = x.size
@@ -144,7 +168,19 @@ class CliffMap:
         observation_ratio: Any,
         **kwargs: Any,
     ) -> CliffMap:
-        """:meth:`from_components` with one ``(weights, means, covariances)`` per location."""
+        """:meth:`from_components` with one ``(weights, means, covariances)`` per location.
+
+        Parameters
+        ----------
+        x, y : array_like, shape (L,)
+            Location positions, m.
+        mixtures : list of (weights, means, covariances)
+            One location's mixture each, as :meth:`mixture` returns it.
+        motion_probability, observation_ratio : array_like, shape (L,)
+            p̄ and q̄ of each location.
+        **kwargs
+            The keyword arguments of :meth:`from_components`.
+        """
         return cls.from_components(
             x,
             y,
@@ -196,7 +232,13 @@ class CliffMap:
     def mixture(
         self, location: int
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """``(weights (J,), means (J, 2), covariances (J, 2, 2))`` of one location."""
+        """``(weights (J,), means (J, 2), covariances (J, 2, 2))`` of one location.
+
+        Parameters
+        ----------
+        location : int
+            Index of the location along the ``location`` dimension.
+        """
         ds = self.dataset.isel(location=location)
         size = int(ds["n_components"])
         means = np.column_stack(
@@ -206,7 +248,13 @@ class CliffMap:
 
     # --------------------------------------------------------------- queries
     def nearest(self, x: Any, y: Any) -> NDArray[np.int64]:
-        """Index of the location nearest to each point (:func:`.query.nearest_location`)."""
+        """Index of the location nearest to each point (:func:`.query.nearest_location`).
+
+        Parameters
+        ----------
+        x, y : array_like
+            Points, m (broadcast together).
+        """
         return query.nearest_location(self, x, y)
 
     def logpdf(
@@ -218,7 +266,20 @@ class CliffMap:
         interpolation: str = "nearest",
         bandwidth: float | None = None,
     ) -> NDArray[np.float64]:
-        """Log-density of velocities at points, broadcast (:func:`cliffmap.use.query.logpdf`)."""
+        """Log-density of velocities at points, broadcast (:func:`cliffmap.use.query.logpdf`).
+
+        Parameters
+        ----------
+        x, y : array_like
+            Points, m.
+        theta, speed : array_like
+            Velocities (θ rad, ρ m/s), broadcast with the points.
+        interpolation : {"nearest", "kernel"}
+            The nearest location's mixture, or a Gaussian-kernel blend of the
+            neighbours' (:func:`cliffmap.use.query.logpdf`).
+        bandwidth : float, optional
+            Kernel σ, m, for ``interpolation="kernel"``; default the map's radius.
+        """
         return query.logpdf(
             self, x, y, theta, speed, interpolation=interpolation, bandwidth=bandwidth
         )
@@ -232,21 +293,57 @@ class CliffMap:
         interpolation: str = "nearest",
         bandwidth: float | None = None,
     ) -> NDArray[np.float64]:
-        """Density of velocities at points: ``exp`` of :meth:`logpdf`."""
+        """Density of velocities at points: ``exp`` of :meth:`logpdf`.
+
+        Parameters
+        ----------
+        x, y : array_like
+            Points, m.
+        theta, speed : array_like
+            Velocities (θ rad, ρ m/s), broadcast with the points.
+        interpolation : {"nearest", "kernel"}
+            As in :meth:`logpdf`.
+        bandwidth : float, optional
+            As in :meth:`logpdf`.
+        """
         return np.exp(self.logpdf(x, y, theta, speed, interpolation, bandwidth))
 
     def sample(
         self, x: float, y: float, n: int, random_state: int | np.random.Generator | None = None
     ) -> NDArray[np.float64]:
-        """``n`` velocities (θ, ρ) drawn at the point (:func:`cliffmap.use.query.sample`)."""
+        """``n`` velocities (θ, ρ) drawn at the point (:func:`cliffmap.use.query.sample`).
+
+        Parameters
+        ----------
+        x, y : float
+            The point, m; its nearest location's mixture is sampled.
+        n : int
+            Number of velocities.
+        random_state : int, numpy.random.Generator or None
+            Seed or generator.
+        """
         return query.sample(self, x, y, n, random_state)
 
     def modes(self, x: float, y: float, min_weight: float = 0.05) -> Any:
-        """Components at the point above ``min_weight`` (:func:`cliffmap.use.query.modes`)."""
+        """Components at the point above ``min_weight`` (:func:`cliffmap.use.query.modes`).
+
+        Parameters
+        ----------
+        x, y : float
+            The point, m.
+        min_weight : float
+            Smallest mixing factor listed.
+        """
         return query.modes(self, x, y, min_weight)
 
     def dominant_flow(self, x: Any, y: Any) -> tuple[NDArray, NDArray, NDArray]:
-        """(θ, ρ, weight) of the heaviest component at points (:mod:`cliffmap.use.query`)."""
+        """(θ, ρ, weight) of the heaviest component at points (:mod:`cliffmap.use.query`).
+
+        Parameters
+        ----------
+        x, y : array_like
+            Points, m (broadcast together).
+        """
         return query.dominant_flow(self, x, y)
 
     # ----------------------------------------------------------------- files
@@ -255,11 +352,22 @@ class CliffMap:
 
         An existing file of the same name is replaced only once the new one is
         complete, so an interrupted save never leaves a half-written map.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The netCDF file to write (``.nc``).
         """
         return write_netcdf(self.dataset, Path(path))
 
     def equals(self, other: CliffMap) -> bool:
-        """Whether both maps hold identical values and attributes."""
+        """Whether both maps hold identical values and attributes.
+
+        Parameters
+        ----------
+        other : CliffMap
+            The map to compare with.
+        """
         return bool(self.dataset.identical(other.dataset))
 
     def components_at(
@@ -293,7 +401,17 @@ class CliffMap:
         return weights, means, covariances
 
     def flow_cost(self, x: Any, y: Any, theta: Any, speed: Any, **options: Any) -> NDArray:
-        """Down-The-CLiFF cost of velocities at points (:func:`cliffmap.use.cost.flow_cost`)."""
+        """Down-The-CLiFF cost of velocities at points (:func:`cliffmap.use.cost.flow_cost`).
+
+        Parameters
+        ----------
+        x, y : array_like
+            Points, m.
+        theta, speed : array_like
+            Velocities of the robot there (θ rad, ρ m/s).
+        **options
+            The keyword arguments of :func:`cliffmap.use.cost.flow_cost`.
+        """
         from cliffmap.use.cost import flow_cost
 
         return flow_cost(self, x, y, theta, speed, **options)

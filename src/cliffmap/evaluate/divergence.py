@@ -226,6 +226,15 @@ def default_scale(
     the neighbour ordering depends on them (rad against m/s), and axes of
     equal spread let neither one dominate the search.
 
+    Parameters
+    ----------
+    X : array_like, shape (n, d)
+        Samples of p.
+    Y : array_like, shape (m, d)
+        Samples of q.
+    periodic : bool or sequence of bool
+        Which axes are angles (periodic with :math:`2\pi`); default θ yes, speed no.
+
     Returns
     -------
     numpy.ndarray, shape (d,)
@@ -337,6 +346,25 @@ def knn_divergence_details(
     Same parameters as :func:`knn_divergence`, which returns only
     ``.value``.  Report ``n``, ``m`` and ``n_ties`` next to every divergence:
     the estimator is biased on small samples (:ref:`def-knn`, ``docs/definitions.md``).
+
+    Parameters
+    ----------
+    X : array_like, shape (n, d)
+        Samples of p.
+    Y : array_like, shape (m, d)
+        Samples of q.
+    k : int
+        Neighbour order.
+    periodic : bool or sequence of bool
+        Which axes are periodic angles.
+    scale : float or array_like, optional
+        Per-axis factors before the neighbour search; default :func:`default_scale`.
+    base : float
+        Base of the logarithm (2: bits).
+    ties : {"jitter", "drop", "raise"}
+        The tie policy.
+    random_state : int, numpy.random.Generator or None
+        Seed of the jitter.
 
     Returns
     -------

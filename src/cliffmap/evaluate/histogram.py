@@ -78,7 +78,17 @@ class HistogramGrid:
     def make(
         cls, max_speed: float, theta_bin: float = 0.12, speed_bin: float = 1.0
     ) -> HistogramGrid:
-        """Edges for bins of about ``theta_bin`` rad and exactly ``speed_bin`` m/s."""
+        """Edges for bins of about ``theta_bin`` rad and exactly ``speed_bin`` m/s.
+
+        Parameters
+        ----------
+        max_speed : float
+            Largest speed to cover, m/s.
+        theta_bin : float
+            Requested orientation bin width, rad (rounded to divide 2π).
+        speed_bin : float
+            Speed bin width, m/s.
+        """
         if not (theta_bin > 0 and speed_bin > 0 and np.isfinite(max_speed) and max_speed >= 0):
             raise ValueError("bin sizes must be positive and max_speed finite and >= 0")
         n_theta = max(1, round(TWO_PI / theta_bin))
@@ -101,6 +111,13 @@ def histogram(grid: HistogramGrid, theta: ArrayLike, speed: ArrayLike) -> NDArra
 
     Speeds beyond the last edge fall in the last bin (the grid is made to
     cover the data, so this only guards against round-off).
+
+    Parameters
+    ----------
+    grid : HistogramGrid
+        The bins.
+    theta, speed : array_like
+        Observations (θ rad, ρ m/s).
     """
     n_theta, n_speed = grid.shape
     cells = histogram_cells(grid, theta, speed)
@@ -108,7 +125,15 @@ def histogram(grid: HistogramGrid, theta: ArrayLike, speed: ArrayLike) -> NDArra
 
 
 def histogram_cells(grid: HistogramGrid, theta: ArrayLike, speed: ArrayLike) -> NDArray[np.int64]:
-    """Flat bin index (``i_theta * n_speed + i_speed``) of each observation."""
+    """Flat bin index (``i_theta * n_speed + i_speed``) of each observation.
+
+    Parameters
+    ----------
+    grid : HistogramGrid
+        The bins.
+    theta, speed : array_like
+        Observations (θ rad, ρ m/s).
+    """
     t = wrap_angle(theta)
     s = np.asarray(speed, dtype=float)
     n_theta, n_speed = grid.shape
@@ -126,6 +151,17 @@ def sample_histogram(
     """``n`` draws (θ, ρ) from the piecewise-uniform density of a histogram.
 
     ``counts`` may be any non-negative weights (e.g. a blend of histograms).
+
+    Parameters
+    ----------
+    grid : HistogramGrid
+        The bins.
+    counts : ndarray, shape ``grid.shape``
+        Non-negative weight of each bin.
+    n : int
+        Number of draws.
+    random_state : int, numpy.random.Generator or None
+        Seed or generator.
     """
     rng = np.random.default_rng(random_state)
     flat = np.asarray(counts, dtype=float).ravel()
@@ -144,6 +180,11 @@ def broad_speed_scale(speed: ArrayLike) -> float:
     Twice (:data:`FLOOR_SCALE`) the root-mean-square of the given speeds (the
     moving observations a histogram is built from); 1 m/s if there are none
     or all are 0.
+
+    Parameters
+    ----------
+    speed : array_like
+        Speeds, m/s.
     """
     s = np.asarray(speed, dtype=float)
     rms = float(np.sqrt(np.mean(s**2))) if s.size else 0.0
@@ -227,6 +268,15 @@ def bilinear_weights(
     Nodes are ``(i, j)`` indices of the sparse grid ``x0 + i·spacing``,
     ``y0 + j·spacing``; the weights sum to 1 (a point on a node gets weight 1
     there).
+
+    Parameters
+    ----------
+    x, y : float
+        The point, m.
+    x0, y0 : float
+        Origin of the sparse grid, m.
+    spacing : float
+        Spacing of the sparse grid, m.
     """
     u, v = (x - x0) / spacing, (y - y0) / spacing
     i, j = int(np.floor(u)), int(np.floor(v))
@@ -268,7 +318,19 @@ class HistogramMap:
         theta_bin: float = 0.12,
         speed_bin: float = 1.0,
     ) -> HistogramMap:
-        """Bin the moving observations within ``radius`` of each location (paper Sec. IV-A)."""
+        """Bin the moving observations within ``radius`` of each location (paper Sec. IV-A).
+
+        Parameters
+        ----------
+        locations : Grid
+            The locations (e.g. a CLiFF-map's :attr:`~cliffmap.map.CliffMap.grid`).
+        observations : pandas.DataFrame
+            Observations table; only moving rows are binned.
+        radius : float
+            Association radius, m.
+        theta_bin, speed_bin : float
+            Bin widths, rad and m/s (:meth:`HistogramGrid.make`).
+        """
         moving = observations[observations["speed"] > 0]
         loc, idx = associate(locations, moving["x"].to_numpy(), moving["y"].to_numpy(), radius)
         grid = HistogramGrid.make(float(moving["speed"].max()), theta_bin, speed_bin)
@@ -292,6 +354,13 @@ class HistogramMap:
         kept nodes around it — the paper's "4 nearest histograms" baseline.
         Nodes outside the sub-grid or without observations are left out and
         the remaining weights renormalised; kept locations keep their own.
+
+        Parameters
+        ----------
+        keep : ndarray of bool, shape (L,)
+            The kept (measured) locations.
+        spacing : float
+            Spacing of their sub-grid, m.
         """
         x0, y0 = self.x.min(), self.y.min()
         node = {
@@ -319,7 +388,17 @@ class HistogramMap:
     def sample(
         self, location: int, n: int, random_state: int | np.random.Generator | None = None
     ) -> NDArray[np.float64]:
-        """``n`` draws (θ, ρ) from one location's histogram (:func:`sample_histogram`)."""
+        """``n`` draws (θ, ρ) from one location's histogram (:func:`sample_histogram`).
+
+        Parameters
+        ----------
+        location : int
+            Index of the location.
+        n : int
+            Number of draws.
+        random_state : int, numpy.random.Generator or None
+            Seed or generator.
+        """
         return sample_histogram(self.grid, self.counts[location], n, random_state)
 
     def logpdf(
@@ -329,6 +408,16 @@ class HistogramMap:
 
         The histogram mixed with ε = ``floor_weight`` of the broad density
         (:func:`histogram_logpdf`, scale :attr:`speed_scale`).
+
+        Parameters
+        ----------
+        locations : array_like of int, shape (n,)
+            The location of each observation.
+        X : array_like, shape (n, 2)
+            Observations (θ, ρ).
+        floor_weight : float
+            Weight ε of the broad density mixed in, so that empty bins are not
+            ``-inf``.
 
         Returns
         -------

@@ -235,6 +235,15 @@ def split_tracks(
     Each track goes to the scoring part with probability ``test_fraction``
     (a seeded permutation of the sorted track ids), so no person's velocities
     are on both sides.
+
+    Parameters
+    ----------
+    observations : pandas.DataFrame
+        Observations with ``track_id``.
+    test_fraction : float
+        Share of the tracks put in the scoring part.
+    seed : int
+        Seed of the permutation.
     """
     if "track_id" not in observations:
         raise InputError(
@@ -260,6 +269,17 @@ def location_observations(
     With ``include_empty`` the zero-speed rows are kept (as ρ = 0 and a
     uniform θ, seeded by location, since an empty observation has no
     direction); otherwise only moving observations.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map whose locations are used.
+    observations : pandas.DataFrame
+        Observations table.
+    radius : float
+        Association radius, m.
+    include_empty : bool
+        Keep zero-speed observations (see above).
     """
     table = observations if include_empty else observations[observations["speed"] > 0]
     loc, idx = associate(  # sorted by location

@@ -82,6 +82,13 @@ def summary(results: pd.DataFrame, common: bool = True) -> pd.DataFrame:
     ``loglik_nats`` over the same locations as the divergence (a location
     without a moving observation, possible with station data, is left out of
     it).  Rows keep the order of first appearance.
+
+    Parameters
+    ----------
+    results : pandas.DataFrame
+        The per-location scores of one or more days.
+    common : bool
+        Average over the locations every compared model scored (see above).
     """
     keys = ["day", "method", "spacing_m", "kernel_m"]
     scored = results[np.isfinite(results["divergence_bits"])]
@@ -113,6 +120,15 @@ def table_one(
     ``table`` is a :func:`summary` of one protocol; the MC and NW columns are
     those of the given kernel size (the full sweep is in ``table`` itself);
     ``judge`` is a key of :data:`JUDGES` (bits, the paper's, or nats).
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        A :func:`summary` of one protocol.
+    kernel : float
+        The kernel size σ, m, of the MC and NW columns.
+    judge : str
+        A key of :data:`JUDGES`.
     """
     if judge not in JUDGES:
         raise ValueError(f"judge must be one of {', '.join(JUDGES)}, not {judge!r}")
@@ -144,7 +160,15 @@ def table_one(
 
 
 def markdown_table(frame: pd.DataFrame, digits: int = 3) -> str:
-    """A pipe table of ``frame`` (index as the first column), numbers to ``digits`` places."""
+    """A pipe table of ``frame`` (index as the first column), numbers to ``digits`` places.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The table.
+    digits : int
+        Decimal places of the numbers.
+    """
 
     def cell(value: object) -> str:
         if isinstance(value, float | np.floating):
@@ -163,6 +187,13 @@ def kernel_boxplot_figure(results: pd.DataFrame, title: str = "") -> Figure:
 
     The dense CLiFF-map's divergences are the leftmost box of each panel, as
     the reference the reconstructions are "close to".
+
+    Parameters
+    ----------
+    results : pandas.DataFrame
+        The per-location scores of one day and protocol.
+    title : str
+        Figure title.
     """
     spacings = sorted(results.loc[results["method"].isin(["mc", "nw"]), "spacing_m"].unique())
     figure = Figure(figsize=(5.5 * max(1, len(spacings)), 4.5), layout="constrained")
@@ -201,6 +232,15 @@ def divergence_maps_figure(
 
     ``panels`` lists (title, rows of ``results`` for one model); all maps
     share one colour scale.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The dense map whose locations the divergences belong to.
+    results : pandas.DataFrame
+        The per-location scores (:attr:`~cliffmap.evaluate.protocol.DayEvaluation.results`).
+    panels : list of (str, pandas.DataFrame)
+        One (title, rows) per model.
     """
     figure = Figure(figsize=(4.8 * len(panels), 7.5), layout="constrained")
     axes = figure.subplots(2, len(panels), squeeze=False, height_ratios=[3, 2])
@@ -222,7 +262,17 @@ def divergence_maps_figure(
 
 
 def reconstruction_figure(sparse: CliffMap, mc: CliffMap, nw: CliffMap, title: str) -> Figure:
-    """Sparse input, MC and NW reconstructions side by side (paper Figs. 11–12)."""
+    """Sparse input, MC and NW reconstructions side by side (paper Figs. 11–12).
+
+    Parameters
+    ----------
+    sparse : CliffMap
+        The sparse input map.
+    mc, nw : CliffMap
+        Its Monte Carlo and Nadaraya–Watson reconstructions.
+    title : str
+        Figure title.
+    """
     figure = Figure(figsize=(16, 5.2), layout="constrained")
     axes = figure.subplots(1, 3)
     for ax, (name, cliffmap) in zip(
@@ -262,6 +312,21 @@ def write_report(
     ``<day>/reconstruction_<s>m.png`` (Figs. 11–12).
 
     Returns the paths written.
+
+    Parameters
+    ----------
+    directory : pathlib.Path
+        The output folder (created).
+    evaluations : dict of str to DayEvaluation
+        Day name → :func:`~cliffmap.evaluate.protocol.evaluate_day` result.
+    protocol : Protocol
+        The settings the evaluations ran with.
+    table_kernel : float
+        Kernel size σ, m, of the MC and NW columns of Table I.
+    notes : dict of str to str, optional
+        A note per day for the report (e.g. what the reader dropped).
+    dpi : int
+        Resolution of the figures.
     """
     directory.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

@@ -47,6 +47,19 @@ def discretised(
 
     Rows of locations without a distribution are NaN.  ``max_speed`` defaults
     to the largest mean speed plus three standard deviations over the map.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    theta_bin : float
+        Orientation bin width, rad.
+    speed_bin : float
+        Speed bin width, m/s.
+    max_speed : float, optional
+        Largest speed of the state space, m/s.
+    eps : float
+        Added to the density at every state, so that the KL divergences stay finite.
     """
     if max_speed is None:
         max_speed = _speed_reach(cliffmap)
@@ -77,7 +90,13 @@ def _speed_reach(cliffmap: CliffMap) -> float:
 
 
 def symmetric_kl(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Eq. 22 row by row: ``Σ (a - b) log(a / b)`` (= KLD(a‖b) + KLD(b‖a)), in nats."""
+    """Eq. 22 row by row: ``Σ (a - b) log(a / b)`` (= KLD(a‖b) + KLD(b‖a)), in nats.
+
+    Parameters
+    ----------
+    a, b : ndarray, shape (L, S)
+        Discrete distributions, one per row, with no zero entries.
+    """
     return np.sum((a - b) * np.log(a / b), axis=-1)
 
 
@@ -88,6 +107,15 @@ def stability(
     max_speed: float | None = None,
 ) -> NDArray[np.float64]:
     """Eq. 20 for every location: summed pairwise sKLD over the sessions' maps.
+
+    Parameters
+    ----------
+    maps : sequence of CliffMap
+        The sessions' maps, on the same locations.
+    theta_bin, speed_bin : float
+        Bin widths of the state space, rad and m/s (:func:`discretised`).
+    max_speed : float, optional
+        Largest speed of the state space, m/s; default from all the maps.
 
     Raises
     ------

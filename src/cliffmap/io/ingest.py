@@ -79,6 +79,17 @@ class StepMedian:
     def add(self, time: np.ndarray, track: np.ndarray, path: object, rows: np.ndarray) -> None:
         """Take a chunk's times and track ids (``rows``: source lines, for errors).
 
+        Parameters
+        ----------
+        time : ndarray
+            The chunk's times, s.
+        track : ndarray
+            Their track (or station) ids.
+        path : str or os.PathLike
+            The source file, for errors.
+        rows : ndarray of int
+            Their source lines, for errors.
+
         Raises
         ------
         InputError

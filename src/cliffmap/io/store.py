@@ -44,7 +44,13 @@ CELLS = "cells"
 
 
 def is_store(path: str | Path) -> bool:
-    """Whether ``path`` is a folder written by :func:`cliffmap.io.ingest.ingest`."""
+    """Whether ``path`` is a folder written by :func:`cliffmap.io.ingest.ingest`.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A file or folder.
+    """
     return (Path(path) / METADATA).is_file()
 
 
@@ -65,6 +71,11 @@ class ObservationStore:
     @classmethod
     def open(cls, path: str | Path) -> ObservationStore:
         """Open a store.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The store's folder.
 
         Raises
         ------
@@ -115,6 +126,13 @@ class ObservationStore:
         pushdown).  The result has the index ``row`` and the columns of the
         table :func:`cliffmap.cli.commands.read_inputs` makes of the same inputs, plus
         ``session``; or only ``columns`` of them (and no index).
+
+        Parameters
+        ----------
+        box : (x_min, x_max, y_min, y_max), optional
+            The region, m; default everything.
+        columns : sequence of str, optional
+            Only these columns.
         """
         import pyarrow.dataset as ds
 

@@ -72,6 +72,11 @@ def cell_size(cliffmap: CliffMap) -> float:
     A map without one (read from CSV) gets the median distance from a location
     to its nearest neighbour; a single location without a step, its radius
     (NaN if it has none: then every point is in its cell).
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
     """
     attrs = cliffmap.dataset.attrs
     if "step" in attrs:
@@ -111,6 +116,9 @@ def mahalanobis(
     means : array_like, shape (..., J, 2)
     covariances : array_like, shape (..., J, 2, 2)
         Broadcast against ``theta[..., None]``.
+    wrap : bool
+        Wrap the orientation difference to :math:`[-\pi, \pi)` (True) or take
+        it as the public C++ code does (False).
 
     Returns
     -------

@@ -63,6 +63,13 @@ def subgrid(cliffmap: CliffMap, spacing: float) -> tuple[NDArray[np.int64], tupl
 
     The sub-grid starts at the map's first location (the lower-left corner);
     ``spacing`` must be a whole multiple of the map's step.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        A map on a regular grid.
+    spacing : float
+        Sub-grid spacing, m; a whole multiple of the map's step.
     """
     step = float(cliffmap.dataset.attrs.get("step", np.nan))
     if cliffmap.grid_shape is None or not np.isfinite(step):
@@ -77,7 +84,15 @@ def subgrid(cliffmap: CliffMap, spacing: float) -> tuple[NDArray[np.int64], tupl
 
 
 def sparse_map(cliffmap: CliffMap, spacing: float) -> CliffMap:
-    """Keep the locations of a regular map on a ``spacing``-metre sub-grid (:func:`subgrid`)."""
+    """Keep the locations of a regular map on a ``spacing``-metre sub-grid (:func:`subgrid`).
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        A map on a regular grid.
+    spacing : float
+        Sub-grid spacing, m; a whole multiple of the map's step.
+    """
     keep, (n_rows, n_cols) = subgrid(cliffmap, spacing)
     step = float(cliffmap.dataset.attrs["step"])
     ds = cliffmap.dataset.isel(location=keep)
@@ -109,13 +124,28 @@ def trust_mc(distances: NDArray[np.float64], counts: NDArray[np.float64] | None 
 
     With ``counts``, ``distances[j]`` stands for ``counts[j]`` draws (fractional
     counts give the expectation).
+
+    Parameters
+    ----------
+    distances : ndarray, shape (M,)
+        Distance :math:`R_i` of each draw's source to the target, m.
+    counts : ndarray, shape (M,), optional
+        How many draws each distance stands for; default one each.
     """
     n = np.ones_like(distances) if counts is None else np.asarray(counts, dtype=float)
     return float(n.sum() / np.dot(n, distances + 1.0))
 
 
 def trust_nw(distances: NDArray[np.float64], sigma: float) -> float:
-    """Eqs. 17–18: ``Σ I_i / Σ I_i (R_i + 1)`` with ``I_i = [R_i < 3σ]`` (0 if none)."""
+    """Eqs. 17–18: ``Σ I_i / Σ I_i (R_i + 1)`` with ``I_i = [R_i < 3σ]`` (0 if none).
+
+    Parameters
+    ----------
+    distances : ndarray, shape (n,)
+        Distance :math:`R_i` of each source to the target, m.
+    sigma : float
+        σ of the kernel, m.
+    """
     near = distances < 3.0 * sigma
     return float(near.sum() / np.sum(distances[near] + 1.0)) if near.any() else 0.0
 
@@ -267,6 +297,10 @@ def impute(
     fit_params : dict, optional
         :class:`~cliffmap.fit.SWGMM` parameters of the imputed mixtures (e.g.
         ``{"method": "paper"}``).
+    jobs : int
+        Parallel processes (``-1``: all cores).
+    progress : bool
+        Show a progress bar on stderr.
 
     Returns
     -------

@@ -104,6 +104,11 @@ def component_mass(cliffmap: CliffMap) -> NDArray[np.float64]:
     The stored ``component_mass`` if the map has it, else
     :math:`\pi_j n_\text{moving}` (or :math:`\pi_j n_\text{observations}`
     where the moving count is unknown, as in foreign maps).
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
     """
     ds = cliffmap.dataset
     used = _used(ds)
@@ -144,7 +149,18 @@ class UpdateResult:
 
 
 def update(cliffmap: CliffMap, observations: pd.DataFrame, **options: Any) -> CliffMap:
-    """Fold ``observations`` into ``cliffmap`` without refitting; see :func:`update_details`."""
+    """Fold ``observations`` into ``cliffmap`` without refitting; see :func:`update_details`.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The current map.
+    observations : pandas.DataFrame
+        The new batch (:mod:`cliffmap.observations`).
+    **options
+        The keyword arguments of :func:`update_details` (``decay``,
+        ``max_iter``, ``tol``, ``novelty``, ...).
+    """
     return update_details(cliffmap, observations, **options).map
 
 

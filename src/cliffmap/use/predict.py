@@ -393,6 +393,8 @@ def predict(
         constant velocity (:func:`constant_velocity`, ``options``: ``step``).
     history, history_sigma : float
         The state predicted from: :func:`current_motion`.
+    **options
+        Keywords of :func:`rollout` (``method="cliff"``) or ``step`` (``"cv"``).
 
     Returns
     -------
@@ -425,6 +427,17 @@ def split_tracks(
     ``check_human_traj_data`` — the person is never idle: every pair of
     detections ``idle[0]`` s apart (the code: 10 samples at 2.5 Hz) is at
     least ``idle[1]`` m apart (None: keep idle tracks).
+
+    Parameters
+    ----------
+    tracks : pandas.DataFrame
+        Observations with ``track_id``.
+    history : float
+        Length of the observed history, s.
+    min_future : float
+        Shortest future a kept track must have, s.
+    idle : (float, float) or None
+        ``(seconds, metres)`` of the idle test; None keeps idle tracks.
 
     Returns
     -------
@@ -549,6 +562,23 @@ def evaluate(
 
     Tracks are cut by :func:`split_tracks`; both methods start from the same
     :func:`current_motion`; ``options`` go to :func:`rollout`.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map the CLiFF-LHMP rollouts sample.
+    tracks : pandas.DataFrame
+        Observations with ``track_id``.
+    horizons : ndarray of float
+        Prediction horizons, s, at which the errors are measured.
+    history, history_sigma : float
+        The state predicted from: :func:`current_motion`.
+    step : float
+        Time step of the rollouts, s.
+    idle : (float, float) or None
+        The idle-track filter of :func:`split_tracks`.
+    **options
+        Keywords of :func:`rollout`.
 
     Returns
     -------

@@ -32,7 +32,15 @@ __all__ = ["dominant_flow", "logpdf", "modes", "nearest_location", "sample"]
 
 
 def nearest_location(cliffmap: CliffMap, x: ArrayLike, y: ArrayLike) -> NDArray[np.int64]:
-    """Index of the location nearest to each point (any shape; broadcast); -1 for NaN/inf points."""
+    """Index of the location nearest to each point (any shape; broadcast); -1 for NaN/inf points.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    x, y : array_like
+        Points, m (broadcast together).
+    """
     px, py = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
     px, py = px.ravel(), py.ravel()
     finite = np.isfinite(px) & np.isfinite(py)
@@ -73,6 +81,8 @@ def logpdf(
 
     Parameters
     ----------
+    cliffmap : CliffMap
+        The map.
     x, y, theta, speed : array_like
         Broadcast against each other.
     interpolation : {"nearest", "kernel"}
@@ -142,6 +152,17 @@ def sample(
 ) -> NDArray[np.float64]:
     """``n`` velocities (θ, ρ), shape (n, 2), from the SWGMM nearest to ``(x, y)``.
 
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    x, y : float
+        The point, m.
+    n : int
+        Number of velocities.
+    random_state : int, numpy.random.Generator or None
+        Seed or generator.
+
     Raises
     ------
     ValueError
@@ -162,6 +183,15 @@ def modes(cliffmap: CliffMap, x: float, y: float, min_weight: float = 0.05) -> p
 
     Returns a table with columns ``weight, theta, speed, var_theta,
     cov_theta_speed, var_speed``, heaviest first.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    x, y : float
+        The point, m.
+    min_weight : float
+        Smallest mixing factor listed.
     """
     location = int(nearest_location(cliffmap, x, y))
     if location < 0:
@@ -188,6 +218,13 @@ def dominant_flow(
 
     Arrays of the broadcast shape of ``x`` and ``y``; NaN where the nearest
     location has no distribution.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    x, y : array_like
+        Points, m (broadcast together).
     """
     location = nearest_location(cliffmap, x, y)
     ds = cliffmap.dataset

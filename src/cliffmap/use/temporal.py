@@ -47,7 +47,15 @@ FORMAT = "cliffmap-timeofday"
 
 
 def time_of_day(time: ArrayLike, utc_offset: float = 0.0) -> NDArray[np.float64]:
-    r""":math:`\tau = (t + \text{utc\_offset}) \bmod 86400`, s (module docstring)."""
+    r""":math:`\tau = (t + \text{utc\_offset}) \bmod 86400`, s (module docstring).
+
+    Parameters
+    ----------
+    time : array_like
+        Times, s (Unix epoch or any base that starts at a midnight).
+    utc_offset : float
+        Seconds added before taking the remainder (local time from UTC).
+    """
     return np.mod(np.asarray(time, dtype=float) + utc_offset, DAY)
 
 
@@ -80,6 +88,22 @@ class TimeOfDayMaps:
         Every map has the grid of the whole table (``bounds``, default its
         extent) and the sensor period of the whole table; other options go to
         :func:`cliffmap.build_map`.
+
+        Parameters
+        ----------
+        observations : pandas.DataFrame
+            The whole table (:mod:`cliffmap.observations`).
+        window : float
+            Window length, s; a divisor of the day is usual (3600: one map per hour).
+        utc_offset : float
+            Seconds added to ``time`` before taking the time of day
+            (:func:`time_of_day`).
+        step, radius : float
+            Grid spacing and association radius, m.
+        bounds : (x_min, x_max, y_min, y_max), optional
+            Extent of the common grid; default the table's extent.
+        **build_options
+            Keywords of :func:`cliffmap.build_map`.
         """
         if not (np.isfinite(window) and 0 < window <= DAY):
             raise InputError(f"window must be in (0, 86400] s, not {window}", column="window")
@@ -102,7 +126,17 @@ class TimeOfDayMaps:
 
     @classmethod
     def stack(cls, maps: dict[int, CliffMap], window: float, utc_offset: float) -> TimeOfDayMaps:
-        """Stack maps on one grid, keyed by window number, along ``window``."""
+        """Stack maps on one grid, keyed by window number, along ``window``.
+
+        Parameters
+        ----------
+        maps : dict of int to CliffMap
+            Maps on one grid, keyed by window number (start = number × ``window``).
+        window : float
+            Window length, s.
+        utc_offset : float
+            The offset the windows were taken with, s.
+        """
         width = max(m.dataset.sizes["component"] for m in maps.values())
         parts = []
         for m in maps.values():
@@ -146,7 +180,13 @@ class TimeOfDayMaps:
         ]
 
     def window_index(self, time: ArrayLike) -> NDArray[np.int64]:
-        """Index along ``window`` of the map answering at each time; -1 where none does."""
+        """Index along ``window`` of the map answering at each time; -1 where none does.
+
+        Parameters
+        ----------
+        time : array_like
+            Times in the table's time base, s.
+        """
         window = float(self.dataset.attrs["window"])
         tod = time_of_day(time, float(self.dataset.attrs["utc_offset"]))
         number = np.floor(tod / window)
@@ -155,7 +195,13 @@ class TimeOfDayMaps:
         return np.where(starts[where] == number, where, -1)
 
     def map_at_index(self, index: int) -> CliffMap:
-        """The map of the ``index``-th window, as a plain :class:`CliffMap`."""
+        """The map of the ``index``-th window, as a plain :class:`CliffMap`.
+
+        Parameters
+        ----------
+        index : int
+            Position along the ``window`` dimension.
+        """
         ds = self.dataset.isel(window=index)
         start = float(ds["window_start"])
         ds = ds.drop_vars(["window_start", "total_time"])
@@ -174,6 +220,11 @@ class TimeOfDayMaps:
     def at(self, time: float) -> CliffMap:
         """The map of the window holding ``time`` (same time base as the table).
 
+        Parameters
+        ----------
+        time : float
+            A time in the table's time base, s.
+
         Raises
         ------
         KeyError
@@ -191,6 +242,15 @@ class TimeOfDayMaps:
 
         Broadcast; NaN where the window has no map or the location no mixture
         (:meth:`CliffMap.logpdf`, nearest location).
+
+        Parameters
+        ----------
+        time : array_like
+            Times in the table's time base, s.
+        x, y : array_like
+            Points, m.
+        theta, speed : array_like
+            Velocities (θ rad, ρ m/s).
         """
         arrays = np.broadcast_arrays(*map(np.asarray, (time, x, y, theta, speed)))
         t, px, py, th, sp = (a.ravel() for a in arrays)
@@ -203,12 +263,24 @@ class TimeOfDayMaps:
 
     # --------------------------------------------------------------- files
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write all windows to one netCDF-4 file, atomically."""
+        """Write all windows to one netCDF-4 file, atomically.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The netCDF file to write.
+        """
         return write_netcdf(self.dataset, Path(path))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> TimeOfDayMaps:
-        """Read a file written by :meth:`save`; every window's map is checked like a map file."""
+        """Read a file written by :meth:`save`; every window's map is checked like a map file.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            A file written by :meth:`save`.
+        """
         path = Path(path)
         ds = read_netcdf(path)
         if ds.attrs.get("format") != FORMAT:

@@ -139,11 +139,23 @@ class Layout:
     fields: dict[str, int]
 
     def column_at(self, index: int) -> str:
-        """``"N (name)"`` for the 0-based column ``index``, for messages."""
+        """``"N (name)"`` for the 0-based column ``index``, for messages.
+
+        Parameters
+        ----------
+        index : int
+            0-based column.
+        """
         return f"{index + 1} ({self.columns[index]})"
 
     def column(self, field: str) -> str:
-        """The column of ``field`` (``"cov"``: the range of all four), for messages."""
+        """The column of ``field`` (``"cov"``: the range of all four), for messages.
+
+        Parameters
+        ----------
+        field : str
+            A field name of :attr:`fields`, or ``"cov"``.
+        """
         if field != "cov":
             return self.column_at(self.fields[field])
         first, last = (

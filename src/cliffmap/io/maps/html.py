@@ -54,6 +54,11 @@ def hover_texts(cliffmap: CliffMap) -> list[str]:
     """One hover text per location (``<br>`` between lines): p̄, q̄, counts, every component.
 
     Components are listed by decreasing mixing factor.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
     """
     ds = cliffmap.dataset
     per = {name: ds[name].to_numpy() for name in
@@ -118,6 +123,15 @@ def html_figure(cliffmap: CliffMap, *, min_weight: float = 0.05, title: str | No
     any, then ``"locations"``, the hover markers (one per location, its
     :func:`hover_texts`), then an empty trace carrying the orientation
     colour bar.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    min_weight : float
+        Smallest mixing factor drawn as an arrow.
+    title : str, optional
+        Figure title; default none.
     """
     go = _plotly()
     modes = mode_table(cliffmap, min_weight)
@@ -207,6 +221,17 @@ def write_html(
     title: str | None = None,
 ) -> Path:
     """Write the interactive map (:func:`html_figure`) as one self-contained page, atomically.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    path : str or os.PathLike
+        The ``.html`` file to write.
+    min_weight : float
+        Smallest mixing factor drawn as an arrow.
+    title : str, optional
+        Page and figure title.
 
     Returns
     -------

@@ -31,6 +31,11 @@ FORMAT_VERSION = 1
 def load(path: str | os.PathLike[str]) -> CliffMap:
     """Read a map written by :meth:`CliffMap.save`.
 
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``.nc`` file written by :meth:`CliffMap.save`.
+
     Raises
     ------
     MapFormatError
@@ -46,7 +51,15 @@ def load(path: str | os.PathLike[str]) -> CliffMap:
 
 
 def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
-    """Write ``dataset`` as netCDF-4 atomically, its per-component float arrays compressed."""
+    """Write ``dataset`` as netCDF-4 atomically, its per-component float arrays compressed.
+
+    Parameters
+    ----------
+    dataset : xarray.Dataset
+        A map's dataset.
+    target : pathlib.Path
+        The file to write (replaced only once complete).
+    """
     encoding = {
         name: {"zlib": True, "complevel": 4}
         for name, var in dataset.data_vars.items()
@@ -65,7 +78,13 @@ def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
 
 
 def read_netcdf(path: Path) -> xr.Dataset:
-    """The whole dataset of a netCDF file, or a :class:`MapFormatError` naming the file."""
+    """The whole dataset of a netCDF file, or a :class:`MapFormatError` naming the file.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The netCDF file.
+    """
     if not path.is_file():
         raise MapFormatError("no such map file", path)
     try:
@@ -100,7 +119,15 @@ _OPTIONAL_VARIABLES = {"component_mass": ("location", "component")}
 
 
 def check_layout(ds: xr.Dataset, path: Path) -> None:
-    """Refuse a file that is not a complete, consistent map of a version we read."""
+    """Refuse a file that is not a complete, consistent map of a version we read.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The dataset read.
+    path : pathlib.Path
+        Its file, named in the error.
+    """
     if ds.attrs.get("format") != "cliffmap":
         raise MapFormatError("not a cliffmap file (no format='cliffmap' attribute)", path)
     try:

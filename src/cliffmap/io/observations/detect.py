@@ -41,7 +41,13 @@ def _head(path: str | Path) -> tuple[bytes, list[str]]:
 
 
 def refuse_map(path: str | Path) -> None:
-    """InputError if ``path`` is a netCDF or XML file, i.e. a map rather than observations."""
+    """InputError if ``path`` is a netCDF or XML file, i.e. a map rather than observations.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file given as observations.
+    """
     if looks_like_rosbag(path):
         return
     _refuse_map(*_head(path), path)
@@ -124,6 +130,11 @@ def detect_format(path: str | Path) -> str:
     times, ``"thor"`` otherwise — they parse the same).  A ``.gz`` suffix is
     ignored.  A ROS1 bag (``#ROSBAG V2.0``) or a ROS2 bag folder (or its
     ``.db3``/``.mcap`` file beside ``metadata.yaml``) is ``"rosbag"``.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        An observations file, or a ROS2 bag folder.
 
     Raises
     ------

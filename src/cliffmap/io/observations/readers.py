@@ -129,6 +129,13 @@ def read_atc(path: str | Path, *, max_speed: float = PEDESTRIAN_MAX_SPEED) -> pd
     step within a track.  Rows faster than ``max_speed`` (m/s) are tracker
     glitches: dropped, and counted in ``attrs["dropped"]``.
 
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file (``.gz`` is decompressed).
+    max_speed : float
+        Faster rows (m/s) are dropped as tracker glitches.
+
     Raises
     ------
     InputError
@@ -152,6 +159,13 @@ def read_thor(path: str | Path, *, max_speed: float = PEDESTRIAN_MAX_SPEED) -> p
     still") are kept; rows faster than ``max_speed`` are dropped, as in
     :func:`read_atc` (the THÖR3 run has two, at 432 and 189 m/s).  Errors as
     :func:`read_atc`.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file (``.gz`` is decompressed).
+    max_speed : float
+        Faster rows (m/s) are dropped as tracker glitches.
     """
     table = _headerless(path, (SPEED_ANGLE,))
     return _from_speed_angle(table, path, "thor", max_speed=max_speed)
@@ -184,6 +198,8 @@ def read_thor_magni(
 
     Parameters
     ----------
+    path : str or pathlib.Path
+        The file (``.gz`` is decompressed).
     max_speed : float
         Steps faster than this (m/s) are tracking jumps and give no velocity
         (the files hold steps of up to 14 m/s).

@@ -119,7 +119,13 @@ _VELOCITIES = {"positions": "positions", "message": "message"}
 
 
 def looks_like_rosbag(path: str | Path) -> bool:
-    """Whether ``path`` is a ROS1 bag (by its magic bytes) or a ROS2 bag folder or file."""
+    """Whether ``path`` is a ROS1 bag (by its magic bytes) or a ROS2 bag folder or file.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file or folder.
+    """
     path = Path(path)
     if path.is_dir():
         return (path / "metadata.yaml").is_file()
@@ -138,7 +144,13 @@ def _is_ros1(path: Path) -> bool:
 
 
 def bag_path(path: str | Path) -> Path:
-    """What ``AnyReader`` opens: the ROS2 bag folder for one of its storage files."""
+    """What ``AnyReader`` opens: the ROS2 bag folder for one of its storage files.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A ROS1 bag, a ROS2 bag folder, or a storage file inside one.
+    """
     path = Path(path)
     if path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
         return path.parent
