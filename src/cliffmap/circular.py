@@ -27,13 +27,24 @@ def wrap_angle(theta: ArrayLike) -> NDArray[np.float64]:
 
     ``np.mod`` can return exactly ``2π`` for tiny negative inputs; those are
     mapped to 0 so that the interval is half-open as documented.
+
+    Parameters
+    ----------
+    theta : array_like
+        Angles, rad.
     """
     wrapped = np.mod(np.asarray(theta, dtype=float), TWO_PI)
     return np.where(wrapped >= TWO_PI, 0.0, wrapped)
 
 
 def angle_difference(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
-    """Signed shortest difference ``a - b`` wrapped to ``[-π, π)``."""
+    """Signed shortest difference ``a - b`` wrapped to ``[-π, π)``.
+
+    Parameters
+    ----------
+    a, b : array_like
+        Angles, rad (broadcast).
+    """
     return np.mod(np.asarray(a, dtype=float) - np.asarray(b, dtype=float) + np.pi, TWO_PI) - np.pi
 
 
@@ -57,6 +68,15 @@ def circular_mean(
               \sum_i w_i \cos\theta_i\Big)
 
     (Mardia & Jupp 2000, eq. 2.2.4, with weights).
+
+    Parameters
+    ----------
+    theta : array_like
+        Angles, rad.
+    weights : array_like, optional
+        Non-negative weights, broadcast against ``theta``; default equal.
+    axis : int, optional
+        Axis to reduce; default all.
     """
     c, s = _resultant(theta, weights, axis)
     return wrap_angle(np.arctan2(s, c))
@@ -65,7 +85,17 @@ def circular_mean(
 def mean_resultant_length(
     theta: ArrayLike, weights: ArrayLike | None = None, axis: int | None = None
 ) -> NDArray[np.float64]:
-    r"""Weighted mean resultant length :math:`\bar R \in [0, 1]`."""
+    r"""Weighted mean resultant length :math:`\bar R \in [0, 1]`.
+
+    Parameters
+    ----------
+    theta : array_like
+        Angles, rad.
+    weights : array_like, optional
+        Non-negative weights, broadcast against ``theta``; default equal.
+    axis : int, optional
+        Axis to reduce; default all.
+    """
     c, s = _resultant(theta, weights, axis)
     return np.minimum(np.hypot(c, s), 1.0)
 
@@ -78,6 +108,15 @@ def circular_std(
     For a wrapped normal distribution it equals the σ of the unwrapped normal
     (Mardia & Jupp 2000, eq. 2.3.11), which is why Silverman's rule uses it.
     Returns ``inf`` for a uniform sample (:math:`\bar R = 0`).
+
+    Parameters
+    ----------
+    theta : array_like
+        Angles, rad.
+    weights : array_like, optional
+        Non-negative weights, broadcast against ``theta``; default equal.
+    axis : int, optional
+        Axis to reduce; default all.
     """
     r = mean_resultant_length(theta, weights, axis)
     with np.errstate(divide="ignore"):

@@ -26,6 +26,11 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
     ``KeyboardInterrupt``) the temporary file is removed and ``target`` is
     left untouched.
 
+    Parameters
+    ----------
+    target : str or os.PathLike
+        The file to write.
+
     Examples
     --------
     >>> import tempfile, pathlib

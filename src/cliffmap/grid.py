@@ -78,6 +78,13 @@ class Grid:
 
         The first location is at ``(x_min, y_min)``; the last ones are the last
         multiples of ``step`` not beyond ``x_max`` and ``y_max``.
+
+        Parameters
+        ----------
+        bounds : (x_min, x_max, y_min, y_max)
+            Extent, m.
+        step : float
+            Spacing, m.
         """
         x_min, x_max, y_min, y_max = (float(b) for b in bounds)
         if not (np.isfinite(step) and step > 0):
@@ -101,7 +108,15 @@ class Grid:
 
     @classmethod
     def covering(cls, x: NDArray[np.float64], y: NDArray[np.float64], step: float) -> Grid:
-        """Regular grid on multiples of ``step`` covering the points ``(x, y)``."""
+        """Regular grid on multiples of ``step`` covering the points ``(x, y)``.
+
+        Parameters
+        ----------
+        x, y : ndarray
+            The points, m.
+        step : float
+            Spacing, m.
+        """
         bounds = (
             np.floor(x.min() / step) * step,
             np.ceil(x.max() / step) * step,
@@ -112,7 +127,13 @@ class Grid:
 
     @classmethod
     def points(cls, x: NDArray[np.float64], y: NDArray[np.float64]) -> Grid:
-        """Arbitrary locations (e.g. the way-points of a robot)."""
+        """Arbitrary locations (e.g. the way-points of a robot).
+
+        Parameters
+        ----------
+        x, y : ndarray, shape (L,)
+            The locations, m.
+        """
         return cls(np.asarray(x, dtype=float).ravel(), np.asarray(y, dtype=float).ravel())
 
     def __len__(self) -> int:
@@ -120,7 +141,13 @@ class Grid:
 
 
 def median_spacing(x: NDArray[np.float64], y: NDArray[np.float64]) -> float:
-    """Median distance from each location to its nearest other location, m (NaN below two)."""
+    """Median distance from each location to its nearest other location, m (NaN below two).
+
+    Parameters
+    ----------
+    x, y : ndarray, shape (L,)
+        Location coordinates, m.
+    """
     if np.size(x) < 2:
         return float("nan")
     xy = np.column_stack([x, y])
@@ -149,6 +176,19 @@ def associate(
     the pairs to those locations, with the same distance test as for the
     whole grid, so a tile of locations gets exactly its share of the whole
     grid's pairs.
+
+    Parameters
+    ----------
+    grid : Grid
+        The locations.
+    x, y : ndarray, shape (n,)
+        Observation positions, m.
+    radius : float
+        Association radius, m.
+    visible : callable, optional
+        Line-of-sight test of (location, observation) pairs (see above).
+    only : ndarray of int, optional
+        Sorted location indices to restrict the pairs to.
 
     Returns
     -------

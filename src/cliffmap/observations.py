@@ -162,12 +162,27 @@ def dequantize(values: np.ndarray, resolution: float, rng: np.random.Generator) 
 
     Whole-pixel positions make one-frame velocities take few distinct values;
     dithering restores a continuous distribution (:ref:`def-quantization`, ``docs/definitions.md``).
+
+    Parameters
+    ----------
+    values : ndarray
+        Rounded values (e.g. pixel coordinates).
+    resolution : float
+        Their rounding step, in the same unit.
+    rng : numpy.random.Generator
+        Source of the noise.
     """
     return values + rng.uniform(-0.5 * resolution, 0.5 * resolution, size=np.shape(values))
 
 
 def from_velocity_components(vx: np.ndarray, vy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Orientation in ``[0, 2π)`` and speed of velocity vectors (``cart2pol``)."""
+    """Orientation in ``[0, 2π)`` and speed of velocity vectors (``cart2pol``).
+
+    Parameters
+    ----------
+    vx, vy : ndarray
+        Velocity components, m/s.
+    """
     vx = np.asarray(vx, dtype=float)
     vy = np.asarray(vy, dtype=float)
     return wrap_angle(np.arctan2(vy, vx)), np.hypot(vx, vy)
@@ -316,6 +331,11 @@ def concatenate(frames: list[pd.DataFrame]) -> pd.DataFrame:
     (eqs. 6–7) right.  (Epoch-time sessions hours apart keep the hours
     between them: a fixed sensor's T_t counts them.)  The shifts are kept in
     ``attrs["shifts"]``.  Track and station ids are made distinct per session.
+
+    Parameters
+    ----------
+    frames : list of pandas.DataFrame
+        Validated observation tables, one per session.
 
     Raises
     ------

@@ -144,6 +144,15 @@ class OccupancyGrid:
         ``cells`` is boolean (True: occupied) or holds the states
         :data:`FREE`, :data:`OCCUPIED`, :data:`UNKNOWN`; ``origin`` is
         ``(x, y)`` or ``(x, y, yaw)``.
+
+        Parameters
+        ----------
+        cells : array_like, shape (rows, columns)
+            Cell states or occupancy booleans, row 0 at the top.
+        resolution : float
+            Cell side, m.
+        origin : (x, y) or (x, y, yaw)
+            Position of the lower-left corner of the image, m (and its rotation, rad).
         """
         array = np.asarray(cells)
         states = array.astype(np.int8) if array.dtype == bool else array
@@ -153,6 +162,11 @@ class OccupancyGrid:
     @classmethod
     def from_yaml(cls, path: str | os.PathLike[str]) -> OccupancyGrid:
         """Read a ROS ``map_server`` map (YAML + image), see the module docstring.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The map's YAML file.
 
         Raises
         ------
@@ -233,7 +247,13 @@ class OccupancyGrid:
         return walls[np.clip(row + 1, 0, rows + 1), np.clip(col + 1, 0, cols + 1)]
 
     def state(self, x: ArrayLike, y: ArrayLike) -> NDArray[np.int8]:
-        """The state of the cell holding each point (broadcast); outside the image: unknown."""
+        """The state of the cell holding each point (broadcast); outside the image: unknown.
+
+        Parameters
+        ----------
+        x, y : array_like
+            Points, m.
+        """
         u, v = self._cell_coordinates(x, y)
         u, v = np.broadcast_arrays(u, v)
         col, row = np.floor(u), np.floor(v)
@@ -244,7 +264,13 @@ class OccupancyGrid:
         return np.where(inside, self.cells[top_down, col], UNKNOWN).astype(np.int8)
 
     def occupied(self, x: ArrayLike, y: ArrayLike) -> NDArray[np.bool_]:
-        """Whether each point lies in an occupied cell (broadcast)."""
+        """Whether each point lies in an occupied cell (broadcast).
+
+        Parameters
+        ----------
+        x, y : array_like
+            Points, m.
+        """
         return self.state(x, y) == OCCUPIED
 
     def line_of_sight(self, a: ArrayLike, b: ArrayLike) -> NDArray[np.bool_]:
@@ -371,7 +397,13 @@ class OccupancyGrid:
 
     @classmethod
     def from_dataset(cls, dataset: xr.Dataset) -> OccupancyGrid | None:
-        """The grid recorded in a map's dataset (:meth:`to_dataset`), or None."""
+        """The grid recorded in a map's dataset (:meth:`to_dataset`), or None.
+
+        Parameters
+        ----------
+        dataset : xarray.Dataset
+            A map's dataset.
+        """
         if _GRID_VARIABLE not in dataset:
             return None
         variable = dataset[_GRID_VARIABLE]
@@ -389,6 +421,13 @@ def mask_occupied(dataset: xr.Dataset, grid: OccupancyGrid) -> xr.Dataset:
     cell can never be observed: it has no mixture, no observations,
     :math:`T_o = T_m = 0`, :math:`\\bar q = 0`, :math:`\\bar p = T_m / T_o`
     undefined (NaN), and trust 0.
+
+    Parameters
+    ----------
+    dataset : xarray.Dataset
+        A map's dataset.
+    grid : OccupancyGrid
+        The walls.
     """
     ds = dataset.copy()
     state = grid.state(ds["x"].to_numpy(), ds["y"].to_numpy())

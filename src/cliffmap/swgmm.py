@@ -102,7 +102,15 @@ def _winding_count(sigma: float, tol: float) -> int:
 
 
 def windings(covariances: ArrayLike, tol: float = 1e-12) -> NDArray[np.float64]:
-    """The offsets :math:`2\\pi k`, ``k = -W..W``, for the widest of ``covariances``."""
+    """The offsets :math:`2\\pi k`, ``k = -W..W``, for the widest of ``covariances``.
+
+    Parameters
+    ----------
+    covariances : array_like, shape (..., 2, 2)
+        Component covariances.
+    tol : float
+        Largest neglected mass of the winding sum.
+    """
     covs = np.asarray(covariances, dtype=float)
     if covs.size == 0:
         return np.zeros(1)
@@ -176,6 +184,13 @@ def log_speed_mass(means: ArrayLike, covariances: ArrayLike) -> NDArray[np.float
     The ρ-marginal of a semi-wrapped normal is :math:`\mathcal{N}(\mu_\rho,
     \sigma_\rho^2)` (the winding sum runs over θ only), so this is the mass a
     reader that ignores the truncation gives to speeds that can be observed.
+
+    Parameters
+    ----------
+    means : array_like, shape (J, 2)
+        Component means (θ, ρ).
+    covariances : array_like, shape (J, 2, 2)
+        Component covariances.
     """
     mu = np.asarray(means, dtype=float)
     cov = np.asarray(covariances, dtype=float)
@@ -264,6 +279,13 @@ def logsumexp(a: NDArray[np.float64], axis: tuple[int, ...]) -> NDArray[np.float
     scipy's version costs ~0.5 ms per call in array-API dispatch, which EM
     pays on every iteration of every location.  Entries of ``-inf`` (zero
     weight) are fine as long as one entry per reduction is finite.
+
+    Parameters
+    ----------
+    a : ndarray
+        Log values.
+    axis : tuple of int
+        Axes to reduce.
     """
     peak = a.max(axis=axis, keepdims=True)
     peak = np.where(np.isfinite(peak), peak, 0.0)
@@ -277,7 +299,21 @@ def pdf(
     covariances: ArrayLike,
     tol: float = 1e-12,
 ) -> NDArray[np.float64]:
-    """Density of an SWGMM at ``X``: ``exp`` of :func:`logpdf`."""
+    """Density of an SWGMM at ``X``: ``exp`` of :func:`logpdf`.
+
+    Parameters
+    ----------
+    X : array_like, shape (n, 2) or (2,)
+        Observations (θ, ρ).
+    weights : array_like, shape (J,)
+        Mixing factors.
+    means : array_like, shape (J, 2)
+        Component means.
+    covariances : array_like, shape (J, 2, 2)
+        Component covariances.
+    tol : float
+        Largest neglected mass of the winding sum.
+    """
     return np.exp(logpdf(X, weights, means, covariances, tol))
 
 
@@ -297,6 +333,19 @@ def sample(
     however little mass lies above 0); then the orientation from the normal
     conditional on that speed, wrapped to :math:`[0, 2\pi)`, which is exactly
     sampling the periodic sum of eq. 2.
+
+    Parameters
+    ----------
+    n : int
+        Number of observations.
+    weights : array_like, shape (J,)
+        Mixing factors.
+    means : array_like, shape (J, 2)
+        Component means.
+    covariances : array_like, shape (J, 2, 2)
+        Component covariances.
+    random_state : int, numpy.random.Generator or None
+        Seed or generator.
 
     Returns
     -------

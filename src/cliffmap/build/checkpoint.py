@@ -42,7 +42,19 @@ def fingerprint(
     params: dict[str, Any],
     tile: int,
 ) -> str:
-    """SHA-256 of the samples and track ids of every location, the fit parameters, tile size."""
+    """SHA-256 of the samples and track ids of every location, the fit parameters, tile size.
+
+    Parameters
+    ----------
+    samples : sequence of ndarray
+        Each location's (θ, ρ) samples.
+    groups : sequence of ndarray or None
+        Each location's track ids.
+    params : dict
+        The fit parameters.
+    tile : int
+        Locations per tile.
+    """
     digest = hashlib.sha256()
     digest.update(json.dumps(params, sort_keys=True, default=str).encode())
     digest.update(f"tile={tile};locations={len(samples)}".encode())
@@ -98,7 +110,15 @@ class Checkpoint:
         return self.directory / f"tile-{tile:06d}.npz"
 
     def load(self, tile: int, size: int) -> list[Mixture] | None:
-        """The fitted mixtures of ``tile`` (``size`` locations), or None if not done."""
+        """The fitted mixtures of ``tile`` (``size`` locations), or None if not done.
+
+        Parameters
+        ----------
+        tile : int
+            Tile number.
+        size : int
+            Its number of locations (a file of another size is not used).
+        """
         try:
             with self._path(tile).open("rb") as handle, np.load(handle, allow_pickle=False) as data:
                 counts, w, mu, cov = (data[k] for k in ("counts", "weights", "means", "covs"))
@@ -119,7 +139,15 @@ class Checkpoint:
         return [(w[a:b], mu[a:b], cov[a:b]) for a, b in itertools.pairwise(bounds)]
 
     def save(self, tile: int, mixtures: Sequence[Mixture]) -> None:
-        """Store the mixtures of a finished tile (atomically)."""
+        """Store the mixtures of a finished tile (atomically).
+
+        Parameters
+        ----------
+        tile : int
+            Tile number.
+        mixtures : sequence of (weights, means, covariances)
+            One per fitted location of the tile.
+        """
         with atomic_path(self._path(tile)) as tmp, tmp.open("wb") as handle:
             np.savez(
                 handle,

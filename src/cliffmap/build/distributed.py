@@ -27,7 +27,19 @@ __all__ = ["client_for", "run_tiles"]
 def run_tiles(
     client: Any, plan: Plan, source: Source, tiles: Sequence[NDArray[np.int64]]
 ) -> Iterator[Tile]:
-    """Fit every tile on the cluster of ``client``, yielding tiles as they finish."""
+    """Fit every tile on the cluster of ``client``, yielding tiles as they finish.
+
+    Parameters
+    ----------
+    client : distributed.Client
+        The Dask client.
+    plan : Plan
+        The build's plan.
+    source : Source
+        Where the tiles' observations are read from.
+    tiles : sequence of ndarray of int
+        Each tile's location indices.
+    """
     from distributed import as_completed
 
     from cliffmap.build.driver import fit_tile
@@ -47,6 +59,13 @@ def client_for(scheduler: str | None = None, workers: int = 1) -> Iterator[Any]:
 
     The local cluster has ``workers`` single-threaded worker processes and no
     dashboard; it and the client are closed on leaving.
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        Address of a running Dask scheduler (``tcp://host:8786``).
+    workers : int
+        Worker processes of the local cluster.
 
     Raises
     ------

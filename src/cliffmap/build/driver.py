@@ -141,6 +141,21 @@ def fit_locations(
     is the same for any ``jobs``.  ``groups`` are the track ids of the samples
     (the ``"cv"`` method holds out whole tracks); ``params`` are
     :class:`~cliffmap.fit.SWGMM` parameters, validated here before any work.
+
+    Parameters
+    ----------
+    samples : list of ndarray, shape (n_l, 2)
+        Each location's moving (θ, ρ) observations.
+    params : dict
+        :class:`~cliffmap.fit.SWGMM` parameters.
+    groups : list of ndarray or None, optional
+        Each location's track ids, aligned with its samples.
+    jobs : int
+        Parallel processes (``-1``: all cores).
+    progress : bool
+        Show a progress bar on stderr.
+    checkpoint : Checkpoint, optional
+        Where finished tiles are saved and read back.
     """
     params = SWGMM(**params).validated_params()
     pairs = list(zip(samples, groups or [None] * len(samples), strict=True))
@@ -318,6 +333,15 @@ def plan_for_table(
     ``obs.attrs``, else ``"fixed"`` and the median time step within tracks
     or stations (:func:`~cliffmap.observations.estimate_period`); the time
     span is the first and last time of the table.
+
+    Parameters
+    ----------
+    obs : pandas.DataFrame
+        A validated observations table.
+    step, radius, bounds, locations, min_observations, sensor, period, occupancy
+        As in :func:`build_map`.
+    fit_params : dict, optional
+        :class:`~cliffmap.fit.SWGMM` parameters.
     """
     if period is None:
         period = obs.attrs.get("period")
@@ -361,6 +385,15 @@ def plan_for_store(
     The same plan as :func:`plan_for_table` of the store's table: the
     extent, span and period in the metadata were computed exactly over the
     whole input at ingest.
+
+    Parameters
+    ----------
+    store : ObservationStore
+        The opened store.
+    step, radius, bounds, locations, min_observations, sensor, period, occupancy
+        As in :func:`build_map`.
+    fit_params : dict, optional
+        :class:`~cliffmap.fit.SWGMM` parameters.
     """
     if isinstance(locations, str):
         raise InputError(
@@ -388,6 +421,15 @@ def fit_tile(plan: Plan, source: Source, locations: NDArray[np.int64]) -> Tile:
     """Discretise and fit one tile of locations, reading its observations and halo.
 
     The tile comes back without its samples (only what :func:`assemble` needs).
+
+    Parameters
+    ----------
+    plan : Plan
+        The build's plan.
+    source : Source
+        Where the tile's observations are read from (a table or a store).
+    locations : ndarray of int
+        The tile's location indices.
     """
     tracks = ("track_id",) if "track_id" in source.id_columns else ()
     tile = discretise(plan, source.read(plan.halo(locations), COLUMNS + tracks), locations)

@@ -105,7 +105,13 @@ class Plan:
     occupancy: OccupancyGrid | None = None
 
     def halo(self, locations: NDArray[np.int64]) -> Box:
-        """Bounding box of ``locations`` grown by the radius (and a rounding margin)."""
+        """Bounding box of ``locations`` grown by the radius (and a rounding margin).
+
+        Parameters
+        ----------
+        locations : ndarray of int
+            Location indices.
+        """
         reach = self.radius * (1 + 1e-9)
         x, y = self.grid.x[locations], self.grid.y[locations]
         return (x.min() - reach, x.max() + reach, y.min() - reach, y.max() + reach)
@@ -132,6 +138,21 @@ def make_plan(
     else over ``extent`` (the observations' ``(x_min, x_max, y_min, y_max)``)
     rounded out to multiples of ``step``.  ``source_attrs`` are the
     observations' ``attrs`` (``dequantized``, ``source``, ``format``).
+
+    Parameters
+    ----------
+    extent : (x_min, x_max, y_min, y_max)
+        Extent of the observations, m.
+    span : (float, float)
+        First and last time of the recording, s.
+    period : float
+        Sensor period, s.
+    step, radius, bounds, locations, min_observations, sensor, occupancy
+        As in :func:`~cliffmap.build.driver.build_map`.
+    fit_params : dict
+        :class:`~cliffmap.fit.SWGMM` parameters.
+    source_attrs : dict
+        The observations' ``attrs``.
     """
     if min_observations < 0:
         raise InputError(f"min_observations must be >= 0, not {min_observations}")
@@ -178,6 +199,13 @@ def split_tiles(grid: Grid, size: int = DEFAULT_TILE) -> list[NDArray[np.int64]]
     A grid of arbitrary points is cut into runs of ``size²`` consecutive
     locations.  Every tile's indices are sorted; together they are every
     location once.
+
+    Parameters
+    ----------
+    grid : Grid
+        The locations.
+    size : int
+        Tile side, grid nodes.
     """
     if size < 1:
         raise InputError(f"tile size must be a positive number of locations, not {size}")
@@ -203,13 +231,27 @@ class Source(Protocol):
         ...
 
     def read(self, box: Box, columns: Sequence[str]) -> pd.DataFrame:
-        """Every observation inside ``box`` (maybe more), in the global order."""
+        """Every observation inside ``box`` (maybe more), in the global order.
+
+        Parameters
+        ----------
+        box : (x_min, x_max, y_min, y_max)
+            The region, m.
+        columns : sequence of str
+            The columns wanted.
+        """
         ...
 
 
 @dataclass(frozen=True)
 class TableSource:
-    """An observations table in memory, read by box."""
+    """An observations table in memory, read by box.
+
+    Parameters
+    ----------
+    observations : pandas.DataFrame
+        A validated observations table.
+    """
 
     observations: pd.DataFrame
 
@@ -219,7 +261,15 @@ class TableSource:
         return tuple(c for c in OPTIONAL_COLUMNS if c in self.observations)
 
     def read(self, box: Box, columns: Sequence[str] = COLUMNS) -> pd.DataFrame:
-        """The rows inside ``box``, in table order."""
+        """The rows inside ``box``, in table order.
+
+        Parameters
+        ----------
+        box : (x_min, x_max, y_min, y_max)
+            The region, m.
+        columns : sequence of str
+            The columns wanted.
+        """
         x, y = self.observations["x"].to_numpy(), self.observations["y"].to_numpy()
         inside = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])
         return self.observations.iloc[np.flatnonzero(inside)][list(columns)]
@@ -270,6 +320,15 @@ def discretise(
     locations (more do no harm), in their global order: a location's samples
     are in that order, which makes its fit identical however the table was
     cut.
+
+    Parameters
+    ----------
+    plan : Plan
+        The build's plan.
+    observations : pandas.DataFrame
+        Observations (see above).
+    locations : ndarray of int, optional
+        The tile's location indices; default all.
     """
     grid = plan.grid
     every = locations is None
@@ -321,6 +380,13 @@ def discretise(
 
 def assemble(plan: Plan, tiles: Iterable[Tile]) -> CliffMap:
     """The map of fitted tiles that together hold every location of the plan once.
+
+    Parameters
+    ----------
+    plan : Plan
+        The build's plan.
+    tiles : iterable of Tile
+        The fitted tiles.
 
     Raises
     ------

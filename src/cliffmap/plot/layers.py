@@ -107,10 +107,14 @@ def plot_observations(
     ----------
     observations : pandas.DataFrame
         Observations table; zero-speed rows are not drawn.
+    ax : matplotlib.axes.Axes, optional
+        Where to draw; default the current axes.
     max_arrows : int
         At most this many arrows, a seeded random subset.
     scale : float
         Arrow length per unit speed, m per (m/s).
+    random_state : int
+        Seed of the subset.
     """
     ax = _axes(ax)
     moving = observations[observations["speed"] > 0]
@@ -122,7 +126,15 @@ def plot_observations(
 
 
 def mode_table(cliffmap: CliffMap, min_weight: float = 0.05) -> pd.DataFrame:
-    """One row per component with mixing factor above ``min_weight``."""
+    """One row per component with mixing factor above ``min_weight``.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    min_weight : float
+        Smallest mixing factor listed.
+    """
     ds = cliffmap.dataset
     weight = ds["weight"].to_numpy()
     loc, comp = np.nonzero(weight > min_weight)
@@ -138,7 +150,13 @@ def mode_table(cliffmap: CliffMap, min_weight: float = 0.05) -> pd.DataFrame:
 
 
 def map_step(cliffmap: CliffMap) -> float:
-    """The map's grid step, or half the typical distance between arbitrary locations."""
+    """The map's grid step, or half the typical distance between arbitrary locations.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    """
     step = float(cliffmap.dataset.attrs.get("step", np.nan))
     if np.isfinite(step) and step > 0:
         return step
@@ -150,6 +168,13 @@ def arrow_scale(cliffmap: CliffMap, speeds: NDArray[np.float64]) -> float:
     """Arrow length per unit speed (m per m/s) of mode arrows.
 
     A mode at the 95th percentile of ``speeds`` spans 0.9 :func:`map_step`.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    speeds : ndarray
+        Mean speeds of the drawn modes, m/s.
     """
     typical = float(np.quantile(speeds, 0.95)) if len(speeds) else 1.0
     return 0.9 * map_step(cliffmap) / max(typical, 1e-9)
@@ -169,6 +194,17 @@ def plot_modes(
     (``scale`` m per m/s; default: a mode at the 95th percentile of speed
     spans 0.9 grid steps, or 0.45 of the typical distance between arbitrary
     locations).
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    ax : matplotlib.axes.Axes, optional
+        Where to draw; default the current axes.
+    min_weight : float
+        Smallest mixing factor drawn.
+    scale : float, optional
+        Arrow length per unit speed, m per (m/s).
     """
     ax = _axes(ax)
     modes = mode_table(cliffmap, min_weight)
@@ -188,6 +224,15 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
     """Motion probability p̄ as a heat map (paper Fig. 10c).
 
     A regular grid is drawn cell by cell; arbitrary locations as coloured dots.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    ax : matplotlib.axes.Axes, optional
+        Where to draw; default the current axes.
+    cmap : str
+        Colour map.
     """
     p = cliffmap.dataset["motion_probability"].to_numpy()
     return plot_values(cliffmap, p, ax, cmap=cmap, label="motion probability p̄ = T_m / T_o",
@@ -195,7 +240,17 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
 
 
 def plot_trust(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "viridis") -> Axes:
-    """Trust factor of each location's distribution (paper Figs. 13b, 14b)."""
+    """Trust factor of each location's distribution (paper Figs. 13b, 14b).
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    ax : matplotlib.axes.Axes, optional
+        Where to draw; default the current axes.
+    cmap : str
+        Colour map.
+    """
     title = f"trust ({cliffmap.dataset.attrs.get('imputation', 'measured')})"
     trust = cliffmap.dataset["trust"].to_numpy()
     return plot_values(cliffmap, trust, ax, cmap=cmap, label="trust factor", title=title)
@@ -213,6 +268,21 @@ def plot_values(
     """One value per location as a heat map: cells of a regular grid, or dots elsewhere.
 
     NaN values are left blank (e.g. stability where a session has no distribution).
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map whose locations the values belong to.
+    values : ndarray, shape (L,)
+        One value per location.
+    ax : matplotlib.axes.Axes, optional
+        Where to draw; default the current axes.
+    cmap : str
+        Colour map.
+    label : str
+        Colour bar label.
+    title : str
+        Axes title.
     """
     ax = _axes(ax)
     p = np.asarray(values, dtype=float)
@@ -247,8 +317,16 @@ def plot_location(
 
     Parameters
     ----------
+    cliffmap : CliffMap
+        The map.
+    location : int
+        Index of the location; it must have a mixture.
     observations : ndarray, shape (n, 2), optional
         The location's (θ, ρ) observations.
+    fig : matplotlib.figure.Figure, optional
+        Where to draw; default a new figure.
+    resolution : int
+        Grid points per axis of the density.
     """
     weights, means, covs = cliffmap.mixture(location)
     if weights.size == 0:
@@ -322,6 +400,15 @@ def plot_occupancy(grid: OccupancyGrid, ax: Axes | None = None, *, zorder: float
     does not zoom a figure out to the whole building).  The default
     ``zorder`` puts it under everything else (arrows); above a heat map
     (``zorder=3``), its clear free cells show only the walls.
+
+    Parameters
+    ----------
+    grid : OccupancyGrid
+        The walls.
+    ax : matplotlib.axes.Axes, optional
+        Where to draw; default the current axes.
+    zorder : float
+        Drawing order (see above).
     """
     ax = _axes(ax)
     limits = (ax.get_xlim(), ax.get_ylim()) if ax.has_data() else None
@@ -346,7 +433,17 @@ def plot_occupancy(grid: OccupancyGrid, ax: Axes | None = None, *, zorder: float
 
 
 def save_figure(figure: Figure, path: Any, dpi: int = 150) -> None:
-    """Save ``figure`` atomically (no half-written image on error) and close it."""
+    """Save ``figure`` atomically (no half-written image on error) and close it.
+
+    Parameters
+    ----------
+    figure : matplotlib.figure.Figure
+        The figure.
+    path : str or os.PathLike
+        Image file; the format from its suffix (``.png``, ``.pdf``, ``.svg``).
+    dpi : int
+        Resolution of raster formats.
+    """
     target = Path(path)
     with atomic_path(target) as tmp:
         figure.savefig(tmp, dpi=dpi, format=target.suffix.lstrip(".") or "png")

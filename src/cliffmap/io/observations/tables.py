@@ -37,7 +37,15 @@ SNIFFED_DELIMITERS = ",;\t|"
 
 
 def split_line(line: str, delimiter: str | None) -> list[str]:
-    """The fields of one line; ``delimiter=None`` splits at runs of whitespace."""
+    """The fields of one line; ``delimiter=None`` splits at runs of whitespace.
+
+    Parameters
+    ----------
+    line : str
+        One line.
+    delimiter : str or None
+        The field separator (None: runs of whitespace).
+    """
     if delimiter is None:
         return line.split()
     try:
@@ -62,6 +70,11 @@ def sniff_delimiter(text: str) -> str:
     :class:`csv.Sniffer` on the first 20 lines; when it cannot decide (it
     needs consistent lines), the candidate most frequent in the first line,
     else ``,``.
+
+    Parameters
+    ----------
+    text : str
+        The start of the file.
     """
     sample = "\n".join(text.split("\n", 20)[:20])
     try:
@@ -72,7 +85,13 @@ def sniff_delimiter(text: str) -> str:
 
 
 def first_line(text: str) -> str:
-    """The first non-blank line of ``text`` (empty if there is none)."""
+    """The first non-blank line of ``text`` (empty if there is none).
+
+    Parameters
+    ----------
+    text : str
+        The file's text.
+    """
     match = re.search(r"^[ \t]*\S.*$", text, re.MULTILINE)
     return "" if match is None else match[0]
 
@@ -80,7 +99,17 @@ def first_line(text: str) -> str:
 def pick_layout(
     line: str, layouts: Sequence[Sequence[str]], delimiter: str | None
 ) -> Sequence[str]:
-    """The layout (field names) with as many fields as ``line``, else the first one."""
+    """The layout (field names) with as many fields as ``line``, else the first one.
+
+    Parameters
+    ----------
+    line : str
+        A data line.
+    layouts : sequence of sequence of str
+        Candidate field names per layout.
+    delimiter : str or None
+        The field separator (None: runs of whitespace).
+    """
     count = len(split_line(line, delimiter))
     return next((names for names in layouts if len(names) == count), layouts[0])
 
@@ -93,6 +122,13 @@ def column_namer(
     It names the field in which the text before an undecodable byte ends,
     by ``layouts`` (see :func:`pick_layout`) or, when None, by the header
     (line 1).
+
+    Parameters
+    ----------
+    delimiter : str or None
+        The field separator (None: runs of whitespace).
+    layouts : sequence of sequence of str, optional
+        Candidate field names per layout; default the header.
     """
 
     def column_at(before: str) -> str:
@@ -287,14 +323,38 @@ def _parse(
 
 
 def require(ok: np.ndarray, frame: pd.DataFrame, path: object, column: str, message: str) -> None:
-    """Raise ``InputError(message)`` at the first row of ``frame`` where ``ok`` is False."""
+    """Raise ``InputError(message)`` at the first row of ``frame`` where ``ok`` is False.
+
+    Parameters
+    ----------
+    ok : ndarray of bool
+        Per row of ``frame``, whether it passes.
+    frame : pandas.DataFrame
+        The parsed rows (index: source line).
+    path : str or os.PathLike
+        The file, for the message.
+    column : str
+        The column checked, for the message.
+    message : str
+        What is wrong.
+    """
     bad = np.flatnonzero(~np.asarray(ok, dtype=bool))
     if bad.size:
         raise InputError(message, path, int(frame.index[bad[0]]), column)
 
 
 def whole_numbers(frame: pd.DataFrame, column: str, path: object) -> np.ndarray:
-    """``frame[column]`` as int64, or InputError at the first value that is not an integer id."""
+    """``frame[column]`` as int64, or InputError at the first value that is not an integer id.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The parsed rows (index: source line).
+    column : str
+        The id column.
+    path : str or os.PathLike
+        The file, for the message.
+    """
     values = frame[column].to_numpy(dtype=float)
     whole = (values == np.round(values)) & (np.abs(values) <= 2**53)
     require(whole, frame, path, column, "not a whole number (an id)")

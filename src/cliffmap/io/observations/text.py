@@ -18,6 +18,13 @@ GZIP_MAGIC = b"\x1f\x8b"
 def read_bytes(path: str | Path, limit: int | None = None) -> bytes:
     """The content of ``path`` (decompressed if it is gzip), at most ``limit`` bytes.
 
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file (gzip is recognised by its magic bytes).
+    limit : int, optional
+        Read at most this many bytes; default all.
+
     Raises
     ------
     InputError
