@@ -57,3 +57,13 @@ numpydoc_xref_param_type = False
 html_theme = "furo"
 html_title = f"cliffmap {release}"
 html_static_path: list[str] = []
+
+# Every documented function and method lists its parameters (numpydoc PR01), checked in
+# the build.  Left out: fit/ (being reworked; its missing sections are listed in the
+# issue), and the result and settings classes whose fields are documented as Attributes.
+numpydoc_validation_checks = {"PR01"}
+numpydoc_validation_exclude = {
+    r"^cliffmap\.fit\.",
+    r"\.(DivergenceResult|HistogramGrid|HistogramMap|DayEvaluation|Protocol|Grid|MotionTimes"
+    r"|Layout|ObservationStore|PathCost|UpdateResult|Rollouts|Plan|Source|Tile)$",
+}
