@@ -12,22 +12,38 @@ TWO_PI = 2 * np.pi
 
 
 def data_root() -> Path | None:
-    """The shared real data folder (``../shared/data`` or $CLIFFMAP_DATA)."""
-    candidates = [
-        os.environ.get("CLIFFMAP_DATA"),
-        Path(__file__).resolve().parents[2] / "shared" / "data",
-    ]
-    for candidate in candidates:
-        if candidate and Path(candidate).is_dir():
-            return Path(candidate)
-    return None
+    """The shared real data folder: ``$CLIFFMAP_DATA``, else ``../shared/data`` beside the repo.
+
+    The one place the tests look for it (:func:`data_path` and the ``data_dir``
+    fixture skip when it is absent; collection-time parametrisations list it).
+    """
+    env = os.environ.get("CLIFFMAP_DATA")
+    candidate = Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "data"
+    return candidate if candidate.is_dir() else None
+
+
+def _skip_reason() -> str:
+    where = os.environ.get("CLIFFMAP_DATA") or "../shared/data"
+    return f"real data folder not found ({where}; set CLIFFMAP_DATA to the shared/data folder)"
+
+
+def data_path(*parts: str) -> Path:
+    """A file or folder of the shared data folder, or skip the test saying which is missing."""
+    root = data_root()
+    if root is None:
+        pytest.skip(_skip_reason())
+    path = root.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"{Path(*parts)} is not in the real data folder {root}")
+    return path
 
 
 @pytest.fixture
 def data_dir() -> Path:
+    """The shared real data folder, or skip the test."""
     root = data_root()
     if root is None:
-        pytest.skip("real data folder not found (../shared/data or $CLIFFMAP_DATA)")
+        pytest.skip(_skip_reason())
     return root
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -17,23 +16,12 @@ from cliffmap.errors import InputError, MapFormatError
 from cliffmap.io.maps.csv import read_csv, write_csv
 from cliffmap.io.maps.xml import read_xml, write_xml
 from cliffmap.map import CliffMap
+from conftest import data_path
 
 TWO_PI = 2.0 * np.pi
 COMPONENT_VARIABLES = ("weight", "mean_theta", "mean_speed", "covariance", "n_components")
 LOCATION_VARIABLES = ("x", "y", "motion_probability", "observation_ratio")
 EXTRA_VARIABLES = ("trust", "n_observations", "n_moving", "observed_time", "motion_time")
-
-
-def _data_dir() -> Path:
-    env = os.environ.get("CLIFFMAP_DATA")
-    return Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
-
-def _data_file(*parts: str) -> Path:
-    path = _data_dir().joinpath(*parts)
-    if not path.is_file():
-        pytest.skip(f"reference data not found: {path} (set CLIFFMAP_DATA)")
-    return path
 
 
 LHMP_FILES = ("atc-20121024-cliff.csv", "thor1_cliff.csv", "thor3_cliff.csv")
@@ -204,7 +192,7 @@ def _check_reference(cmap: CliffMap, table: pd.DataFrame) -> None:
 
 @pytest.mark.parametrize("name", LHMP_FILES)
 def test_lhmp_reference_maps_load(name):
-    path = _data_file("thor-cliff-lhmp", "reference_cliffmaps", name)
+    path = data_path("thor-cliff-lhmp", "reference_cliffmaps", name)
     cmap = read_csv(path, layout="lhmp", invalid="drop")
     _check_reference(cmap, pd.read_csv(path, header=None))
     assert "CLiFF-LHMP" in cmap.dataset.attrs["pq_semantics"]
@@ -212,7 +200,7 @@ def test_lhmp_reference_maps_load(name):
 
 @pytest.mark.parametrize("name", ONLINE_FILES)
 def test_online_reference_maps_load(name):
-    path = _data_file("atc-20121024-1hz", "reference_cliffmaps_online", name)
+    path = data_path("atc-20121024-1hz", "reference_cliffmaps_online", name)
     cmap = read_csv(path, layout="online", invalid="drop")
     table = pd.read_csv(path, header=None)
     _check_reference(cmap, table)
@@ -222,7 +210,7 @@ def test_online_reference_maps_load(name):
 
 
 def test_online_known_row_lands_in_the_right_slots():
-    path = _data_file("atc-20121024-1hz", "reference_cliffmaps_online", "atc_1024_9_10.csv")
+    path = data_path("atc-20121024-1hz", "reference_cliffmaps_online", "atc_1024_9_10.csv")
     # first row: -41.0,-3.0,1.06367,2.9849,0.05227,0.00139,0.00139,0.06154,1.0,21
     cmap = read_csv(path, layout="auto", invalid="drop")
     weights, means, covs = cmap.mixture(0)
@@ -235,7 +223,7 @@ def test_online_known_row_lands_in_the_right_slots():
 
 
 def test_lhmp_known_row_and_renormalisation():
-    path = _data_file("thor-cliff-lhmp", "reference_cliffmaps", "thor1_cliff.csv")
+    path = data_path("thor-cliff-lhmp", "reference_cliffmaps", "thor1_cliff.csv")
     # first row: -5.746,-4.643,3.9736,0.9864,0.13359,0.17457,0.17457,1.1367,0.83333,1,0.086957
     raw = read_csv(path, invalid="drop", normalize=False)
     weights, means, covs = raw.mixture(0)
@@ -251,7 +239,7 @@ def test_lhmp_known_row_and_renormalisation():
 
 
 def test_reference_map_with_singular_covariances_is_refused_by_default():
-    path = _data_file("thor-cliff-lhmp", "reference_cliffmaps", "atc-20121024-cliff.csv")
+    path = data_path("thor-cliff-lhmp", "reference_cliffmaps", "atc-20121024-cliff.csv")
     with pytest.raises(MapFormatError, match=r"row 249, column 5-8 .*positive definite"):
         read_csv(path)
     assert read_csv(path, invalid="drop").dataset.attrs["dropped_components"] == 36

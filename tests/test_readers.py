@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import gzip
-import os
 import random
 import time
 from pathlib import Path
@@ -15,33 +14,12 @@ import pytest
 from cliffmap.errors import InputError
 from cliffmap.io import FORMATS, detect_format, read
 from cliffmap.io.observations.edinburgh import MAX_SPEED
+from conftest import data_path, data_root
 
-
-def _data_dir() -> Path | None:
-    candidates = [os.environ.get("CLIFFMAP_DATA"), Path(__file__).resolve().parents[1].parent]
-    for candidate in candidates:
-        if candidate is None:
-            continue
-        path = Path(candidate)
-        for folder in (path, path / "shared" / "data"):
-            if (folder / "edinburgh-forum").is_dir():
-                return folder
-    return None
-
-
-DATA = _data_dir()
+DATA = data_root()
 PIXEL = 0.0247
 FPS = 9.0
-
-
-def data(relative: str) -> Path:
-    """A file of the shared data folder, or skip the test."""
-    if DATA is None:
-        pytest.skip("real data folder not found (set CLIFFMAP_DATA to shared/data)")
-    path = DATA / relative
-    if not path.exists():
-        pytest.skip(f"{relative} is not in {DATA}")
-    return path
+data = data_path
 
 
 def write(tmp_path: Path, content: str | bytes, name: str = "obs.csv") -> Path:

@@ -33,7 +33,7 @@ from click.testing import CliRunner
 from PIL import Image
 
 import cliffmap
-from conftest import data_root, flow
+from conftest import data_path, flow
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 SECTION = "## Use"
@@ -76,16 +76,6 @@ def readme_snippet() -> str:
 
 
 # ------------------------------------------------------------------ small real inputs
-def _data(*parts: str) -> Path:
-    root = data_root()
-    if root is None:
-        pytest.skip("real data folder not found (../shared/data or $CLIFFMAP_DATA)")
-    path = root.joinpath(*parts)
-    if not path.exists():
-        pytest.skip(f"{path} not found")
-    return path
-
-
 def _bundled_text() -> str:
     return gzip.decompress(Path(cliffmap.example_path()).read_bytes()).decode()
 
@@ -148,7 +138,7 @@ def forum_more(path: Path) -> None:
 
 def wind_session(name: str) -> Callable[[Path], None]:
     def make(path: Path) -> None:
-        path.write_bytes(_data("wind-wada2010", name).read_bytes())
+        path.write_bytes(data_path("wind-wada2010", name).read_bytes())
 
     return make
 
@@ -157,7 +147,7 @@ def wind_session_map(name: str) -> Callable[[Path], None]:
     """One wind session built on a fixed grid, so that two sessions share it (stability)."""
 
     def make(path: Path) -> None:
-        observations = cliffmap.read(_data("wind-wada2010", name), "station")
+        observations = cliffmap.read(data_path("wind-wada2010", name), "station")
         flow_map = cliffmap.build_map(observations, step=0.5, radius=0.5, bounds=(0, 4, 0, 3.5))
         flow_map.save(path)
 
@@ -169,13 +159,13 @@ ATC_HOURS = ("atc-1024-19_test.csv", "atc-1024-20_test.csv")  # the smallest ATC
 
 def atc_hours(path: Path) -> None:
     """Two clock hours of the ATC centre (20:00-21:00 JST and the hour before), one file."""
-    folder = _data("atc-20121024-1hz", "split_data_random")
+    folder = data_path("atc-20121024-1hz", "split_data_random")
     path.write_bytes(b"".join((folder / name).read_bytes() for name in ATC_HOURS))
 
 
 def atc_folder(pattern: Path) -> list[Path]:
     """The two ATC hours of :func:`atc_hours` as two files in the pattern's folder."""
-    source = _data("atc-20121024-1hz", "split_data_random")
+    source = data_path("atc-20121024-1hz", "split_data_random")
     folder = pattern.parent
     folder.mkdir(exist_ok=True)
     for name in ATC_HOURS:
