@@ -83,6 +83,7 @@ def test_python_dash_m_runs_the_cli():
     assert all(c in result.stdout for c in COMMANDS)
 
 
+@pytest.mark.slow
 def test_build_info_plot_export(runner, csv_input, tmp_path):
     out = tmp_path / "map.nc"
     result = _build(runner, csv_input, out)
@@ -264,6 +265,7 @@ def test_plot_refuses_unknown_figure_types_and_bad_dpi(runner, csv_input, tmp_pa
     _one_line_error(result, "--dpi")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("damage", "fragment"),
     [
@@ -290,6 +292,7 @@ def test_no_arguments_prints_help(runner):
     assert "Usage:" in result.output
 
 
+@pytest.mark.slow
 def test_info_into_a_closed_pipe_is_quiet(runner, csv_input, tmp_path):
     """`cliffmap info map.nc | head`: the reader stops; no "Broken pipe" error."""
     out = tmp_path / "m.nc"
@@ -305,6 +308,7 @@ def test_info_into_a_closed_pipe_is_quiet(runner, csv_input, tmp_path):
     assert err == b""
 
 
+@pytest.mark.slow
 def test_location_plot_of_an_empty_location_names_a_fitted_one(runner, csv_input, tmp_path):
     out = tmp_path / "m.nc"
     assert _build(runner, csv_input, out, "--bounds", "0,8,0,3").exit_code == 0
@@ -353,6 +357,7 @@ def test_import_and_help_load_neither_numba_nor_xarray():
     assert out.stdout.strip() == "[]"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "module",
     ["cliffmap.io.ingest", "cliffmap.io.store", "cliffmap.build.tiles", "cliffmap.use.online",

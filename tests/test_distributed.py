@@ -120,6 +120,7 @@ def test_a_store_on_a_local_cluster_gives_the_map_in_memory(tmp_path, rng, clien
     _identical(build_tiled(plan, store, tile=5), whole)  # streaming on this machine
 
 
+@pytest.mark.slow
 def test_cli_scheduler_and_store_give_the_same_file(tmp_path, rng, client):
     files = [_atc_like(tmp_path / "a.csv", rng, 1.35e9)]
     runner = CliRunner()
@@ -150,6 +151,7 @@ def test_cli_scheduler_and_store_give_the_same_file(tmp_path, rng, client):
     assert "--resume" in refused.output
 
 
+@pytest.mark.slow
 def test_cli_tiled_builds_with_the_progress_bar(tmp_path, rng, client, monkeypatch):
     """The default progress bar on (no -q), redrawn at every update as on a terminal.
 
@@ -191,6 +193,7 @@ def test_atc_hours_on_a_cluster_equal_the_local_build(tmp_path, data_dir, client
     assert int((local.dataset["n_components"] > 0).sum()) > 500
 
 
+@pytest.mark.slow
 def test_tiles_without_any_observation(tmp_path, rng):
     """Bounds far beyond the data, and points outside it: empty tiles, empty cells."""
     lines = [

@@ -95,6 +95,7 @@ def test_same_distribution_across_the_cut_is_near_zero():
     assert abs(np.mean(estimates)) < 0.03
 
 
+@pytest.mark.slow
 def test_non_periodic_metric_depends_on_where_the_cut_falls():
     """A Euclidean metric on θ ∈ [0, 2π) cuts the cylinder open at θ = 0.
 

@@ -113,6 +113,7 @@ def test_empty_samples_follow_the_motion_probability():
     assert np.ptp(Y[empty, 0]) > 6  # an empty observation has no direction
 
 
+@pytest.mark.slow
 def test_results_have_every_method_and_are_deterministic(day, evaluation):
     results = evaluation.results
     assert list(results.columns) == COLUMNS
@@ -123,6 +124,7 @@ def test_results_have_every_method_and_are_deterministic(day, evaluation):
     pd.testing.assert_frame_equal(results, again.results)
 
 
+@pytest.mark.slow
 def test_log_likelihood_is_finite_where_the_divergence_is(day, evaluation):
     results = evaluation.results
     np.testing.assert_array_equal(
@@ -155,6 +157,7 @@ def test_an_empty_histogram_bin_gets_the_floor_not_minus_infinity():
     assert np.isnan(HistogramMap(grid, 0 * counts[None], *at, scale).logpdf([0], X[:1]))
 
 
+@pytest.mark.slow
 def test_reconstructions_are_scored_off_the_sub_grid(evaluation):
     dense = evaluation.dense["in-sample"]
     kept = sparse_map(dense, 1.0)
@@ -167,6 +170,7 @@ def test_reconstructions_are_scored_off_the_sub_grid(evaluation):
     assert dense.dataset.attrs["step"] == 0.5
 
 
+@pytest.mark.slow
 def test_scores_rank_the_models_as_the_data_say(evaluation):
     def means(protocol, judge="mean_divergence_bits"):
         rows = evaluation.results[evaluation.results["protocol"] == protocol]
@@ -183,6 +187,7 @@ def test_scores_rank_the_models_as_the_data_say(evaluation):
     assert in_sample["mc"] < in_sample["nw"]
 
 
+@pytest.mark.slow
 def test_summary_and_table_one_shapes(evaluation):
     table = summary(evaluation.results)
     assert list(table.columns) == SUMMARY_COLUMNS
@@ -228,6 +233,7 @@ def test_station_data_scores_empty_observations():
     assert np.isfinite(result["loglik_nats"]).all()  # of the moving observations
 
 
+@pytest.mark.slow
 def test_evaluate_command(tmp_path, day):
     csv = tmp_path / "day1.csv"
     small = day[day["track_id"].isin([f"t{i}" for i in range(120)])]
@@ -331,6 +337,7 @@ def test_summary_compares_models_on_the_locations_all_of_them_scored():
     assert alone.loc[("histogram", np.nan), "mean_divergence_bits"] == pytest.approx(13 / 3)
 
 
+@pytest.mark.slow
 def test_a_sub_grid_with_no_distribution_is_skipped_with_a_note(day, capsys):
     """An area smaller than the sub-grid: MC and NW have nothing to rebuild from, and say so."""
     away = day[(day["x"] > 1.5) | (day["y"] > 1.5)]  # nothing near the sub-grid's corner

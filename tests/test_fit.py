@@ -154,6 +154,7 @@ def test_silverman_bandwidth_uses_the_standard_deviation(rng):
     np.testing.assert_allclose(h, [0.3 * factor, 0.2 * factor], rtol=0.05)
 
 
+@pytest.mark.slow
 def test_binned_mean_shift_agrees_with_per_point_reference(rng):
     X = np.vstack(
         [

@@ -133,6 +133,7 @@ def test_page_is_self_contained_and_written_atomically(small_map, tmp_path):
     assert list(tmp_path.iterdir()) == [path]  # no temporary file left
 
 
+@pytest.mark.slow
 def test_cli_export_html(small_map, tmp_path, monkeypatch):
     map_path, out = small_map.save(tmp_path / "map.nc"), tmp_path / "map.html"
     runner = CliRunner()
@@ -307,6 +308,7 @@ def _hover_labels(prefix: str) -> str:
 }})"""
 
 
+@pytest.mark.slow
 def test_browser_renders_arrows_and_hover_shows_the_components(small_map, tmp_path, browser):
     page = write_html(small_map, tmp_path / "map.html")
     browser.open(page.resolve().as_uri())
@@ -330,6 +332,7 @@ def test_browser_renders_arrows_and_hover_shows_the_components(small_map, tmp_pa
         assert not any(line in label for line in component_lines(small_map, other))
 
 
+@pytest.mark.slow
 def test_browser_answers_late_with_a_timeout_error(small_map, tmp_path, browser):
     """A command not answered in time is a TimeoutError (not a ValueError from select)."""
     browser.open(write_html(small_map, tmp_path / "map.html").resolve().as_uri())

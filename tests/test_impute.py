@@ -78,6 +78,7 @@ def test_imputed_maps_keep_measured_locations_and_report_trust():
     assert ds.attrs["kernel"] == 2.0
 
 
+@pytest.mark.slow
 def test_imputation_does_not_depend_on_jobs():
     sparse = _map([(0, 0), (2, 0), (0, 2), (2, 2)], [0.2, 1.4, 3.0, 5.0])
     one = impute(sparse, "mc", kernel=1.0, step=0.5, n_samples=150, jobs=1)
@@ -108,6 +109,7 @@ def test_targets_far_from_any_motion_and_rare_motion():
         assert np.isfinite(ds["trust"]).all()
 
 
+@pytest.mark.slow
 def test_a_damaged_checkpoint_tile_is_fitted_again(tmp_path, rng):
     import pandas as pd
 

@@ -42,6 +42,7 @@ def atc_files(tmp_path, rng):
     ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("chunk_rows", [97, 1000, 10**6])
 def test_store_holds_the_table_read_inputs_makes(tmp_path, atc_files, chunk_rows):
     store = ingest(atc_files, tmp_path / "store", chunk_rows=chunk_rows, cell=4.0)
@@ -57,6 +58,7 @@ def test_store_holds_the_table_read_inputs_makes(tmp_path, atc_files, chunk_rows
     assert len(store.metadata["cells"]) > 10
 
 
+@pytest.mark.slow
 def test_reading_a_box_gives_exactly_the_rows_inside(tmp_path, atc_files):
     store = ingest(atc_files, tmp_path / "store", chunk_rows=300, cell=3.0)
     whole = store.read()
@@ -67,6 +69,7 @@ def test_reading_a_box_gives_exactly_the_rows_inside(tmp_path, atc_files):
     assert 0 < len(inside) < len(whole)
 
 
+@pytest.mark.slow
 def test_a_whole_file_format_keeps_its_dithering(tmp_path):
     """Edinburgh velocities are differences with seeded dithering: read one file at a time."""
     path = str(datasets.example_path())
@@ -98,6 +101,7 @@ def test_a_track_going_back_in_time_across_chunks_is_refused():
         median.add(np.array([7.0, 4.0]), np.array([2, 1]), "f.csv", np.array([8, 9]))
 
 
+@pytest.mark.slow
 def test_a_bad_line_is_reported_as_reading_the_file_would(tmp_path, atc_files):
     lines = atc_files[0].read_text().splitlines()
     lines[700] = lines[700].replace(",", ",x", 1)
@@ -112,6 +116,7 @@ def test_a_bad_line_is_reported_as_reading_the_file_would(tmp_path, atc_files):
     assert not (tmp_path / "store").exists()
 
 
+@pytest.mark.slow
 def test_an_interrupted_ingest_keeps_the_old_store(tmp_path, atc_files, monkeypatch):
     old = ingest(atc_files[:1], tmp_path / "store")
     import cliffmap.io.ingest as module

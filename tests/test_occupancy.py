@@ -189,6 +189,7 @@ def _sampled_line_of_sight(grid, a, b, n=20001):
     return ~grid.occupied(points[..., 0], points[..., 1]).any(axis=1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("yaw", "density"), [(0.0, 0.08), (0.4, 0.08), (0.0, 0.003)])
 def test_line_of_sight_matches_a_fine_sampler(rng, yaw, density):
     grid = OccupancyGrid.from_array(rng.random((30, 40)) < density, 0.1, (-0.3, 0.2, yaw))
@@ -266,6 +267,7 @@ def _weight_near(cliffmap, location, theta):
     return float(w[np.abs(angle_difference(mu[:, 0], theta)) < 0.5].sum())
 
 
+@pytest.mark.slow
 def test_a_wall_keeps_each_flow_on_its_side(rng, tmp_path):
     obs = _two_flows_beside_a_wall(rng)
     grid = _wall_grid()
@@ -406,6 +408,7 @@ def walled_inputs(tmp_path, rng):
     return csv, path
 
 
+@pytest.mark.slow
 def test_cli_build_impute_plot_with_occupancy(tmp_path, walled_inputs):
     csv, yaml_path = walled_inputs
     runner = CliRunner()
@@ -487,6 +490,7 @@ def test_cli_bad_occupancy_is_one_line_and_no_output(tmp_path, walled_inputs):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_tiled_builds_see_the_walls_as_the_build_in_memory(rng):
     from cliffmap.build.driver import build_tiled, plan_for_table
     from cliffmap.build.tiles import TableSource

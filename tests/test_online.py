@@ -64,6 +64,7 @@ def test_same_distribution_keeps_the_mixture(rng):
     np.testing.assert_allclose(mass, updated.dataset["n_moving"], rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_decay_tracks_a_changed_flow(rng):
     m = build(observations(rng, 2000, 0.2, 1.0))
     held_out = observations(rng, 2000, 3.3, 1.5, t0=1e4)
@@ -135,6 +136,7 @@ def test_locations_the_batch_misses_only_decay(rng):
     assert updated.dataset["n_components"][0] > start.dataset["n_components"][0]
 
 
+@pytest.mark.slow
 def test_round_trip_keeps_the_statistics(rng, tmp_path):
     m = online.update(build(observations(rng, 500, 0.2, 1.0)), observations(rng, 500, 2.0, 1.0))
     back = cliffmap.load(m.save(tmp_path / "m.nc"))
@@ -149,6 +151,7 @@ def test_bad_decay_is_a_user_error(rng):
         online.update(m, observations(rng, 10, 0.2, 1.0), decay=1.5)
 
 
+@pytest.mark.slow
 def test_atc_next_hour_improves_and_reference_maps_update(data_dir):
     """Real data: folding hour 10 into an hour-9 map scores hour 11's people better."""
     root = data_dir / "atc-20121024-1hz"

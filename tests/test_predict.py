@@ -208,6 +208,7 @@ def test_evaluate_straight_walkers_in_their_own_flow_have_no_error():
     assert (table["tracks"] == 5).all()
 
 
+@pytest.mark.slow
 def test_evaluate_on_thor_with_the_reference_map(data_dir):
     from cliffmap.io import read
     from cliffmap.io.maps.csv import read_csv
@@ -223,6 +224,7 @@ def test_evaluate_on_thor_with_the_reference_map(data_dir):
     assert table.loc[("cliff", 6.0), "minADE"] < table.loc[("cv", 6.0), "ADE"]
 
 
+@pytest.mark.slow
 def test_cli_predict_writes_seeded_rollouts_and_refuses_bad_input(tmp_path):
     from click.testing import CliRunner
 
@@ -307,6 +309,7 @@ def test_rollouts_count_the_steps_guided_by_the_map():
     assert constant_velocity(start_state(0.0), 4.0).guided is None
 
 
+@pytest.mark.slow
 def test_cli_predict_refuses_an_empty_map_and_notes_tracks_off_the_map(tmp_path):
     from click.testing import CliRunner
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import integrate
@@ -23,6 +24,7 @@ def components(draw):
     return np.array([draw(angles), draw(st.floats(0.2, 2.0))]), cov
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(components())
 def test_density_is_positive_and_integrates_to_one(component):
@@ -46,6 +48,7 @@ def test_density_is_periodic_in_theta(component, turns, theta):
     np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 @settings(max_examples=10, deadline=None)
 @given(st.integers(0, 10_000), st.integers(-2, 2))
 def test_fit_ignores_whole_turns_of_theta(seed, turns):
@@ -59,6 +62,7 @@ def test_fit_ignores_whole_turns_of_theta(seed, turns):
     np.testing.assert_allclose(a.covariances_, b.covariances_, atol=1e-9)
 
 
+@pytest.mark.slow
 @settings(max_examples=8, deadline=None)
 @given(components(), st.integers(0, 10_000))
 def test_sampling_then_refitting_recovers_a_concentrated_component(component, seed):

@@ -55,6 +55,7 @@ def test_nearest_logpdf_matches_brute_force_and_broadcasts(flow_map):
     assert np.isnan(flow_map.logpdf(1.0, 1.0, 0.3, 1.0))  # location 5 has no mixture
 
 
+@pytest.mark.slow
 def test_kernel_logpdf_matches_brute_force(flow_map):
     rng = np.random.default_rng(3)
     x, y = rng.uniform(0, 3, 20), rng.uniform(0, 2, 20)
@@ -76,6 +77,7 @@ def test_kernel_logpdf_matches_brute_force(flow_map):
     assert np.isnan(flow_map.logpdf(50.0, 50.0, 0.0, 1.0, interpolation="kernel"))
 
 
+@pytest.mark.slow
 def test_kernel_density_integrates_to_one(flow_map):
     theta = np.linspace(0, TWO_PI, 241)
     speed = np.linspace(0.0, 3.0, 241)

@@ -75,6 +75,7 @@ def test_formats_names():
     assert FORMATS["lhmp"] is FORMATS["thor"]
 
 
+@pytest.mark.slow
 def test_edinburgh_first_velocity_by_hand():
     path = data("edinburgh-forum/tracks.26Aug.txt")
     frame = read(path, "edinburgh", dequantize=False)
@@ -95,6 +96,7 @@ def test_edinburgh_first_velocity_by_hand():
     assert frame.attrs["period"] == pytest.approx(1 / FPS)
 
 
+@pytest.mark.slow
 def test_edinburgh_24aug_quirks_rows_and_zero_speed():
     # no '%' on line 1, ']; [' separators, a blank line between tracks, R56/R57 absent
     path = data("edinburgh-forum/tracks.24Aug.txt")
@@ -110,6 +112,7 @@ def test_edinburgh_24aug_quirks_rows_and_zero_speed():
     assert frame.attrs["dropped"]["jumps"] > 0
 
 
+@pytest.mark.slow
 def test_edinburgh_dequantize_and_max_speed():
     path = data("edinburgh-forum/tracks.04Jan.txt")
     raw = read(path, dequantize=False, max_speed=None)
@@ -129,6 +132,7 @@ def test_edinburgh_dequantize_and_max_speed():
     assert len(limited) + limited.attrs["dropped"]["jumps"] == len(dithered)
 
 
+@pytest.mark.slow
 def test_edinburgh_gz_and_speed(tmp_path):
     path = data("edinburgh-forum/tracks.04Jan.txt")
     packed = tmp_path / "tracks.04Jan.txt.gz"
@@ -199,6 +203,7 @@ def test_tracker_glitches_in_given_speeds_are_dropped_and_counted():
         read(path, "thor", max_speed=1000)  # what is left above 100 m/s is refused
 
 
+@pytest.mark.slow
 def test_thor_magni():
     path = data("thor-magni-sc1/A.csv")
     frame = read(path, "thor-magni")
@@ -271,7 +276,7 @@ def test_station():
     assert read(path, time_unit="s")["time"].iloc[0] == 74752.0
 
 
-def _real_files() -> list[tuple[str, str | None]]:
+def _real_files() -> list:
     """(file, expected format or None for a file auto must refuse)."""
     if DATA is None:
         return []
@@ -286,10 +291,17 @@ def _real_files() -> list[tuple[str, str | None]]:
         "atc-20121024-1hz/reference_cliffmaps_online/*.csv": None,
         "pedsim-cliffmap-matlab/*.csv": None,
     }
+    # reading a whole file of more than 1 MB (all but the Edinburgh days, which are
+    # only detected here) takes a quarter of a second or more: those are slow
     return [
-        (str(path.relative_to(DATA)), fmt)
+        pytest.param(
+            str(path.relative_to(DATA)),
+            fmt,
+            marks=[pytest.mark.slow] if fmt not in (None, "edinburgh") and big else [],
+        )
         for pattern, fmt in expected.items()
         for path in sorted(DATA.glob(pattern))
+        for big in [path.stat().st_size > 1_000_000]
     ]
 
 

@@ -35,6 +35,7 @@ def _observations(rng, n=6000):
     return frame
 
 
+@pytest.mark.slow
 def test_resumed_build_fits_only_the_missing_tiles_and_gives_the_same_map(
     rng, tmp_path, monkeypatch
 ):
@@ -73,6 +74,7 @@ def test_resume_refuses_a_checkpoint_of_another_build(rng, tmp_path):
         build_map(obs, step=1.0, radius=0.7, checkpoint=tmp_path / "ck", resume=True)
 
 
+@pytest.mark.slow
 def test_same_inputs_give_byte_identical_files_for_any_jobs(rng, tmp_path):
     obs = _observations(rng, 3000)
     paths = []

@@ -140,6 +140,7 @@ def flows():
 
 
 # -------------------------------------------------------------------- reading
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", KINDS)
 def test_people_bag_gives_the_differenced_velocities(tmp_path, kind, flows):
     path = people_bag(tmp_path, kind, flows)
@@ -163,6 +164,7 @@ def test_people_bag_gives_the_differenced_velocities(tmp_path, kind, flows):
     assert np.allclose(bag_time["time"].to_numpy(), obs["time"].to_numpy() + 0.003)
 
 
+@pytest.mark.slow
 def test_ros2_storage_file_reads_as_its_bag(tmp_path, flows):
     folder = people_bag(tmp_path, "mcap", flows[:50])
     storage = next(folder.glob("*.mcap"))
@@ -170,6 +172,7 @@ def test_ros2_storage_file_reads_as_its_bag(tmp_path, flows):
     assert read(storage).equals(read(folder))
 
 
+@pytest.mark.slow
 def test_message_velocities_on_request(tmp_path):
     bag = Bag(tmp_path / "v", "mcap")
     for k in range(5):  # positions move east at 1 m/s, the tracker says 2 m/s north-west
@@ -185,6 +188,7 @@ def test_message_velocities_on_request(tmp_path):
     assert np.allclose(differenced["theta"], 0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["ros1", "mcap"])
 def test_tracked_persons_markers_poses_and_odometry(tmp_path, kind):
     bag = Bag(tmp_path / "mixed", kind)
@@ -252,6 +256,7 @@ def test_tracked_persons_markers_poses_and_odometry(tmp_path, kind):
         read(path, velocity="message")
 
 
+@pytest.mark.slow
 def test_max_gap_splits_a_lost_track(tmp_path):
     bag = Bag(tmp_path / "gap", "sqlite3")
     times = [0.0, 0.1, 0.2, 3.2, 3.3]  # lost for 3 s
@@ -277,6 +282,7 @@ def _errors_bag(tmp_path: Path) -> Path:
     return bag.close()
 
 
+@pytest.mark.slow
 def test_errors_name_the_topic_frame_or_message(tmp_path):
     path = _errors_bag(tmp_path)
     cases = [
@@ -364,6 +370,7 @@ def cliffmap_server_read(path: Path) -> dict:
     return {"params": params, "locations": locations}
 
 
+@pytest.mark.slow
 def test_bag_to_map_to_cliffmap_ros_xml(tmp_path, flows):
     """A ROS2 bag folder through the command line: build, export --to xml, read as ROS does."""
     bag = people_bag(tmp_path, "mcap", flows)
@@ -413,6 +420,7 @@ def test_cli_bag_error_is_one_line(tmp_path):
     assert not (tmp_path / "m.nc").exists()
 
 
+@pytest.mark.slow
 def test_ros1_bag_of_another_name_reads_as_a_bag(tmp_path, flows):
     """Detected by its magic bytes, so read like one (rosbags alone goes by the suffix)."""
     bag = people_bag(tmp_path, "ros1", flows[:60])
@@ -436,6 +444,7 @@ def test_an_empty_topic_list_is_refused_not_read_as_every_topic(tmp_path):
     assert "option topics names no topic" in result.output
 
 
+@pytest.mark.slow
 def test_cli_predict_reads_a_ros2_bag_folder(tmp_path, flows):
     """Tracks from a bag folder, predicted on a map built from the same bag."""
     bag = people_bag(tmp_path, "sqlite3", flows)

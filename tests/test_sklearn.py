@@ -181,6 +181,7 @@ def test_not_fitted_error_is_scikit_learns_and_pickles():
     assert isinstance(again, NotFittedError)
 
 
+@pytest.mark.slow
 def test_import_does_not_load_scikit_learn():
     code = (
         "import sys, numpy as np\n"

@@ -55,6 +55,7 @@ def test_stability_refuses_other_grids():
         stability([_map([0.3])])
 
 
+@pytest.mark.slow
 def test_stability_command(tmp_path):
     paths = []
     for k, thetas in enumerate(([0.3, 1.0], [0.3, 2.0], [0.4, 1.0])):

@@ -43,7 +43,12 @@ def test_pdf_is_periodic_in_theta():
 
 
 @pytest.mark.parametrize("mean_speed", [1.0, 0.1, -0.2])
-@pytest.mark.parametrize("sigma_theta", [0.05, 0.5, 2.0, 6.0, 15.0])
+# the narrow and the very wide components need the finest quadrature (seconds each)
+@pytest.mark.parametrize(
+    "sigma_theta",
+    [pytest.param(0.05, marks=pytest.mark.slow), pytest.param(0.5, marks=pytest.mark.slow),
+     2.0, 6.0, pytest.param(15.0, marks=pytest.mark.slow)],
+)  # fmt: skip
 def test_pdf_integrates_to_one_over_the_observation_space(sigma_theta, mean_speed):
     """θ ∈ [0, 2π), ρ ≥ 0: also for a component with much of its normal below ρ = 0."""
     cov = np.array([[sigma_theta**2, 0.3 * sigma_theta * 0.2], [0.3 * sigma_theta * 0.2, 0.04]])
@@ -89,6 +94,7 @@ def test_one_winding_is_not_enough_for_diffuse_components():
     assert marginal_w1 < 0.9 * marginal_full  # 14 % of the mass lost
 
 
+@pytest.mark.slow
 def test_samples_match_the_pdf():
     """Goodness of fit: the pdf of the samples' θ and ρ marginals (KS tests)."""
     weights, means, covs = _mixture()

@@ -80,6 +80,7 @@ def test_logpdf_picks_the_window_of_each_time(morning_evening):
     np.testing.assert_allclose(got[1], maps.at(t[1]).logpdf(1.0, 1.0, np.pi, 1.0))
 
 
+@pytest.mark.slow
 def test_round_trip(morning_evening, tmp_path):
     maps = build(morning_evening)
     back = TimeOfDayMaps.load(maps.save(tmp_path / "tod.nc"))
@@ -95,6 +96,7 @@ def write_atc(frame, path):
     return str(path)
 
 
+@pytest.mark.slow
 def test_cli_windows_of_several_files_keep_their_epoch_hours(rng, tmp_path):
     """Files with epoch times are not shifted one after another: the hours stay."""
     nine = flow(rng, 300, 0.0, MIDNIGHT + 9 * 3600)
@@ -187,6 +189,7 @@ def test_window_labels_are_clock_spans():
     assert maps.labels == ["00:00-00:30", "01:30:30-02:00:30", "23:30-24:00"]
 
 
+@pytest.mark.slow
 def test_cli_info_describes_the_windows(tod_file):
     runner = CliRunner()
     text = runner.invoke(cli, ["info", tod_file])
@@ -206,6 +209,7 @@ def test_cli_info_describes_the_windows(tod_file):
     one_line_error(runner.invoke(cli, ["info", tod_file, "--window", "7"]), tod_file, "1 (18:00")
 
 
+@pytest.mark.slow
 def test_cli_plot_and_export_take_one_window(tod_file, tmp_path):
     runner = CliRunner()
     png = str(tmp_path / "w.png")
@@ -235,6 +239,7 @@ def test_cli_plot_and_export_take_one_window(tod_file, tmp_path):
         )
 
 
+@pytest.mark.slow
 def test_cli_predict_with_a_window_map(tod_file, rng, tmp_path):
     runner = CliRunner()
     tracks = write_atc(flow(rng, 40, np.pi, MIDNIGHT + 18.5 * 3600, length=40), tmp_path / "t.csv")
