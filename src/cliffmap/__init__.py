@@ -1,9 +1,11 @@
 """cliffmap: Circular-Linear Flow Field maps (CLiFF-map, Kucner et al., RA-L 2017).
 
 >>> import cliffmap
->>> observations = cliffmap.read(cliffmap.example_path(), format="edinburgh")  # doctest: +SKIP
->>> flow_map = cliffmap.build_map(observations, step=0.5, radius=0.5)        # doctest: +SKIP
->>> flow_map.save("forum.nc")                                                # doctest: +SKIP
+>>> observations = cliffmap.read(cliffmap.example_path(), format="edinburgh")
+>>> flow_map = cliffmap.build_map(observations, step=0.5, radius=0.5)
+>>> flow_map
+<CliffMap: 792 locations, 675 with a distribution>
+>>> flow_map.save("forum.nc")  # doctest: +SKIP
 
 The names below are imported when first used (PEP 562), so ``import cliffmap``
 loads neither Numba nor xarray, and sets nothing in the process.

@@ -5,8 +5,11 @@
 The observation readers' entry points are re-exported here, imported on first use
 (PEP 562) so that the command line's help needs none of them:
 
+>>> from cliffmap import example_path
 >>> from cliffmap.io import read
->>> observations = read("tracks.24Aug.txt")            # doctest: +SKIP
+>>> observations = read(example_path())  # the format is detected: an Edinburgh day
+>>> observations.attrs["format"], len(observations)
+('edinburgh', 39924)
 """
 
 from __future__ import annotations

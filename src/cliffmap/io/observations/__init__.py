@@ -1,7 +1,9 @@
 """Observation readers: every supported file format to a validated observations table.
 
+>>> from cliffmap import example_path
 >>> from cliffmap.io.observations import read
->>> observations = read("tracks.24Aug.txt")            # doctest: +SKIP
+>>> read(example_path(), format="edinburgh").attrs["sensor"]
+'fixed'
 
 :func:`read` picks the reader by ``format`` (one of :data:`FORMATS`, default
 ``"auto"``: :func:`detect_format`).  The tables are described in
