@@ -15,7 +15,7 @@ import pytest
 from click.testing import CliRunner
 
 from cliffmap.cli.commands import cli
-from cliffmap.io.maps.netcdf import load
+from cliffmap.io.maps.netcdf import load, write_netcdf
 
 COMMANDS = ["build", "info", "plot", "export", "demo", "impute", "stability", "evaluate", "predict"]
 
@@ -280,7 +280,7 @@ def test_damaged_maps_are_refused(runner, csv_input, tmp_path, damage, fragment)
     assert _build(runner, csv_input, out).exit_code == 0
     flow_map = load(out)
     damage(flow_map.dataset)
-    flow_map.save(tmp_path / "damaged.nc")
+    write_netcdf(flow_map.dataset, tmp_path / "damaged.nc")  # save() would refuse it
     for command in (["info"], ["export", "--to", "xml", "-o", str(tmp_path / "x.xml")]):
         result = runner.invoke(cli, [command[0], str(tmp_path / "damaged.nc"), *command[1:]])
         _one_line_error(result, fragment)

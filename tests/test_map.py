@@ -9,7 +9,7 @@ import pytest
 from cliffmap.build.driver import build_map
 from cliffmap.circular import angle_difference
 from cliffmap.errors import InputError, MapFormatError
-from cliffmap.io.maps.netcdf import FORMAT_VERSION, load
+from cliffmap.io.maps.netcdf import FORMAT_VERSION, load, write_netcdf
 from cliffmap.map import CliffMap
 from cliffmap.observations import velocities_from_tracks
 
@@ -124,7 +124,9 @@ def test_load_refuses_future_versions_and_corrupt_files(tmp_path):
         [0.0], [0.0], [[1.0]], [[[0.1, 1.0]]], [[np.eye(2) * 0.1]], [0.5], [1.0]
     )
     m.dataset.attrs["format_version"] = FORMAT_VERSION + 1
-    m.save(tmp_path / "future.nc")
+    with pytest.raises(MapFormatError, match=r"not written.*newer"):
+        m.save(tmp_path / "future.nc")  # save writes only what load reads
+    write_netcdf(m.dataset, tmp_path / "future.nc")  # a file of a later release
     with pytest.raises(MapFormatError, match="newer"):
         load(tmp_path / "future.nc")
     m.dataset.attrs["format_version"] = FORMAT_VERSION
@@ -161,3 +163,88 @@ def test_maps_at_stations_use_their_dwell_time(rng):
     np.testing.assert_allclose(ds["motion_probability"], [0.75, 1.0])
     np.testing.assert_allclose(ds["observation_ratio"], [1.0, 0.5])
     assert (ds["n_components"] > 0).all()
+
+
+# ------------------------------------------------------------------ parts of a map
+def _grid_map(rng):
+    """A built 11 x 11 grid map of the crossing (step 1 m)."""
+    return build_map(_crossing(rng, people=4), step=1.0, radius=0.75, bounds=(0, 10, 0, 10))
+
+
+def test_a_sliced_map_round_trips_through_save_and_load(rng, tmp_path):
+    """Issue 11: `isel(location=slice(0, 5))` kept the 11 x 11 grid; load refused the file."""
+    m = _grid_map(rng)
+    assert m.grid_shape == (11, 11)
+    part = m.isel(location=slice(0, 5))
+    assert part.n_locations == 5
+    assert part.grid_shape == (1, 5)  # five nodes of the first row are a 5 x 1 grid
+    assert part.step == 1.0
+    back = load(part.save(tmp_path / "part.nc"))
+    assert back.equals(part)
+    scattered = m.isel(location=[0, 7, 40, 120])
+    assert scattered.grid_shape is None  # explicit locations, still a step apart
+    assert scattered.step == 1.0
+    assert load(scattered.save(tmp_path / "scattered.nc")).equals(scattered)
+    np.testing.assert_array_equal(scattered.x, m.x[[0, 7, 40, 120]])
+    assert m.grid_shape == (11, 11)  # the original map is untouched
+    one = m.isel(location=60)
+    assert one.n_locations == 1
+    assert (one.x[0], one.y[0]) == (m.x[60], m.y[60])
+
+
+def test_sel_on_x_and_y_gives_the_rectangle_as_a_grid(rng, tmp_path):
+    m = _grid_map(rng)
+    part = m.sel(x=slice(2, 4), y=slice(5, None))
+    assert part.grid_shape == (6, 3)
+    assert set(part.x) == {2.0, 3.0, 4.0}
+    assert part.y.min() == 5.0
+    inside = (m.x >= 2) & (m.x <= 4) & (m.y >= 5)
+    np.testing.assert_array_equal(
+        part.dataset["weight"].to_numpy(), m.dataset["weight"].to_numpy()[inside]
+    )
+    back = load(part.save(tmp_path / "rect.nc"))
+    assert back.equals(part)
+    # the grid's fast association on the part is the same as the tree on its points
+    centre = int(np.flatnonzero((part.x == 3) & (part.y == 5))[0])
+    np.testing.assert_array_equal(part.mixture(centre)[0], m.mixture(int(np.flatnonzero(
+        (m.x == 3) & (m.y == 5))[0]))[0])  # fmt: skip
+    column = m.sel(x=5.0)
+    assert column.grid_shape == (11, 1)
+    points = m.sel(x=[1.0, 3.0], y=[0.0])
+    assert points.n_locations == 2
+    assert points.grid_shape is None  # 1 and 3 are two steps apart: not a grid of step 1
+    with pytest.raises(InputError, match="no location"):
+        m.sel(x=slice(20, 30))
+    with pytest.raises(InputError, match="no step"):
+        m.sel(x=slice(0, 5, 2))
+
+
+def test_save_writes_only_what_load_reads(rng, tmp_path):
+    """The dataset sliced by hand keeps the whole grid's attributes: save refuses it."""
+    m = _grid_map(rng)
+    target = tmp_path / "bad.nc"
+    with pytest.raises(MapFormatError, match=r"not written.*11 x 11 grid does not hold 5"):
+        CliffMap(m.dataset.isel(location=slice(0, 5))).save(target)
+    assert not target.exists()
+    reordered = CliffMap(m.dataset.isel(location=slice(None, None, -1)))
+    with pytest.raises(MapFormatError, match="not the 11 x 11 grid of step 1 m"):
+        reordered.save(target)
+    write_netcdf(reordered.dataset, target)
+    with pytest.raises(MapFormatError, match="not the 11 x 11 grid"):
+        load(target)  # the same check on the way in
+
+
+def test_step_and_grid_are_read_in_one_place(rng):
+    m = _grid_map(rng)
+    assert m.step == 1.0
+    assert m.grid.step == 1.0
+    assert m.grid.shape == m.grid_shape == (11, 11)
+    stations = CliffMap.from_components(
+        [0.0, 3.0], [0.0, 0.0], [[1.0], [1.0]], [[[0.1, 1.0]], [[0.2, 1.0]]],
+        [[np.eye(2) * 0.1]] * 2, [0.5, 0.5], [1.0, 1.0], attrs={"step": float("nan")},
+    )  # fmt: skip
+    assert stations.step is None
+    assert stations.grid_shape is None
+    from cliffmap.use.cost import cell_size
+
+    assert cell_size(stations) == 3.0  # the spacing of the locations, not the NaN step

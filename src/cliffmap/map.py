@@ -26,6 +26,11 @@ Attributes: ``format`` (``"cliffmap"``), ``format_version``, ``step``,
 ``radius``, ``grid_nx``/``grid_ny`` (regular grids), ``total_time`` (T_t),
 ``sensor``, ``period`` and the build options.  The native file is netCDF-4
 (HDF5 through h5netcdf), written atomically; it is never a pickle.
+
+``x`` and ``y`` are coordinates along ``location``, not dimensions, so a part of
+a map is taken with :meth:`CliffMap.isel` (by position) or :meth:`CliffMap.sel`
+(by ``x``/``y``), which keep the grid attributes true of the locations left:
+``m.sel(x=slice(0, 1))`` rather than ``m.dataset.sel(...)``.
 """
 
 from __future__ import annotations
@@ -38,8 +43,15 @@ import numpy as np
 import xarray as xr
 from numpy.typing import NDArray
 
+from cliffmap.errors import InputError, MapFormatError
 from cliffmap.grid import Grid
-from cliffmap.io.maps.netcdf import FORMAT_VERSION, write_netcdf
+from cliffmap.io.maps.netcdf import (
+    FORMAT_VERSION,
+    check_layout,
+    grid_of,
+    regular_shape,
+    write_netcdf,
+)
 from cliffmap.use import query
 
 __all__ = ["CliffMap"]
@@ -172,25 +184,98 @@ class CliffMap:
         return self.dataset["y"].to_numpy()
 
     @property
-    def grid_shape(self) -> tuple[int, int] | None:
-        """``(ny, nx)`` for a regular grid, else None."""
-        attrs = self.dataset.attrs
-        if "grid_nx" in attrs and "grid_ny" in attrs:
-            return int(attrs["grid_ny"]), int(attrs["grid_nx"])
-        return None
-
-    @property
     def grid(self) -> Grid:
         """The map's locations as a :class:`~cliffmap.grid.Grid`: regular if it was built on one.
 
+        The one reader of the grid attributes (:func:`~cliffmap.io.maps.netcdf.grid_of`).
         Association with it (:func:`~cliffmap.grid.associate`) is then the
         build's own, on the fast path of a regular grid.
         """
-        step = float(self.dataset.attrs.get("step", np.nan))
-        shape = self.grid_shape
-        if shape is not None and np.isfinite(step) and step > 0:
-            return Grid(self.x, self.y, step, shape)
-        return Grid.points(self.x, self.y)
+        return grid_of(self.dataset)
+
+    @property
+    def step(self) -> float | None:
+        """Grid spacing, m: the side of a location's cell; None for explicit locations."""
+        return self.grid.step
+
+    @property
+    def grid_shape(self) -> tuple[int, int] | None:
+        """``(ny, nx)`` for a regular grid, else None."""
+        return self.grid.shape
+
+    # ----------------------------------------------------------------- parts
+    def isel(self, location: Any) -> CliffMap:
+        """The map at some of its locations, by position.
+
+        Parameters
+        ----------
+        location : int, slice or array_like of int or bool
+            As for :meth:`xarray.Dataset.isel` on the ``location`` dimension
+            (an int keeps the dimension, as ``[i]`` would).
+
+        Returns
+        -------
+        CliffMap
+            A valid map: it keeps ``step`` and stays a regular grid (``grid_nx``,
+            ``grid_ny``) only if the locations left are one, row by row; it
+            saves and loads like any map.
+
+        Raises
+        ------
+        InputError
+            The selection holds no location.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from cliffmap.grid import Grid
+        >>> g = Grid.regular((0, 3, 0, 2), 1.0)
+        >>> m = CliffMap.from_components(
+        ...     x=g.x, y=g.y, weights=[[1.0]] * 12, means=[[[0.5, 1.0]]] * 12,
+        ...     covariances=[[np.eye(2) * 0.1]] * 12, motion_probability=np.ones(12),
+        ...     observation_ratio=np.ones(12), attrs={"step": 1.0, "grid_nx": 4, "grid_ny": 3})
+        >>> m.isel(location=slice(0, 8)).grid_shape  # the first two rows
+        (2, 4)
+        >>> m.isel(location=[0, 5]).grid_shape is None, m.isel(location=[0, 5]).step
+        (True, 1.0)
+        """
+        index = (
+            [location] if np.ndim(location) == 0 and not isinstance(location, slice) else location
+        )
+        ds = self.dataset.isel(location=index)
+        if ds.sizes["location"] == 0:
+            raise InputError("the selection holds no location of the map")
+        return CliffMap(_regridded(ds))
+
+    def sel(self, x: Any = None, y: Any = None) -> CliffMap:
+        """The map at the locations whose ``x`` and ``y`` (m) are selected.
+
+        Each of ``x``, ``y`` is a value (locations exactly there), a
+        ``slice(low, high)`` (inclusive, as xarray's label slices; ``None`` for
+        an open end) or a sequence of values; both given, a location must match
+        both.  The result is that of :meth:`isel` on those locations, in the
+        map's order.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from cliffmap.grid import Grid
+        >>> g = Grid.regular((0, 3, 0, 2), 1.0)
+        >>> m = CliffMap.from_components(
+        ...     x=g.x, y=g.y, weights=[[1.0]] * 12, means=[[[0.5, 1.0]]] * 12,
+        ...     covariances=[[np.eye(2) * 0.1]] * 12, motion_probability=np.ones(12),
+        ...     observation_ratio=np.ones(12), attrs={"step": 1.0, "grid_nx": 4, "grid_ny": 3})
+        >>> part = m.sel(x=slice(0, 1), y=slice(1, None))
+        >>> part.n_locations, part.grid_shape
+        (4, (2, 2))
+        """
+        keep = np.ones(self.n_locations, dtype=bool)
+        for name, wanted in (("x", x), ("y", y)):
+            if wanted is not None:
+                keep &= _matches(self.dataset[name].to_numpy(), wanted, name)
+        if not keep.any():
+            raise InputError(f"no location of the map has x in {x!r} and y in {y!r}")
+        return self.isel(np.flatnonzero(keep))
 
     def mixture(
         self, location: int
@@ -254,8 +339,22 @@ class CliffMap:
 
         An existing file of the same name is replaced only once the new one is
         complete, so an interrupted save never leaves a half-written map.
+
+        Raises
+        ------
+        MapFormatError
+            The dataset is not a map :func:`~cliffmap.io.maps.netcdf.load` would
+            read (the same :func:`~cliffmap.io.maps.netcdf.check_layout`); nothing
+            is written.  A part of a map is taken with :meth:`isel` or :meth:`sel`,
+            which keep its grid attributes true.
         """
-        return write_netcdf(self.dataset, Path(path))
+        path = Path(path)
+        try:
+            check_layout(self.dataset, path)
+        except MapFormatError as exc:
+            message = f"not written, load would refuse it: {exc.message}"
+            raise MapFormatError(message, path) from None
+        return write_netcdf(self.dataset, path)
 
     def equals(self, other: CliffMap) -> bool:
         """Whether both maps hold identical values and attributes."""
@@ -309,6 +408,35 @@ def _variables(data: dict[str, tuple[Any, NDArray]]) -> dict[str, xr.Variable]:
     CLI's start-up); the arrays here are plain NumPy, so it has nothing to find.
     """
     return {name: xr.Variable(dims, values, fastpath=True) for name, (dims, values) in data.items()}
+
+
+def _matches(values: NDArray[np.float64], wanted: Any, name: str) -> NDArray[np.bool_]:
+    """Which ``values`` a value, an inclusive ``slice(low, high)`` or a sequence selects."""
+    if isinstance(wanted, slice):
+        if wanted.step is not None:
+            raise InputError(f"a slice of {name} takes no step, got {wanted!r}", column=name)
+        low = -np.inf if wanted.start is None else float(wanted.start)
+        high = np.inf if wanted.stop is None else float(wanted.stop)
+        return (values >= low) & (values <= high)
+    return np.isin(values, np.asarray(wanted, dtype=float).ravel())
+
+
+def _regridded(ds: xr.Dataset) -> xr.Dataset:
+    """``ds`` (a part of a map) with ``grid_nx``/``grid_ny`` true of its locations.
+
+    They stay, with the new shape, if the locations are a whole regular grid of
+    the map's ``step`` row by row (a rectangle of a grid map); otherwise they
+    go, and the part is a map of explicit locations, still ``step`` apart.
+    """
+    ds = ds.copy()
+    had_grid = "grid_nx" in ds.attrs or "grid_ny" in ds.attrs
+    for name in ("grid_nx", "grid_ny"):
+        ds.attrs.pop(name, None)
+    step = grid_of(ds).step
+    shape = regular_shape(ds["x"].to_numpy(), ds["y"].to_numpy(), step) if step else None
+    if had_grid and shape is not None:
+        ds.attrs.update({"grid_ny": shape[0], "grid_nx": shape[1]})
+    return ds
 
 
 def _describe(ds: xr.Dataset) -> None:

@@ -69,15 +69,16 @@ __all__ = ["PathCost", "cell_size", "flow_cost", "mahalanobis", "path_cost"]
 def cell_size(cliffmap: CliffMap) -> float:
     """The side of a location's cell, m: the map's grid ``step``.
 
-    A map without one (read from CSV) gets the median distance from a location
-    to its nearest neighbour; a single location without a step, its radius
-    (NaN if it has none: then every point is in its cell).
+    A map without one (read from CSV, or built on explicit locations, whose
+    ``step`` is NaN) gets the median distance from a location to its nearest
+    neighbour; a single location without a step, its radius (NaN if it has
+    none: then every point is in its cell).
     """
-    attrs = cliffmap.dataset.attrs
-    if "step" in attrs:
-        return float(attrs["step"])
+    step = cliffmap.step
+    if step is not None:
+        return step
     if cliffmap.n_locations < 2:
-        return float(attrs.get("radius", np.nan))
+        return float(cliffmap.dataset.attrs.get("radius", np.nan))
     return median_spacing(cliffmap.x, cliffmap.y)
 
 

@@ -1,7 +1,10 @@
 """The map's native file: netCDF-4 (HDF5 through h5netcdf), written atomically.
 
 The variables and attributes are those of :mod:`cliffmap.map`; :func:`check_layout`
-is the one check a file passes before it is a map.
+is the one check a dataset passes before it is a map: :func:`load` applies it to
+what it reads and :meth:`cliffmap.map.CliffMap.save` to what it writes, so a
+file that was written can be read.  :func:`grid_of` is the one reader of the
+grid attributes (``step``, ``grid_nx``, ``grid_ny``).
 """
 
 from __future__ import annotations
@@ -17,11 +20,12 @@ from xarray.backends import H5NetCDFStore
 
 from cliffmap.errors import MapFormatError
 from cliffmap.fileutil import atomic_path
+from cliffmap.grid import Grid
 
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
 
-__all__ = ["FORMAT_VERSION", "check_layout", "load", "read_netcdf", "write_netcdf"]
+__all__ = ["FORMAT_VERSION", "check_layout", "grid_of", "load", "read_netcdf", "write_netcdf"]
 
 #: Version of the netCDF layout written by this release.  Readers accept
 #: this version and older ones; a newer file is refused with a clear message.
@@ -139,6 +143,12 @@ def check_layout(ds: xr.Dataset, path: Path) -> None:
             raise MapFormatError(f"variable {name} has non-finite values in used components", path)
     if np.any(ds["weight"].to_numpy()[used] < 0):
         raise MapFormatError("negative mixing factors", path)
+    for name in ("step", "radius"):
+        if name in ds.attrs:
+            try:
+                float(ds.attrs[name])
+            except (TypeError, ValueError):
+                raise MapFormatError(f"attribute {name} is not a number", path) from None
     if "grid_nx" in ds.attrs or "grid_ny" in ds.attrs:
         try:
             nx, ny = int(ds.attrs["grid_nx"]), int(ds.attrs["grid_ny"])
@@ -148,9 +158,59 @@ def check_layout(ds: xr.Dataset, path: Path) -> None:
             raise MapFormatError(
                 f"a {nx} x {ny} grid does not hold {ds.sizes['location']} locations", path
             )
-    for name in ("step", "radius"):
-        if name in ds.attrs:
-            try:
-                float(ds.attrs[name])
-            except (TypeError, ValueError):
-                raise MapFormatError(f"attribute {name} is not a number", path) from None
+        step = float(ds.attrs.get("step", np.nan))
+        if not (np.isfinite(step) and step > 0):
+            raise MapFormatError("a regular grid (grid_nx, grid_ny) needs a positive step", path)
+        if not _is_regular(ds["x"].to_numpy(), ds["y"].to_numpy(), step, (ny, nx)):
+            raise MapFormatError(
+                f"the locations are not the {nx} x {ny} grid of step {step:g} m that "
+                "grid_nx, grid_ny and step say, row by row from the lower left",
+                path,
+            )
+
+
+def grid_of(ds: xr.Dataset) -> Grid:
+    """The locations of a map's dataset, regular when its attributes say so.
+
+    ``step`` (m) is kept whenever it is a positive number, also without a
+    regular grid (the locations of a sliced grid are still ``step`` apart);
+    ``shape`` is ``(grid_ny, grid_nx)`` only when both attributes are there.
+    """
+    x = np.asarray(ds["x"].to_numpy(), dtype=float).ravel()
+    y = np.asarray(ds["y"].to_numpy(), dtype=float).ravel()
+    step = float(ds.attrs.get("step", np.nan))
+    if not (np.isfinite(step) and step > 0):
+        return Grid(x, y)
+    if "grid_nx" in ds.attrs and "grid_ny" in ds.attrs:
+        return Grid(x, y, step, (int(ds.attrs["grid_ny"]), int(ds.attrs["grid_nx"])))
+    return Grid(x, y, step)
+
+
+def regular_shape(x: np.ndarray, y: np.ndarray, step: float) -> tuple[int, int] | None:
+    """``(ny, nx)`` if the points are a whole regular grid of ``step``, row by row, else None.
+
+    That is the layout of :meth:`cliffmap.grid.Grid.regular`: x varies fastest,
+    both increase by ``step``, from the lower-left corner.
+    """
+    if x.size == 0 or not (np.isfinite(step) and step > 0):
+        return None
+    row = np.flatnonzero(y != y[0])
+    nx = int(row[0]) if row.size else int(x.size)
+    if x.size % nx:
+        return None
+    shape = (x.size // nx, nx)
+    return shape if _is_regular(x, y, step, shape) else None
+
+
+def _is_regular(x: np.ndarray, y: np.ndarray, step: float, shape: tuple[int, int]) -> bool:
+    """Whether ``(x, y)`` is the row-major ``shape`` grid of ``step`` from ``(x[0], y[0])``."""
+    ny, nx = shape
+    if x.size != ny * nx or x.size == 0:
+        return False
+    tolerance = 1e-6 * step
+    xs = x[0] + step * np.arange(nx)
+    ys = y[0] + step * np.arange(ny)
+    return bool(
+        np.all(np.abs(x.reshape(ny, nx) - xs[None, :]) <= tolerance)
+        and np.all(np.abs(y.reshape(ny, nx) - ys[:, None]) <= tolerance)
+    )
