@@ -260,7 +260,7 @@ def build_map(
     if checkpoint is not None:
         key = fingerprint(tile.samples, tile.groups, SWGMM(**fit_params).get_params(), TILE)
         saved = Checkpoint(Path(checkpoint), key, resume=resume)
-    with one_blas_thread():
+    with build_threads():
         tile.mixtures = fit_locations(
             tile.samples,
             fit_params,
@@ -270,6 +270,49 @@ def build_map(
             checkpoint=saved,
         )
     return assemble(plan, [tile])
+
+
+#: The OpenMP setting of a build (:func:`passive_openmp_wait`).
+OMP_WAIT_POLICY = "PASSIVE"
+
+
+@contextlib.contextmanager
+def build_threads() -> Iterator[None]:
+    """The thread settings of a build, for the time of its fits only.
+
+    One BLAS thread (:func:`one_blas_thread`) and idle OpenMP threads that
+    sleep (:func:`passive_openmp_wait`).  They are applied here, by the build,
+    not when :mod:`cliffmap` is imported, so a program that imports it keeps
+    its own environment.
+    """
+    with passive_openmp_wait(), one_blas_thread():
+        yield
+
+
+@contextlib.contextmanager
+def passive_openmp_wait() -> Iterator[None]:
+    """``OMP_WAIT_POLICY=PASSIVE`` in the environment while the block runs, then as before.
+
+    The fit kernels (:mod:`cliffmap.fit.em_kernel`, :mod:`cliffmap.fit.mean_shift_kernel`)
+    run locations in parallel with ``numba.prange``.  On Linux Numba's threads
+    are OpenMP's (GNU libgomp), whose idle threads busy-wait for the next
+    parallel region by default; a build launches hundreds of short regions, and
+    on a machine whose cores are taken that spinning steals the core from the
+    working thread (measured on 24 Aug under load: 3.8 s CPU end to end against
+    2.9 s).  ``PASSIVE`` makes them sleep.  It is only a default: a value already
+    in the environment is kept.  OpenMP reads it once, when Numba loads it at
+    the first parallel call of the process: a build that is that call gets
+    sleeping threads, as do the worker processes it starts; the environment
+    itself is restored on leaving.
+    """
+    if "OMP_WAIT_POLICY" in os.environ:
+        yield
+        return
+    os.environ["OMP_WAIT_POLICY"] = OMP_WAIT_POLICY
+    try:
+        yield
+    finally:
+        os.environ.pop("OMP_WAIT_POLICY", None)
 
 
 @contextlib.contextmanager
@@ -391,7 +434,7 @@ def fit_tile(plan: Plan, source: Source, locations: NDArray[np.int64]) -> Tile:
     """
     tracks = ("track_id",) if "track_id" in source.id_columns else ()
     tile = discretise(plan, source.read(plan.halo(locations), COLUMNS + tracks), locations)
-    with one_blas_thread():
+    with build_threads():
         tile.mixtures = fit_locations(tile.samples, plan.fit_params, groups=tile.groups)
     tile.samples, tile.groups = [], []
     return tile

@@ -62,8 +62,6 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-import cliffmap.fit.threads  # noqa: F401  (before Numba's first parallel call)
-
 __all__ = ["em_segments"]
 
 _TWO_PI = 2.0 * math.pi

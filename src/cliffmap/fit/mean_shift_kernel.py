@@ -20,8 +20,6 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-import cliffmap.fit.threads  # noqa: F401  (before Numba's first parallel call)
-
 __all__ = ["climb"]
 
 _TWO_PI = 2.0 * math.pi

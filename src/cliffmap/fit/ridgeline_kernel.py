@@ -22,7 +22,6 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-import cliffmap.fit.threads  # noqa: F401  (before Numba's first parallel call)
 from cliffmap.fit.em_kernel import _winding
 
 __all__ = ["ridgeline_unimodal_pairs"]

@@ -1,0 +1,45 @@
+"""Thread settings are the build's, not the import's (issue 11 point 4)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+# run in a fresh interpreter: this test process may have loaded the kernels already
+CHECK = """
+import os
+before = dict(os.environ)
+import cliffmap, cliffmap.fit
+import cliffmap.fit.em_kernel, cliffmap.fit.mean_shift_kernel, cliffmap.fit.ridgeline_kernel
+assert dict(os.environ) == before, set(os.environ.items()) ^ set(before.items())
+
+from cliffmap.build import driver
+seen = []
+fit_many = driver.fit_many
+def recording(*args, **kwargs):
+    seen.append(os.environ.get("OMP_WAIT_POLICY"))
+    return fit_many(*args, **kwargs)
+driver.fit_many = recording
+observations = cliffmap.read(cliffmap.example_path(), format="edinburgh")
+cliffmap.build_map(observations, step=2.0, radius=1.0, bounds=(4, 8, 4, 8))
+assert seen and set(seen) == {EXPECTED}, seen
+# (joblib, which the build imports, sets KMP_* variables of Intel's OpenMP: not ours)
+assert os.environ.get("OMP_WAIT_POLICY") == before.get("OMP_WAIT_POLICY")
+print("ok")
+"""
+
+
+@pytest.mark.parametrize("preset", [None, pytest.param("ACTIVE", marks=pytest.mark.slow)])
+def test_import_leaves_the_environment_and_the_build_restores_it(preset):
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if preset is not None:
+        env["OMP_WAIT_POLICY"] = preset  # the user's own setting wins
+    code = CHECK.replace("EXPECTED", repr(preset or "PASSIVE"))
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
