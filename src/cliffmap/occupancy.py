@@ -205,13 +205,13 @@ class OccupancyGrid:
         states = np.full(occupancy.shape, UNKNOWN, dtype=np.int8)
         states[occupancy > occupied] = OCCUPIED
         states[occupancy < free] = FREE
-        return cls(states, resolution, origin, str(path.resolve()))  # type: ignore[arg-type]
+        return cls(states, resolution, origin, str(path.resolve()))
 
     # ---------------------------------------------------------------- queries
     @property
     def shape(self) -> tuple[int, int]:
         """``(rows, cols)`` of the image."""
-        return self.cells.shape  # type: ignore[return-value]
+        return self.cells.shape
 
     def _cell_coordinates(self, x: ArrayLike, y: ArrayLike) -> tuple[NDArray, NDArray]:
         """Points in the map frame, in cells: ``(u, v)`` from the lower-left corner.
@@ -326,7 +326,7 @@ class OccupancyGrid:
         for other in (np.floor(v - _EDGE), np.floor(v + _EDGE)):
             other = other.astype(np.int64)
             hit |= self._is_wall(other, entered) if transposed else self._is_wall(entered, other)
-        return (hit & valid).any(axis=1)
+        return np.asarray((hit & valid).any(axis=1))
 
     @functools.cached_property
     def _wall_counts(self) -> NDArray[np.int32]:

@@ -156,7 +156,7 @@ def _as_samples(a: ArrayLike, name: str) -> NDArray[np.float64]:
     return arr
 
 
-def _as_periodic(periodic: bool | Sequence[bool], d: int) -> NDArray[np.bool_]:
+def _as_periodic(periodic: bool | Sequence[bool] | NDArray[np.bool_], d: int) -> NDArray[np.bool_]:
     if isinstance(periodic, bool | np.bool_):
         return np.full(d, bool(periodic))
     mask = np.asarray(periodic)
@@ -206,7 +206,7 @@ def _wrap(u: NDArray[np.float64], period: float | NDArray[np.float64]) -> NDArra
 
 
 def default_scale(
-    X: ArrayLike, Y: ArrayLike, periodic: bool | Sequence[bool] = (True, False)
+    X: ArrayLike, Y: ArrayLike, periodic: bool | Sequence[bool] | NDArray[np.bool_] = (True, False)
 ) -> NDArray[np.float64]:
     r"""Per-axis factors that give every axis the spread of the orientation.
 

@@ -83,7 +83,10 @@ class HistogramGrid:
             raise ValueError("bin sizes must be positive and max_speed finite and >= 0")
         n_theta = max(1, round(TWO_PI / theta_bin))
         n_speed = max(1, int(np.floor(max_speed / speed_bin)) + 1)
-        return cls(np.linspace(0.0, TWO_PI, n_theta + 1), speed_bin * np.arange(n_speed + 1))
+        return cls(
+            np.linspace(0.0, TWO_PI, n_theta + 1),
+            np.arange(n_speed + 1, dtype=np.float64) * speed_bin,
+        )
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -75,6 +75,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -448,7 +449,7 @@ def evaluate_day(
     protocol = protocol or Protocol()
     started = time.perf_counter()
     stations = observations.attrs.get("sensor") == "stations"
-    place: dict[str, object] = {"locations": "stations"} if stations else {"step": protocol.step}
+    place: dict[str, Any] = {"locations": "stations"} if stations else {"step": protocol.step}
     options = {
         "radius": protocol.radius,
         "min_observations": protocol.min_observations,

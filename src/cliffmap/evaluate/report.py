@@ -335,11 +335,11 @@ def write_report(
         for spacing in protocol.spacings:
             key = (protocol.protocols[0], spacing)
             wanted = (("sparse", None), ("mc", table_kernel), ("nw", table_kernel))
-            parts = [evaluation.reconstructions.get((*key, m, k)) for m, k in wanted]
-            if all(p is not None for p in parts):
+            sparse, mc, nw = (evaluation.reconstructions.get((*key, m, k)) for m, k in wanted)
+            if sparse is not None and mc is not None and nw is not None:
                 title = f"{day}: rebuilt from a {spacing:g} m sub-grid"
                 path = folder / f"reconstruction_{_slug(spacing)}m.png"
-                figure(path, reconstruction_figure(*parts, title))
+                figure(path, reconstruction_figure(sparse, mc, nw, title))
     report = _report_text(results, evaluations, protocol, tables, table_kernel, notes)
     text(directory / "REPORT.md", report)
     return written

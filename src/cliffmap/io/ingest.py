@@ -105,7 +105,8 @@ class StepMedian:
         values, counts = np.unique(steps[steps > 0], return_counts=True)
         merged, inverse = np.unique(np.concatenate([self._values, values]), return_inverse=True)
         weights = np.concatenate([self._counts, counts])
-        self._values, self._counts = merged, np.bincount(inverse, weights=weights)
+        self._values = merged
+        self._counts = np.bincount(inverse, weights=weights).astype(float, copy=False)
         self._last.update(zip(tracks, last_here, strict=True))
 
     def median(self) -> float:
@@ -276,8 +277,8 @@ def ingest(
         raise InputError(f"chunk_rows must be a positive number of lines, not {chunk_rows}")
     if not (math.isfinite(cell) and cell > 0):
         raise InputError(f"cell must be a positive size in m, not {cell}")
-    paths = [Path(p) for p in paths]
-    options = list(options) if options is not None else [{}] * len(paths)
+    files = [Path(p) for p in paths]
+    options = list(options) if options is not None else [{}] * len(files)
     output = Path(output)
     parent = output.parent if str(output.parent) else Path(".")
     if not parent.is_dir():
@@ -297,10 +298,10 @@ def ingest(
         bar = tqdm(desc="ingesting", unit="obs", disable=not progress, leave=False)
         with bar, contextlib.ExitStack() as stack:
             stack.callback(cells.close)
-            for k, (path, opts) in enumerate(zip(paths, options, strict=True)):
+            for k, (path, opts) in enumerate(zip(files, options, strict=True)):
                 fmt = detect_format(path) if format == "auto" else format
                 session = _ingest_session(
-                    path, fmt, opts, chunk_rows, staging, cells, (k, len(paths) > 1, seq), bar
+                    path, fmt, opts, chunk_rows, staging, cells, (k, len(files) > 1, seq), bar
                 )
                 seq += session["rows"]
                 sessions.append(session)

@@ -92,12 +92,12 @@ class ObservationStore:
     @property
     def extent(self) -> Box:
         """``(x_min, x_max, y_min, y_max)`` of all observations, m."""
-        return tuple(self.metadata["extent"])  # type: ignore[return-value]
+        return tuple(self.metadata["extent"])
 
     @property
     def span(self) -> tuple[float, float]:
         """First and last time of all observations (sessions placed in order), s."""
-        return tuple(self.metadata["span"])  # type: ignore[return-value]
+        return tuple(self.metadata["span"])
 
     def __len__(self) -> int:
         return int(self.metadata["rows"])

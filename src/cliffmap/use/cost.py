@@ -284,6 +284,9 @@ def path_cost(
         max_distance=max_distance,
         use_mixing_factor=use_mixing_factor,
     )
-    sums = [np.bincount(segment, values, minlength=length.size) for values in (d, q, c)]
+    sums = [
+        np.bincount(segment, values, minlength=length.size).astype(float, copy=False)
+        for values in (d, q, c)
+    ]
     w_d, w_q, w_c = weights
     return PathCost(w_d * sums[0] + w_q * sums[1] + w_c * sums[2], *sums)

@@ -41,7 +41,7 @@ import copy
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from cliffmap import swgmm
 from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS, fit_locations
@@ -104,7 +104,7 @@ def _kernel_log_weights(distance: NDArray[np.float64], sigma: float) -> NDArray[
     return -0.5 * (distance / sigma) ** 2
 
 
-def trust_mc(distances: NDArray[np.float64], counts: NDArray[np.float64] | None = None) -> float:
+def trust_mc(distances: NDArray[np.float64], counts: ArrayLike | None = None) -> float:
     """Eq. 15: ``M / Σ (R_i + 1)`` over the distances of the ``M`` draws.
 
     With ``counts``, ``distances[j]`` stands for ``counts[j]`` draws (fractional
@@ -146,7 +146,7 @@ class _Sources:
         out = np.empty((which.size, 2))
         for source in np.unique(which):
             rows = np.flatnonzero(which == source)
-            out[rows], _ = swgmm.sample(rows.size, *self.mixtures[source], random_state=rng)
+            out[rows], _ = swgmm.sample(rows.size, *self.mixtures[int(source)], random_state=rng)
         return out
 
 
@@ -292,11 +292,10 @@ def impute(
         raise InputError("give the dense grid's step", column="step")
     if bounds is None:
         known = sparse.dataset.attrs.get("dense_bounds")
-        bounds = (
-            tuple(float(b) for b in known)
-            if known is not None and len(known) == 4
-            else (sparse.x.min(), sparse.x.max(), sparse.y.min(), sparse.y.max())
-        )
+        corners = known if known is not None and len(known) == 4 else None
+        if corners is None:
+            corners = (sparse.x.min(), sparse.x.max(), sparse.y.min(), sparse.y.max())
+        bounds = (float(corners[0]), float(corners[1]), float(corners[2]), float(corners[3]))
     grid = Grid.regular(bounds, step)
     measured = {
         (round(float(x), 9), round(float(y), 9)): i
@@ -341,6 +340,7 @@ def impute(
             q.append(np.nan)
             tr.append(trust[t])
     attrs = {k: v for k, v in ds.attrs.items() if k not in ("grid_nx", "grid_ny", "dense_bounds")}
+    assert grid.shape is not None  # Grid.regular
     attrs.update(
         step=float(step),
         grid_ny=grid.shape[0],

@@ -414,15 +414,16 @@ def update_details(
             theta, rho, pair_loc, mix, anchor, novelty, max(2, min_observations), params, jobs
         )
         new_mass = anchor[0] * mix.active
-        rows = np.flatnonzero(mix.active.any(axis=1))
+        alive = np.asarray(mix.active.any(axis=1))
+        rows = np.flatnonzero(alive)
         if rows.size:
-            sel = np.flatnonzero(mix.active.any(axis=1)[pair_loc])
+            sel = np.flatnonzero(alive[pair_loc])
             sub, sub_mass, objective = _em(
                 theta[sel],
                 rho[sel],
                 np.searchsorted(rows, pair_loc[sel]),
                 _Mixtures(mix.w[rows], mix.mu[rows], mix.cov[rows]),
-                tuple(a[rows] for a in anchor),
+                (anchor[0][rows], anchor[1][rows], anchor[2][rows]),
                 max_iter=max_iter,
                 tol=tol,
                 reg_covar=reg_covar,
@@ -515,8 +516,8 @@ def _updated_dataset(
     out["mean_speed"] = (("location", "component"), mu[..., 1])
     out["covariance"] = (("location", "component", "i", "j"), cov)
     out[MASS] = (("location", "component"), mass)
-    for name in ds.data_vars:
-        out[name].attrs.update(ds[name].attrs)
+    for var in ds.data_vars:
+        out[var].attrs.update(ds[var].attrs)
     out[MASS].attrs.update({"units": "1", "long_name": "responsibility mass N_j (decayed)"})
     out.attrs.update(
         {

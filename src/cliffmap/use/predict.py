@@ -363,8 +363,7 @@ def rollout(
         xy[:, k, 1] = xy[:, k - 1, 1] + move * np.sin(heading)
         xy[~active, k] = np.nan
     shaped = xy.reshape(len(start), n_samples, n_steps + 1, 2)
-    k = np.arange(n_steps + 1)
-    times = _times(start, k, step)
+    times = _times(start, np.arange(n_steps + 1), step)
     return Rollouts(start["track_id"].to_numpy(), times, shaped, guided.reshape(len(start), -1))
 
 

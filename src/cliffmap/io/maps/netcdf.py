@@ -81,7 +81,7 @@ def read_netcdf(path: Path) -> xr.Dataset:
         ) from None
 
 
-_VARIABLES = {
+_VARIABLES: dict[str, tuple[str, ...]] = {
     "motion_probability": ("location",),
     "observation_ratio": ("location",),
     "trust": ("location",),
@@ -100,7 +100,7 @@ _VARIABLES = {
 
 
 #: Variables a map may have: the sufficient statistic of online updates (:mod:`.use.online`).
-_OPTIONAL_VARIABLES = {"component_mass": ("location", "component")}
+_OPTIONAL_VARIABLES: dict[str, tuple[str, ...]] = {"component_mass": ("location", "component")}
 
 
 def check_layout(ds: xr.Dataset, path: Path) -> None:

@@ -63,7 +63,7 @@ def choice(name: str, value: object, choices: dict[str, T], path: object = None)
             f"unknown {name} {value!r}; choose one of {', '.join(choices)}",
             path,
         )
-    return choices[value]  # type: ignore[index]
+    return choices[value]
 
 
 def finish(

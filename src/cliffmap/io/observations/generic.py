@@ -128,7 +128,8 @@ def read_generic_csv(
         )
     if max_speed is not None:
         max_speed = positive("max_speed", max_speed, path)
-    velocity = [vx, vy] if components else [speed, angle] if polar else []
+    pair = (vx, vy) if components else (speed, angle) if polar else ()
+    velocity = [name for name in pair if name is not None]  # both or neither (_pair)
     text = read_text(
         path, lambda before: column_namer(delimiter or sniff_delimiter(before))(before)
     )
@@ -155,6 +156,8 @@ def read_generic_csv(
         )
         return finish(frame, path, "csv")
     if polar:
+        assert speed is not None  # _pair: both or neither
+        assert angle is not None
         limit = 2 * np.pi / radians
         require(
             np.abs(table[angle].to_numpy()) <= limit,

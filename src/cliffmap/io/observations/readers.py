@@ -11,7 +11,7 @@ is an :class:`~cliffmap.errors.InputError` naming the file, row and column.
 from __future__ import annotations
 
 import inspect
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -324,7 +324,7 @@ def read_station(
     return finish(frame, path, "station", sensor="stations", dequantized=dither)
 
 
-_READERS = {
+_READERS: dict[str, Callable[..., pd.DataFrame]] = {
     "csv": read_generic_csv,
     "edinburgh": read_edinburgh,
     "atc": read_atc,

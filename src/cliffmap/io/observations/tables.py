@@ -98,7 +98,7 @@ def column_namer(
     def column_at(before: str) -> str:
         if layouts is None:
             header = before.partition("\n")[0]
-            names = [name.strip() for name in split_line(header, delimiter)]
+            names: Sequence[str] = [name.strip() for name in split_line(header, delimiter)]
         else:
             names = pick_layout(first_line(before), layouts, delimiter)
         return field_column(before[before.rfind("\n") + 1 :], names, delimiter)
