@@ -25,6 +25,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
+from matplotlib.collections import PathCollection, QuadMesh
 from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
@@ -217,6 +218,7 @@ def plot_values(
     ax = _axes(ax)
     p = np.asarray(values, dtype=float)
     shape = cliffmap.grid_shape
+    mesh: QuadMesh | PathCollection
     if shape is not None:
         mesh = ax.pcolormesh(
             cliffmap.x.reshape(shape),

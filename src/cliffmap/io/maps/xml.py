@@ -274,8 +274,9 @@ class _Document:
     root: ET.Element
     lines: dict[ET.Element, int]
 
-    def error(self, element: ET.Element, message: str) -> MapFormatError:
-        return MapFormatError(message, self.path, self.lines.get(element))
+    def error(self, element: ET.Element | None, message: str) -> MapFormatError:
+        row = None if element is None else self.lines.get(element)
+        return MapFormatError(message, self.path, row)
 
     def child(self, parent: ET.Element, tag: str, where: str) -> ET.Element:
         found = parent.find(tag)
@@ -347,7 +348,7 @@ def _read_parameters(doc: _Document, root: ET.Element) -> dict[str, Any]:
     attrs: dict[str, Any] = {}
     for tag, key in (("step", "step"), ("radious", "radius")):
         value = doc.number(params, tag, "<parameters>")
-        if params.find(tag).get("assumed") != "true":
+        if doc.child(params, tag, "<parameters>").get("assumed") != "true":
             attrs[key] = value
     if params.find("wind") is not None:
         attrs["wind"] = doc.number(params, "wind", "<parameters>", int)
