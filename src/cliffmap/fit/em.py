@@ -119,7 +119,7 @@ class Mixtures:
             self.weights.copy(), self.means.copy(), self.covariances.copy(), self.size.copy()
         )
 
-    def get(self, i: int) -> tuple[NDArray, NDArray, NDArray]:
+    def get(self, i: int | np.integer) -> tuple[NDArray, NDArray, NDArray]:
         """Location ``i``'s mixture, unpadded."""
         j = self.size[i]
         return self.weights[i, :j], self.means[i, :j], self.covariances[i, :j]
@@ -223,11 +223,14 @@ def expectation_maximisation_many(
         for a in (mix.weights, mix.means, mix.covariances, mix.size)
     )
     n_loc, n_comp = w.shape
+    anchors: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
     if anchor_mass is None:
         anchors = np.zeros((n_loc, n_comp)), np.zeros((n_loc, n_comp, 2)), np.zeros(cov.shape)
     else:
-        anchors = tuple(
-            np.array(a, dtype=float, order="C") for a in (anchor_mass, anchor_mean, anchor_scatter)
+        anchors = (
+            np.array(anchor_mass, dtype=float, order="C"),
+            np.array(anchor_mean, dtype=float, order="C"),
+            np.array(anchor_scatter, dtype=float, order="C"),
         )
     if mass is None:
         mass = np.empty((n_loc, n_comp))

@@ -19,7 +19,7 @@ import inspect
 import numbers
 import sys
 import warnings
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -295,7 +295,11 @@ class SWGMM:
         def number(name: str, low: float, high: float = np.inf, *, integer: bool = False) -> None:
             value = p[name]
             kind = numbers.Integral if integer else numbers.Real
-            if isinstance(value, bool) or not isinstance(value, kind) or not low <= value <= high:
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, kind)
+                or not low <= cast(float, value) <= high
+            ):
                 what = "an integer" if integer else "a number"
                 raise ValueError(f"SWGMM {name} must be {what} in [{low}, {high}], not {value!r}")
 

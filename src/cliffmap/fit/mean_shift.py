@@ -31,6 +31,8 @@ neither wrap θ nor use a per-axis bandwidth.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -85,7 +87,7 @@ def summarise(
     rho: NDArray[np.float64],
     weights: NDArray[np.float64],
     cell: NDArray[np.float64],
-) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64], NDArray[Any]]:
     """Group observations by cells of size ``cell = (c_θ, c_ρ)`` on the cylinder.
 
     Returns the cell of each observation, and for each occupied cell the
@@ -105,7 +107,7 @@ def circular_mean_by(
     theta: NDArray[np.float64],
     weights: NDArray[np.float64],
     group: NDArray[np.int64],
-    total: NDArray[np.float64],
+    total: NDArray[np.floating] | NDArray[np.integer],
 ) -> NDArray[np.float64]:
     """Weighted circular mean of ``theta`` within each ``group`` (0..G-1)."""
     c = np.bincount(group, weights=weights * np.cos(theta)) / total
