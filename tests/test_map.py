@@ -71,6 +71,7 @@ def test_two_speeds_along_one_line(rng):
     np.testing.assert_allclose(angle_difference(means[:, 0], 0.0), 0.0, atol=0.05)
 
 
+@pytest.mark.slow
 def test_map_is_identical_for_any_number_of_jobs(rng):
     obs = _crossing(rng, people=6)
     one = build_map(obs, step=1.0, radius=0.75, jobs=1)

@@ -8,14 +8,20 @@ import sys
 
 import pytest
 
-# run in a fresh interpreter: this test process may have loaded the kernels already
-CHECK = """
+# fresh interpreters: this test process may have loaded the kernels already
+IMPORT = """
 import os
 before = dict(os.environ)
 import cliffmap, cliffmap.fit
 import cliffmap.fit.em_kernel, cliffmap.fit.mean_shift_kernel, cliffmap.fit.ridgeline_kernel
 assert dict(os.environ) == before, set(os.environ.items()) ^ set(before.items())
+print("ok")
+"""
 
+BUILD = """
+import os
+before = os.environ.get("OMP_WAIT_POLICY")
+import cliffmap
 from cliffmap.build import driver
 seen = []
 fit_many = driver.fit_many
@@ -27,19 +33,28 @@ observations = cliffmap.read(cliffmap.example_path(), format="edinburgh")
 cliffmap.build_map(observations, step=2.0, radius=1.0, bounds=(4, 8, 4, 8))
 assert seen and set(seen) == {EXPECTED}, seen
 # (joblib, which the build imports, sets KMP_* variables of Intel's OpenMP: not ours)
-assert os.environ.get("OMP_WAIT_POLICY") == before.get("OMP_WAIT_POLICY")
+assert os.environ.get("OMP_WAIT_POLICY") == before
 print("ok")
 """
 
 
-@pytest.mark.parametrize("preset", [None, pytest.param("ACTIVE", marks=pytest.mark.slow)])
-def test_import_leaves_the_environment_and_the_build_restores_it(preset):
+def _run(code: str, preset: str | None = None) -> None:
     env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
     if preset is not None:
-        env["OMP_WAIT_POLICY"] = preset  # the user's own setting wins
-    code = CHECK.replace("EXPECTED", repr(preset or "PASSIVE"))
+        env["OMP_WAIT_POLICY"] = preset
     out = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def test_importing_the_fit_leaves_the_environment_unchanged():
+    _run(IMPORT)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", [None, "ACTIVE"])
+def test_a_build_sleeps_idle_openmp_threads_and_restores_the_environment(preset):
+    """PASSIVE for the build's fits unless the user set a value (which wins); then as before."""
+    _run(BUILD.replace("EXPECTED", repr(preset or "PASSIVE")), preset)
