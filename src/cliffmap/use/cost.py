@@ -69,20 +69,21 @@ __all__ = ["PathCost", "cell_size", "flow_cost", "mahalanobis", "path_cost"]
 def cell_size(cliffmap: CliffMap) -> float:
     """The side of a location's cell, m: the map's grid ``step``.
 
-    A map without one (read from CSV) gets the median distance from a location
-    to its nearest neighbour; a single location without a step, its radius
-    (NaN if it has none: then every point is in its cell).
+    A map without one (read from CSV, or built on explicit locations, whose
+    ``step`` is NaN) gets the median distance from a location to its nearest
+    neighbour; a single location without a step, its radius (NaN if it has
+    none: then every point is in its cell).
 
     Parameters
     ----------
     cliffmap : CliffMap
         The map.
     """
-    attrs = cliffmap.dataset.attrs
-    if "step" in attrs:
-        return float(attrs["step"])
+    step = cliffmap.step
+    if step is not None:
+        return step
     if cliffmap.n_locations < 2:
-        return float(attrs.get("radius", np.nan))
+        return float(cliffmap.dataset.attrs.get("radius", np.nan))
     return median_spacing(cliffmap.x, cliffmap.y)
 
 
@@ -291,6 +292,9 @@ def path_cost(
         max_distance=max_distance,
         use_mixing_factor=use_mixing_factor,
     )
-    sums = [np.bincount(segment, values, minlength=length.size) for values in (d, q, c)]
+    sums = [
+        np.bincount(segment, values, minlength=length.size).astype(float, copy=False)
+        for values in (d, q, c)
+    ]
     w_d, w_q, w_c = weights
     return PathCost(w_d * sums[0] + w_q * sums[1] + w_c * sums[2], *sums)
