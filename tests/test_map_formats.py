@@ -159,9 +159,11 @@ def test_xml_is_what_cliffmap_ros_reads(sample_map, tmp_path):
     locations = root.find("locations")
     assert not locations.attrib  # ptree would read an attribute as a location
     assert {c.tag for c in locations} == {"location"}
-    assert [int(loc.find("id").text) for loc in locations] == [1, 2, 3, 4, 5]  # 1-based
+    # the full 3 x 2 grid, row by row, 1-based; (1.0, 0.5) has no location: an empty filler
+    assert [int(loc.find("id").text) for loc in locations] == [1, 2, 3, 4, 5, 6]
+    assert [loc.get("filler") for loc in locations] == [None] * 5 + ["true"]
     sizes = [len(loc.findall("distribution")) for loc in locations]
-    assert sizes == sample_map.dataset["n_components"].to_numpy().tolist()
+    assert sizes == sample_map.dataset["n_components"].to_numpy().tolist() + [0]
     for loc in locations:
         assert [c.tag for c in loc][:4] == ["id", "pose", "p", "q"]
         for dist in loc.findall("distribution"):

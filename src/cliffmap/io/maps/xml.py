@@ -44,6 +44,21 @@ What ``cliffmap_server`` reads, from ``CLiFFMap::readFromXML`` in
   ``V = [heading, speed]``: the (θ, ρ) order, as ours.  The heading enters
   through ``atan2(sin th, cos th)``.  Other elements (MATLAB's ``<Cluster>``)
   are ignored.
+* ``organizeAsGrid`` puts each location at ``row * columns + column``
+  (``row = round((y - y_min) / step)``, x fastest).  The 2019 reader
+  (commit 27d004d) gives up unless the file has exactly ``rows * columns``
+  locations ("Error in number of locations. We thought it was 725, but it
+  was 309"); the current one accepts fewer but leaves the unfilled cells
+  default-constructed (position (0, 0), id 0), and ``atId(id)`` is
+  ``locations_[id - 1]`` of the organised grid.  So we write the full grid,
+  as MATLAB's ``SaveXML`` does (its ``Batches`` cover every cell): one
+  ``<location>`` per cell in that order, ids 1..rows·columns, and for a cell
+  the map has no location for, an empty ``<location filler="true">`` with
+  its id, the cell's pose and ``p``/``q`` unknown (below); our reader skips
+  fillers (their number goes to ``attrs["filler_locations"]``).
+  ``tests/cliffmap_ros_rules.py`` applies these rules independently.
+* The reader of early 2019 (commit d95dee2) requires ``<p>`` and ``<q>`` in
+  every location and throws on one that is not a number.
 * Numbers are parsed by ``std::istream >> double``, which refuses ``nan``
   and ``inf``: those never appear where the ROS reader looks.
 
@@ -76,6 +91,7 @@ are as in :func:`cliffmap.io.maps.csv.read_csv`.
 from __future__ import annotations
 
 import os
+import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -97,10 +113,11 @@ from cliffmap.io.maps.csv import (
     format_number,
     pq_out_of_range,
 )
+from cliffmap.grid import MAX_LOCATIONS
 from cliffmap.map import CliffMap
 from cliffmap.swgmm import winding_range
 
-__all__ = ["read_xml", "write_xml"]
+__all__ = ["GridLayout", "grid_layout", "read_xml", "write_xml"]
 
 #: Where each component parameter lives inside ``<distribution>``.
 _ELEMENT = {
@@ -192,14 +209,14 @@ def _distribution_element(comps: Components, k: int) -> ET.Element:
 
 
 def _location_element(
-    per_loc: dict[str, NDArray], i: int, comps: Components, ks: range
+    per_loc: dict[str, NDArray], i: int, index: int, comps: Components, ks: range
 ) -> ET.Element:
     attributes = {
         name: (str(int(per_loc[name][i])) if kind is int else format_number(per_loc[name][i]))
         for name, kind in _LOCATION_ATTRIBUTES.items()
     }
     element = ET.Element("location", attributes)
-    _text(element, "id", str(i + 1))
+    _text(element, "id", str(index + 1))
     pose = ET.SubElement(element, "pose")
     _text(pose, "x", format_number(per_loc["x"][i]))
     _text(pose, "y", format_number(per_loc["y"][i]))
@@ -213,6 +230,66 @@ def _location_element(
     return element
 
 
+def _round_half_away(values: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``std::round``: halves away from zero (NumPy's ``round`` goes to even)."""
+    return np.sign(values) * np.floor(np.abs(values) + 0.5)
+
+
+@dataclass(frozen=True)
+class GridLayout:
+    """Where ``organizeAsGrid`` of cliffmap_ros puts each location (module docstring).
+
+    Attributes
+    ----------
+    columns, rows : int
+        ``round((x_max - x_min) / step) + 1`` and the same in y.
+    cell : ndarray of int, shape (L,)
+        ``row * columns + column`` of each of the map's locations, or None
+        when two locations fall into one cell (the reader would overwrite
+        one with the other): the map is then written as it is.
+    """
+
+    columns: int
+    rows: int
+    x_min: float
+    y_min: float
+    step: float
+    cell: NDArray[np.int64] | None
+
+    @property
+    def full(self) -> bool:
+        """Whether the full grid is written (every cell, fillers where no location is)."""
+        return self.cell is not None
+
+
+def grid_layout(x: NDArray[np.float64], y: NDArray[np.float64], step: float) -> GridLayout:
+    """The grid cliffmap_ros derives from the parameters we write, and each location's cell."""
+    if x.size == 0:
+        return GridLayout(0, 0, 0.0, 0.0, step, np.empty(0, dtype=np.int64))
+    x_min, y_min = float(x.min()), float(y.min())
+    columns = int(_round_half_away(np.array([(x.max() - x_min) / step]))[0]) + 1
+    rows = int(_round_half_away(np.array([(y.max() - y_min) / step]))[0]) + 1
+    col = _round_half_away((x - x_min) / step).astype(np.int64)
+    row = _round_half_away((y - y_min) / step).astype(np.int64)
+    cell = row * columns + col
+    distinct = np.unique(cell).size == cell.size
+    fits = columns * rows <= MAX_LOCATIONS
+    return GridLayout(columns, rows, x_min, y_min, step, cell if distinct and fits else None)
+
+
+def _filler_element(layout: GridLayout, index: int) -> ET.Element:
+    """An empty grid cell: id, pose at the cell centre, p and q unknown, no distribution."""
+    element = ET.Element("location", {"filler": "true"})
+    _text(element, "id", str(index + 1))
+    pose = ET.SubElement(element, "pose")
+    row, col = divmod(index, layout.columns)
+    _text(pose, "x", format_number(layout.x_min + col * layout.step))
+    _text(pose, "y", format_number(layout.y_min + row * layout.step))
+    for tag in ("p", "q"):
+        _text(element, tag, "1.0").set("unknown", "true")
+    return element
+
+
 def _map_element(cliffmap: CliffMap, comps: Components) -> ET.Element:
     ds = cliffmap.dataset
     root = ET.Element(
@@ -223,14 +300,32 @@ def _map_element(cliffmap: CliffMap, comps: Components) -> ET.Element:
             "pq_semantics": str(ds.attrs.get("pq_semantics", PQ_PAPER)),
         },
     )
-    root.append(_parameters_element(cliffmap, comps))
+    parameters = _parameters_element(cliffmap, comps)
+    layout = grid_layout(cliffmap.x, cliffmap.y, float(parameters.find("step").text))
+    if not layout.full:
+        root.set("grid", "none")  # ours only; cliffmap_ros reads no <map> attribute
+        warnings.warn(
+            "XML export: two locations fall into one cell of the grid cliffmap_ros builds "
+            f"from step {layout.step!r}; the locations are written as they are, which "
+            "cliffmap_ros's organizeAsGrid cannot arrange",
+            stacklevel=3,
+        )
+    root.append(parameters)
     locations = ET.SubElement(root, "locations")
     names = ["x", "y", "motion_probability", "observation_ratio", *_LOCATION_ATTRIBUTES]
     per_loc = {name: ds[name].to_numpy() for name in names}
     bounds = np.searchsorted(comps.owner, np.arange(cliffmap.n_locations + 1))
-    for i in range(cliffmap.n_locations):
-        ks = range(bounds[i], bounds[i + 1])
-        locations.append(_location_element(per_loc, i, comps, ks))
+
+    def location(i: int, index: int) -> ET.Element:
+        return _location_element(per_loc, i, index, comps, range(bounds[i], bounds[i + 1]))
+
+    if layout.cell is None:
+        locations.extend(location(i, i) for i in range(cliffmap.n_locations))
+        return root
+    at_cell = np.full(layout.columns * layout.rows, -1, dtype=np.int64)
+    at_cell[layout.cell] = np.arange(cliffmap.n_locations)
+    for index, i in enumerate(at_cell.tolist()):
+        locations.append(location(i, index) if i >= 0 else _filler_element(layout, index))
     return root
 
 
@@ -238,7 +333,14 @@ def write_xml(cliffmap: CliffMap, path: str | os.PathLike[str]) -> Path:
     """Write a map as CLiFF-map XML (module docstring), atomically.
 
     Every location is written, with one ``<distribution>`` per component (none
-    for a location without a mixture).
+    for a location without a mixture), on the full grid cliffmap_ros builds
+    from the parameters: one ``<location>`` per cell, row by row from
+    ``(x_min, y_min)`` (x fastest), ``<id>`` = position in that order + 1,
+    and an empty ``<location filler="true">`` (id, pose, p and q unknown) in
+    a cell the map has no location for (a sparse map, e.g. one read from
+    CSV).  A map two of whose locations fall into one cell (stations closer
+    than ``step``) is written location by location, with ``grid="none"`` on
+    ``<map>`` and a :class:`UserWarning`.
 
     Parameters
     ----------
@@ -447,7 +549,7 @@ def read_xml(
     Returns
     -------
     CliffMap
-        Locations in file order, θ wrapped to [0, 2π).  ``attrs`` has
+        Locations in file order (fillers skipped), θ wrapped to [0, 2π).  ``attrs`` has
         ``step``, ``radius`` (unless marked assumed), ``wind``,
         ``input_format`` (``"xml"``), ``source``, ``pq_semantics``,
         ``dropped_components``, ``renormalized_locations`` and, for MATLAB
@@ -465,7 +567,9 @@ def read_xml(
         raise doc.error(root, f"the root element is <{root.tag}>, not <map>")
     attrs = _read_parameters(doc, root)
     parsed = _Parsed()
-    for i, element in enumerate(doc.child(root, "locations", "<map>").findall("location")):
+    elements = doc.child(root, "locations", "<map>").findall("location")
+    fillers = [e for e in elements if e.get("filler") == "true"]
+    for i, element in enumerate(e for e in elements if e.get("filler") != "true"):
         _read_location(doc, element, i, parsed)
 
     def error_at(k: int, field: str, message: str) -> MapFormatError:
@@ -480,6 +584,7 @@ def read_xml(
             "source": str(doc.path),
             "pq_semantics": _pq_semantics(root),
             "ignored_sparse_locations": 0 if sparse is None else len(sparse.findall("location")),
+            "filler_locations": len(fillers),
         }
     )
     locations = {key: np.asarray(value) for key, value in parsed.locations.items()}
