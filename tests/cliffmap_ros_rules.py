@@ -186,6 +186,8 @@ def read(path: str | Path, version: str = "current") -> Read:
     out = Read(version, value["x_min"], value["y_min"], value["x_max"], value["y_max"],
                value["radious"], step, columns, rows, locations, False, messages)
     size = rows * columns
+    if size > 10**7:
+        raise RuleViolation(f"a {columns} x {rows} grid: organizeAsGrid would allocate {size} cells")
     if size != len(locations):
         messages.append(
             "[CLiFFMap] Error in number of locations. We thought it was "

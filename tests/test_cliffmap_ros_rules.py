@@ -145,3 +145,20 @@ def test_stations_in_one_cell_are_written_as_they_are_with_a_warning(tmp_path):
     assert root.get("grid") == "none"
     assert len(root.findall("locations/location")) == 3
     assert read_xml(path).n_locations == 3
+
+
+@pytest.mark.parametrize("version", ros.VERSIONS)
+def test_a_station_map_gets_a_step_with_a_cell_per_station(version, tmp_path):
+    rng = np.random.default_rng(5)  # 12 anemometers, roughly every 0.66 m, not on a lattice
+    gx, gy = np.meshgrid(np.arange(4) * 0.66, np.arange(3) * 0.66)
+    x, y = gx.ravel() + rng.uniform(-0.08, 0.08, 12), gy.ravel() + rng.uniform(-0.08, 0.08, 12)
+    cmap = CliffMap.from_components(
+        x, y, [[1.0]] * 12, [[[0.5, 1.0]]] * 12, [[np.diag([0.1, 0.1])]] * 12,
+        [0.5] * 12, [1.0] * 12, attrs={"radius": 0.5},
+    )
+    path = write_xml(cmap, tmp_path / "map.xml")
+    step = ET.parse(path).getroot().find("parameters/step")
+    assert step.get("assumed") == "true" and 0.3 < float(step.text) < 0.7
+    read = ros.check(path, version)
+    for i in range(12):
+        assert read.at_xy(x[i], y[i]).position == (x[i], y[i])

@@ -178,7 +178,9 @@ def test_xml_marks_guessed_step_and_radius(sample_map, tmp_path):
     xml_path = write_xml(csv_map, tmp_path / "map.xml")
     params = ET.parse(xml_path).getroot().find("parameters")
     assert params.find("step").get("assumed") == "true"
-    assert float(params.find("step").text) == pytest.approx(0.2)  # smallest spacing (0.3 - 0.1)
+    # not on the lattice of the smallest spacing (0.2: x = 0.3 is not 0 + k 0.2), so the median
+    # distance to the nearest neighbour, 0.4, with which no two locations share a cell
+    assert float(params.find("step").text) == pytest.approx(0.4)
     assert params.find("radious").text == params.find("step").text
     assert "step" not in read_xml(xml_path).dataset.attrs
 

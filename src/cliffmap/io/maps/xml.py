@@ -71,8 +71,11 @@ extra information goes into attributes, which the ROS reader ignores: on
 ``<map>``, ``generator`` and ``pq_semantics`` (what p and q mean); on
 ``<location>``, ``trust``, ``n_observations``, ``n_moving``,
 ``observed_time``, ``motion_time``; and ``assumed="true"`` on a ``step`` or
-``radious`` that the map did not record (a map read from CSV): ``step`` is
-then the smallest spacing of the coordinates and ``radious`` equals it.
+``radious`` that the map did not record (a map read from CSV or built at
+stations): ``step`` is then the smallest spacing of the coordinates if they
+lie on that lattice, else (stations) about the median distance between
+neighbours, small enough that every station has a cell of its own; ``radious``
+equals it.
 ``wind`` is ``attrs["wind"]`` if the map has one, else the largest winding
 range our density uses for the widest component
 (:func:`cliffmap.swgmm.winding_range`), else 1 as in the MATLAB code.
@@ -113,7 +116,7 @@ from cliffmap.io.maps.csv import (
     format_number,
     pq_out_of_range,
 )
-from cliffmap.grid import MAX_LOCATIONS
+from cliffmap.grid import MAX_LOCATIONS, median_spacing
 from cliffmap.map import CliffMap
 from cliffmap.swgmm import winding_range
 
@@ -163,9 +166,27 @@ def _finite(value: Any) -> float | None:
 
 
 def _grid_step(x: NDArray[np.float64], y: NDArray[np.float64]) -> float | None:
-    """The smallest positive spacing of the x and y coordinates."""
+    """A grid step for a map that recorded none (read from CSV, or built at stations).
+
+    The smallest positive spacing of the x and y coordinates if every location
+    is on that lattice (a regular map read from CSV); else (stations) the
+    median distance to the nearest other location, shrunk by 0.8 until no two
+    locations share a cell of the grid cliffmap_ros builds, so that its
+    nearest-cell look-up finds each station.
+    """
     gaps = np.concatenate([np.diff(np.unique(x)), np.diff(np.unique(y))])
-    return float(gaps.min()) if gaps.size else None
+    if not gaps.size:
+        return None
+    lattice = float(gaps.min())
+    offsets = np.concatenate([(x - x.min()) / lattice, (y - y.min()) / lattice])
+    if np.all(np.abs(offsets - np.round(offsets)) < 1e-6):
+        return lattice
+    step = median_spacing(x, y)
+    for _ in range(20):
+        if grid_layout(x, y, step).full:
+            return step
+        step *= 0.8
+    return lattice
 
 
 def _wind(attrs: dict[str, Any], comps: Components) -> int:
