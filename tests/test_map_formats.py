@@ -15,6 +15,7 @@ import cliffmap.io.maps.csv as map_csv
 import cliffmap.io.maps.xml as map_xml
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.io.maps.csv import read_csv, write_csv
+from cliffmap.io.maps.netcdf import load
 from cliffmap.io.maps.xml import read_xml, write_xml
 from cliffmap.map import CliffMap
 
@@ -97,8 +98,51 @@ def test_csv_round_trip_is_exact_for_locations_with_components(sample_map, tmp_p
     _assert_same(
         sample_map.__class__(sample_map.dataset.isel(location=fitted)),
         back,
-        COMPONENT_VARIABLES + LOCATION_VARIABLES,
+        COMPONENT_VARIABLES + ("x", "y", "motion_probability"),
     )
+    assert np.isnan(back.dataset["observation_ratio"]).all()  # q̄ is not in the CSV
+    counts = sample_map.dataset["n_observations"].to_numpy()
+    assert back.dataset["observation_share"].to_numpy().tolist() == (
+        counts[fitted] / counts.max()
+    ).tolist()
+
+
+def test_csv_column_11_is_observation_count_over_max_count(sample_map, tmp_path):
+    table = pd.read_csv(write_csv(sample_map, tmp_path / "map.csv"), header=None).to_numpy()
+    counts = dict(zip(zip(sample_map.x, sample_map.y), sample_map.dataset["n_observations"].values))
+    largest = max(counts.values())  # 77, at (0.0, 0.5)
+    for row in table:
+        assert row[10] == counts[(row[0], row[1])] / largest
+    assert table[:, 10].max() == 1.0
+    # q̄ (here 0.0 at the most observed location) stays in the netCDF only
+    assert float(sample_map.dataset["observation_ratio"][3]) == 0.0
+
+
+def test_csv_column_11_makes_cliff_lhmp_pick_the_most_observed_location(tmp_path):
+    # CLiFF-LHMP trajectory_predictor._find_near_high_observed_SWGMM_in_cliffmap, its rule:
+    # among the rows within the radius, the one with the largest column 11 (first on ties)
+    def lhmp_pick(table, point, radius):
+        near = np.flatnonzero(np.sum((table[:, 0:2] - point) ** 2, axis=1) < radius)
+        best = None
+        for index in near:
+            if best is None or table[index, 10] > table[best, 10]:
+                best = index
+        return tuple(table[best, 0:2])
+
+    cmap = CliffMap.from_components(
+        [0.0, 1.0, 2.0], [0.0, 0.0, 0.0], [[1.0]] * 3, [[[0.0, 1.0]], [[1.0, 1.0]], [[2.0, 1.0]]],
+        [[np.diag([0.1, 0.1])]] * 3, [0.5] * 3, [1.0] * 3,  # a fixed camera: q̄ = 1 everywhere
+        n_observations=[5, 40, 12], attrs={"step": 1.0},
+    )
+    table = pd.read_csv(write_csv(cmap, tmp_path / "map.csv"), header=None).to_numpy()
+    assert lhmp_pick(table, np.array([0.4, 0.0]), 1.0) == (1.0, 0.0)  # 40 > 5, not file order
+    assert table[:, 10].tolist() == [5 / 40, 1.0, 12 / 40]
+    back = read_csv(tmp_path / "map.csv")  # read back, written again: the same column
+    assert write_csv(back, tmp_path / "again.csv").read_bytes() == (tmp_path / "map.csv").read_bytes()
+    back.save(tmp_path / "map.nc")
+    assert load(tmp_path / "map.nc").dataset["observation_share"].values.tolist() == [
+        5 / 40, 1.0, 12 / 40
+    ]
 
 
 def test_csv_loses_locations_without_components(sample_map, tmp_path):
@@ -248,7 +292,9 @@ def test_lhmp_known_row_and_renormalisation():
     assert means.tolist() == [[3.9736, 0.9864]]
     assert covs.tolist() == [[[0.13359, 0.17457], [0.17457, 1.1367]]]
     assert float(raw.dataset["motion_probability"][0]) == 1.0
-    assert float(raw.dataset["observation_ratio"][0]) == 0.086957
+    # column 11 is CLiFF-LHMP's count / max count, not q̄ (6 / 69 here)
+    assert float(raw.dataset["observation_share"][0]) == 0.086957
+    assert np.isnan(raw.dataset["observation_ratio"]).all()
     normalized = read_csv(path, layout="auto", invalid="drop")
     assert normalized.mixture(0)[0].tolist() == [1.0]
     assert normalized.dataset.attrs["renormalized_locations"] > 0

@@ -260,8 +260,10 @@ class _Sampler:
         ds = cliffmap.dataset
         self.fitted = np.flatnonzero(ds["n_components"].to_numpy() > 0)
         self.tree = cKDTree(np.column_stack([cliffmap.x[self.fitted], cliffmap.y[self.fitted]]))
-        q = ds["observation_ratio"].to_numpy()[self.fitted]
-        self.q = np.nan_to_num(q, nan=1.0)
+        # what CLiFF-LHMP ranks by: column 11 of a CSV map (the observation share) if the map
+        # was read from one, else q̄
+        name = "observation_share" if "observation_share" in ds.variables else "observation_ratio"
+        self.q = np.nan_to_num(ds[name].to_numpy()[self.fitted], nan=1.0)
 
     def locations(self, xy: NDArray[np.float64]) -> NDArray[np.int64]:
         """Per point, the fitted location within the radius of highest q̄ (ties: nearest), or -1."""

@@ -12,7 +12,7 @@ col   name        meaning
 5–8   cov         Σθθ, Σθρ, Σρθ, Σρρ
 9     weight      mixing factor π
 10    p           motion probability p̄
-11    q           observation ratio q̄
+11    share       the location's observation count / the map's largest count
 ====  ==========  =================================================================
 
 :func:`write_csv` writes every float with :func:`repr` (the shortest string
@@ -22,13 +22,25 @@ components, nor for trust, counts or times: those are **not written**, and a
 map read back holds only the locations that had a mixture.  An unknown p̄ or
 q̄ is written ``nan`` and read back as NaN.
 
-What p and q mean (DESIGN.md §3).  Files written by :func:`write_csv` hold the
-paper's p̄ = T_m / T_o and q̄ = T_o / T_t (Kucner et al. 2017, eqs. 6–7).  The
-CLiFF-LHMP reference maps hold other quantities in the same columns: column 10
-("motion_ratio") is 1 on every row and column 11 ("observation_ratio") is a
-count normalised by its maximum (the largest value is exactly 1).  A file does
-not say which it is, so the map read from a ``"lhmp"`` file says both in
-``attrs["pq_semantics"]``.
+What columns 10 and 11 mean (DESIGN.md §3).  Column 10 of a file written by
+:func:`write_csv` is the paper's p̄ = T_m / T_o (Kucner et al. 2017, eq. 6);
+the CLiFF-LHMP reference maps hold 1 there ("motion_ratio").  Column 11 is
+what CLiFF-LHMP's predictor uses it for: ``TrajectoryPredictor.
+_find_near_high_observed_SWGMM_in_cliffmap`` (``trajectory_predictor.py``,
+commit ade62f9) takes, among the rows within the sampling radius, the one with
+the largest ``cliff_map[index, 10]`` and samples from that row's location;
+its own maps hold there ("observation_ratio") an observation count divided by
+the largest count (the smallest values are k / 69 on THÖR1, k / 3 of
+1/4764.6 on ATC).  With q̄ there (1.0 everywhere for a fixed camera) it picks
+the first location in file order.  So :func:`write_csv` writes the
+**observation share** ``n_observations / max(n_observations)`` over the
+map's locations (:func:`observation_share`), and keeps q̄ only in the
+netCDF.  The format has no place to say so: CLiFF-LHMP reads it with
+``pandas.read_csv(header=None)`` and no comment character, so a header or a
+``#`` line would be read as a row of data.  Reading a ``"lhmp"`` file,
+column 10 becomes ``motion_probability``, column 11 the per-location variable
+``observation_share``, and q̄ (``observation_ratio``) is NaN: unknown;
+``attrs["pq_semantics"]`` says so.
 
 Reference layouts read by :func:`read_csv`:
 
@@ -93,7 +105,7 @@ from cliffmap.errors import InputError, MapFormatError
 from cliffmap.fileutil import atomic_path
 from cliffmap.map import CliffMap
 
-__all__ = ["LAYOUTS", "Layout", "read_csv", "write_csv"]
+__all__ = ["LAYOUTS", "Layout", "observation_share", "read_csv", "write_csv"]
 
 #: Component parameters, in the order a problem with them is reported.
 #: ``"cov"`` is the covariance as a whole (symmetry, definiteness).
@@ -107,11 +119,18 @@ NORMALIZE_TOLERANCE = 1e-9
 PQ_PAPER = "cliffmap: p = T_m / T_o, q = T_o / T_t (Kucner et al. 2017, eqs. 6-7)"
 
 _PQ_LHMP = (
-    "read from an 11-column CSV, which does not say what p and q are: files written by "
-    "cliffmap.write_csv hold p = T_m / T_o and q = T_o / T_t (Kucner et al. 2017, eqs. 6-7); "
-    "CLiFF-LHMP reference maps hold motion_ratio = 1 under p and observation_ratio = "
-    "count / max count under q"
+    "read from an 11-column CSV: p is column 10 (files written by cliffmap.write_csv: "
+    "p = T_m / T_o, Kucner et al. 2017 eq. 6; CLiFF-LHMP reference maps: motion_ratio = 1); "
+    "q is unknown (NaN); column 11, the observation count / the map's largest count, "
+    "is observation_share"
 )
+
+#: Name and attributes of the per-location variable that holds column 11 read back.
+SHARE_VARIABLE = "observation_share"
+SHARE_ATTRS = {
+    "units": "1",
+    "long_name": "observation count / the map's largest count (CLiFF-LHMP CSV column 11)",
+}
 _PQ_ONLINE = (
     "online-mod CSV: no p or q (NaN); its last column ('motion_ratio') is the cumulative "
     "number of observations within the radius, stored as n_observations"
@@ -405,6 +424,27 @@ def _check_option(name: str, value: str, allowed: Iterable[str]) -> None:
 
 
 # ------------------------------------------------------------------- writing
+def observation_share(cliffmap: CliffMap) -> NDArray[np.float64]:
+    """Column 11 of the CSV: each location's observation count / the map's largest count.
+
+    ``n_observations / max(n_observations)`` over the map's locations, 0 for a
+    location whose count is unknown (-1) when others are known.  A map with no
+    count at all (e.g. read from a CSV or an XML of another tool) gives its
+    ``observation_share`` if it has one (read from a CSV), else q̄ as before.
+    """
+    ds = cliffmap.dataset
+    count = ds["n_observations"].to_numpy()
+    known = count >= 0
+    if known.any():
+        largest = count[known].max()
+        if largest > 0:
+            return np.where(known, count / largest, 0.0)
+        return np.zeros(count.size)
+    if SHARE_VARIABLE in ds.variables:
+        return ds[SHARE_VARIABLE].to_numpy().astype(float)
+    return ds["observation_ratio"].to_numpy().astype(float)
+
+
 def _format_row(values: Iterable[float]) -> str:
     return ",".join(format_number(v) for v in values) + "\n"
 
@@ -413,9 +453,10 @@ def write_csv(cliffmap: CliffMap, path: str | os.PathLike[str]) -> Path:
     """Write a map as an 11-column CSV (module docstring), atomically.
 
     One row per mixture component: ``x, y, theta, rho, cov_tt, cov_tr,
-    cov_rt, cov_rr, weight, p, q``, no header.  Locations without components
-    are not written (the format cannot hold them), nor are trust, counts and
-    times.
+    cov_rt, cov_rr, weight, p, share``, no header: ``share`` is
+    :func:`observation_share`, what CLiFF-LHMP ranks locations by (module
+    docstring), not q̄.  Locations without components are not written (the
+    format cannot hold them), nor are q̄, trust, counts and times.
 
     Parameters
     ----------
@@ -436,7 +477,7 @@ def write_csv(cliffmap: CliffMap, path: str | os.PathLike[str]) -> Path:
     comps, _ = exportable_components(cliffmap)
     ds = cliffmap.dataset
     per_loc = [ds[name].to_numpy()[comps.owner] for name in ("x", "y")]
-    pq = [ds[name].to_numpy()[comps.owner] for name in ("motion_probability", "observation_ratio")]
+    pq = [ds["motion_probability"].to_numpy()[comps.owner], observation_share(cliffmap)[comps.owner]]
     table = np.column_stack(
         [*per_loc, comps.mean, comps.cov.reshape(-1, 4), comps.weight, *pq]
     ).tolist()
@@ -536,9 +577,9 @@ def _group_locations(table: _Table, layout: Layout, path: Path) -> NDArray[np.in
 def _lhmp_locations(
     table: _Table, layout: Layout, owner: NDArray, starts: NDArray, path: Path
 ) -> dict[str, Any]:
-    """p and q of each location: equal on all its rows, in [0, 1] or NaN."""
+    """p and the observation share of each location: equal on all its rows, in [0, 1] or NaN."""
     out = {}
-    for field, key in (("p", "motion_probability"), ("q", "observation_ratio")):
+    for field, key in (("p", "motion_probability"), ("q", SHARE_VARIABLE)):
         col = _column(table, layout, field)
         first = col[starts][owner]
         differs = ~((col == first) | (np.isnan(col) & np.isnan(first)))
@@ -591,7 +632,8 @@ def read_csv(
     Returns
     -------
     CliffMap
-        θ wrapped to [0, 2π); covariances in (θ, ρ) order.  ``attrs`` has
+        θ wrapped to [0, 2π); covariances in (θ, ρ) order.  From a ``"lhmp"``
+        file, q̄ is NaN and column 11 is the variable ``observation_share``.  ``attrs`` has
         ``input_format`` (``"csv-lhmp"`` or ``"csv-online"``), ``source``,
         ``pq_semantics`` (what p and q are), ``dropped_components`` and
         ``renormalized_locations``.
@@ -609,6 +651,7 @@ def read_csv(
     starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
     per_location = _lhmp_locations if chosen.name == "lhmp" else _online_locations
     locations = per_location(table, chosen, owner, starts, path)
+    share = locations.pop(SHARE_VARIABLE, None)
     locations["x"] = _column(table, chosen, "x")[starts]
     locations["y"] = _column(table, chosen, "y")[starts]
     cov = np.stack([_column(table, chosen, name) for name in _COV_FIELDS], axis=1)
@@ -627,6 +670,10 @@ def read_csv(
         "source": str(path),
         "pq_semantics": _PQ_LHMP if chosen.name == "lhmp" else _PQ_ONLINE,
     }
-    return assemble_map(
+    cmap = assemble_map(
         locations, comps, error_at=error_at, invalid=invalid, normalize=normalize, attrs=attrs
     )
+    if share is not None:
+        cmap.dataset[SHARE_VARIABLE] = ("location", share)
+        cmap.dataset[SHARE_VARIABLE].attrs.update(SHARE_ATTRS)
+    return cmap

@@ -96,7 +96,10 @@ _VARIABLES = {
 
 
 #: Variables a map may have: the sufficient statistic of online updates (:mod:`.use.online`).
-_OPTIONAL_VARIABLES = {"component_mass": ("location", "component")}
+_OPTIONAL_VARIABLES = {
+    "component_mass": ("location", "component"),
+    "observation_share": ("location",),  # column 11 of a CSV map read back
+}
 
 
 def check_layout(ds: xr.Dataset, path: Path) -> None:
