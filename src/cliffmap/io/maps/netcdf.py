@@ -2,6 +2,17 @@
 
 The variables and attributes are those of :mod:`cliffmap.map`; :func:`check_layout`
 is the one check a file passes before it is a map.
+
+Every file written follows the CF conventions 1.11 (:func:`cf_attributes`;
+``compliance-checker --test cf:1.11`` reports no issue): the global attributes
+``Conventions``, ``title``, ``history`` (deterministic, no time stamp, so that
+two builds of the same map stay byte-identical), ``references``; the units of
+the global ``step``, ``radius``, ``total_time`` and ``period`` in
+``step_units`` etc.; what the vectors hold (``vector_order``: (θ, ρ)) and how
+they are flattened (``covariance_flattening``, ``location_order``), also on
+the variables; ``source`` (global, and on any variable) holds file names only,
+never a directory.  The in-memory map is not changed, and files written before
+these attributes load as before (nothing here is required on reading).
 """
 
 from __future__ import annotations
@@ -21,7 +32,15 @@ from cliffmap.fileutil import atomic_path
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
 
-__all__ = ["FORMAT_VERSION", "check_layout", "load", "read_netcdf", "write_netcdf"]
+__all__ = [
+    "FORMAT_VERSION",
+    "cf_attributes",
+    "check_layout",
+    "load",
+    "read_netcdf",
+    "strip_cf_attributes",
+    "write_netcdf",
+]
 
 #: Version of the netCDF layout written by this release.  Readers accept
 #: this version and older ones; a newer file is refused with a clear message.
@@ -45,8 +64,129 @@ def load(path: str | os.PathLike[str]) -> CliffMap:
     return CliffMap(ds)
 
 
+CONVENTIONS = "CF-1.11"
+
+REFERENCES = (
+    "T. P. Kucner, M. Magnusson, E. Schaffernicht, V. Hernandez Bennetts, A. J. Lilienthal, "
+    "Enabling Flow Awareness for Mobile Robots in Partially Observable Environments, "
+    "IEEE Robotics and Automation Letters 2(2), 2017 (CLiFF-map)"
+)
+
+VECTOR_ORDER = (
+    "(theta, rho): means are mean_theta (orientation theta, rad, counter-clockwise from +x) "
+    "and mean_speed (speed rho, m s-1); covariance indices i, j = 0: theta, 1: rho"
+)
+
+COVARIANCE_FLATTENING = (
+    "row-major (C order) over (i, j): Sigma_theta_theta, Sigma_theta_rho, Sigma_rho_theta, "
+    "Sigma_rho_rho; the same order as CSV columns 5-8 and XML e_11, e_12, e_21, e_22"
+)
+
+COVARIANCE_COMMENT = (
+    "covariance[location, component, i, j] = Sigma_ij, i, j = 0: theta (rad), 1: rho (m s-1); "
+    "entries in rad2, rad m s-1 and m2 s-2. " + COVARIANCE_FLATTENING
+)
+
+#: Variables whose values are (θ, ρ)-ordered parts of a component.
+_ORDERED = ("mean_theta", "mean_speed", "covariance")
+
+#: Global attributes stating the layout, added on writing.
+LAYOUT_ATTRIBUTES = ("vector_order", "covariance_flattening", "location_order")
+
+#: Units of global attributes (CF has no units for attributes: ``<name>_units``).
+ATTRIBUTE_UNITS = {"step": "m", "radius": "m", "total_time": "s", "period": "s"}
+
+
+def _file_names(value: object) -> str:
+    """``a/b/c.txt;d.csv`` → ``c.txt;d.csv``: no directory of the machine that built the map."""
+    return ";".join(Path(part).name if part else part for part in str(value).split(";"))
+
+
+def _location_order(attrs: dict) -> str:
+    if "grid_nx" in attrs and "grid_ny" in attrs:
+        return (
+            f"row-major regular grid of grid_ny x grid_nx = {attrs['grid_ny']} x "
+            f"{attrs['grid_nx']} from the lower-left corner, x fastest: "
+            "location = row * grid_nx + column"
+        )
+    return "as built: stations, way-points or the locations of an imported map, in their order"
+
+
+def cf_attributes(dataset: xr.Dataset) -> xr.Dataset:
+    """A shallow copy of ``dataset`` with the CF attributes of the module docstring."""
+    ds = dataset.copy(deep=False)
+    attrs = dict(ds.attrs)
+    if "source" in attrs:
+        attrs["source"] = _file_names(attrs["source"])
+    generated = _auto_title_history(attrs)
+    cf = {
+        "Conventions": CONVENTIONS,
+        "title": attrs.get("title") or generated["title"],
+        "history": attrs.get("history") or generated["history"],
+        "references": REFERENCES,
+    }
+    others = {k: v for k, v in attrs.items() if k not in cf}
+    units = {f"{k}_units": u for k, u in ATTRIBUTE_UNITS.items() if k in attrs}
+    layout = {
+        "vector_order": VECTOR_ORDER,
+        "covariance_flattening": COVARIANCE_FLATTENING,
+        "location_order": _location_order(attrs),
+    }
+    ds.attrs = {**cf, **others, **units, **layout}
+    for name, var in ds.variables.items():
+        var.attrs = dict(var.attrs)
+        if "source" in var.attrs:
+            var.attrs["source"] = _file_names(var.attrs["source"])
+    if "covariance" in ds.variables:
+        ds["covariance"].attrs["comment"] = COVARIANCE_COMMENT
+    for name in _ORDERED:
+        if name in ds.variables:
+            ds[name].attrs["vector_order"] = "theta rho"
+    return ds
+
+
+def _auto_title_history(attrs: dict) -> dict[str, str]:
+    from cliffmap import __version__
+
+    source = attrs.get("source") or "observations"
+    what = str(attrs.get("input_format", "")) or "map"
+    version = attrs.get("cliffmap_version", __version__)
+    return {
+        "title": f"CLiFF-map (circular-linear flow field map) of {source}",
+        "history": f"cliffmap {version}: CLiFF-map from {source} ({what})",
+    }
+
+
+def strip_cf_attributes(ds: xr.Dataset) -> xr.Dataset:
+    """Undo :func:`cf_attributes` on a loaded dataset (in place): the map as it was saved.
+
+    A ``title`` or ``history`` of the map's own (not the generated one) is kept.
+    """
+    attrs = dict(ds.attrs)
+    generated = _auto_title_history({k: v for k, v in attrs.items()})
+    for key in ("Conventions", "references", *LAYOUT_ATTRIBUTES):
+        attrs.pop(key, None)
+    for key in ATTRIBUTE_UNITS:
+        if attrs.get(f"{key}_units") == ATTRIBUTE_UNITS[key]:
+            attrs.pop(f"{key}_units")
+    for key, value in generated.items():
+        if attrs.get(key) == value:
+            attrs.pop(key)
+    ds.attrs = attrs
+    if "covariance" in ds.variables and ds["covariance"].attrs.get("comment") == COVARIANCE_COMMENT:
+        del ds["covariance"].attrs["comment"]
+    for name in _ORDERED:
+        if name in ds.variables:
+            ds[name].attrs.pop("vector_order", None)
+    return ds
+
+
 def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
-    """Write ``dataset`` as netCDF-4 atomically, its per-component float arrays compressed."""
+    """Write ``dataset`` as netCDF-4 atomically, its per-component float arrays compressed.
+
+    With the CF attributes of :func:`cf_attributes` (the module docstring).
+    """
+    dataset = cf_attributes(dataset)
     encoding = {
         name: {"zlib": True, "complevel": 4}
         for name, var in dataset.data_vars.items()
@@ -65,16 +205,20 @@ def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
 
 
 def read_netcdf(path: Path) -> xr.Dataset:
-    """The whole dataset of a netCDF file, or a :class:`MapFormatError` naming the file."""
+    """The whole dataset of a netCDF file, or a :class:`MapFormatError` naming the file.
+
+    The CF attributes added on writing are taken off (:func:`strip_cf_attributes`).
+    """
     if not path.is_file():
         raise MapFormatError("no such map file", path)
     try:
         with xr.open_dataset(path, engine="h5netcdf") as opened:
-            return opened.load()
+            loaded = opened.load()
     except Exception as exc:  # h5py/h5netcdf raise many types on corrupt files
         raise MapFormatError(
             f"not a readable netCDF map ({type(exc).__name__}: {exc})", path
         ) from None
+    return strip_cf_attributes(loaded)
 
 
 _VARIABLES = {

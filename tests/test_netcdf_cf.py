@@ -1,0 +1,89 @@
+"""The map file follows CF-1.11 (issue 12 point 14); maps and old files load as before."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import h5netcdf
+import numpy as np
+import pytest
+
+from cliffmap.io.maps.netcdf import load, write_netcdf
+from cliffmap.map import CliffMap
+
+
+@pytest.fixture
+def grid_map() -> CliffMap:
+    return CliffMap.from_components(
+        x=[0.0, 0.5, 0.0, 0.5], y=[0.0, 0.0, 0.5, 0.5],
+        weights=[[1.0], [], [0.4, 0.6], [1.0]],
+        means=[[[0.5, 1.0]], np.empty((0, 2)), [[1.0, 0.8], [4.0, 1.2]], [[6.0, 0.3]]],
+        covariances=[[np.diag([0.1, 0.02])], np.empty((0, 2, 2)),
+                     [np.diag([0.2, 0.05]), [[0.3, 0.01], [0.01, 0.04]]], [np.diag([0.1, 0.1])]],
+        motion_probability=[0.5, np.nan, 0.9, 0.2], observation_ratio=[1.0] * 4,
+        n_observations=[10, 0, 30, 12],
+        attrs={"step": 0.5, "radius": 0.5, "total_time": 3600.0, "grid_nx": 2, "grid_ny": 2,
+               "source": "tracks.24Aug.txt", "input_format": "edinburgh"},
+    )
+
+
+def _raw(path):
+    with h5netcdf.File(path, "r") as f:
+        return dict(f.attrs), {name: dict(v.attrs) for name, v in f.variables.items()}
+
+
+def test_file_has_the_cf_global_attributes(grid_map, tmp_path):
+    attrs, variables = _raw(grid_map.save(tmp_path / "m.nc"))
+    assert attrs["Conventions"] == "CF-1.11"
+    assert attrs["title"] == "CLiFF-map (circular-linear flow field map) of tracks.24Aug.txt"
+    assert attrs["history"].startswith("cliffmap ") and "tracks.24Aug.txt" in attrs["history"]
+    assert "Enabling Flow Awareness" in attrs["references"]
+    assert (attrs["step_units"], attrs["radius_units"], attrs["total_time_units"]) == ("m", "m", "s")
+    assert attrs["vector_order"].startswith("(theta, rho)")
+    assert "row-major (C order)" in attrs["covariance_flattening"]
+    assert "x fastest" in attrs["location_order"] and "2 x 2" in attrs["location_order"]
+    for name in ("mean_theta", "mean_speed", "covariance"):
+        assert variables[name]["vector_order"] == "theta rho"
+    assert "Sigma_theta_rho" in variables["covariance"]["comment"]
+
+
+def test_source_holds_file_names_only(grid_map, tmp_path):
+    ds = grid_map.dataset.copy()
+    ds.attrs["source"] = "/home/someone/data/a.csv;/srv/x/b.csv"
+    ds["trust"].attrs["source"] = str(tmp_path / "walls.yaml")
+    attrs, variables = _raw(write_netcdf(ds, tmp_path / "m.nc"))
+    assert attrs["source"] == "a.csv;b.csv"
+    assert variables["trust"]["source"] == "walls.yaml"
+    assert grid_map.dataset.attrs["source"] == "tracks.24Aug.txt"  # the map itself is untouched
+    assert ds.attrs["source"].startswith("/home")
+
+
+def test_saved_map_loads_identical_and_saves_byte_identical(grid_map, tmp_path):
+    back = load(grid_map.save(tmp_path / "one.nc"))
+    assert back.equals(grid_map)  # the CF attributes are the file's, not the map's
+    back.save(tmp_path / "two.nc")
+    assert (tmp_path / "one.nc").read_bytes() == (tmp_path / "two.nc").read_bytes()
+
+
+def test_own_title_and_history_are_kept(grid_map, tmp_path):
+    grid_map.dataset.attrs.update({"title": "Forum, 24 Aug", "history": "built by hand"})
+    attrs, _ = _raw(grid_map.save(tmp_path / "m.nc"))
+    assert (attrs["title"], attrs["history"]) == ("Forum, 24 Aug", "built by hand")
+    assert load(tmp_path / "m.nc").dataset.attrs["title"] == "Forum, 24 Aug"
+
+
+def test_a_file_written_before_the_cf_attributes_loads(grid_map, tmp_path):
+    path = tmp_path / "old.nc"
+    grid_map.dataset.to_netcdf(path, engine="h5netcdf")  # the old layout, no CF attributes
+    assert "Conventions" not in _raw(path)[0]
+    assert load(path).equals(grid_map)
+
+
+@pytest.mark.skipif(shutil.which("compliance-checker") is None, reason="compliance-checker absent")
+def test_compliance_checker_cf_1_11_passes(grid_map, tmp_path):
+    path = grid_map.save(tmp_path / "m.nc")
+    done = subprocess.run(
+        ["compliance-checker", "--test", "cf:1.11", str(path)], capture_output=True, text=True
+    )
+    assert "All tests passed!" in done.stdout, done.stdout
