@@ -5,7 +5,8 @@
 * :func:`plot_modes` — the map: one arrow per component with mixing factor
   above a threshold, coloured by orientation, length proportional to speed
   (Fig. 10b);
-* :func:`plot_motion` — motion probability p̄ as a heat map (Fig. 10c);
+* :func:`plot_motion` — motion probability p̄ as a heat map (Fig. 10c), colours
+  fixed to 0–1 (black is 0, as on the forum maps);
 * :func:`plot_location` — one location's SWGMM on the cylinder, with its data
   (Fig. 1);
 * :func:`plot_occupancy` — an occupancy grid as the background of a map.
@@ -37,9 +38,15 @@ from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 
 __all__ = [
     "ORIENTATION_CMAP",
+    "THETA_TICKS",
     "arrow_scale",
+    "figure_size",
+    "map_figure",
+    "map_label",
     "map_step",
     "mode_table",
+    "nice_speed",
+    "observation_scale",
     "plot_location",
     "plot_modes",
     "plot_motion",
@@ -53,10 +60,52 @@ __all__ = [
 ORIENTATION_CMAP = "hsv"
 
 
-def _axes(ax: Axes | None) -> Axes:
+def _axes(ax: Axes | None, cliffmap: CliffMap | None = None) -> Axes:
     if ax is None:
-        _, ax = plt.subplots(figsize=(8, 6), layout="constrained")
+        size = figure_size(cliffmap) if cliffmap is not None else (8.0, 6.0)
+        _, ax = plt.subplots(figsize=size, layout="constrained")
     return ax
+
+
+def figure_size(cliffmap: CliffMap, width: float = 9.0) -> tuple[float, float]:
+    """A figure size (inches) that follows the map's aspect: ``width`` wide, colour bar included.
+
+    The plot area is ``width - 1.5`` in wide and as tall as the map's extent
+    (plus one step of margin) asks, within 3–12 in; 1 in more for the title
+    and the axis labels.
+    """
+    pad = map_step(cliffmap)
+    dx = float(np.ptp(cliffmap.x)) + 2 * pad
+    dy = float(np.ptp(cliffmap.y)) + 2 * pad
+    plot_width = width - 1.5
+    height = float(np.clip(plot_width * dy / max(dx, 1e-9), 3.0, 12.0)) + 1.0
+    return width, round(height, 2)
+
+
+def map_figure(cliffmap: CliffMap, width: float = 9.0) -> tuple[Figure, Axes]:
+    """``plt.subplots`` of :func:`figure_size` (what ``cliffmap plot`` draws a layer on)."""
+    figure, ax = plt.subplots(figsize=figure_size(cliffmap, width), layout="constrained")
+    return figure, ax
+
+
+def nice_speed(value: float) -> float:
+    """The 1-2-5 number nearest below ``value`` (a speed key's length), 1 for nothing."""
+    if not (np.isfinite(value) and value > 0):
+        return 1.0
+    exponent = np.floor(np.log10(value))
+    mantissa = value / 10**exponent
+    return float([m for m in (1.0, 2.0, 5.0, 10.0) if m <= mantissa + 1e-9][-1] * 10**exponent)
+
+
+def _speed_key(ax: Axes, quiver: Any, speeds: NDArray[np.float64], scale: float) -> float:
+    """A quiver key of a round speed near the 95th percentile, bottom left of the figure."""
+    typical = float(np.quantile(speeds, 0.95)) if len(speeds) else 1.0
+    key = nice_speed(typical)
+    ax.quiverkey(
+        quiver, 0.03, 0.025, scale * key, f"key: {key:g} m/s", labelpos="E",
+        coordinates="figure", color="k", fontproperties={"size": "small"},
+    )  # fmt: skip
+    return key
 
 
 def _orientation_colorbar(ax: Axes, mappable: Any) -> None:
@@ -66,24 +115,45 @@ def _orientation_colorbar(ax: Axes, mappable: Any) -> None:
     bar.set_label("orientation θ [rad]")
 
 
-def _orientation_arrows(ax: Axes, table: pd.DataFrame, scale: float, **style: Any) -> None:
-    """Arrows from ``(x, y)`` along ``theta``, ``scale · speed`` m long, coloured by orientation."""
+def _orientation_arrows(
+    ax: Axes, table: pd.DataFrame, scale: float, alpha: NDArray | None = None, **style: Any
+) -> Any:
+    """Arrows from ``(x, y)`` along ``theta``, ``scale · speed`` m long, coloured by orientation.
+
+    ``alpha`` (one per arrow) makes each arrow as opaque as given.  Returns the quiver.
+    """
     theta = table["theta"].to_numpy()
     length = scale * table["speed"].to_numpy()
-    quiver = ax.quiver(
-        table["x"].to_numpy(),
-        table["y"].to_numpy(),
-        length * np.cos(theta),
-        length * np.sin(theta),
-        theta,
-        cmap=ORIENTATION_CMAP,
-        norm=mpl.colors.Normalize(0, TWO_PI),
-        angles="xy",
-        scale_units="xy",
-        scale=1.0,
-        **style,
-    )
-    _orientation_colorbar(ax, quiver)
+    norm = mpl.colors.Normalize(0, TWO_PI)
+    colour: dict[str, Any] = {}
+    if alpha is not None:
+        rgba = mpl.colormaps[ORIENTATION_CMAP](norm(theta))
+        rgba[:, 3] = alpha
+        colour = {"color": rgba}
+    args = [table["x"].to_numpy(), table["y"].to_numpy(), length * np.cos(theta),
+            length * np.sin(theta)]  # fmt: skip
+    if alpha is None:
+        args.append(theta)
+        colour = {"cmap": ORIENTATION_CMAP, "norm": norm}
+    quiver = ax.quiver(*args, angles="xy", scale_units="xy", scale=1.0, **colour, **style)
+    mappable = mpl.cm.ScalarMappable(norm=norm, cmap=ORIENTATION_CMAP)
+    _orientation_colorbar(ax, quiver if alpha is None else mappable)
+    return quiver
+
+
+def observation_scale(observations: pd.DataFrame) -> float:
+    """Arrow length per unit speed (m per m/s) of observation arrows, from the data.
+
+    An observation at the 95th percentile of speed spans 1/30 of the larger
+    side of the observed area: wind at 0.05 m/s in a 4 m room and people at
+    1.5 m/s in a 90 m hall both get visible arrows.
+    """
+    moving = observations[observations["speed"] > 0]
+    if moving.empty:
+        return 1.0
+    extent = max(float(np.ptp(moving["x"])), float(np.ptp(moving["y"])), 1e-6)
+    typical = float(np.quantile(moving["speed"].to_numpy(), 0.95))
+    return extent / 30.0 / max(typical, 1e-9)
 
 
 def _frame(ax: Axes, title: str) -> None:
@@ -98,26 +168,40 @@ def plot_observations(
     ax: Axes | None = None,
     *,
     max_arrows: int = 20000,
-    scale: float = 0.3,
+    scale: float | None = None,
     random_state: int = 0,
 ) -> Axes:
-    """Velocity observations as arrows coloured by orientation (paper Fig. 10a).
+    """Velocity observations as arrows coloured by orientation (paper Fig. 10a), with a speed key.
 
     Parameters
     ----------
     observations : pandas.DataFrame
         Observations table; zero-speed rows are not drawn.
+    ax : matplotlib.axes.Axes, optional
+        Where to draw; a new figure if None.
     max_arrows : int
         At most this many arrows, a seeded random subset.
-    scale : float
-        Arrow length per unit speed, m per (m/s).
+    scale : float, optional
+        Arrow length per unit speed, m per (m/s); default
+        :func:`observation_scale` (from the data's speeds and extent).
+    random_state : int
+        Seed of the subset.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
     """
     ax = _axes(ax)
     moving = observations[observations["speed"] > 0]
+    if scale is None:
+        scale = observation_scale(moving)
     if len(moving) > max_arrows:
         moving = moving.sample(max_arrows, random_state=random_state)
-    _orientation_arrows(ax, moving, scale, width=0.0015)
-    _frame(ax, f"velocity observations ({len(moving)} drawn)")
+    quiver = _orientation_arrows(ax, moving, scale, width=0.0015)
+    _speed_key(ax, quiver, moving["speed"].to_numpy(), scale)
+    source = ";".join(Path(s).name for s in str(observations.attrs.get("source", "")).split(";"))
+    where = f" of {source}" if source else ""
+    _frame(ax, f"velocity observations{where} ({len(moving)} drawn)")
     return ax
 
 
@@ -155,29 +239,73 @@ def arrow_scale(cliffmap: CliffMap, speeds: NDArray[np.float64]) -> float:
     return 0.9 * map_step(cliffmap) / max(typical, 1e-9)
 
 
+def map_label(cliffmap: CliffMap) -> str:
+    """What a map was built from, for titles: input file, format and span, from its attrs."""
+    attrs = cliffmap.dataset.attrs
+    parts = [str(attrs.get("source", "") or "")]
+    if attrs.get("input_format"):
+        parts.append(f"({attrs['input_format']})")
+    total = float(attrs.get("total_time", np.nan))
+    if np.isfinite(total) and total > 0:
+        parts.append(f"{total / 3600:.2g} h" if total >= 3600 else f"{total:.0f} s")
+    return " ".join(p for p in parts if p)
+
+
 def plot_modes(
     cliffmap: CliffMap,
     ax: Axes | None = None,
     *,
     min_weight: float = 0.05,
     scale: float | None = None,
+    max_per_location: int | None = 3,
 ) -> Axes:
-    """The map's modes as arrows (paper Fig. 10b).
+    """The map's modes as arrows (paper Fig. 10b), with a speed key.
 
-    One arrow per component with mixing factor above ``min_weight``, from the
-    location, coloured by mean orientation, length proportional to mean speed
-    (``scale`` m per m/s; default: a mode at the 95th percentile of speed
-    spans 0.9 grid steps, or 0.45 of the typical distance between arbitrary
-    locations).
+    One arrow per component with mixing factor above ``min_weight`` (at most
+    ``max_per_location`` of the heaviest per location), from the location,
+    coloured by mean orientation and as opaque as its mixing factor (0.3 to
+    1), length proportional to mean speed (``scale`` m per m/s; default: a
+    mode at the 95th percentile of speed spans 0.9 grid steps, or 0.45 of the
+    typical distance between arbitrary locations); the key above the axes is
+    a round speed near that percentile.  The title names the input
+    (:func:`map_label`).  A new figure (``ax=None``) follows the map's aspect
+    (:func:`figure_size`).
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+    ax : matplotlib.axes.Axes, optional
+        Where to draw.
+    min_weight : float
+        Smallest mixing factor drawn.
+    scale : float, optional
+        Arrow length per unit speed, m per (m/s).
+    max_per_location : int or None
+        Most arrows per location, by weight; None: all.
+
+    Returns
+    -------
+    matplotlib.axes.Axes
     """
-    ax = _axes(ax)
+    ax = _axes(ax, cliffmap)
     modes = mode_table(cliffmap, min_weight)
+    if max_per_location is not None and len(modes):
+        modes = modes.sort_values("weight", ascending=False, kind="stable")
+        modes = modes[modes.groupby(["x", "y"]).cumcount() < max_per_location].sort_index()
     step = map_step(cliffmap)
     if scale is None:
         scale = arrow_scale(cliffmap, modes["speed"].to_numpy())
-    _orientation_arrows(ax, modes, scale, width=0.0035, headwidth=3.5)
+    alpha = 0.3 + 0.7 * np.clip(modes["weight"].to_numpy(), 0.0, 1.0)
+    quiver = _orientation_arrows(ax, modes, scale, alpha, width=0.0035, headwidth=3.5)
+    _speed_key(ax, quiver, modes["speed"].to_numpy(), scale)
     fitted = int((cliffmap.dataset["n_components"] > 0).sum())
-    _frame(ax, f"CLiFF-map modes, mixing factor > {min_weight:g} ({fitted} locations)")
+    most = "" if max_per_location is None else f", ≤ {max_per_location} per location"
+    _frame(
+        ax,
+        f"CLiFF-map {map_label(cliffmap)}\nmodes, mixing factor > {min_weight:g}{most} "
+        f"(opacity: weight; {fitted} locations)",
+    )
     pad = step
     ax.set_xlim(cliffmap.x.min() - pad, cliffmap.x.max() + pad)
     ax.set_ylim(cliffmap.y.min() - pad, cliffmap.y.max() + pad)
@@ -191,14 +319,21 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
     """
     p = cliffmap.dataset["motion_probability"].to_numpy()
     return plot_values(cliffmap, p, ax, cmap=cmap, label="motion probability p̄ = T_m / T_o",
-                       title="motion probability")  # fmt: skip
+                       title=f"motion probability, {map_label(cliffmap)}", vmin=0.0, vmax=1.0)  # fmt: skip
 
 
 def plot_trust(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "viridis") -> Axes:
     """Trust factor of each location's distribution (paper Figs. 13b, 14b)."""
-    title = f"trust ({cliffmap.dataset.attrs.get('imputation', 'measured')})"
     trust = cliffmap.dataset["trust"].to_numpy()
-    return plot_values(cliffmap, trust, ax, cmap=cmap, label="trust factor", title=title)
+    title = f"trust ({cliffmap.dataset.attrs.get('imputation', 'measured')})"
+    fitted = cliffmap.dataset["n_components"].to_numpy() > 0
+    measured = bool(np.all(trust[fitted] == 1.0)) if fitted.any() else True
+    if measured:
+        title = "trust: all measured (1 at every fitted location; no imputation)"
+        trust = np.where(fitted, trust, np.nan)  # cells without a distribution left blank
+    ax = plot_values(cliffmap, trust, ax, cmap=cmap, label="trust factor", title=title,
+                     vmin=0.0, vmax=1.0)  # fmt: skip
+    return ax
 
 
 def plot_values(
@@ -209,12 +344,16 @@ def plot_values(
     cmap: str = "viridis",
     label: str = "",
     title: str = "",
+    vmin: float | None = None,
+    vmax: float | None = None,
 ) -> Axes:
     """One value per location as a heat map: cells of a regular grid, or dots elsewhere.
 
-    NaN values are left blank (e.g. stability where a session has no distribution).
+    NaN values are left blank (e.g. stability where a session has no
+    distribution).  ``vmin``/``vmax`` fix the colour range (default: the
+    values' range).
     """
-    ax = _axes(ax)
+    ax = _axes(ax, cliffmap)
     p = np.asarray(values, dtype=float)
     shape = cliffmap.grid_shape
     if shape is not None:
@@ -224,9 +363,12 @@ def plot_values(
             p.reshape(shape),
             cmap=cmap,
             shading="nearest",
+            vmin=vmin,
+            vmax=vmax,
         )
     else:
-        mesh = ax.scatter(cliffmap.x, cliffmap.y, c=p, cmap=cmap, s=60)
+        mesh = ax.scatter(cliffmap.x, cliffmap.y, c=p, cmap=cmap, s=60, vmin=vmin, vmax=vmax,
+                          edgecolors="0.3", linewidths=0.5)  # fmt: skip
     ax.figure.colorbar(mesh, ax=ax, shrink=0.8, label=label)
     _frame(ax, title)
     return ax
@@ -302,8 +444,25 @@ def plot_location(
     cyl.set_zlabel("speed ρ [m/s]")
     cyl.set_xticks([])
     cyl.set_yticks([])
+    _theta_ticks(cyl, bottom)
     cyl.set_title("on the cylinder (θ around, ρ up)")
     return fig
+
+
+#: θ ticks around the cylinder of :func:`plot_location`.
+THETA_TICKS = {0.0: "0", np.pi / 2: "π/2", np.pi: "π", 3 * np.pi / 2: "3π/2"}
+
+
+def _theta_ticks(cyl: Any, z: float) -> None:
+    """θ ticks on the bottom ring of the cylinder: a ring, a tick every π/4, a label every π/2."""
+    ring = np.linspace(0, TWO_PI, 181)
+    cyl.plot(np.cos(ring), np.sin(ring), np.full_like(ring, z), color="k", lw=0.8)
+    for theta in np.arange(8) * np.pi / 4:
+        c, s = np.cos(theta), np.sin(theta)
+        cyl.plot([c, 1.12 * c], [s, 1.12 * s], [z, z], color="k", lw=0.8)
+    for theta, text in THETA_TICKS.items():
+        c, s = np.cos(theta), np.sin(theta)
+        cyl.text(1.3 * c, 1.3 * s, z, f"θ={text}", ha="center", va="center", fontsize="small")
 
 
 #: Background colours (RGBA) of occupancy states: walls dark, unknown pale, free clear.
