@@ -1,7 +1,8 @@
 """Regenerate the "after" pictures of docs/plots.md (issue 12 point 11).
 
     python -m cliffmap build ../shared/data/edinburgh-forum/tracks.24Aug.txt -o edi.nc
-    python -m cliffmap build ../shared/data/atc-20121024-1hz/split_data_random/atc-1024-10_train.csv \\
+    python -m cliffmap build \\
+        ../shared/data/atc-20121024-1hz/split_data_random/atc-1024-10_train.csv \\
         --step 1 --radius 1 -o atc.nc
     python -m cliffmap build ../shared/data/wind-wada2010/air.csv --format station --at-stations \\
         --radius 0.5 -o wind.nc

@@ -174,20 +174,32 @@ def read(path: str | Path, version: str = "current") -> Read:
     if not params:
         raise ReaderError("no <parameters>: the grid is undefined")
     p = params[-1]  # the loop over map's children keeps the last
-    value = {t: cxx_double(_child(p, t, "parameters").text, t) for t in
-             ("x_min", "y_min", "x_max", "y_max", "radious", "step")}
+    value = {
+        t: cxx_double(_child(p, t, "parameters").text, t)
+        for t in ("x_min", "y_min", "x_max", "y_max", "radious", "step")
+    }
     messages: list[str] = []
-    locations = [
-        _read_location(e, version, messages) for e in _child(root, "locations", "map")
-    ]
+    locations = [_read_location(e, version, messages) for e in _child(root, "locations", "map")]
     step = value["step"]
     columns = cxx_round((value["x_max"] - value["x_min"]) / step) + 1
     rows = cxx_round((value["y_max"] - value["y_min"]) / step) + 1
-    out = Read(version, value["x_min"], value["y_min"], value["x_max"], value["y_max"],
-               value["radious"], step, columns, rows, locations, False, messages)
+    out = Read(
+        version,
+        value["x_min"],
+        value["y_min"],
+        value["x_max"],
+        value["y_max"],
+        value["radious"],
+        step,
+        columns,
+        rows,
+        locations,
+        False,
+        messages,
+    )
     size = rows * columns
     if size > 10**7:
-        raise RuleViolation(f"a {columns} x {rows} grid: organizeAsGrid would allocate {size} cells")
+        raise RuleViolation(f"a {columns} x {rows} grid: organizeAsGrid would allocate {size}")
     if size != len(locations):
         messages.append(
             "[CLiFFMap] Error in number of locations. We thought it was "
@@ -202,11 +214,14 @@ def read(path: str | Path, version: str = "current") -> Read:
         row = cxx_round((location.position[1] - value["y_min"]) / step)
         col = cxx_round((location.position[0] - value["x_min"]) / step)
         idx = row * columns + col  # size_t: a negative row or column wraps to huge
-        if 0 <= row and 0 <= col and idx < size:
+        if row >= 0 and col >= 0 and idx < size:
             if version == "current":
                 cell = organized[idx]
                 cell.distributions, cell.id, cell.p, cell.q, cell.position = (
-                    location.distributions, location.id, location.p, location.q,
+                    location.distributions,
+                    location.id,
+                    location.p,
+                    location.q,
                     location.position,
                 )
             else:

@@ -96,8 +96,10 @@ def test_the_sparse_map_really_is_sparse(tmp_path):
     assert len(root.findall("locations/location")) == 15
     assert len(root.findall("locations/location[@filler='true']")) == 5
     back = read_xml(tmp_path / "map.xml")  # ours skips the fillers
-    assert back.n_locations == 10 and back.dataset.attrs["filler_locations"] == 5
-    assert np.array_equal(back.x, cmap.x) and np.array_equal(back.y, cmap.y)
+    assert back.n_locations == 10
+    assert back.dataset.attrs["filler_locations"] == 5
+    assert np.array_equal(back.x, cmap.x)
+    assert np.array_equal(back.y, cmap.y)
 
 
 @pytest.mark.parametrize("version", ros.VERSIONS)
@@ -109,7 +111,8 @@ def test_checker_rejects_a_sparse_map_written_the_old_way(version, tmp_path):
         read = ros.read(path, version)
         assert read.organized
         holes = [loc for loc in read.locations if loc.id == 0]
-        assert len(holes) == 5 and all(loc.position == (0.0, 0.0) for loc in holes)
+        assert len(holes) == 5
+        assert all(loc.position == (0.0, 0.0) for loc in holes)
 
 
 def test_checker_rejects_empty_p_as_the_2019_reader_did(tmp_path):
@@ -158,7 +161,8 @@ def test_a_station_map_gets_a_step_with_a_cell_per_station(version, tmp_path):
     )
     path = write_xml(cmap, tmp_path / "map.xml")
     step = ET.parse(path).getroot().find("parameters/step")
-    assert step.get("assumed") == "true" and 0.3 < float(step.text) < 0.7
+    assert step.get("assumed") == "true"
+    assert 0.3 < float(step.text) < 0.7
     read = ros.check(path, version)
     for i in range(12):
         assert read.at_xy(x[i], y[i]).position == (x[i], y[i])

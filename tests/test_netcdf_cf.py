@@ -37,12 +37,15 @@ def test_file_has_the_cf_global_attributes(grid_map, tmp_path):
     attrs, variables = _raw(grid_map.save(tmp_path / "m.nc"))
     assert attrs["Conventions"] == "CF-1.11"
     assert attrs["title"] == "CLiFF-map (circular-linear flow field map) of tracks.24Aug.txt"
-    assert attrs["history"].startswith("cliffmap ") and "tracks.24Aug.txt" in attrs["history"]
+    assert attrs["history"].startswith("cliffmap ")
+    assert "tracks.24Aug.txt" in attrs["history"]
     assert "Enabling Flow Awareness" in attrs["references"]
-    assert (attrs["step_units"], attrs["radius_units"], attrs["total_time_units"]) == ("m", "m", "s")
+    units = (attrs["step_units"], attrs["radius_units"], attrs["total_time_units"])
+    assert units == ("m", "m", "s")
     assert attrs["vector_order"].startswith("(theta, rho)")
     assert "row-major (C order)" in attrs["covariance_flattening"]
-    assert "x fastest" in attrs["location_order"] and "2 x 2" in attrs["location_order"]
+    assert "x fastest" in attrs["location_order"]
+    assert "2 x 2" in attrs["location_order"]
     for name in ("mean_theta", "mean_speed", "covariance"):
         assert variables[name]["vector_order"] == "theta rho"
     assert "Sigma_theta_rho" in variables["covariance"]["comment"]

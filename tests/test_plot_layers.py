@@ -67,10 +67,11 @@ def test_observation_layer_has_a_speed_key_of_what_is_drawn():
     key = _key(ax)
     assert key.text.get_text() == "key: 0.02 m/s"  # 1-2-5 at or below the 95th pct (≈ 0.049)
     scale = layers.observation_scale(wind)
-    assert key.U == pytest.approx(scale * 0.02)
+    assert pytest.approx(scale * 0.02) == key.U
     u = _quiver(ax).U
     assert np.max(np.abs(u)) <= scale * wind["speed"].max() + 1e-12
-    assert "air.csv" in ax.get_title() and "/some" not in ax.get_title()
+    assert "air.csv" in ax.get_title()
+    assert "/some" not in ax.get_title()
     plt.close(fig)
 
 
@@ -84,15 +85,17 @@ def test_modes_layer_at_most_three_arrows_per_location_by_weight_with_key_and_ti
     fig, ax = plt.subplots()
     layers.plot_modes(cmap, ax)
     quiver = _quiver(ax)
-    assert quiver.N == 3 * cmap.n_locations
+    assert 3 * cmap.n_locations == quiver.N
     alphas = quiver.get_facecolor()[:, 3]
-    assert alphas.min() >= 0.3 and alphas.max() <= 1.0 and np.ptp(alphas) > 0
+    assert alphas.min() >= 0.3
+    assert alphas.max() <= 1.0
+    assert np.ptp(alphas) > 0
     assert _key(ax).text.get_text() == "key: 1 m/s"
     assert "air.csv (station) 60 s" in ax.get_title()
     plt.close(fig)
     fig, ax = plt.subplots()
     layers.plot_modes(cmap, ax, max_per_location=None)
-    assert _quiver(ax).N == 5 * cmap.n_locations
+    assert 5 * cmap.n_locations == _quiver(ax).N
     plt.close(fig)
 
 

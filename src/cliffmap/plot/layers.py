@@ -319,7 +319,8 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
     """
     p = cliffmap.dataset["motion_probability"].to_numpy()
     return plot_values(cliffmap, p, ax, cmap=cmap, label="motion probability p̄ = T_m / T_o",
-                       title=f"motion probability, {map_label(cliffmap)}", vmin=0.0, vmax=1.0)  # fmt: skip
+                       title=f"motion probability, {map_label(cliffmap)}",
+                       vmin=0.0, vmax=1.0)  # fmt: skip
 
 
 def plot_trust(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "viridis") -> Axes:
@@ -331,9 +332,8 @@ def plot_trust(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "virid
     if measured:
         title = "trust: all measured (1 at every fitted location; no imputation)"
         trust = np.where(fitted, trust, np.nan)  # cells without a distribution left blank
-    ax = plot_values(cliffmap, trust, ax, cmap=cmap, label="trust factor", title=title,
-                     vmin=0.0, vmax=1.0)  # fmt: skip
-    return ax
+    return plot_values(cliffmap, trust, ax, cmap=cmap, label="trust factor", title=title,
+                       vmin=0.0, vmax=1.0)  # fmt: skip
 
 
 def plot_values(

@@ -477,7 +477,10 @@ def write_csv(cliffmap: CliffMap, path: str | os.PathLike[str]) -> Path:
     comps, _ = exportable_components(cliffmap)
     ds = cliffmap.dataset
     per_loc = [ds[name].to_numpy()[comps.owner] for name in ("x", "y")]
-    pq = [ds["motion_probability"].to_numpy()[comps.owner], observation_share(cliffmap)[comps.owner]]
+    pq = [
+        ds["motion_probability"].to_numpy()[comps.owner],
+        observation_share(cliffmap)[comps.owner],
+    ]
     table = np.column_stack(
         [*per_loc, comps.mean, comps.cov.reshape(-1, 4), comps.weight, *pq]
     ).tolist()

@@ -133,7 +133,7 @@ def cf_attributes(dataset: xr.Dataset) -> xr.Dataset:
         "location_order": _location_order(attrs),
     }
     ds.attrs = {**cf, **others, **units, **layout}
-    for name, var in ds.variables.items():
+    for var in ds.variables.values():
         var.attrs = dict(var.attrs)
         if "source" in var.attrs:
             var.attrs["source"] = _file_names(var.attrs["source"])

@@ -107,6 +107,7 @@ from numpy.typing import NDArray
 from cliffmap import __version__
 from cliffmap.errors import MapFormatError
 from cliffmap.fileutil import atomic_path
+from cliffmap.grid import MAX_LOCATIONS, median_spacing
 from cliffmap.io.maps.csv import (
     PQ_PAPER,
     PQ_RANGE_MESSAGE,
@@ -116,7 +117,6 @@ from cliffmap.io.maps.csv import (
     format_number,
     pq_out_of_range,
 )
-from cliffmap.grid import MAX_LOCATIONS, median_spacing
 from cliffmap.map import CliffMap
 from cliffmap.swgmm import winding_range
 
