@@ -191,6 +191,8 @@ def test_path_cost_on_a_map_read_from_csv(tmp_path):
     from_csv = read_csv(write_csv(flow_map, tmp_path / "map.csv"))
     assert "step" not in from_csv.dataset.attrs
     got = path_cost(from_csv, [[0.0, 1.0], [2.0, 0.0]], 1.0)
+    # the CSV does not hold q̄ (column 11 is the observation share): unknown, taken as 1
+    flow_map.dataset["observation_ratio"][:] = np.nan
     expected = path_cost(flow_map, [[0.0, 1.0], [2.0, 0.0]], 1.0)
     for name in ("distance", "turning", "flow"):
         np.testing.assert_allclose(getattr(got, name), getattr(expected, name))
