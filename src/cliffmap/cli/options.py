@@ -1,0 +1,131 @@
+"""The options several commands share, each declared once.
+
+A command takes them as decorators (``@input_options``, ``@quiet_option``,
+``@output_option("Map file (.nc).")``); the command's own options stay in
+its module.  Nothing here imports more than click: ``cliffmap --help`` reads
+every command's options.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import click
+
+from cliffmap.io import FORMAT_NAMES
+
+__all__ = [
+    "JOBS",
+    "dpi_option",
+    "input_options",
+    "jobs_option",
+    "map_window_option",
+    "method_option",
+    "occupancy_option",
+    "output_option",
+    "quiet_option",
+]
+
+Decorator = Callable[[Callable[..., Any]], Callable[..., Any]]
+
+JOBS = click.IntRange(min=-1)  # -1 = all cores; 0 is refused by the library
+
+#: ``--quiet`` / ``-q``: no progress display.
+quiet_option: Decorator = click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+
+
+def jobs_option(help: str | None = None) -> Decorator:
+    """``--jobs`` / ``-j``: parallel processes (``-1``: all cores)."""
+    return click.option("--jobs", "-j", type=JOBS, default=1, show_default=True, help=help)
+
+
+def output_option(help: str) -> Decorator:
+    """``-o`` / ``--output``: the one output file a command writes (required)."""
+    return click.option("-o", "--output", required=True, type=click.Path(), help=help)
+
+
+def dpi_option(default: int) -> Decorator:
+    """``--dpi``: resolution of a figure."""
+    return click.option("--dpi", type=click.IntRange(10, 1200), default=default, show_default=True)
+
+
+def method_option(help: str) -> Decorator:
+    """``--method``: how each location's mixture is fitted (the estimator's ``method``)."""
+    return click.option(
+        "--method", type=click.Choice(["cv", "paper"]), default="cv", show_default=True, help=help
+    )
+
+
+def input_options(command: Callable[..., Any]) -> Callable[..., Any]:
+    """The options of reading observation files: ``--format``, ``--frame-rate``,
+    ``--no-dequantize``, ``--seed`` and ``--option KEY=VALUE``."""
+    for option in reversed(
+        [
+            click.option(
+                "--format",
+                "fmt",
+                type=click.Choice(sorted(FORMAT_NAMES)),
+                default="auto",
+                show_default=True,
+                help="Input format.",
+            ),
+            click.option(
+                "--frame-rate",
+                type=click.FloatRange(min=0, min_open=True),
+                default=None,
+                help="Frames per second for frame-indexed formats (Edinburgh: 9).",
+            ),
+            click.option(
+                "--no-dequantize",
+                is_flag=True,
+                help="Do not dither whole-pixel positions before differencing.",
+            ),
+            click.option(
+                "--seed",
+                type=int,
+                default=0,
+                show_default=True,
+                help="Seed of the dithering of whole-pixel positions.",
+            ),
+            click.option(
+                "--option",
+                "reader_options",
+                multiple=True,
+                metavar="KEY=VALUE",
+                help="Reader option, repeatable: e.g. for --format csv "
+                "--option vx=u --option vy=v --option time_unit=ms. The keys: csv: x, y, "
+                "t (default t or time), vx, vy, speed, angle, track, delimiter, position_unit, "
+                "speed_unit, time_unit, frame_rate, angle_unit, angle_convention, max_speed; "
+                "edinburgh: pixel_size, frame_rate, dequantize, random_state, max_speed; "
+                "atc, thor, lhmp: max_speed; thor-magni: max_speed, max_gap; eth-ucy: "
+                "frame_rate; station: time_unit, resolution, dequantize, random_state; "
+                "rosbag: topics, time, velocity, max_speed, max_gap (README, docs/interop.md).",
+            ),
+        ]
+    ):
+        command = option(command)
+    return command
+
+
+def occupancy_option(command: Callable[..., Any]) -> Callable[..., Any]:
+    """``--occupancy MAP.yaml``: a ROS map_server occupancy map."""
+    return click.option(
+        "--occupancy",
+        "occupancy_yaml",
+        type=click.Path(dir_okay=False),
+        default=None,
+        metavar="MAP.yaml",
+        help="ROS map_server occupancy map: skip locations in walls, use only what is in sight.",
+    )(command)
+
+
+def map_window_option(command: Callable[..., Any]) -> Callable[..., Any]:
+    """``--window``, of a command that reads a map: which window of a time-of-day file."""
+    return click.option(
+        "--window",
+        default=None,
+        metavar="LABEL_OR_INDEX",
+        help="Of a time-of-day map file (build --window): the window's map to use, by label "
+        "(09:00-10:00), its start (09:00) or index (0, 1, ...).",
+    )(command)
