@@ -8,7 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 from cliffmap import datasets
-from cliffmap.cli.commands import cli, read_inputs
+from cliffmap.cli.commands import cli
+from cliffmap.io.inputs import read_inputs
 from cliffmap.errors import InputError
 from cliffmap.io import read
 from cliffmap.io.ingest import StepMedian, ingest

@@ -429,7 +429,7 @@ class Session:
         if not _outputs(args):  # cliffmap info: it prints
             assert result.stdout.strip(), f"{command!r} printed nothing"
         if "--resume" in args:
-            from cliffmap.cli.commands import checkpoint_dir
+            from cliffmap.build.checkpoint import checkpoint_dir
 
             output = self.folder / _outputs(args)[0]
             assert not checkpoint_dir(output).exists(), f"{command!r} left its checkpoint"
@@ -439,7 +439,8 @@ class Session:
         """Run the build of ``args`` in this process, stopped by Ctrl-C after its first tiles,
         so that a ``--resume`` has a checkpoint to resume from."""
         from cliffmap.build import driver
-        from cliffmap.cli.commands import checkpoint_dir, cli
+        from cliffmap.build.checkpoint import checkpoint_dir
+        from cliffmap.cli.commands import cli
 
         calls = []
         real = driver._fit_tiles

@@ -15,7 +15,7 @@ import pytest
 
 from cliffmap import SWGMM, build_map, datasets
 from cliffmap.build import driver as build_module
-from cliffmap.cli.commands import checkpoint_dir
+from cliffmap.build.checkpoint import checkpoint_dir
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "cliffmap"
 

@@ -29,11 +29,17 @@ from numpy.typing import NDArray
 from cliffmap.errors import InputError
 from cliffmap.fileutil import atomic_path
 
-__all__ = ["Checkpoint", "fingerprint"]
+__all__ = ["Checkpoint", "checkpoint_dir", "fingerprint"]
 
 Mixture = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
 _FORMAT = "cliffmap-checkpoint-1"
+
+
+def checkpoint_dir(output: str | Path) -> Path:
+    """The hidden checkpoint folder of a build writing ``output``: ``.NAME.checkpoint``."""
+    output = Path(output)
+    return output.parent / f".{output.name}.checkpoint"
 
 
 def fingerprint(

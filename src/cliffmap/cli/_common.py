@@ -127,3 +127,29 @@ def parse_bounds(text: str | None) -> tuple[float, float, float, float] | None:
     if len(values) != 4:
         raise InputError(f"--bounds must be x_min,x_max,y_min,y_max in metres, got {text!r}")
     return values  # type: ignore[return-value]
+
+
+def note(message: str) -> None:
+    """One ``cliffmap: note: ...`` line on stderr (what the library tells, e.g. rows left out)."""
+    click.echo(f"cliffmap: note: {message}", err=True)
+
+
+def parse_reader_options(pairs: tuple[str, ...]) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs of ``--option``; numbers become floats."""
+    options: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise InputError(f"--option must be KEY=VALUE, got {pair!r}")
+        try:
+            options[key.strip().replace("-", "_")] = float(value)
+        except ValueError:
+            options[key.strip().replace("-", "_")] = value
+    return options
+
+
+def read_occupancy(path: str | None) -> Any:
+    """The occupancy grid of ``--occupancy`` (None without it)."""
+    from cliffmap.occupancy import OccupancyGrid
+
+    return None if path is None else OccupancyGrid.from_yaml(path)

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
-from typing import Any
 
 import click
 
-from cliffmap.cli._common import MapFile, output_path, parse_bounds, user_errors
-from cliffmap.cli.inputs import (
-    note_moved_clocks,
+from cliffmap.cli._common import (
+    MapFile,
+    note,
+    output_path,
+    parse_bounds,
     parse_reader_options,
-    read_inputs,
-    reader_options_for,
+    read_occupancy,
+    user_errors,
 )
 from cliffmap.cli.options import (
     input_options,
@@ -26,7 +26,7 @@ from cliffmap.cli.options import (
 )
 from cliffmap.errors import InputError
 
-__all__ = ["build", "checkpoint_dir", "ingest", "update"]
+__all__ = ["build", "ingest", "update"]
 
 
 @click.command()
@@ -134,116 +134,47 @@ def build(
     on Dask with --dask (a local cluster of --jobs workers) or --scheduler.
     The map is the same as from the files in memory.
     """
-    from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS, build_map
-    from cliffmap.cli.maps import occupancy_note, read_occupancy, summary_line
+    from cliffmap.build.checkpoint import checkpoint_dir
+    from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS
+    from cliffmap.build.files import build_from_files
+    from cliffmap.use.describe import occupancy_note, summary_line
 
     out = output_path(output)
     if window is not None and resume:
         raise InputError("--resume does not apply to --window builds (they keep no checkpoint)")
     occupancy = read_occupancy(occupancy_yaml)
-    explicit = parse_reader_options(reader_options)
-    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
-    options = {
-        "step": step,
-        "radius": radius,
-        "bounds": parse_bounds(bounds),
-        "locations": "stations" if at_stations else None,
-        "min_observations": DEFAULT_MIN_OBSERVATIONS
-        if min_observations is None
-        else min_observations,
-        "sensor": sensor,
-        "occupancy": occupancy,
-    }
-    from cliffmap.io.store import is_store
-
-    if any(is_store(p) for p in inputs) or use_dask or scheduler or tile:
-        if resume or window is not None:
-            raise InputError("--resume and --window are for builds in memory, not a store or Dask")
-        run = {"jobs": jobs, "progress": not quiet, "dask": use_dask, "scheduler": scheduler}
-        cliffmap, recorded = _build_in_tiles(
-            inputs,
-            fmt,
-            (explicit, common),
-            {**options, "fit_params": {"method": method}},
-            {**run, "tile": tile},
-        )
-    else:
-        observations = read_inputs(inputs, fmt, explicit, **common)
-        if window is not None:
-            from cliffmap.use.temporal import TimeOfDayMaps
-
-            maps = TimeOfDayMaps.build(
-                observations,
-                window,
-                utc_offset=utc_offset,
-                **options,
-                jobs=jobs,
-                progress=not quiet,
-                method=method,
-            )
-            maps.save(out)
-            click.echo(f"{out}: {maps!r}", err=True)
-            return
-        cliffmap = build_map(
-            observations,
-            **options,
-            jobs=jobs,
-            progress=not quiet,
-            checkpoint=checkpoint_dir(out),
-            resume=resume,
-            method=method,
-        )
-        recorded = json.dumps({**common, **explicit}, sort_keys=True)
-    cliffmap.dataset.attrs["reader_options"] = recorded
-    cliffmap.save(out)
+    built = build_from_files(
+        inputs,
+        fmt,
+        parse_reader_options(reader_options),
+        {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed},
+        method=method,
+        jobs=jobs,
+        progress=not quiet,
+        tile=tile,
+        dask=use_dask,
+        scheduler=scheduler,
+        checkpoint=checkpoint_dir(out),
+        resume=resume,
+        window=window,
+        utc_offset=utc_offset,
+        note=note,
+        step=step,
+        radius=radius,
+        bounds=parse_bounds(bounds),
+        locations="stations" if at_stations else None,
+        min_observations=DEFAULT_MIN_OBSERVATIONS if min_observations is None else min_observations,
+        sensor=sensor,
+        occupancy=occupancy,
+    )
+    built.save(out)
+    if window is not None:
+        click.echo(f"{out}: {built!r}", err=True)
+        return
     shutil.rmtree(checkpoint_dir(out), ignore_errors=True)
-    click.echo(f"{out}: {summary_line(cliffmap)}", err=True)
+    click.echo(f"{out}: {summary_line(built)}", err=True)
     if occupancy is not None:
-        click.echo(f"cliffmap: note: {occupancy_note(cliffmap)}", err=True)
-
-
-def _build_in_tiles(
-    inputs: tuple[str, ...],
-    fmt: str,
-    reader: tuple[dict[str, Any], dict[str, Any]],
-    options: dict[str, Any],
-    run: dict[str, Any],
-) -> tuple[Any, str]:
-    """``build`` tile by tile (a store, or Dask): the map and the reader options to record.
-
-    ``reader`` are the explicit and common reader options, ``options`` the
-    plan's, ``run`` says where the tiles run (``jobs``, ``progress``,
-    ``dask``, ``scheduler``, ``tile``).
-    """
-    import os
-
-    from cliffmap.build.distributed import client_for
-    from cliffmap.build.driver import build_tiled, plan_for_store, plan_for_table
-    from cliffmap.build.tiles import DEFAULT_TILE, TableSource
-    from cliffmap.io.store import ObservationStore, is_store
-    from cliffmap.observations import validate
-
-    explicit, common = reader
-    if is_store(inputs[0]) and len(inputs) == 1:
-        defaults = {"frame_rate": None, "dequantize": True, "random_state": 0}
-        if explicit or common != defaults or fmt != "auto":
-            raise InputError("reader options were fixed at ingest; give none with a store")
-        source: Any = ObservationStore.open(inputs[0])
-        plan = plan_for_store(source, **options)
-        recorded = str(source.metadata.get("reader_options", "{}"))
-    elif any(is_store(p) for p in inputs):
-        raise InputError("an observation store must be the only input")
-    else:
-        observations = validate(read_inputs(inputs, fmt, explicit, **common))
-        plan = plan_for_table(observations, **options)
-        source = TableSource(observations)
-        recorded = json.dumps({**common, **explicit}, sort_keys=True)
-    size, progress = run["tile"] or DEFAULT_TILE, run["progress"]
-    if not (run["dask"] or run["scheduler"]):
-        return build_tiled(plan, source, tile=size, jobs=run["jobs"], progress=progress), recorded
-    workers = (os.cpu_count() or 1) if run["jobs"] == -1 else run["jobs"]
-    with client_for(run["scheduler"], workers) as client:
-        return build_tiled(plan, source, tile=size, progress=progress, client=client), recorded
+        click.echo(f"cliffmap: note: {occupancy_note(built)}", err=True)
 
 
 @click.command()
@@ -285,6 +216,8 @@ def ingest(
     then builds the map the files would give, tile by tile.
     """
     from cliffmap.io.ingest import ingest as ingest_files
+    from cliffmap.io.inputs import moved_clocks_note
+    from cliffmap.io.inputs import reader_options as options_for
 
     explicit = parse_reader_options(reader_options)
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
@@ -292,7 +225,7 @@ def ingest(
         inputs,
         output,
         format=fmt,
-        options=[reader_options_for(fmt, p, common, explicit) for p in inputs],
+        options=[options_for(fmt, p, common, explicit) for p in inputs],
         chunk_rows=chunk_rows,
         cell=cell,
         progress=not quiet,
@@ -301,9 +234,9 @@ def ingest(
     for path, session in zip(inputs, store.metadata["sessions"], strict=True):
         left_out = {k: v for k, v in session["dropped"].items() if v}
         if left_out:
-            what = ", ".join(f"{v} {k}" for k, v in left_out.items())
-            click.echo(f"cliffmap: note: {path}: left out {what}", err=True)
-    note_moved_clocks(inputs, store.metadata["shifts"])
+            note(f"{path}: left out " + ", ".join(f"{v} {k}" for k, v in left_out.items()))
+    if moved := moved_clocks_note(inputs, store.metadata["shifts"]):
+        note(moved)
     cells = len(store.metadata["cells"])
     click.echo(f"{output}: {len(store)} observations in {cells} cells", err=True)
 
@@ -335,14 +268,16 @@ def update(
     output: str,
 ) -> None:
     """Fold the observations of INPUTS into MAP_FILE without refitting (cliffmap.use.online)."""
-    from cliffmap.cli.maps import summary_line
+    from cliffmap.io.inputs import read_inputs
     from cliffmap.io.maps.netcdf import load
+    from cliffmap.use.describe import summary_line
     from cliffmap.use.online import update_details
 
     out = output_path(output)
     old = load(map_file)
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
-    observations = read_inputs(inputs, fmt, parse_reader_options(reader_options), **common)
+    explicit = parse_reader_options(reader_options)
+    observations = read_inputs(inputs, fmt, explicit, note=note, **common)
     result = update_details(old, observations, decay=decay, jobs=jobs)
     result.map.save(out)
     click.echo(
@@ -350,8 +285,3 @@ def update(
         f"{result.n_removed_components} removed",
         err=True,
     )
-
-
-def checkpoint_dir(output: Path) -> Path:
-    """The hidden checkpoint folder of a build writing ``output``."""
-    return output.parent / f".{output.name}.checkpoint"

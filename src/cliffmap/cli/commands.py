@@ -75,14 +75,14 @@ def main() -> None:
     cli(prog_name="cliffmap")
 
 
-#: Names this module had before the split, now elsewhere (kept importable).
+#: Library functions this module held before the split, now in the library (kept importable).
 _MOVED = {
-    "read_inputs": "cliffmap.cli.inputs",
-    "checkpoint_dir": "cliffmap.cli.build",
-    "describe": "cliffmap.cli.maps",
-    "describe_windows": "cliffmap.cli.maps",
-    "summary_line": "cliffmap.cli.maps",
-    "occupancy_note": "cliffmap.cli.maps",
+    "read_inputs": "cliffmap.io.inputs",
+    "checkpoint_dir": "cliffmap.build.checkpoint",
+    "describe": "cliffmap.use.describe",
+    "describe_windows": "cliffmap.use.describe",
+    "summary_line": "cliffmap.use.describe",
+    "occupancy_note": "cliffmap.use.describe",
 }
 
 

@@ -33,12 +33,12 @@ def demo(directory: str, jobs: int, quiet: bool) -> None:
     import matplotlib.pyplot as plt
 
     from cliffmap.build.driver import build_map
-    from cliffmap.cli.maps import summary_line
     from cliffmap.datasets import example_path
     from cliffmap.io import read
     from cliffmap.io.maps import csv as map_csv
     from cliffmap.io.maps import xml as map_xml
     from cliffmap.plot import layers as plots
+    from cliffmap.use.describe import summary_line
 
     source = example_path()
     click.echo(f"reading {source.name} (Edinburgh Informatics Forum, Majecka 2009)", err=True)

@@ -7,8 +7,15 @@ from pathlib import Path
 
 import click
 
-from cliffmap.cli._common import MapFile, figure_path, numbers, output_path, user_errors
-from cliffmap.cli.inputs import parse_reader_options, read_inputs
+from cliffmap.cli._common import (
+    MapFile,
+    figure_path,
+    note,
+    numbers,
+    output_path,
+    parse_reader_options,
+    user_errors,
+)
 from cliffmap.cli.options import (
     dpi_option,
     input_options,
@@ -232,6 +239,7 @@ def evaluate(
     from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS
     from cliffmap.evaluate.protocol import PROTOCOLS, Protocol, evaluate_day
     from cliffmap.evaluate.report import write_report
+    from cliffmap.io.inputs import read_inputs
 
     names = [_day_name(p) for p in inputs]
     if len(set(names)) != len(names):
@@ -262,7 +270,7 @@ def evaluate(
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
     evaluations, notes = {}, {}
     for path, name in zip(inputs, names, strict=True):
-        observations = read_inputs((path,), fmt, explicit, **common)
+        observations = read_inputs((path,), fmt, explicit, note=note, **common)
         dequantized = bool(observations.attrs.get("dequantized", False))
         notes[name] = (
             f"{len(observations)} observations, "

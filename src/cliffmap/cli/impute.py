@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from cliffmap.cli._common import MapFile, output_path, parse_bounds, user_errors
+from cliffmap.cli._common import MapFile, output_path, parse_bounds, read_occupancy, user_errors
 from cliffmap.cli.options import jobs_option, occupancy_option, output_option, quiet_option
 
 __all__ = ["impute"]
@@ -68,8 +68,8 @@ def impute(
     output: str,
 ) -> None:
     """Rebuild a dense map from a sparse one (paper Sec. III-D), with trust factors."""
-    from cliffmap.cli.maps import occupancy_note, read_occupancy, summary_line
     from cliffmap.io.maps.netcdf import load
+    from cliffmap.use.describe import occupancy_note, summary_line
     from cliffmap.use.impute import impute as impute_map
     from cliffmap.use.impute import sparse_map
 

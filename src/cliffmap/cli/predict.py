@@ -6,8 +6,7 @@ from typing import Any
 
 import click
 
-from cliffmap.cli._common import MapFile, output_path, user_errors
-from cliffmap.cli.inputs import parse_reader_options, read_inputs
+from cliffmap.cli._common import MapFile, note, output_path, parse_reader_options, user_errors
 from cliffmap.cli.options import input_options, map_window_option, output_option
 from cliffmap.errors import InputError
 
@@ -95,18 +94,19 @@ def predict(
     time-of-day map file with --window.  The seed (--seed) also seeds the
     rollouts.
     """
-    from cliffmap.cli.maps import read_any_map
     from cliffmap.fileutil import atomic_path
+    from cliffmap.io.inputs import read_inputs
+    from cliffmap.io.maps.dispatch import read_map
     from cliffmap.use.predict import NO_DISTRIBUTION
     from cliffmap.use.predict import predict as predict_tracks
 
     out = output_path(output)
-    cliffmap = read_any_map(map_file, window)
+    cliffmap = read_map(map_file, window)
     if method == "cliff" and not (cliffmap.dataset["n_components"] > 0).any():
         raise InputError(NO_DISTRIBUTION, map_file)
     explicit = parse_reader_options(reader_options)
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
-    observations = read_inputs(tracks, fmt, explicit, **common)
+    observations = read_inputs(tracks, fmt, explicit, note=note, **common)
     if "track_id" not in observations.columns:
         raise InputError("the input has no tracks (no track ids): nothing to predict", tracks[0])
     options: dict[str, Any] = {"step": step}

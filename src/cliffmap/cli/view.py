@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+from typing import Any
 
 import click
 
-from cliffmap.cli._common import MapFile, figure_path, output_path, user_errors
+from cliffmap.cli._common import MapFile, figure_path, note, numbers, output_path, user_errors
 from cliffmap.cli.options import dpi_option, map_window_option, output_option
+from cliffmap.errors import InputError
 from cliffmap.io import FORMAT_NAMES
 
 __all__ = ["export", "info", "plot"]
@@ -27,14 +29,14 @@ def info(map_file: str, as_json: bool, window: str | None) -> None:
     Of a time-of-day map file: its windows, each with its label and summary
     (or, with --window, that window's map as a map is described).
     """
-    from cliffmap.cli.maps import describe, describe_windows, short, window_map
-    from cliffmap.use.temporal import TimeOfDayMaps, load_any
+    from cliffmap.use.describe import describe, describe_windows
+    from cliffmap.use.temporal import TimeOfDayMaps, load_any, pick_window
 
     loaded = load_any(map_file)
     if isinstance(loaded, TimeOfDayMaps) and window is None:
         facts = describe_windows(loaded)
     else:
-        facts = describe(window_map(loaded, window, map_file))
+        facts = describe(pick_window(loaded, window, map_file))
     if as_json:
         click.echo(json.dumps(facts, indent=2, default=lambda v: v.item()))
         return
@@ -112,32 +114,24 @@ def plot(
 ) -> None:
     """Draw a map layer to a figure file."""
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    from cliffmap.cli.maps import load_map, location_index, observations_for
-    from cliffmap.grid import Grid, associate
+    from cliffmap.io.inputs import read_like_map
     from cliffmap.occupancy import OccupancyGrid
     from cliffmap.plot import layers as plots
+    from cliffmap.use.query import samples_at
+    from cliffmap.use.temporal import load_map
+
+    def observations() -> Any:
+        if not data:
+            raise InputError("this layer draws observations: pass their file with --data FILE")
+        return read_like_map(cliffmap.dataset.attrs, data, fmt, note=note)
 
     out = figure_path(output)
     cliffmap = load_map(map_file, window)
     walls = OccupancyGrid.from_dataset(cliffmap.dataset)
     if layer == "location":
         index = location_index(cliffmap, location, at)
-        samples = None
-        if data:
-            obs = observations_for(cliffmap.dataset, data, fmt)
-            here = Grid.points(cliffmap.x[[index]], cliffmap.y[[index]])
-            _, idx = associate(
-                here,
-                obs["x"].to_numpy(),
-                obs["y"].to_numpy(),
-                float(cliffmap.dataset.attrs.get("radius", np.nan)),
-                visible=None if walls is None else walls.line_of_sight,
-            )
-            moving = obs.iloc[idx]
-            moving = moving[moving["speed"] > 0]
-            samples = moving[["theta", "speed"]].to_numpy()
+        samples = samples_at(cliffmap, index, observations()) if data else None
         figure = plots.plot_location(cliffmap, index, samples)
     else:
         figure, ax = plt.subplots(figsize=(9, 6.5), layout="constrained")
@@ -148,7 +142,7 @@ def plot(
         elif layer == "trust":
             plots.plot_trust(cliffmap, ax)
         else:
-            plots.plot_observations(observations_for(cliffmap.dataset, data, fmt), ax)
+            plots.plot_observations(observations(), ax)
         if walls is not None:  # under arrows; over heat maps, which would hide it
             plots.plot_occupancy(walls, ax, zorder=3 if layer in ("motion", "trust") else 0)
     plots.save_figure(figure, out, dpi=dpi)
@@ -170,13 +164,59 @@ def plot(
 @user_errors
 def export(map_file: str, target: str, output: str, window: str | None) -> None:
     """Export a map for other tools (ROS cliffmap_ros XML, CLiFF-LHMP CSV, HTML page)."""
-    from cliffmap.cli.maps import load_map
     from cliffmap.io.maps import csv as map_csv
     from cliffmap.io.maps import html as map_html
     from cliffmap.io.maps import xml as map_xml
+    from cliffmap.use.temporal import load_map
 
     out = output_path(output)
     cliffmap = load_map(map_file, window)
     writers = {"xml": map_xml.write_xml, "csv": map_csv.write_csv, "html": map_html.write_html}
     writers[target](cliffmap, out)
     click.echo(f"{out}: {target}", err=True)
+
+
+def short(value: Any) -> str:
+    """A fact as `info` prints it: floats to 6 significant digits (0.4, not 0.39999999999999997)."""
+    import numpy as np
+
+    if isinstance(value, float | np.floating):
+        return f"{value:.6g}"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(short(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {short(v)}" for k, v in value.items()) + "}"
+    return str(value)
+
+
+def location_index(cliffmap: Any, location: int | None, at: str | None) -> int:
+    """The location ``--location`` or ``--at`` names (default the busiest), which has a mixture."""
+    import numpy as np
+
+    if location is not None and at is not None:
+        raise InputError("give --location or --at, not both")
+    n_components = cliffmap.dataset["n_components"].to_numpy()
+    if at is not None:
+        point = numbers(at)
+        if len(point) != 2:
+            raise InputError(f"--at must be X,Y in metres, got {at!r}")
+        index = int(np.ravel(cliffmap.nearest(*point))[0])
+    elif location is None:
+        index = int(np.argmax(cliffmap.dataset["n_moving"].to_numpy()))
+    else:
+        index = location
+    if not 0 <= index < cliffmap.n_locations:
+        raise InputError(f"--location must be in 0..{cliffmap.n_locations - 1}")
+    if n_components[index] == 0:
+        fitted = np.flatnonzero(n_components > 0)
+        if fitted.size == 0:
+            raise InputError("no location of this map has a fitted distribution")
+        near = fitted[np.argmin(np.hypot(cliffmap.x[fitted] - cliffmap.x[index],
+                                         cliffmap.y[fitted] - cliffmap.y[index]))]  # fmt: skip
+        moving = int(cliffmap.dataset["n_moving"].to_numpy()[index])
+        raise InputError(
+            f"location {index} at ({cliffmap.x[index]:g}, {cliffmap.y[index]:g}) has no fitted "
+            f"distribution ({moving} moving observations); the nearest that has one is "
+            f"{near} at ({cliffmap.x[near]:g}, {cliffmap.y[near]:g})"
+        )
+    return index

@@ -1,7 +1,7 @@
 """Ingest: observation files of any size to an observation store, in bounded memory.
 
 :func:`ingest` writes the observations table that
-:func:`cliffmap.cli.commands.read_inputs` would make of the same files — the same
+:func:`cliffmap.io.inputs.read_inputs` would make of the same files — the same
 rows, values and order, the same ``attrs`` — as an
 :class:`~cliffmap.io.store.ObservationStore`, without ever holding it whole.
 
@@ -237,7 +237,7 @@ def ingest(
     Parameters
     ----------
     paths : sequence of path
-        Input files, as for :func:`cliffmap.cli.commands.read_inputs` (several files
+        Input files, as for :func:`cliffmap.io.inputs.read_inputs` (several files
         are sessions joined as :func:`~cliffmap.observations.concatenate`
         joins them).
     output : path

@@ -11,7 +11,7 @@ observations than fit in memory.  A store is a folder::
 Each cell file holds the columns of an observations table
 (:mod:`cliffmap.observations`: ``time, x, y, theta, speed`` and the id
 column) plus ``row`` (source line), ``session`` (which input file) and
-``seq`` (the row's place in the table :func:`cliffmap.cli.commands.read_inputs`
+``seq`` (the row's place in the table :func:`cliffmap.io.inputs.read_inputs`
 makes of the same files).  Times are stored as read; the clock shift that
 places sessions without Unix epoch times after the others
 (:func:`~cliffmap.observations.concatenate`) is in the metadata and applied
@@ -113,7 +113,7 @@ class ObservationStore:
         Only the cell files that meet the box are opened, and of them only
         the row groups whose x/y statistics meet it (Parquet predicate
         pushdown).  The result has the index ``row`` and the columns of the
-        table :func:`cliffmap.cli.commands.read_inputs` makes of the same inputs, plus
+        table :func:`cliffmap.io.inputs.read_inputs` makes of the same inputs, plus
         ``session``; or only ``columns`` of them (and no index).
         """
         import pyarrow.dataset as ds

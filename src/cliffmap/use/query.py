@@ -8,7 +8,8 @@ r"""Questions a planner or a motion predictor asks a map, vectorised over points
   fitted locations within :math:`3\sigma` (the weighting of Monte Carlo
   imputation, paper eq. 13);
 * :func:`sample` — velocities drawn at a point;
-* :func:`modes` and :func:`dominant_flow` — the components at a point.
+* :func:`modes` and :func:`dominant_flow` — the components at a point;
+* :func:`samples_at` — the moving observations a location was fitted to.
 
 Points where no fitted location answers get NaN.
 """
@@ -28,7 +29,7 @@ from cliffmap import swgmm
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
 
-__all__ = ["dominant_flow", "logpdf", "modes", "nearest_location", "sample"]
+__all__ = ["dominant_flow", "logpdf", "modes", "nearest_location", "sample", "samples_at"]
 
 
 def nearest_location(cliffmap: CliffMap, x: ArrayLike, y: ArrayLike) -> NDArray[np.int64]:
@@ -207,3 +208,39 @@ def dominant_flow(
     return tuple(  # type: ignore[return-value]
         np.where(outside, np.nan, values[pick]) for values in (theta, speed, top)
     )
+
+
+def samples_at(cliffmap: CliffMap, index: int, observations: pd.DataFrame) -> NDArray[np.float64]:
+    """The moving observations that belong to location ``index``, as the build associates them.
+
+    Within the map's radius of the location and, when the map records an
+    occupancy grid, in its line of sight (:func:`cliffmap.grid.associate`).
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+    index : int
+        The location.
+    observations : pandas.DataFrame
+        An observations table (columns ``x``, ``y``, ``theta``, ``speed``).
+
+    Returns
+    -------
+    ndarray of shape (n, 2)
+        (θ, ρ) of the moving observations (speed above 0).
+    """
+    from cliffmap.grid import Grid, associate
+    from cliffmap.occupancy import OccupancyGrid
+
+    walls = OccupancyGrid.from_dataset(cliffmap.dataset)
+    here = Grid.points(cliffmap.x[[index]], cliffmap.y[[index]])
+    _, idx = associate(
+        here,
+        observations["x"].to_numpy(),
+        observations["y"].to_numpy(),
+        float(cliffmap.dataset.attrs.get("radius", np.nan)),
+        visible=None if walls is None else walls.line_of_sight,
+    )
+    moving = observations.iloc[idx]
+    moving = moving[moving["speed"] > 0]
+    return moving[["theta", "speed"]].to_numpy()

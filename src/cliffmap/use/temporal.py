@@ -37,7 +37,7 @@ from cliffmap.io.maps.netcdf import check_layout, read_netcdf, write_netcdf
 from cliffmap.map import CliffMap
 from cliffmap.observations import estimate_period, validate
 
-__all__ = ["DAY", "FORMAT", "TimeOfDayMaps", "load_any", "time_of_day"]
+__all__ = ["DAY", "FORMAT", "TimeOfDayMaps", "load_any", "load_map", "pick_window", "time_of_day"]
 
 #: Seconds in a day.
 DAY = 86400.0
@@ -254,6 +254,69 @@ def load_any(path: str | os.PathLike[str]) -> CliffMap | TimeOfDayMaps:
         return TimeOfDayMaps._checked(ds, path)
     check_layout(ds, path)
     return CliffMap(ds)
+
+
+def pick_window(
+    loaded: CliffMap | TimeOfDayMaps, window: str | None, path: str | os.PathLike[str]
+) -> CliffMap:
+    """The one map a command works on: ``loaded`` itself, or its window ``window``.
+
+    Parameters
+    ----------
+    loaded : CliffMap or TimeOfDayMaps
+        What :func:`load_any` read from ``path``.
+    window : str or None
+        ``--window``: a window's label (``09:00-10:00``), start (``09:00``)
+        or index; required for, and only for, a time-of-day file.
+    path : str
+        The file, for the messages.
+
+    Raises
+    ------
+    InputError
+        No ``--window`` for a time-of-day file, one that names no window
+        (both list the windows), or ``--window`` for a single map.
+    """
+    if not isinstance(loaded, TimeOfDayMaps):
+        if window is not None:
+            raise InputError("--window is for time-of-day map files; this file is one map", path)
+        return loaded
+    labels = loaded.labels
+    available = ", ".join(f"{k} ({label})" for k, label in enumerate(labels))
+    if window is None:
+        raise InputError(
+            f"a time-of-day map file of {len(labels)} windows; pick one with --window "
+            f"(windows: {available})",
+            path,
+        )
+    index = _window_number(window.strip(), labels, loaded.window_starts)
+    if index is None:
+        raise InputError(f"no window {window!r} (windows: {available})", path)
+    return loaded.map_at_index(index)
+
+
+def _window_number(text: str, labels: list[str], starts: Any) -> int | None:
+    """Index of the window ``text`` names (index, label or start ``H:MM[:SS]``), or None."""
+    if text.isascii() and text.isdigit():
+        return int(text) if int(text) < len(labels) else None
+    if text in labels:
+        return labels.index(text)
+    parts = text.split(":")
+    try:
+        values = [float(part) for part in parts]
+    except ValueError:
+        return None
+    if not 2 <= len(values) <= 3:
+        return None
+    seconds = sum(v * unit for v, unit in zip(values, (3600, 60, 1), strict=False))
+    hits = np.flatnonzero(np.isclose(starts, seconds, rtol=0, atol=1e-6))
+    return int(hits[0]) if hits.size else None
+
+
+def load_map(path: str | os.PathLike[str], window: str | None = None) -> CliffMap:
+    """The map of a map file, or of the window ``window`` of a time-of-day file
+    (:func:`pick_window`)."""
+    return pick_window(load_any(path), window, path)
 
 
 def _clock(seconds: float) -> str:

@@ -1,0 +1,36 @@
+"""Any map file, its reader picked by its suffix: ``.csv`` (CLiFF-LHMP / online-mod), ``.xml``
+(ROS ``cliffmap_ros`` / MATLAB), else our netCDF (a map, or a time-of-day file)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from cliffmap.errors import InputError
+
+if TYPE_CHECKING:
+    from cliffmap.map import CliffMap
+
+__all__ = ["read_map"]
+
+
+def read_map(path: str | os.PathLike[str], window: str | None = None) -> CliffMap:
+    """A map from netCDF (ours), CSV (CLiFF-LHMP/online-mod) or XML (cliffmap_ros/MATLAB).
+
+    Foreign maps are read with ``invalid="drop"``: the published ones carry
+    rounded, singular covariances (``cliffmap.io.maps.csv``).  Of a
+    time-of-day file, the map of ``window`` (:func:`cliffmap.use.temporal.pick_window`).
+    """
+    from cliffmap.io.maps import csv as map_csv
+    from cliffmap.io.maps import xml as map_xml
+    from cliffmap.use.temporal import load_map
+
+    suffix = Path(path).suffix.lower()
+    if suffix in (".csv", ".xml") and window is not None:
+        raise InputError("--window is for time-of-day map files; this file is one map", path)
+    if suffix == ".csv":
+        return map_csv.read_csv(path, invalid="drop")
+    if suffix == ".xml":
+        return map_xml.read_xml(path, invalid="drop")
+    return load_map(path, window)
