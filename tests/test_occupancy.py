@@ -442,7 +442,7 @@ def test_cli_build_impute_plot_with_occupancy(tmp_path, walled_inputs):
         [
             "impute",
             str(out),
-            "--sparse",
+            "--spacing",
             "1",
             "--step",
             "0.5",

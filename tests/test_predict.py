@@ -242,7 +242,7 @@ def test_cli_predict_writes_seeded_rollouts_and_refuses_bad_input(tmp_path):
         args = ["predict", str(map_file), str(track_file), "--format", "thor", "--horizon", "2"]
         return runner.invoke(cli, [*args, "-o", str(out), *extra])
 
-    assert run(map_nc, tmp_path / "cv.csv", "--method", "cv").exit_code == 0
+    assert run(map_nc, tmp_path / "cv.csv", "--predictor", "cv").exit_code == 0
     cv = pd.read_csv(tmp_path / "cv.csv")
     expected = constant_velocity(current_motion(tracks), 2.0).to_frame()
     pd.testing.assert_frame_equal(cv, expected, check_dtype=False)

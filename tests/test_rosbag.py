@@ -444,7 +444,7 @@ def test_cli_predict_reads_a_ros2_bag_folder(tmp_path, flows):
     built = runner.invoke(cli, ["build", str(bag), "--step", "1", "--radius", "1", "-q",
                                 "-o", str(map_path)])  # fmt: skip
     assert built.exit_code == 0, built.output
-    args = ["predict", str(map_path), str(bag), "--horizon", "0.8", "--step", "0.4"]
+    args = ["predict", str(map_path), str(bag), "--horizon", "0.8", "--time-step", "0.4"]
     predicted = runner.invoke(cli, [*args, "--samples", "2", "-o", str(out)])
     assert predicted.exit_code == 0, predicted.output
     frame = pd.read_csv(out)

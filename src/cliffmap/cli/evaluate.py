@@ -21,6 +21,7 @@ from cliffmap.cli.options import (
     input_options,
     jobs_option,
     method_option,
+    old_spelling,
     output_option,
     quiet_option,
 )
@@ -112,11 +113,12 @@ def _day_name(path: str) -> str:
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @input_options
 @click.option(
-    "--out",
+    "-o",
+    "--output",
     "directory",
-    required=True,
     type=click.Path(file_okay=False),
-    help="Folder for the tables and figures.",
+    default=None,
+    help="Folder for the tables and figures (required).",
 )
 @click.option("--step", type=float, default=0.5, show_default=True, help="Dense grid step [m].")
 @click.option("--radius", type=float, default=0.5, show_default=True, help="Radius [m].")
@@ -157,7 +159,7 @@ def _day_name(path: str) -> str:
     help="Neighbour order of the divergence estimator.",
 )
 @click.option(
-    "--samples",
+    "--min-samples",
     type=click.IntRange(min=1),
     default=500,
     show_default=True,
@@ -196,6 +198,8 @@ def _day_name(path: str) -> str:
 @jobs_option()
 @quiet_option
 @dpi_option(120)
+@old_spelling("--out", "--output", "directory", required=True, type=click.Path(file_okay=False))
+@old_spelling("--samples", "--min-samples", "min_samples", type=click.IntRange(min=1))
 @user_errors
 def evaluate(
     inputs: tuple[str, ...],
@@ -213,7 +217,7 @@ def evaluate(
     theta_bin: float,
     speed_bin: float,
     k: int,
-    samples: int,
+    min_samples: int,
     virtual_samples: int,
     min_observations: int | None,
     protocol: str,
@@ -223,7 +227,7 @@ def evaluate(
     quiet: bool,
     dpi: int,
 ) -> None:
-    """Rerun the paper's evaluation (Sec. IV-A, Table I) on each input day, into --out.
+    """Rerun the paper's evaluation (Sec. IV-A, Table I) on each input day, into --output.
 
     Each INPUT is one recording (a day).  Every model is judged at every
     location by the paper's k-NN divergence (bits) and by the mean
@@ -255,7 +259,7 @@ def evaluate(
         theta_bin=theta_bin,
         speed_bin=speed_bin,
         k=k,
-        min_samples=samples,
+        min_samples=min_samples,
         virtual_samples=virtual_samples,
         min_observations=min_observations or DEFAULT_MIN_OBSERVATIONS,
         test_fraction=test_fraction,
@@ -265,7 +269,7 @@ def evaluate(
     )
     out = Path(directory)
     if out.exists() and not out.is_dir():
-        raise InputError("--out exists and is not a folder", out)
+        raise InputError("--output exists and is not a folder", out)
     explicit = parse_reader_options(reader_options)
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
     evaluations, notes = {}, {}

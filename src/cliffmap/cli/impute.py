@@ -5,7 +5,13 @@ from __future__ import annotations
 import click
 
 from cliffmap.cli._common import MapFile, output_path, parse_bounds, read_occupancy, user_errors
-from cliffmap.cli.options import jobs_option, occupancy_option, output_option, quiet_option
+from cliffmap.cli.options import (
+    jobs_option,
+    occupancy_option,
+    old_spelling,
+    output_option,
+    quiet_option,
+)
 
 __all__ = ["impute"]
 
@@ -13,7 +19,7 @@ __all__ = ["impute"]
 @click.command()
 @click.argument("sparse_file", type=MapFile())
 @click.option(
-    "--method",
+    "--imputer",
     type=click.Choice(["mc", "nw"]),
     default="mc",
     show_default=True,
@@ -33,7 +39,7 @@ __all__ = ["impute"]
     help="Dense grid spacing [m] (default: the step of the map the sparse one came from).",
 )
 @click.option(
-    "--sparse",
+    "--spacing",
     "spacing",
     type=click.FloatRange(min=0, min_open=True),
     default=None,
@@ -41,7 +47,7 @@ __all__ = ["impute"]
 )
 @click.option("--bounds", default=None, help="Dense grid extent x_min,x_max,y_min,y_max [m].")
 @click.option(
-    "--samples",
+    "--virtual-samples",
     type=click.IntRange(min=10),
     default=500,
     show_default=True,
@@ -52,15 +58,18 @@ __all__ = ["impute"]
 @quiet_option
 @occupancy_option
 @output_option("Dense map file (.nc).")
+@old_spelling("--method", "--imputer", "imputer", type=click.Choice(["mc", "nw"]))
+@old_spelling("--sparse", "--spacing", "spacing", type=click.FloatRange(min=0, min_open=True))
+@old_spelling("--samples", "--virtual-samples", "virtual_samples", type=click.IntRange(min=10))
 @user_errors
 def impute(
     sparse_file: str,
-    method: str,
+    imputer: str,
     kernel: float,
     step: float | None,
     spacing: float | None,
     bounds: str | None,
-    samples: int,
+    virtual_samples: int,
     seed: int,
     jobs: int,
     quiet: bool,
@@ -80,11 +89,11 @@ def impute(
         sparse = sparse_map(sparse, spacing)
     dense = impute_map(
         sparse,
-        method,
+        imputer,
         kernel,
         step=step,
         bounds=parse_bounds(bounds),
-        n_samples=samples,
+        n_samples=virtual_samples,
         random_state=seed,
         jobs=jobs,
         progress=not quiet,

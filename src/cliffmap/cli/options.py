@@ -8,10 +8,12 @@ every command's options.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
 import click
+from click.core import ParameterSource
 
 from cliffmap.io import FORMAT_NAMES
 
@@ -23,6 +25,7 @@ __all__ = [
     "map_window_option",
     "method_option",
     "occupancy_option",
+    "old_spelling",
     "output_option",
     "quiet_option",
 ]
@@ -129,3 +132,40 @@ def map_window_option(command: Callable[..., Any]) -> Callable[..., Any]:
         help="Of a time-of-day map file (build --window): the window's map to use, by label "
         "(09:00-10:00), its start (09:00) or index (0, 1, ...).",
     )(command)
+
+
+def old_spelling(
+    old: str, new: str, dest: str, *, required: bool = False, **attrs: Any
+) -> Decorator:
+    """The spelling ``old`` of option ``new``, kept hidden for one release (CHANGELOG.md).
+
+    Given, it sets the command's ``dest`` as ``new`` would, and a note on
+    stderr gives the new name; giving both is a usage error.  ``attrs`` (the
+    type) are those of ``new``, so the value is checked alike.  Place it
+    above ``@user_errors``.  A ``required`` ``new`` is declared not required
+    (either spelling may give it) and checked here.
+    """
+    hidden = "old_" + old.lstrip("-").replace("-", "_")
+
+    def decorator(command: Callable[..., Any]) -> Callable[..., Any]:
+        @functools.wraps(command)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            value = kwargs.pop(hidden)
+            if value is not None:
+                source = click.get_current_context().get_parameter_source(dest)
+                if source in (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT):
+                    raise click.UsageError(f"give {new} or {old} (its old name), not both")
+                click.echo(
+                    f"cliffmap: note: {old} is now {new}; the old name goes in the next release",
+                    err=True,
+                )
+                kwargs[dest] = value
+            if required and kwargs[dest] is None:
+                ctx = click.get_current_context()
+                param = next(p for p in ctx.command.params if p.name == dest)
+                raise click.MissingParameter(ctx=ctx, param=param)
+            return command(*args, **kwargs)
+
+        return click.option(old, hidden, hidden=True, default=None, **attrs)(wrapper)
+
+    return decorator

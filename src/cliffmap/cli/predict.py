@@ -7,7 +7,7 @@ from typing import Any
 import click
 
 from cliffmap.cli._common import MapFile, note, output_path, parse_reader_options, user_errors
-from cliffmap.cli.options import input_options, map_window_option, output_option
+from cliffmap.cli.options import input_options, map_window_option, old_spelling, output_option
 from cliffmap.errors import InputError
 
 __all__ = ["predict"]
@@ -25,15 +25,21 @@ __all__ = ["predict"]
     help="How far ahead to predict [s].",
 )
 @click.option(
-    "--method",
+    "--predictor",
     type=click.Choice(["cliff", "cv"]),
     default="cliff",
     show_default=True,
     help="cliff: CLiFF-LHMP rollouts (Zhu et al. 2023); cv: constant velocity.",
 )
-@click.option("--samples", type=click.IntRange(min=1), default=20, show_default=True)
 @click.option(
-    "--step",
+    "--samples",
+    type=click.IntRange(min=1),
+    default=20,
+    show_default=True,
+    help="Rollouts drawn per track (cliff).",
+)
+@click.option(
+    "--time-step",
     type=click.FloatRange(min=0, min_open=True),
     default=0.4,
     show_default=True,
@@ -68,6 +74,8 @@ __all__ = ["predict"]
 )
 @output_option("CSV: track_id, sample, step, time, x, y.")
 @map_window_option
+@old_spelling("--method", "--predictor", "predictor", type=click.Choice(["cliff", "cv"]))
+@old_spelling("--step", "--time-step", "time_step", type=click.FloatRange(min=0, min_open=True))
 @user_errors
 def predict(
     map_file: str,
@@ -78,9 +86,9 @@ def predict(
     seed: int,
     reader_options: tuple[str, ...],
     horizon: float,
-    method: str,
+    predictor: str,
     samples: int,
-    step: float,
+    time_step: float,
     history: float,
     beta: float,
     radius: float | None,
@@ -102,21 +110,21 @@ def predict(
 
     out = output_path(output)
     cliffmap = read_map(map_file, window)
-    if method == "cliff" and not (cliffmap.dataset["n_components"] > 0).any():
+    if predictor == "cliff" and not (cliffmap.dataset["n_components"] > 0).any():
         raise InputError(NO_DISTRIBUTION, map_file)
     explicit = parse_reader_options(reader_options)
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
     observations = read_inputs(tracks, fmt, explicit, note=note, **common)
     if "track_id" not in observations.columns:
         raise InputError("the input has no tracks (no track ids): nothing to predict", tracks[0])
-    options: dict[str, Any] = {"step": step}
-    if method == "cliff":
+    options: dict[str, Any] = {"step": time_step}
+    if predictor == "cliff":
         options.update(
             n_samples=samples, beta=beta, radius=radius, outside=outside, random_state=seed
         )
     try:
         rollouts = predict_tracks(
-            cliffmap, observations, horizon, method=method, history=history, **options
+            cliffmap, observations, horizon, method=predictor, history=history, **options
         )
     except ValueError as exc:  # a parameter the map or the tracks cannot serve
         raise InputError(str(exc)) from None
@@ -130,4 +138,4 @@ def predict(
             f"radius of a map location with a distribution: they {then}",
             err=True,
         )
-    click.echo(f"{out}: {n_tracks} tracks, {rollouts.xy.shape[1]} samples, {method}", err=True)
+    click.echo(f"{out}: {n_tracks} tracks, {rollouts.xy.shape[1]} samples, {predictor}", err=True)
