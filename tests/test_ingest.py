@@ -9,10 +9,10 @@ from click.testing import CliRunner
 
 from cliffmap import datasets
 from cliffmap.cli.commands import cli
-from cliffmap.io.inputs import read_inputs
 from cliffmap.errors import InputError
 from cliffmap.io import read
 from cliffmap.io.ingest import StepMedian, ingest
+from cliffmap.io.inputs import read_inputs
 from cliffmap.io.store import ObservationStore, is_store
 from cliffmap.observations import concatenate, estimate_period
 
