@@ -46,7 +46,11 @@ def client_for(scheduler: str | None = None, workers: int = 1) -> Iterator[Any]:
     """A Dask client: of the cluster at ``scheduler``, else of a new local cluster.
 
     The local cluster has ``workers`` single-threaded worker processes and no
-    dashboard; it and the client are closed on leaving.
+    dashboard; it and the client are closed on leaving.  After a successful
+    build the workers are first stopped with time to exit
+    (:data:`WORKER_EXIT_TIMEOUT`): Dask's own close gives each 4 s, then kills
+    it with "Worker process still alive after 4.0 seconds, killing", which a
+    loaded machine reaches.
 
     Raises
     ------
@@ -66,10 +70,19 @@ def client_for(scheduler: str | None = None, workers: int = 1) -> Iterator[Any]:
         with client:
             yield client
         return
-    with (
-        LocalCluster(
-            n_workers=workers, threads_per_worker=1, dashboard_address=None, processes=True
-        ) as cluster,
-        Client(cluster) as client,
-    ):
-        yield client
+    with LocalCluster(
+        n_workers=workers, threads_per_worker=1, dashboard_address=None, processes=True
+    ) as cluster:
+        with Client(cluster) as client:
+            yield client
+        _stop_workers(cluster)
+
+
+#: Seconds each local worker process is given to exit once a build is done.
+WORKER_EXIT_TIMEOUT = 60.0
+
+
+def _stop_workers(cluster: Any, timeout: float = WORKER_EXIT_TIMEOUT) -> None:
+    """Stop the local cluster's worker processes (nannies), waiting up to ``timeout`` s each."""
+    for nanny in list(cluster.workers.values()):
+        cluster.sync(nanny.close, timeout=timeout, reason="cliffmap: build done")

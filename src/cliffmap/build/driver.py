@@ -129,6 +129,7 @@ def fit_locations(
     jobs: int = 1,
     progress: bool = False,
     checkpoint: Checkpoint | None = None,
+    label: str = "fitting",
 ) -> list[_Mixture]:
     """Fit every array of samples, in tiles of :data:`TILE` locations, keeping the order.
 
@@ -141,6 +142,7 @@ def fit_locations(
     is the same for any ``jobs``.  ``groups`` are the track ids of the samples
     (the ``"cv"`` method holds out whole tracks); ``params`` are
     :class:`~cliffmap.fit.SWGMM` parameters, validated here before any work.
+    ``label`` names the progress bar.
     """
     params = SWGMM(**params).validated_params()
     pairs = list(zip(samples, groups or [None] * len(samples), strict=True))
@@ -157,7 +159,7 @@ def fit_locations(
             "cliffmap: compiling the fitting kernels, once per install (up to a minute)...",
             file=sys.stderr,
         )
-    bar = tqdm(total=len(samples), desc="fitting", unit="loc", disable=not progress, leave=False)
+    bar = tqdm(total=len(samples), desc=label, unit="loc", disable=not progress, leave=False)
     with bar:
         bar.update(sum(len(tiles[t]) for t in done))
         batches = _batches(tiles, todo)
@@ -191,6 +193,7 @@ def build_map(
     checkpoint: str | os.PathLike[str] | None = None,
     resume: bool = False,
     occupancy: OccupancyGrid | None = None,
+    label: str = "fitting",
     **fit_params: Any,
 ) -> CliffMap:
     """Build a CLiFF-map from velocity observations.
@@ -222,6 +225,8 @@ def build_map(
         Parallel processes for the fits (``-1``: all cores).
     progress : bool
         Show a progress bar on stderr.
+    label : str
+        The progress bar's name (a time-of-day build names each window's).
     checkpoint : path, optional
         Folder for per-tile checkpoints (:mod:`cliffmap.build.checkpoint`); the
         caller removes it once the map is saved.
@@ -268,6 +273,7 @@ def build_map(
             jobs=jobs,
             progress=progress,
             checkpoint=saved,
+            label=label,
         )
     return assemble(plan, [tile])
 

@@ -40,8 +40,22 @@ def fail(message: str) -> None:
 
 
 def interrupted() -> None:
+    """Leave after Ctrl-C: nothing was written; a hint the command left (:func:`on_interrupt`)."""
     click.echo("cliffmap: interrupted; no output written", err=True)
+    ctx = click.get_current_context(silent=True)
+    hint = ctx.meta.get(_ON_INTERRUPT) if ctx is not None else None
+    said = hint() if hint is not None else None
+    if said:
+        click.echo(f"cliffmap: {said}", err=True)
     sys.exit(130)
+
+
+_ON_INTERRUPT = "cliffmap.on_interrupt"
+
+
+def on_interrupt(hint: Callable[[], str | None]) -> None:
+    """What to add if the running command is interrupted: ``hint()``, a line (or None)."""
+    click.get_current_context().meta[_ON_INTERRUPT] = hint
 
 
 def _quiet_exit_on_closed_pipe() -> None:

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import click
 
 from cliffmap.cli._common import (
     MapFile,
     note,
+    on_interrupt,
     output_path,
     parse_bounds,
     parse_reader_options,
@@ -136,13 +138,15 @@ def build(
     """
     from cliffmap.build.checkpoint import checkpoint_dir
     from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS
-    from cliffmap.build.files import build_from_files
+    from cliffmap.build.files import build_from_files, is_tiled
     from cliffmap.use.describe import occupancy_note, summary_line
 
     out = output_path(output)
     if window is not None and resume:
         raise InputError("--resume does not apply to --window builds (they keep no checkpoint)")
     occupancy = read_occupancy(occupancy_yaml)
+    if window is None and not is_tiled(inputs, dask=use_dask, scheduler=scheduler, tile=tile):
+        on_interrupt(lambda: _resume_hint(checkpoint_dir(out)))
     built = build_from_files(
         inputs,
         fmt,
@@ -175,6 +179,17 @@ def build(
     click.echo(f"{out}: {summary_line(built)}", err=True)
     if occupancy is not None:
         click.echo(f"cliffmap: note: {occupancy_note(built)}", err=True)
+
+
+def _resume_hint(checkpoint: Path) -> str | None:
+    """What an interrupted build says of its checkpoint: how to continue, if tiles were kept."""
+    tiles = len(list(checkpoint.glob("tile-*.npz")))
+    if not tiles:
+        return None
+    return (
+        f"{tiles} finished tiles are kept in {checkpoint}; the same command with --resume "
+        "fits only the rest"
+    )
 
 
 @click.command()
@@ -253,6 +268,7 @@ def ingest(
     help="Weight of the map's old statistics (1: all observations alike; <1: forget).",
 )
 @jobs_option()
+@quiet_option
 @output_option("Updated map file (.nc).")
 @user_errors
 def update(
@@ -265,6 +281,7 @@ def update(
     reader_options: tuple[str, ...],
     decay: float,
     jobs: int,
+    quiet: bool,
     output: str,
 ) -> None:
     """Fold the observations of INPUTS into MAP_FILE without refitting (cliffmap.use.online)."""
@@ -278,7 +295,7 @@ def update(
     common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
     explicit = parse_reader_options(reader_options)
     observations = read_inputs(inputs, fmt, explicit, note=note, **common)
-    result = update_details(old, observations, decay=decay, jobs=jobs)
+    result = update_details(old, observations, decay=decay, jobs=jobs, progress=not quiet)
     result.map.save(out)
     click.echo(
         f"{out}: {summary_line(result.map)}; {result.n_new_components} components added, "

@@ -79,6 +79,7 @@ import pandas as pd
 import xarray as xr
 from numpy.typing import NDArray
 from scipy.stats import chi2
+from tqdm.auto import tqdm
 
 from cliffmap.build.driver import fit_locations
 from cliffmap.circular import angle_difference
@@ -218,6 +219,7 @@ def _add_novel_components(
     min_observations: int,
     params: dict[str, Any],
     jobs: int,
+    progress: bool = False,
 ) -> tuple[_Mixtures, tuple[NDArray, NDArray, NDArray], int]:
     """Fit SWGMMs to the observations no component explains; add them with no anchor.
 
@@ -238,7 +240,11 @@ def _add_novel_components(
     first, last = np.searchsorted(novel_loc, rows), np.searchsorted(novel_loc, rows, "right")
     points = np.column_stack([theta[novel], rho[novel]])
     fitted = fit_locations(
-        [points[i:j] for i, j in zip(first, last, strict=True)], params, jobs=jobs
+        [points[i:j] for i, j in zip(first, last, strict=True)],
+        params,
+        jobs=jobs,
+        progress=progress,
+        label="new components",
     )
     k_old = mix.w.shape[1]
     k = k_old + max(len(f[0]) for f in fitted)
@@ -343,6 +349,7 @@ def update_details(
     min_count: float = 3.0,
     radius: float | None = None,
     jobs: int = 1,
+    progress: bool = False,
 ) -> UpdateResult:
     r"""Fold a batch of observations into a map (module docstring).
 
@@ -373,6 +380,9 @@ def update_details(
         read from foreign CSV files have none).
     jobs : int
         Processes for the new-component fits.
+    progress : bool
+        Show the stages on stderr (associating, new components, with a bar
+        over the locations that get some, EM, statistics).
 
     Returns
     -------
@@ -392,6 +402,36 @@ def update_details(
     min_weight = float(params.get("min_weight", SWGMM().min_weight))
     reg_covar = float(params.get("reg_covar", SWGMM().reg_covar))
 
+    bar = tqdm(total=len(_STAGES), desc="updating", unit="stage", disable=not progress, leave=False)
+    with bar:
+        em = (max_iter, tol, novelty, min_count)
+        fit = (radius, params, min_observations, min_weight, reg_covar)
+        return _update(cliffmap, observations, decay, em, fit, jobs, bar)
+
+
+_STAGES = ("associating", "new components", "EM", "statistics")
+
+
+def _stage(bar: Any, name: str) -> None:
+    """Show stage ``name`` (of :data:`_STAGES`) on ``bar``, the stages before it done."""
+    bar.n = _STAGES.index(name)
+    bar.set_postfix_str(name)
+
+
+def _update(
+    cliffmap: CliffMap,
+    observations: pd.DataFrame,
+    decay: float,
+    em: tuple[int, float, float, float],
+    fit: tuple[float, dict[str, Any], int, float, float],
+    jobs: int,
+    bar: Any,
+) -> UpdateResult:
+    """:func:`update_details` after its checks, showing its stages on ``bar``."""
+    max_iter, tol, novelty, min_count = em
+    radius, params, min_observations, min_weight, reg_covar = fit
+    ds = cliffmap.dataset
+    _stage(bar, "associating")
     obs = validate(observations)
     mass = component_mass(cliffmap) * decay
     w_all = np.where(_used(ds), ds["weight"].to_numpy(), 0.0)
@@ -407,12 +447,24 @@ def update_details(
     touched, pair_loc = np.unique(loc[moving], return_inverse=True)  # pairs stay sorted
     objective: list[float] = []
     n_new = 0
+    _stage(bar, "new components")
     if touched.size:
         mix = _Mixtures(w_all[touched], mu_all[touched], cov_all[touched])
         anchor = (mass[touched], mu_all[touched], cov_all[touched])
         mix, anchor, n_new = _add_novel_components(
-            theta, rho, pair_loc, mix, anchor, novelty, max(2, min_observations), params, jobs
+            theta,
+            rho,
+            pair_loc,
+            mix,
+            anchor,
+            novelty,
+            max(2, min_observations),
+            params,
+            jobs,
+            progress=not bar.disable,
         )
+    _stage(bar, "EM")
+    if touched.size:
         new_mass = anchor[0] * mix.active
         rows = np.flatnonzero(mix.active.any(axis=1))
         if rows.size:
@@ -447,6 +499,7 @@ def update_details(
         mu_all[touched] = _pad_components(mix.mu, k, np.nan)
         cov_all[touched] = _pad_components(mix.cov, k, np.nan)
 
+    _stage(bar, "statistics")
     # EM removed the touched locations' components below the floors; the others' masses decayed
     keep = (w_all >= min_weight) & (mass >= min_count)
     w_all = np.where(keep, w_all, 0.0)
@@ -458,6 +511,7 @@ def update_details(
     times = _batch_times(ds, loc, obs["time"].to_numpy()[idx], moving, len(grid), obs)
     new_ds = _updated_dataset(ds, (w_all, mu_all, cov_all, mass, n_comp), times, decay, loc, moving)
     new_ds.attrs["radius"] = float(radius)
+    bar.update(1)
     return UpdateResult(CliffMap(new_ds), objective, n_new, n_removed)
 
 

@@ -79,7 +79,8 @@ class TimeOfDayMaps:
 
         Every map has the grid of the whole table (``bounds``, default its
         extent) and the sensor period of the whole table; other options go to
-        :func:`cliffmap.build_map`.
+        :func:`cliffmap.build_map`.  With ``progress``, each window's bar is
+        labelled with the window and its place (``fitting 09:00-10:00 (1/11)``).
         """
         if not (np.isfinite(window) and 0 < window <= DAY):
             raise InputError(f"window must be in (0, 86400] s, not {window}", column="window")
@@ -92,11 +93,19 @@ class TimeOfDayMaps:
             group = next((obs[c].to_numpy() for c in ("track_id", "station_id") if c in obs), None)
             period = estimate_period(obs["time"].to_numpy(), group)
         index = np.floor(time_of_day(obs["time"].to_numpy(), utc_offset) / window).astype(int)
+        windows = np.unique(index)
         maps = {
             int(w): build_map(
-                obs[index == w], step, radius, bounds=bounds, period=period, **build_options
+                obs[index == w],
+                step,
+                radius,
+                bounds=bounds,
+                period=period,
+                label=f"fitting {_clock(w * window)}-{_clock(min((w + 1) * window, DAY))} "
+                f"({k}/{windows.size})",
+                **build_options,
             )
-            for w in np.unique(index)
+            for k, w in enumerate(windows, start=1)
         }
         return cls.stack(maps, window, utc_offset)
 
