@@ -59,7 +59,7 @@ def _score(
 ) -> pd.DataFrame:
     tables = []
     for name, flow_map in maps.items():
-        table = evaluate(flow_map, tracks, horizons, step=step, random_state=SEED)
+        table = evaluate(flow_map, tracks, horizons, time_step=step, random_state=SEED)
         table.loc[table["method"] == "cliff", "method"] = f"CLiFF-LHMP ({name} map)"
         tables.append(table if not tables else table[table["method"] != "cv"])
     out = pd.concat(tables, ignore_index=True)

@@ -118,7 +118,8 @@ def test_a_dask_build_with_progress_prints_only_its_bar_and_summary(flows, tmp_p
     assert "tiles" in done.stderr
     assert "distributed" not in done.stderr
     assert "Traceback" not in done.stderr
-    assert done.stderr.strip().splitlines()[-1].endswith(
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.endswith(
         "d.nc: 20 locations, 20 with a distribution, 2.00 components per fitted location"
     )
 

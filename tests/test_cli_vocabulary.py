@@ -178,3 +178,48 @@ def test_evaluate_still_requires_an_output_folder(runner, small_map):
     done = runner.invoke(cli, ["evaluate", str(small_map / "flows.csv")])
     assert done.exit_code == 2
     assert done.output == "cliffmap: error: Missing option '-o' / '--output'.\n"
+
+
+# ---------------------------------------------------------------- the Python names
+def _python_renames(small_map):
+    """(function, new keywords, old keywords) of each Python rename, ready to call."""
+    from cliffmap.io.maps.netcdf import load
+    from cliffmap.use import impute, predict, query
+    from cliffmap.use.predict import current_motion
+
+    flow_map = load(small_map / "m.nc")
+    tracks = pd.read_csv(small_map / "tracks.csv").rename(
+        columns={"t": "time", "track": "track_id"}
+    )
+    tracks["speed"], tracks["theta"] = 0.86, 0.62
+    start = current_motion(tracks)
+    return [
+        (lambda **k: flow_map.sample(2.0, 1.5, random_state=1, **k), {"n_samples": 5}, {"n": 5}),
+        (lambda **k: query.sample(flow_map, 2.0, 1.5, random_state=1, **k),
+         {"n_samples": 5}, {"n": 5}),
+        (lambda **k: predict.rollout(flow_map, start, 2.0, random_state=0, **k),
+         {"time_step": 0.5}, {"step": 0.5}),
+        (lambda **k: predict.constant_velocity(start, 2.0, **k), {"time_step": 0.5}, {"step": 0.5}),
+        (lambda **k: predict.predict(None, tracks, 2.0, **k),
+         {"predictor": "cv", "time_step": 0.5}, {"method": "cv", "step": 0.5}),
+        (lambda **k: impute.impute(flow_map, kernel=1.0, step=1.0, n_samples=20, **k),
+         {"imputer": "nw"}, {"method": "nw"}),
+    ]  # fmt: skip
+
+
+def _same(a, b) -> bool:
+    if hasattr(a, "dataset"):
+        return a.dataset.identical(b.dataset)
+    if hasattr(a, "xy"):
+        return np.array_equal(a.xy, b.xy, equal_nan=True)
+    return np.array_equal(a, b)
+
+
+def test_python_old_keywords_warn_and_do_what_the_new_ones_do(small_map):
+    for call, new, old in _python_renames(small_map):
+        expected = call(**new)
+        with pytest.warns(DeprecationWarning, match=r"is now .*\(.*=\.\.\.\); the old name goes"):
+            given = call(**old)
+        assert _same(given, expected)
+        with pytest.raises(TypeError, match="its old name"):
+            call(**new, **old)

@@ -87,7 +87,7 @@ def test_imputation_does_not_depend_on_jobs():
 
 def test_bad_arguments():
     sparse = _map([(0, 0), (2, 0)], [0.2, 1.4])
-    with pytest.raises(InputError, match="method"):
+    with pytest.raises(InputError, match="imputer"):
         impute(sparse, "magic")
     with pytest.raises(InputError, match="kernel"):
         impute(sparse, "mc", kernel=0)

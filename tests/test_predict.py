@@ -93,7 +93,7 @@ def test_constant_velocity_is_exact():
     tracks = pd.concat(
         [straight_track(1, 0.0, 0.0, 0.7, 1.3), straight_track(2, 5.0, -1.0, 4.0, 0.6, t0=10.0)]
     )
-    predicted = predict(None, tracks, 4.0, method="cv", step=0.4)
+    predicted = predict(None, tracks, 4.0, predictor="cv", time_step=0.4)
     assert predicted.xy.shape == (2, 1, 11, 2)
     for i, (x0, y0, theta, speed, t0) in enumerate(
         [(0, 0, 0.7, 1.3, 0.0), (5, -1, 4.0, 0.6, 10.0)]

@@ -38,6 +38,7 @@ import numpy as np
 import xarray as xr
 from numpy.typing import NDArray
 
+from cliffmap._compat import renamed_keywords
 from cliffmap.grid import Grid
 from cliffmap.io.maps.netcdf import FORMAT_VERSION, write_netcdf
 from cliffmap.use import query
@@ -234,11 +235,19 @@ class CliffMap:
         """Density of velocities at points: ``exp`` of :meth:`logpdf`."""
         return np.exp(self.logpdf(x, y, theta, speed, interpolation, bandwidth))
 
+    @renamed_keywords(n="n_samples")
     def sample(
-        self, x: float, y: float, n: int, random_state: int | np.random.Generator | None = None
+        self,
+        x: float,
+        y: float,
+        n_samples: int,
+        random_state: int | np.random.Generator | None = None,
     ) -> NDArray[np.float64]:
-        """``n`` velocities (θ, ρ) drawn at the point (:func:`cliffmap.use.query.sample`)."""
-        return query.sample(self, x, y, n, random_state)
+        """``n_samples`` velocities (θ, ρ) drawn at the point (:func:`cliffmap.use.query.sample`).
+
+        ``n=`` is its old name (deprecated).
+        """
+        return query.sample(self, x, y, n_samples, random_state)
 
     def modes(self, x: float, y: float, min_weight: float = 0.05) -> Any:
         """Components at the point above ``min_weight`` (:func:`cliffmap.use.query.modes`)."""

@@ -117,14 +117,14 @@ def predict(
     observations = read_inputs(tracks, fmt, explicit, note=note, **common)
     if "track_id" not in observations.columns:
         raise InputError("the input has no tracks (no track ids): nothing to predict", tracks[0])
-    options: dict[str, Any] = {"step": time_step}
+    options: dict[str, Any] = {"time_step": time_step}
     if predictor == "cliff":
         options.update(
             n_samples=samples, beta=beta, radius=radius, outside=outside, random_state=seed
         )
     try:
         rollouts = predict_tracks(
-            cliffmap, observations, horizon, method=predictor, history=history, **options
+            cliffmap, observations, horizon, predictor=predictor, history=history, **options
         )
     except ValueError as exc:  # a parameter the map or the tracks cannot serve
         raise InputError(str(exc)) from None

@@ -44,6 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cliffmap import swgmm
+from cliffmap._compat import renamed_keywords
 from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS, fit_locations
 from cliffmap.circular import circular_mean
 from cliffmap.errors import InputError
@@ -226,9 +227,10 @@ def _nadaraya_watson(
     return X, p_bar, trust_nw(distance, sigma)
 
 
+@renamed_keywords(method="imputer")
 def impute(
     sparse: CliffMap,
-    method: str = "mc",
+    imputer: str = "mc",
     kernel: float = 0.5,
     *,
     step: float | None = None,
@@ -247,7 +249,7 @@ def impute(
     sparse : CliffMap
         The measured map (e.g. :func:`sparse_map` of a dense one, or a map
         at robot way-points).
-    method : {"mc", "nw"}
+    imputer : {"mc", "nw"}
     kernel : float
         σ of the Gaussian kernel, m.
     step, bounds : optional
@@ -274,8 +276,8 @@ def impute(
         Measured locations keep their model and trust 1; the others get the
         imputed SWGMM, p̄, trust, and q̄ = NaN (not observed).
     """
-    if method not in ("mc", "nw"):
-        raise InputError(f"method must be 'mc' or 'nw', not {method!r}", column="method")
+    if imputer not in ("mc", "nw"):
+        raise InputError(f"imputer must be 'mc' or 'nw', not {imputer!r}", column="imputer")
     if int(random_state) < 0:
         raise InputError(f"the seed must be >= 0, not {random_state}", column="seed")
     if not (np.isfinite(kernel) and kernel > 0):
@@ -302,7 +304,7 @@ def impute(
         (round(float(x), 9), round(float(y), 9)): i
         for i, x, y in zip(range(sparse.n_locations), sparse.x, sparse.y, strict=True)
     }
-    draw = _monte_carlo if method == "mc" else _nadaraya_watson
+    draw = _monte_carlo if imputer == "mc" else _nadaraya_watson
     targets = [
         t for t in range(len(grid)) if (round(grid.x[t], 9), round(grid.y[t], 9)) not in measured
     ]
@@ -345,7 +347,7 @@ def impute(
         step=float(step),
         grid_ny=grid.shape[0],
         grid_nx=grid.shape[1],
-        imputation=method,
+        imputation=imputer,
         kernel=float(kernel),
         virtual_samples=int(n_samples),
         imputation_seed=int(random_state),

@@ -39,7 +39,7 @@ parameter           default     source
                                 ``observed_tracklet_length = 8``)
 ``history_sigma``   0.6 s       ``sigma = 1.5`` samples in ``_calculate_current_motion``,
                                 × 0.4 s
-``step``            0.4 s       :math:`\Delta t` of the THÖR runs (``delta_t = 0.4``)
+``time_step``       0.4 s       :math:`\Delta t` of the THÖR runs (``delta_t = 0.4``)
 ``beta``            1           ``beta = 1`` (all data sets)
 ``radius``          map step    ``sample_radius``: 0.5 m on the 0.5 m THÖR maps, 1 m on the
                                 1 m ATC map
@@ -70,6 +70,7 @@ import pandas as pd
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from cliffmap._compat import renamed_keywords
 from cliffmap.circular import angle_difference, circular_mean, wrap_angle
 from cliffmap.use.cost import cell_size
 
@@ -217,7 +218,8 @@ def _steps(horizon: float, step: float) -> int:
     return int(np.floor(horizon / step + 1e-9))
 
 
-def constant_velocity(start: pd.DataFrame, horizon: float, *, step: float = STEP) -> Rollouts:
+@renamed_keywords(step="time_step")
+def constant_velocity(start: pd.DataFrame, horizon: float, *, time_step: float = STEP) -> Rollouts:
     r"""The constant-velocity baseline, from the same current velocity as the rollouts.
 
     .. math:: x_k = x_0 + k\,\Delta t\,\bar\rho\,(\cos\bar\theta, \sin\bar\theta)
@@ -226,7 +228,7 @@ def constant_velocity(start: pd.DataFrame, horizon: float, *, step: float = STEP
     ----------
     start : pandas.DataFrame
         :func:`current_motion`.
-    horizon, step : float
+    horizon, time_step : float
         s.
 
     Returns
@@ -234,8 +236,8 @@ def constant_velocity(start: pd.DataFrame, horizon: float, *, step: float = STEP
     Rollouts
         One sample per track.
     """
-    k = np.arange(_steps(horizon, step) + 1)
-    reach = start["speed"].to_numpy()[:, None] * k * step
+    k = np.arange(_steps(horizon, time_step) + 1)
+    reach = start["speed"].to_numpy()[:, None] * k * time_step
     theta = start["theta"].to_numpy()[:, None]
     xy = np.stack(
         [
@@ -244,7 +246,7 @@ def constant_velocity(start: pd.DataFrame, horizon: float, *, step: float = STEP
         ],
         axis=-1,
     )
-    return Rollouts(start["track_id"].to_numpy(), _times(start, k, step), xy[:, None])
+    return Rollouts(start["track_id"].to_numpy(), _times(start, k, time_step), xy[:, None])
 
 
 def _times(start: pd.DataFrame, k: NDArray, step: float) -> NDArray[np.float64]:
@@ -288,13 +290,14 @@ class _Sampler:
         return wrap_angle(means[rows, j, 0] + np.sqrt(covs[rows, j, 0, 0]) * z)
 
 
+@renamed_keywords(step="time_step")
 def rollout(
     cliffmap: CliffMap,
     start: pd.DataFrame,
     horizon: float,
     *,
     n_samples: int = N_SAMPLES,
-    step: float = STEP,
+    time_step: float = STEP,
     beta: float = BETA,
     radius: float | None = None,
     outside: str = "constant",
@@ -308,10 +311,10 @@ def rollout(
     start : pandas.DataFrame
         :func:`current_motion`.
     horizon : float
-        s; ``floor(horizon / step)`` steps are taken.
+        s; ``floor(horizon / time_step)`` steps are taken.
     n_samples : int
         Rollouts per track.
-    step, beta : float
+    time_step, beta : float
         Δt (s) and β.
     radius : float, optional
         Sampling radius :math:`r_s`, m; default the map's step (a map read
@@ -333,7 +336,7 @@ def rollout(
     r_s = float(radius if radius is not None else cell_size(cliffmap))
     if not (np.isfinite(r_s) and r_s > 0):
         raise ValueError(f"the sampling radius must be positive, not {r_s}")
-    n_steps = _steps(horizon, step)
+    n_steps = _steps(horizon, time_step)
     rng = np.random.default_rng(random_state)
     sampler = _Sampler(cliffmap, r_s)
     if sampler.fitted.size == 0:
@@ -358,22 +361,23 @@ def rollout(
         )
         if outside == "stop":
             active &= found
-        move = speed * step
+        move = speed * time_step
         xy[:, k, 0] = xy[:, k - 1, 0] + move * np.cos(heading)
         xy[:, k, 1] = xy[:, k - 1, 1] + move * np.sin(heading)
         xy[~active, k] = np.nan
     shaped = xy.reshape(len(start), n_samples, n_steps + 1, 2)
     k = np.arange(n_steps + 1)
-    times = _times(start, k, step)
+    times = _times(start, k, time_step)
     return Rollouts(start["track_id"].to_numpy(), times, shaped, guided.reshape(len(start), -1))
 
 
+@renamed_keywords(method="predictor")
 def predict(
     cliffmap: CliffMap | None,
     tracks: pd.DataFrame,
     horizon: float,
     *,
-    method: str = "cliff",
+    predictor: str = "cliff",
     history: float = HISTORY,
     history_sigma: float = HISTORY_SIGMA,
     **options: object,
@@ -383,14 +387,14 @@ def predict(
     Parameters
     ----------
     cliffmap : CliffMap or None
-        None only for ``method="cv"``.
+        None only for ``predictor="cv"``.
     tracks : pandas.DataFrame
         Observations with ``track_id``.
     horizon : float
-        s; ``floor(horizon / step)`` steps.
-    method : {"cliff", "cv"}
+        s; ``floor(horizon / time_step)`` steps.
+    predictor : {"cliff", "cv"}
         CLiFF-LHMP (:func:`rollout`, ``options`` are its keywords) or
-        constant velocity (:func:`constant_velocity`, ``options``: ``step``).
+        constant velocity (:func:`constant_velocity`, ``options``: ``time_step``).
     history, history_sigma : float
         The state predicted from: :func:`current_motion`.
 
@@ -399,12 +403,12 @@ def predict(
     Rollouts
     """
     start = current_motion(tracks, history=history, sigma=history_sigma)
-    if method == "cv":
+    if predictor == "cv":
         return constant_velocity(start, horizon, **options)  # type: ignore[arg-type]
-    if method != "cliff":
-        raise ValueError(f"method must be 'cliff' or 'cv', not {method!r}")
+    if predictor != "cliff":
+        raise ValueError(f"predictor must be 'cliff' or 'cv', not {predictor!r}")
     if cliffmap is None:
-        raise ValueError("method 'cliff' needs a map")
+        raise ValueError("predictor 'cliff' needs a map")
     return rollout(cliffmap, start, horizon, **options)  # type: ignore[arg-type]
 
 
@@ -469,8 +473,12 @@ def _truth_at(future: pd.DataFrame, last: pd.DataFrame, times: NDArray) -> NDArr
     return out
 
 
+@renamed_keywords(step="time_step")
 def displacement_errors(
-    predicted: Rollouts, truth: NDArray[np.float64], horizons: NDArray[np.float64], step: float
+    predicted: Rollouts,
+    truth: NDArray[np.float64],
+    horizons: NDArray[np.float64],
+    time_step: float,
 ) -> pd.DataFrame:
     r"""ADE and FDE at each horizon.
 
@@ -490,9 +498,9 @@ def displacement_errors(
     truth : ndarray, shape (n_tracks, n_steps + 1, 2)
         True positions at ``predicted.time``, NaN where unknown.
     horizons : array_like
-        s, multiples of ``step`` (else ValueError: the errors at another
+        s, multiples of ``time_step`` (else ValueError: the errors at another
         time would be reported under ``h``).
-    step : float
+    time_step : float
 
     Returns
     -------
@@ -502,9 +510,9 @@ def displacement_errors(
     error = np.linalg.norm(predicted.xy - truth[:, None], axis=-1)[:, :, 1:]  # (T, S, K)
     rows = []
     for h in np.asarray(horizons, dtype=float):
-        k = round(float(h) / step)
-        if not np.isclose(k * step, h, rtol=1e-9, atol=1e-9):
-            raise ValueError(f"horizon {h} s is not a multiple of the step ({step} s)")
+        k = round(float(h) / time_step)
+        if not np.isclose(k * time_step, h, rtol=1e-9, atol=1e-9):
+            raise ValueError(f"horizon {h} s is not a multiple of the step ({time_step} s)")
         if not 1 <= k <= error.shape[2]:
             raise ValueError(f"horizon {h} s is not within the {error.shape[2]} predicted steps")
         window = error[:, :, :k]
@@ -534,6 +542,7 @@ def displacement_errors(
     return pd.DataFrame(rows)
 
 
+@renamed_keywords(step="time_step")
 def evaluate(
     cliffmap: CliffMap,
     tracks: pd.DataFrame,
@@ -541,7 +550,7 @@ def evaluate(
     *,
     history: float = HISTORY,
     history_sigma: float = HISTORY_SIGMA,
-    step: float = STEP,
+    time_step: float = STEP,
     idle: tuple[float, float] | None = (4.0, 1.0),
     **options: object,
 ) -> pd.DataFrame:
@@ -556,17 +565,17 @@ def evaluate(
         :func:`displacement_errors` rows with a ``method`` column
         (``"cliff"``, ``"cv"``).
     """
-    observed, future = split_tracks(tracks, history=history, min_future=step, idle=idle)
+    observed, future = split_tracks(tracks, history=history, min_future=time_step, idle=idle)
     if observed.empty:
         raise ValueError("no track is long enough to be predicted")
     start = current_motion(observed, history=history, sigma=history_sigma)
     horizon = float(np.max(horizons))
     results = []
     for method, rollouts in (
-        ("cliff", rollout(cliffmap, start, horizon, step=step, **options)),  # type: ignore[arg-type]
-        ("cv", constant_velocity(start, horizon, step=step)),
+        ("cliff", rollout(cliffmap, start, horizon, time_step=time_step, **options)),  # type: ignore[arg-type]
+        ("cv", constant_velocity(start, horizon, time_step=time_step)),
     ):
         truth = _truth_at(future, start, rollouts.time)
-        table = displacement_errors(rollouts, truth, horizons, step)
+        table = displacement_errors(rollouts, truth, horizons, time_step)
         results.append(table.assign(method=method))
     return pd.concat(results, ignore_index=True)

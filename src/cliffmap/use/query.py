@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from cliffmap import swgmm
+from cliffmap._compat import renamed_keywords
 
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
@@ -134,14 +135,15 @@ def _group_logsumexp(values: NDArray[np.float64], starts: NDArray[np.int64]) -> 
         return peak + np.log(np.add.reduceat(np.exp(values - np.repeat(peak, sizes)), starts))
 
 
+@renamed_keywords(n="n_samples")
 def sample(
     cliffmap: CliffMap,
     x: float,
     y: float,
-    n: int,
+    n_samples: int,
     random_state: int | np.random.Generator | None = None,
 ) -> NDArray[np.float64]:
-    """``n`` velocities (θ, ρ), shape (n, 2), from the SWGMM nearest to ``(x, y)``.
+    """``n_samples`` velocities (θ, ρ), shape (n_samples, 2), from the SWGMM nearest to ``(x, y)``.
 
     Raises
     ------
@@ -154,7 +156,7 @@ def sample(
     weights, means, covs = cliffmap.mixture(location)
     if weights.size == 0:
         raise ValueError(f"the location nearest to ({x}, {y}) has no fitted distribution")
-    X, _ = swgmm.sample(n, weights, means, covs, random_state)
+    X, _ = swgmm.sample(n_samples, weights, means, covs, random_state)
     return X
 
 
