@@ -139,6 +139,7 @@ def build(
     from cliffmap.build.checkpoint import checkpoint_dir
     from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS
     from cliffmap.build.files import build_from_files, is_tiled
+    from cliffmap.map import CliffMap
     from cliffmap.use.describe import occupancy_note, summary_line
 
     out = output_path(output)
@@ -172,7 +173,7 @@ def build(
         occupancy=occupancy,
     )
     built.save(out)
-    if window is not None:
+    if not isinstance(built, CliffMap):  # the maps of a --window build
         click.echo(f"{out}: {built!r}", err=True)
         return
     shutil.rmtree(checkpoint_dir(out), ignore_errors=True)

@@ -76,7 +76,7 @@ def describe_windows(maps: TimeOfDayMaps) -> dict[str, Any]:
         index, label, start and the rest of its :func:`describe`.
     """
     per_window = [describe(maps.map_at_index(k)) for k in range(len(maps.window_starts))]
-    shared = ("locations", "grid", "step_m", "radius_m", "x_range_m", "y_range_m")
+    shared: tuple[str, ...] = ("locations", "grid", "step_m", "radius_m", "x_range_m", "y_range_m")
     shared += ("sensor", "dequantized", "source", "format_version")
     return {
         "format": "time-of-day maps",
