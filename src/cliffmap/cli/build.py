@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 
@@ -14,11 +13,11 @@ from cliffmap.cli._common import (
     on_interrupt,
     output_path,
     parse_bounds,
-    parse_reader_options,
     read_occupancy,
     user_errors,
 )
 from cliffmap.cli.options import (
+    Reading,
     input_options,
     jobs_option,
     method_option,
@@ -100,11 +99,7 @@ __all__ = ["build", "ingest", "update"]
 @user_errors
 def build(
     inputs: tuple[str, ...],
-    fmt: str,
-    frame_rate: float | None,
-    no_dequantize: bool,
-    seed: int,
-    reader_options: tuple[str, ...],
+    reading: Reading,
     step: float,
     radius: float,
     bounds: str | None,
@@ -150,9 +145,9 @@ def build(
         on_interrupt(lambda: _resume_hint(checkpoint_dir(out)))
     built = build_from_files(
         inputs,
-        fmt,
-        parse_reader_options(reader_options),
-        {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed},
+        reading.fmt,
+        reading.explicit,
+        reading.given,
         method=method,
         jobs=jobs,
         progress=not quiet,
@@ -215,11 +210,7 @@ def _resume_hint(checkpoint: Path) -> str | None:
 @user_errors
 def ingest(
     inputs: tuple[str, ...],
-    fmt: str,
-    frame_rate: float | None,
-    no_dequantize: bool,
-    seed: int,
-    reader_options: tuple[str, ...],
+    reading: Reading,
     chunk_rows: int,
     cell: float,
     quiet: bool,
@@ -235,17 +226,16 @@ def ingest(
     from cliffmap.io.inputs import moved_clocks_note
     from cliffmap.io.inputs import reader_options as options_for
 
-    explicit = parse_reader_options(reader_options)
-    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
+    explicit = reading.explicit
     store = ingest_files(
         inputs,
         output,
-        format=fmt,
-        options=[options_for(fmt, p, common, explicit) for p in inputs],
+        format=reading.fmt,
+        options=[options_for(reading.fmt, p, reading.given, explicit) for p in inputs],
         chunk_rows=chunk_rows,
         cell=cell,
         progress=not quiet,
-        reader_options=json.dumps({**common, **explicit}, sort_keys=True),
+        reader_options=reading.recorded,
     )
     for path, session in zip(inputs, store.metadata["sessions"], strict=True):
         left_out = {k: v for k, v in session["dropped"].items() if v}
@@ -275,27 +265,20 @@ def ingest(
 def update(
     map_file: str,
     inputs: tuple[str, ...],
-    fmt: str,
-    frame_rate: float | None,
-    no_dequantize: bool,
-    seed: int,
-    reader_options: tuple[str, ...],
+    reading: Reading,
     decay: float,
     jobs: int,
     quiet: bool,
     output: str,
 ) -> None:
     """Fold the observations of INPUTS into MAP_FILE without refitting (cliffmap.use.online)."""
-    from cliffmap.io.inputs import read_inputs
     from cliffmap.io.maps.netcdf import load
     from cliffmap.use.describe import summary_line
     from cliffmap.use.online import update_details
 
     out = output_path(output)
     old = load(map_file)
-    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
-    explicit = parse_reader_options(reader_options)
-    observations = read_inputs(inputs, fmt, explicit, note=note, **common)
+    observations = reading.read(inputs)
     result = update_details(old, observations, decay=decay, jobs=jobs, progress=not quiet)
     result.map.save(out)
     click.echo(

@@ -10,13 +10,12 @@ import click
 from cliffmap.cli._common import (
     MapFile,
     figure_path,
-    note,
     numbers,
     output_path,
-    parse_reader_options,
     user_errors,
 )
 from cliffmap.cli.options import (
+    Reading,
     dpi_option,
     input_options,
     jobs_option,
@@ -203,11 +202,7 @@ def _day_name(path: str) -> str:
 @user_errors
 def evaluate(
     inputs: tuple[str, ...],
-    fmt: str,
-    frame_rate: float | None,
-    no_dequantize: bool,
-    seed: int,
-    reader_options: tuple[str, ...],
+    reading: Reading,
     directory: str,
     step: float,
     radius: float,
@@ -243,7 +238,6 @@ def evaluate(
     from cliffmap.build.driver import DEFAULT_MIN_OBSERVATIONS
     from cliffmap.evaluate.protocol import PROTOCOLS, Protocol, evaluate_day
     from cliffmap.evaluate.report import write_report
-    from cliffmap.io.inputs import read_inputs
 
     names = [_day_name(p) for p in inputs]
     if len(set(names)) != len(names):
@@ -263,18 +257,16 @@ def evaluate(
         virtual_samples=virtual_samples,
         min_observations=min_observations or DEFAULT_MIN_OBSERVATIONS,
         test_fraction=test_fraction,
-        seed=seed,
+        seed=reading.seed,
         method=method,
         protocols=PROTOCOLS if protocol == "both" else (protocol,),
     )
     out = Path(directory)
     if out.exists() and not out.is_dir():
         raise InputError("--output exists and is not a folder", out)
-    explicit = parse_reader_options(reader_options)
-    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
     evaluations, notes = {}, {}
     for path, name in zip(inputs, names, strict=True):
-        observations = read_inputs((path,), fmt, explicit, note=note, **common)
+        observations = reading.read((path,))
         dequantized = bool(observations.attrs.get("dequantized", False))
         notes[name] = (
             f"{len(observations)} observations, "

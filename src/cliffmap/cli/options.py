@@ -9,16 +9,23 @@ every command's options.
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
-from typing import Any
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import click
 from click.core import ParameterSource
 
+from cliffmap.cli._common import note, parse_reader_options
 from cliffmap.io import FORMAT_NAMES
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "JOBS",
+    "Reading",
     "dpi_option",
     "input_options",
     "jobs_option",
@@ -60,9 +67,59 @@ def method_option(help: str) -> Decorator:
     )
 
 
+@dataclass(frozen=True)
+class Reading:
+    """How a command reads its observation files: what :func:`input_options` gathered."""
+
+    fmt: str
+    frame_rate: float | None
+    dequantize: bool
+    seed: int
+    pairs: tuple[str, ...]
+
+    @property
+    def explicit(self) -> dict[str, Any]:
+        """The ``--option KEY=VALUE`` pairs (checked here: an error is the command's)."""
+        return parse_reader_options(self.pairs)
+
+    @property
+    def given(self) -> dict[str, Any]:
+        """The options passed to each reader that takes them (``frame_rate``, ...)."""
+        return {
+            "frame_rate": self.frame_rate,
+            "dequantize": self.dequantize,
+            "random_state": self.seed,
+        }
+
+    @property
+    def recorded(self) -> str:
+        """All the reader options as a map records them (JSON)."""
+        return json.dumps({**self.given, **self.explicit}, sort_keys=True)
+
+    def read(self, paths: Sequence[str]) -> pd.DataFrame:
+        """The observations of ``paths`` (:func:`~cliffmap.io.inputs.read_inputs`), noted."""
+        from cliffmap.io.inputs import read_inputs
+
+        return read_inputs(paths, self.fmt, self.explicit, note=note, **self.given)
+
+
 def input_options(command: Callable[..., Any]) -> Callable[..., Any]:
     """The options of reading observation files: ``--format``, ``--frame-rate``,
-    ``--no-dequantize``, ``--seed`` and ``--option KEY=VALUE``."""
+    ``--no-dequantize``, ``--seed`` and ``--option KEY=VALUE``, given to the command
+    as one ``reading`` (:class:`Reading`)."""
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        kwargs["reading"] = Reading(
+            kwargs.pop("fmt"),
+            kwargs.pop("frame_rate"),
+            not kwargs.pop("no_dequantize"),
+            kwargs.pop("seed"),
+            kwargs.pop("reader_options"),
+        )
+        return command(*args, **kwargs)
+
+    decorated: Callable[..., Any] = wrapper
     for option in reversed(
         [
             click.option(
@@ -107,8 +164,8 @@ def input_options(command: Callable[..., Any]) -> Callable[..., Any]:
             ),
         ]
     ):
-        command = option(command)
-    return command
+        decorated = option(decorated)
+    return decorated
 
 
 def occupancy_option(command: Callable[..., Any]) -> Callable[..., Any]:

@@ -6,8 +6,14 @@ from typing import Any
 
 import click
 
-from cliffmap.cli._common import MapFile, note, output_path, parse_reader_options, user_errors
-from cliffmap.cli.options import input_options, map_window_option, old_spelling, output_option
+from cliffmap.cli._common import MapFile, output_path, user_errors
+from cliffmap.cli.options import (
+    Reading,
+    input_options,
+    map_window_option,
+    old_spelling,
+    output_option,
+)
 from cliffmap.errors import InputError
 
 __all__ = ["predict"]
@@ -80,11 +86,7 @@ __all__ = ["predict"]
 def predict(
     map_file: str,
     tracks: tuple[str, ...],
-    fmt: str,
-    frame_rate: float | None,
-    no_dequantize: bool,
-    seed: int,
-    reader_options: tuple[str, ...],
+    reading: Reading,
     horizon: float,
     predictor: str,
     samples: int,
@@ -103,7 +105,6 @@ def predict(
     rollouts.
     """
     from cliffmap.fileutil import atomic_path
-    from cliffmap.io.inputs import read_inputs
     from cliffmap.io.maps.dispatch import read_map
     from cliffmap.use.predict import NO_DISTRIBUTION
     from cliffmap.use.predict import predict as predict_tracks
@@ -112,15 +113,13 @@ def predict(
     cliffmap = read_map(map_file, window)
     if predictor == "cliff" and not (cliffmap.dataset["n_components"] > 0).any():
         raise InputError(NO_DISTRIBUTION, map_file)
-    explicit = parse_reader_options(reader_options)
-    common = {"frame_rate": frame_rate, "dequantize": not no_dequantize, "random_state": seed}
-    observations = read_inputs(tracks, fmt, explicit, note=note, **common)
+    observations = reading.read(tracks)
     if "track_id" not in observations.columns:
         raise InputError("the input has no tracks (no track ids): nothing to predict", tracks[0])
     options: dict[str, Any] = {"time_step": time_step}
     if predictor == "cliff":
         options.update(
-            n_samples=samples, beta=beta, radius=radius, outside=outside, random_state=seed
+            n_samples=samples, beta=beta, radius=radius, outside=outside, random_state=reading.seed
         )
     try:
         rollouts = predict_tracks(
