@@ -10,12 +10,12 @@ import sys
 import time
 
 import numpy as np
-import pandas as pd
 import pytest
 from click.testing import CliRunner
 
 from cliffmap.cli.commands import cli
 from cliffmap.io.maps.netcdf import load
+from flows import two_flows_csv
 
 COMMANDS = ["build", "info", "plot", "export", "demo", "impute", "stability", "evaluate", "predict"]
 
@@ -28,22 +28,7 @@ def runner():
 @pytest.fixture
 def csv_input(tmp_path):
     """Two crossing flows as a generic CSV with velocity components."""
-    rng = np.random.default_rng(4)
-    n = 1500
-    theta = np.where(rng.random(n) < 0.5, np.pi / 4, 3 * np.pi / 4) + rng.normal(0, 0.1, n)
-    speed = rng.normal(1.0, 0.1, n)
-    frame = pd.DataFrame(
-        {
-            "t": np.sort(rng.uniform(0, 300, n)),
-            "x": rng.uniform(0, 4, n),
-            "y": rng.uniform(0, 3, n),
-            "vx": speed * np.cos(theta),
-            "vy": speed * np.sin(theta),
-        }
-    )
-    path = tmp_path / "flows.csv"
-    frame.to_csv(path, index=False)
-    return path
+    return two_flows_csv(tmp_path / "flows.csv")
 
 
 def _build(runner, csv_input, out, *extra):

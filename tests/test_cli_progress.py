@@ -8,13 +8,12 @@ import os
 import subprocess
 import sys
 
-import numpy as np
-import pandas as pd
 import pytest
 from click.testing import CliRunner
 
 from cliffmap.build.checkpoint import checkpoint_dir
 from cliffmap.cli.commands import cli
+from flows import two_flows_csv
 
 CSV = ["--format", "csv", "--option", "vx=vx", "--option", "vy=vy"]
 
@@ -22,22 +21,7 @@ CSV = ["--format", "csv", "--option", "vx=vx", "--option", "vy=vy"]
 @pytest.fixture(scope="module")
 def flows(tmp_path_factory):
     """Two crossing flows on a 4 x 3 m floor over 300 s, as a generic CSV."""
-    rng = np.random.default_rng(4)
-    n = 1500
-    theta = np.where(rng.random(n) < 0.5, np.pi / 4, 3 * np.pi / 4) + rng.normal(0, 0.1, n)
-    speed = rng.normal(1.0, 0.1, n)
-    frame = pd.DataFrame(
-        {
-            "t": np.sort(rng.uniform(0, 300, n)),
-            "x": rng.uniform(0, 4, n),
-            "y": rng.uniform(0, 3, n),
-            "vx": speed * np.cos(theta),
-            "vy": speed * np.sin(theta),
-        }
-    )
-    path = tmp_path_factory.mktemp("progress") / "flows.csv"
-    frame.to_csv(path, index=False)
-    return path
+    return two_flows_csv(tmp_path_factory.mktemp("progress") / "flows.csv")
 
 
 def _cliffmap(*args, cwd):

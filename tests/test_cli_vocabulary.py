@@ -12,6 +12,7 @@ import pytest
 from click.testing import CliRunner
 
 from cliffmap.cli.commands import cli
+from flows import two_flows_csv
 
 #: (command, old spelling, new spelling), as CHANGELOG.md lists them.
 RENAMES = [
@@ -53,20 +54,7 @@ def test_the_changelog_lists_every_rename():
 def small_map(tmp_path_factory):
     """A map of two crossing flows on a 4 x 3 m floor, and a tracks file over it."""
     folder = tmp_path_factory.mktemp("vocabulary")
-    rng = np.random.default_rng(4)
-    n = 1500
-    theta = np.where(rng.random(n) < 0.5, np.pi / 4, 3 * np.pi / 4) + rng.normal(0, 0.1, n)
-    speed = rng.normal(1.0, 0.1, n)
-    frame = pd.DataFrame(
-        {
-            "t": np.sort(rng.uniform(0, 300, n)),
-            "x": rng.uniform(0, 4, n),
-            "y": rng.uniform(0, 3, n),
-            "vx": speed * np.cos(theta),
-            "vy": speed * np.sin(theta),
-        }
-    )
-    frame.to_csv(folder / "flows.csv", index=False)
+    two_flows_csv(folder / "flows.csv")
     t = np.arange(0, 4, 0.4)
     tracks = pd.DataFrame(
         {
