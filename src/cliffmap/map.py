@@ -45,6 +45,7 @@ import xarray as xr
 from numpy.typing import NDArray
 
 from cliffmap.errors import InputError, MapFormatError
+from cliffmap._compat import renamed_keywords
 from cliffmap.grid import Grid
 from cliffmap.io.maps.netcdf import (
     FORMAT_VERSION,
@@ -393,21 +394,28 @@ class CliffMap:
         """
         return np.exp(self.logpdf(x, y, theta, speed, interpolation, bandwidth))
 
+    @renamed_keywords(n="n_samples")
     def sample(
-        self, x: float, y: float, n: int, random_state: int | np.random.Generator | None = None
+        self,
+        x: float,
+        y: float,
+        n_samples: int,
+        random_state: int | np.random.Generator | None = None,
     ) -> NDArray[np.float64]:
-        """``n`` velocities (θ, ρ) drawn at the point (:func:`cliffmap.use.query.sample`).
+        """``n_samples`` velocities (θ, ρ) drawn at the point (:func:`cliffmap.use.query.sample`).
+
+        ``n=`` is its old name (deprecated).
 
         Parameters
         ----------
         x, y : float
             The point, m; its nearest location's mixture is sampled.
-        n : int
+        n_samples : int
             Number of velocities.
         random_state : int, numpy.random.Generator or None
             Seed or generator.
         """
-        return query.sample(self, x, y, n, random_state)
+        return query.sample(self, x, y, n_samples, random_state)
 
     def modes(self, x: float, y: float, min_weight: float = 0.05) -> Any:
         """Components at the point above ``min_weight`` (:func:`cliffmap.use.query.modes`).
