@@ -86,18 +86,25 @@ def test_csv_round_trip_is_exact_for_locations_with_components(sample_map, tmp_p
     _assert_same(
         sample_map.__class__(sample_map.dataset.isel(location=fitted)),
         back,
-        COMPONENT_VARIABLES + ("x", "y", "motion_probability"),
+        (*COMPONENT_VARIABLES, "x", "y", "motion_probability"),
     )
     assert np.isnan(back.dataset["observation_ratio"]).all()  # q̄ is not in the CSV
     counts = sample_map.dataset["n_observations"].to_numpy()
-    assert back.dataset["observation_share"].to_numpy().tolist() == (
-        counts[fitted] / counts.max()
-    ).tolist()
+    assert (
+        back.dataset["observation_share"].to_numpy().tolist()
+        == (counts[fitted] / counts.max()).tolist()
+    )
 
 
 def test_csv_column_11_is_observation_count_over_max_count(sample_map, tmp_path):
     table = pd.read_csv(write_csv(sample_map, tmp_path / "map.csv"), header=None).to_numpy()
-    counts = dict(zip(zip(sample_map.x, sample_map.y), sample_map.dataset["n_observations"].values))
+    counts = dict(
+        zip(
+            zip(sample_map.x, sample_map.y, strict=False),
+            sample_map.dataset["n_observations"].values,
+            strict=False,
+        )
+    )
     largest = max(counts.values())  # 77, at (0.0, 0.5)
     for row in table:
         assert row[10] == counts[(row[0], row[1])] / largest
@@ -118,18 +125,28 @@ def test_csv_column_11_makes_cliff_lhmp_pick_the_most_observed_location(tmp_path
         return tuple(table[best, 0:2])
 
     cmap = CliffMap.from_components(
-        [0.0, 1.0, 2.0], [0.0, 0.0, 0.0], [[1.0]] * 3, [[[0.0, 1.0]], [[1.0, 1.0]], [[2.0, 1.0]]],
-        [[np.diag([0.1, 0.1])]] * 3, [0.5] * 3, [1.0] * 3,  # a fixed camera: q̄ = 1 everywhere
-        n_observations=[5, 40, 12], attrs={"step": 1.0},
+        [0.0, 1.0, 2.0],
+        [0.0, 0.0, 0.0],
+        [[1.0]] * 3,
+        [[[0.0, 1.0]], [[1.0, 1.0]], [[2.0, 1.0]]],
+        [[np.diag([0.1, 0.1])]] * 3,
+        [0.5] * 3,
+        [1.0] * 3,  # a fixed camera: q̄ = 1 everywhere
+        n_observations=[5, 40, 12],
+        attrs={"step": 1.0},
     )
     table = pd.read_csv(write_csv(cmap, tmp_path / "map.csv"), header=None).to_numpy()
     assert lhmp_pick(table, np.array([0.4, 0.0]), 1.0) == (1.0, 0.0)  # 40 > 5, not file order
     assert table[:, 10].tolist() == [5 / 40, 1.0, 12 / 40]
     back = read_csv(tmp_path / "map.csv")  # read back, written again: the same column
-    assert write_csv(back, tmp_path / "again.csv").read_bytes() == (tmp_path / "map.csv").read_bytes()
+    assert (
+        write_csv(back, tmp_path / "again.csv").read_bytes() == (tmp_path / "map.csv").read_bytes()
+    )
     back.save(tmp_path / "map.nc")
     assert load(tmp_path / "map.nc").dataset["observation_share"].values.tolist() == [
-        5 / 40, 1.0, 12 / 40
+        5 / 40,
+        1.0,
+        12 / 40,
     ]
 
 
@@ -195,7 +212,7 @@ def test_xml_is_what_cliffmap_ros_reads(sample_map, tmp_path):
     assert [int(loc.find("id").text) for loc in locations] == [1, 2, 3, 4, 5, 6]
     assert [loc.get("filler") for loc in locations] == [None] * 5 + ["true"]
     sizes = [len(loc.findall("distribution")) for loc in locations]
-    assert sizes == sample_map.dataset["n_components"].to_numpy().tolist() + [0]
+    assert sizes == [*sample_map.dataset["n_components"].to_numpy().tolist(), 0]
     for loc in locations:
         assert [c.tag for c in loc][:4] == ["id", "pose", "p", "q"]
         for dist in loc.findall("distribution"):

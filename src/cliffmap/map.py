@@ -44,8 +44,8 @@ import numpy as np
 import xarray as xr
 from numpy.typing import NDArray
 
-from cliffmap.errors import InputError, MapFormatError
 from cliffmap._compat import renamed_keywords
+from cliffmap.errors import InputError, MapFormatError
 from cliffmap.grid import Grid
 from cliffmap.io.maps.netcdf import (
     FORMAT_VERSION,

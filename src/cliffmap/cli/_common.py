@@ -140,7 +140,7 @@ def parse_bounds(text: str | None) -> tuple[float, float, float, float] | None:
     values = numbers(text)
     if len(values) != 4:
         raise InputError(f"--bounds must be x_min,x_max,y_min,y_max in metres, got {text!r}")
-    return values  # type: ignore[return-value]
+    return values
 
 
 def note(message: str) -> None:

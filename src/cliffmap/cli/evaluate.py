@@ -60,7 +60,6 @@ def stability(
     dpi: int,
 ) -> None:
     """Stability map of several sessions' maps on one grid (paper eqs. 20-22): lower is steadier."""
-    import matplotlib.pyplot as plt
 
     from cliffmap.evaluate.stability import stability as stability_of
     from cliffmap.fileutil import atomic_path
@@ -71,7 +70,7 @@ def stability(
     csv_out = output_path(table) if table else None
     maps = [load(path) for path in map_files]
     values = stability_of(maps, theta_bin=theta_bin, speed_bin=speed_bin)
-    figure, ax = plt.subplots(figsize=(9, 6.5), layout="constrained")
+    figure, ax = plots.map_figure(maps[0])
     plots.plot_values(
         maps[0],
         values,

@@ -113,7 +113,6 @@ def plot(
     window: str | None,
 ) -> None:
     """Draw a map layer to a figure file."""
-    import matplotlib.pyplot as plt
 
     from cliffmap.io.inputs import read_like_map
     from cliffmap.occupancy import OccupancyGrid
@@ -134,7 +133,7 @@ def plot(
         samples = samples_at(cliffmap, index, observations()) if data else None
         figure = plots.plot_location(cliffmap, index, samples)
     else:
-        figure, ax = plt.subplots(figsize=(9, 6.5), layout="constrained")
+        figure, ax = plots.map_figure(cliffmap)
         if layer == "modes":
             plots.plot_modes(cliffmap, ax, min_weight=min_weight)
         elif layer == "motion":

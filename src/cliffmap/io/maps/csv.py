@@ -22,7 +22,8 @@ components, nor for trust, counts or times: those are **not written**, and a
 map read back holds only the locations that had a mixture.  An unknown p̄ or
 q̄ is written ``nan`` and read back as NaN.
 
-What columns 10 and 11 mean (:ref:`def-p-q`, ``docs/definitions.md``).  Column 10 of a file written by
+What columns 10 and 11 mean (:ref:`def-p-q`, ``docs/definitions.md``).  Column
+10 of a file written by
 :func:`write_csv` is the paper's p̄ = T_m / T_o (Kucner et al. 2017, eq. 6);
 the CLiFF-LHMP reference maps hold 1 there ("motion_ratio").  Column 11 is
 what CLiFF-LHMP's predictor uses it for: ``TrajectoryPredictor.

@@ -322,7 +322,10 @@ def _map_element(cliffmap: CliffMap, comps: Components) -> ET.Element:
         },
     )
     parameters = _parameters_element(cliffmap, comps)
-    layout = grid_layout(cliffmap.x, cliffmap.y, float(parameters.find("step").text))
+    step = parameters.find("step")
+    assert step is not None  # _parameters_element writes it
+    assert step.text is not None
+    layout = grid_layout(cliffmap.x, cliffmap.y, float(step.text))
     if not layout.full:
         root.set("grid", "none")  # ours only; cliffmap_ros reads no <map> attribute
         warnings.warn(
