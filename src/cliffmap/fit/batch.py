@@ -64,25 +64,30 @@ from cliffmap.swgmm import log_speed_mass
 __all__ = ["COARSE_TOL", "METHODS", "Fit", "fit_many", "initial_parameters_many"]
 
 #: The fitting procedures of :func:`fit_many`.
-METHODS = ("cv", "paper")
+METHODS = ("shrinkage", "paper")
 
-#: EM tolerance while components are being chosen (merged, or the prior's
-#: strength cross-validated); the chosen mixture is then refined to ``tol``.
+#: EM tolerance of the paper's merging rounds; the merged mixture is then refined to ``tol``.
 COARSE_TOL = 1e-3
 
-#: Mean-shift window of the ``"cv"`` method, as a fraction of Silverman's.
-CV_WINDOW = 0.5
+#: Mean-shift window of the ``"shrinkage"`` method, as a fraction of Silverman's.
+WINDOW = 0.25
 
-#: A cross-validation fit of ``"cv"`` sees about this many observations per
-#: track at a location, and at most :data:`CV_POINTS` of a location.
-CV_PER_TRACK = 3
-CV_POINTS = 1000
+#: The ``"shrinkage"`` fit takes about :data:`FIT_PER_TRACK` observations per
+#: track at a location, and at most :data:`MAX_FITTED` of a location
+#: (:func:`_stride`); the location's effective sample size, which sets the
+#: prior's strength and the BIC, counts :data:`PER_TRACK` per track.
+PER_TRACK = 3
+FIT_PER_TRACK = 10
+MAX_FITTED = 5000
 
-#: Without track ids, cross-validation folds alternate blocks of consecutive rows, this many.
-CV_BLOCKS = 20
+#: ``(n0, a, most)`` of ``prior_strength="auto"``: ν = min(most, (n0 / n) ** a).
+AUTO_PRIOR = (40.0, 1.7, 30.0)
 
-#: Most EM iterations of a cross-validation fit: enough to rank the strengths.
-CV_MAX_ITER = 8
+#: ``(share, scale)`` of the tail component started beside each core (:func:`_cores_and_tails`).
+TAIL = (0.3, 4.0)
+
+#: Pairs of a location's components that each merge tries, closest first (:func:`_merge_down`).
+MERGE_CANDIDATES = 3
 
 #: Mean-shift modes closer than this many windows are one (both methods).
 MERGE_RADIUS = 1.0
@@ -153,10 +158,12 @@ def fit_many(
         [np.asarray(X[:, 1], dtype=float) for X in samples],
         [np.asarray(w, dtype=float) for w in weight],
     )
-    cv = params["method"] == "cv"
+    shrink = params["method"] == "shrinkage"
     given = params["bandwidth"]
     if given is None:
-        h, labels = mean_shift_many(data, scale=CV_WINDOW if cv else 1.0, merge_radius=MERGE_RADIUS)
+        h, labels = mean_shift_many(
+            data, scale=WINDOW if shrink else 1.0, merge_radius=MERGE_RADIUS
+        )
     else:
         h, labels = mean_shift_many(data, np.asarray(given, float), merge_radius=MERGE_RADIUS)
     start = initial_parameters_many(
@@ -164,19 +171,20 @@ def fit_many(
     )
     em = _EM(params, h)
     every = np.arange(n_loc)
-    if cv:
-        prior_cov = _prior_covariance(data, h, params["prior_scale"])
-        strengths = np.asarray(params["prior_strengths"], dtype=float)
+    if shrink:
         g = [None] * n_loc if groups is None else groups
-        folds, strides = zip(*(_cv_split(len(X), g[i]) for i, X in enumerate(samples)), strict=True)
-        stride = np.array(strides)
-        nu, mix = _cross_validate(data, list(folds), stride, start, em, strengths, prior_cov)
-        nu = nu * stride  # the same strength per thinned observation on all the data
-        ll, n_iter = em(data, mix, every, params["tol"], nu, prior_cov)
-        every_kth = _subset(data, _thinned(data, np.ones(data.theta.size, dtype=bool), stride))
-        merged = _merge_by_bic(every_kth, mix, every_kth.sum(every_kth.weight))
+        stride = np.array([_stride(len(X), g[i], FIT_PER_TRACK) for i, X in enumerate(samples)])
+        thinned = _subset(data, _thinned(data, np.ones(data.theta.size, dtype=bool), stride))
+        n_eff = np.array([len(X) / _stride(len(X), g[i], PER_TRACK) for i, X in enumerate(samples)])
+        # ν per effective observation, as pseudo-observations of the thinned sample
+        nu = _prior_strength(params["prior_strength"], n_eff) * thinned.counts / n_eff
+        prior_cov = _prior_covariance(data, h, params["prior_scale"])
+        mix = _cores_and_tails(start)
+        ll, n_iter = em(thinned, mix, every, params["tol"], nu, prior_cov)
+        # BIC = -2 log L + (6J - 1) log n: a merge lowers it when it costs under 3 log n nats
+        merged = _merge_down(thinned, mix, 3.0 * np.log(thinned.counts))
         if merged.size:
-            ll[merged], n_iter[merged] = em(data, mix, merged, params["tol"], nu, prior_cov)
+            ll[merged], n_iter[merged] = em(thinned, mix, merged, params["tol"], nu, prior_cov)
     else:
         nu = np.zeros(n_loc)
         mix = start.copy()
@@ -251,29 +259,61 @@ class _EM:
         )
 
 
-def _cv_split(n: int, groups: NDArray[Any] | None) -> tuple[NDArray[np.bool_], int]:
-    """Which observations form the second fold, and every how many a fold's fit takes.
+def _stride(n: int, groups: NDArray[Any] | None, per_track: int) -> int:
+    """Every how many of a location's observations its fit takes.
 
-    The folds: half the tracks (by a hash of their rank) when there are
-    tracks; else every other of :data:`CV_BLOCKS` blocks of consecutive rows:
-    neighbours in a time series stay together, and rows sorted by anything
-    still fall in both folds.  The stride: about :data:`CV_PER_TRACK`
-    observations per track at the location, at most :data:`CV_POINTS` in
-    all; without tracks, only the latter.
+    About ``per_track`` observations per track at the location (a track's
+    neighbouring velocities are nearly equal: what the fit must learn is how
+    far other people stray), and at most :data:`MAX_FITTED` in all; without
+    tracks (``groups`` None or one group), only the latter.
     """
-    stride = max(1, -(-n // CV_POINTS))
+    stride = max(1, -(-n // MAX_FITTED))
     if groups is not None:
-        _, code = np.unique(np.asarray(groups), return_inverse=True)
-        tracks = int(code.max()) + 1
+        tracks = np.unique(np.asarray(groups)).size
         if tracks > 1:
-            stride = max(stride, n // (tracks * CV_PER_TRACK))
-            # Fibonacci hashing of the track's rank: ids given out alternately
-            # (one flow even, the other odd) still fall in both folds
-            hashed = (code.astype(np.uint64) + np.uint64(1)) * np.uint64(0x9E3779B97F4A7C15)
-            fold = (hashed >> np.uint64(63)).astype(bool)
-            if fold.any() and not fold.all():
-                return fold, stride
-    return (np.arange(n) * min(CV_BLOCKS, n) // n) % 2 == 1, stride
+            stride = max(stride, n // (tracks * per_track))
+    return stride
+
+
+def _prior_strength(given: float | str, n_eff: NDArray[np.float64]) -> NDArray[np.float64]:
+    r"""ν of each location: ``given``, or for ``"auto"`` :math:`\min(\nu_{max}, (n_0/n)^a)`.
+
+    ``n`` is the number of observations the fit takes (:func:`_stride`);
+    :math:`n_0`, :math:`a`, :math:`\nu_{max}` are :data:`AUTO_PRIOR`.  The
+    curve is the strength that per-location 2-fold cross-validation by track,
+    pooled over locations of similar ``n``, chose on Edinburgh, ATC, THÖR1,
+    THÖR-MAGNI and the wind (``docs/estimator.md``): a location seen by a few
+    people needs its components widened to everyone's spread, a busy one
+    hardly at all.
+    """
+    if given == "auto":
+        n0, power, most = AUTO_PRIOR
+        return np.minimum(most, (n0 / n_eff) ** power)
+    return np.full(n_eff.shape, float(given))
+
+
+def _cores_and_tails(start: Mixtures) -> Mixtures:
+    r"""Each mean-shift component as a core and a tail: the start of the shrinkage EM.
+
+    Component :math:`(\pi, \mu, \Sigma)` becomes :math:`((1-t)\pi, \mu,
+    \Sigma)` and :math:`(t\pi, \mu, s\Sigma)`, :math:`(t, s)` =
+    :data:`TAIL`: people of one flow stray more often than one Gaussian says,
+    and EM keeps a wide component for them where the data want it (the BIC
+    merge gives it back where they do not).
+    """
+    share, scale = TAIL
+    size = start.size
+    mix = Mixtures.empty(size.size, 2 * start.weights.shape[1])
+    j = start.weights.shape[1]
+    live = np.arange(j)[None, :] < size[:, None]
+    for part, (w, c) in enumerate(((1.0 - share, 1.0), (share, scale))):
+        at = np.arange(j) + part * size[:, None]  # tails follow the cores
+        rows = np.broadcast_to(np.arange(size.size)[:, None], at.shape)
+        mix.weights[rows[live], at[live]] = w * start.weights[live]
+        mix.means[rows[live], at[live]] = start.means[live]
+        mix.covariances[rows[live], at[live]] = c * start.covariances[live]
+    mix.size[:] = 2 * size
+    return mix
 
 
 def _prior_covariance(
@@ -284,47 +324,6 @@ def _prior_covariance(
     cov = np.zeros((spread.shape[0], 2, 2))
     cov[:, 0, 0], cov[:, 1, 1] = spread[:, 0] ** 2, spread[:, 1] ** 2
     return cov
-
-
-def _cross_validate(
-    data: Segments,
-    second: list[NDArray[np.bool_]],
-    stride: NDArray[np.int64],
-    start: Mixtures,
-    em: _EM,
-    strengths: NDArray[np.float64],
-    prior_cov: NDArray[np.float64],
-) -> tuple[NDArray[np.float64], Mixtures]:
-    """The prior strength of each location with the best 2-fold held-out log-likelihood.
-
-    Each fold's EM sees every ``stride``-th of its observations, in order:
-    neighbouring observations of one track are nearly equal, and what is
-    being chosen is how far other tracks stray; it is scored on every
-    ``stride``-th held-out observation.  Also returns, per location,
-    the first fold's mixture of the chosen strength: the final EM starts there.
-    """
-    n_loc = data.counts.size
-    every = np.arange(n_loc)
-    in_second = np.concatenate(second)
-    score = np.zeros((strengths.size, n_loc))
-    first_fold: list[Mixtures] = []
-    for held_out in (True, False):
-        keep = in_second != held_out
-        train = _subset(data, keep & _thinned(data, keep, stride))
-        test = _subset(data, ~keep & _thinned(data, ~keep, stride))
-        for k, nu in enumerate(strengths):
-            mix = start.copy()
-            em(train, mix, every, COARSE_TOL, np.full(n_loc, nu), prior_cov, CV_MAX_ITER)
-            score[k] += truncated_log_likelihood(test, mix) * test.sum(test.weight)
-            if held_out:
-                first_fold.append(mix)
-    best = np.argmax(score, axis=0)
-    warm = start.copy()
-    for k, mix in enumerate(first_fold):
-        at = np.flatnonzero(best == k)
-        warm.weights[at], warm.means[at] = mix.weights[at], mix.means[at]
-        warm.covariances[at], warm.size[at] = mix.covariances[at], mix.size[at]
-    return strengths[best], warm
 
 
 def _thinned(
@@ -421,35 +420,45 @@ def initial_parameters_many(
     return mix
 
 
-def _merge_by_bic(data: Segments, mix: Mixtures, n: NDArray[np.float64]) -> NDArray[np.int64]:
-    r"""Merge each location's closest pair of components while that lowers its BIC, in place.
+def _merge_down(data: Segments, mix: Mixtures, threshold: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Merge pairs of each location's components while a merge costs less than ``threshold``.
 
-    :math:`\mathrm{BIC} = -2 n\bar\ell + (6J - 1)\log n` with :math:`\bar\ell`
-    the mean log-density of the location's observations under the truncated
-    mixture and ``n`` its effective sample size (observations over the
-    cross-validation stride: a track's near-equal velocities count as a
-    few); the pair is the closest by Mahalanobis distance under their mean
-    covariance, merged by moments (:func:`_merge_pairs`) and not refitted, so a
-    merge accepted here is one a refit would accept too.  A weak prior lets EM
-    split one flow into near-copies that predict other people as well as the
-    flow does; this gives the flow back, and leaves distinct flows apart (the
-    paper's toy examples, ``tests/test_fit.py``).  Returns the locations that
-    merged.
+    Each merge is, among the location's :data:`MERGE_CANDIDATES` closest
+    pairs (Mahalanobis distance under their mean covariance), the one whose
+    moment-matched union (:func:`_merge_pairs`, not refitted) keeps the
+    truncated log-likelihood of ``data`` highest; it is made, in place, when
+    it lowers the sum of the location's log-densities by less than its
+    ``threshold`` (nats).  Trying more than the closest pair matters: a core
+    and its own tail (:func:`_cores_and_tails`) are the closest and may be
+    worth keeping apart while two fragments of one flow are not.  Returns
+    the locations that merged.
     """
-    log_n = np.log(n)
-    bic = -2.0 * n * truncated_log_likelihood(data, mix) + (6 * mix.size - 1) * log_n
-    merged = np.zeros(n.size, dtype=bool)
+    n_loc = data.counts.size
+    n = data.counts.astype(float)
+    current = truncated_log_likelihood(data, mix)
+    merged = np.zeros(n_loc, dtype=bool)
     active = np.flatnonzero(mix.size > 1)
     while active.size:
-        trial = mix.take(active)
-        _merge_pairs(trial, *_closest_pairs(trial))
-        ll = truncated_log_likelihood(data.take(active)[0], trial)
-        new = -2.0 * n[active] * ll + (6 * trial.size - 1) * log_n[active]
-        better = new < bic[active]
-        mix.put(active[better], trial.take(np.flatnonzero(better)))
-        bic[active[better]] = new[better]
-        merged[active[better]] = True
-        active = active[better & (trial.size > 1)]
+        sub = data.take(active)[0]
+        loc, i, j = _pairs_by_distance(mix, active)
+        first = np.searchsorted(loc, active)
+        pairs = np.diff(np.append(first, loc.size))
+        best = np.full(active.size, -np.inf)
+        chosen = mix.take(active)
+        for rank in range(min(MERGE_CANDIDATES, int(pairs.max()))):
+            has = np.flatnonzero(pairs > rank)
+            trial = mix.take(active[has])
+            _merge_pairs(trial, i[first[has] + rank], j[first[has] + rank])
+            ll = truncated_log_likelihood(sub.take(has)[0], trial)
+            better = ll > best[has]
+            chosen.put(has[better], trial.take(np.flatnonzero(better)))
+            best[has[better]] = ll[better]
+        cheap = np.flatnonzero(n[active] * (current[active] - best) < threshold[active])
+        at = active[cheap]
+        mix.put(at, chosen.take(cheap))
+        current[at] = best[cheap]
+        merged[at] = True
+        active = at[mix.size[at] > 1]
     return np.flatnonzero(merged)
 
 
@@ -473,17 +482,6 @@ def _pairs_by_distance(
     distance = np.einsum("pi,pi->p", d, np.linalg.solve(mean_cov, d[..., None])[..., 0])
     order = np.lexsort((j, i, distance, loc))
     return loc[order], i[order], j[order]
-
-
-def _closest_pairs(mix: Mixtures) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Each location's closest pair ``(a, b)`` (:func:`_pairs_by_distance`).
-
-    Every location must have at least two components.
-    """
-    every = np.arange(mix.size.size)
-    loc, i, j = _pairs_by_distance(mix, every)
-    first = np.searchsorted(loc, every)
-    return i[first], j[first]
 
 
 def _merge_pairs(mix: Mixtures, a: NDArray[np.int64], b: NDArray[np.int64]) -> None:

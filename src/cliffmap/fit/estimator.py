@@ -215,10 +215,10 @@ class SWGMM:
 
     def __init__(
         self,
-        method: str = "cv",
+        method: str = "shrinkage",
         bandwidth: tuple[float, float] | None = None,
-        prior_strengths: tuple[float, ...] = (0.3, 3.0),
-        prior_scale: float = 2.0,
+        prior_strength: float | str = "auto",
+        prior_scale: float = 3.0,
         max_iter: int = 200,
         tol: float = 1e-3,
         reg_covar: float = 1e-6,
@@ -229,7 +229,7 @@ class SWGMM:
     ) -> None:
         self.method = method
         self.bandwidth = bandwidth
-        self.prior_strengths = prior_strengths
+        self.prior_strength = prior_strength
         self.prior_scale = prior_scale
         self.max_iter = max_iter
         self.tol = tol
@@ -288,7 +288,8 @@ class SWGMM:
         Returns
         -------
         dict
-            Every parameter, ``bandwidth`` and ``prior_strengths`` as tuples of float.
+            Every parameter, ``bandwidth`` as a tuple of float, ``method`` ``"cv"``
+            (the name of ``"shrinkage"`` in cliffmap 0.3) as ``"shrinkage"``.
         """
         p = self.get_params()
 
@@ -299,6 +300,8 @@ class SWGMM:
                 what = "an integer" if integer else "a number"
                 raise ValueError(f"SWGMM {name} must be {what} in [{low}, {high}], not {value!r}")
 
+        if p["method"] == "cv":
+            p["method"] = "shrinkage"
         if p["method"] not in METHODS:
             raise ValueError(f"SWGMM method must be one of {METHODS}, not {p['method']!r}")
         number("max_iter", 1, integer=True)
@@ -315,10 +318,9 @@ class SWGMM:
                 raise ValueError(
                     f"SWGMM bandwidth must be two numbers in [1e-6, 1e3] (rad, m/s), not {h!r}"
                 )
-        nu = tuple(np.asarray(p["prior_strengths"], dtype=float).ravel())
-        if not nu or not all(np.isfinite(v) and 0 < v <= 1e6 for v in nu):
-            raise ValueError(f"SWGMM prior_strengths must be positive numbers, not {nu!r}")
-        return {**p, "bandwidth": h, "prior_strengths": nu}
+        if p["prior_strength"] != "auto":
+            number("prior_strength", 0.0, 1e6)
+        return {**p, "bandwidth": h}
 
     def _check_is_fitted(self) -> None:
         if not hasattr(self, "weights_"):
