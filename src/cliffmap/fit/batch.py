@@ -89,6 +89,9 @@ TAIL = (0.3, 4.0)
 #: Pairs of a location's components that each merge tries, closest first (:func:`_merge_down`).
 MERGE_CANDIDATES = 3
 
+#: Largest correlation of a starting component (:func:`initial_parameters_many`).
+MAX_CORRELATION = 0.99
+
 #: Mean-shift modes closer than this many windows are one (both methods).
 MERGE_RADIUS = 1.0
 
@@ -178,8 +181,8 @@ def fit_many(
         n_eff = np.array([len(X) / _stride(len(X), g[i], PER_TRACK) for i, X in enumerate(samples)])
         # ν per effective observation, as pseudo-observations of the thinned sample
         nu = _prior_strength(params["prior_strength"], n_eff) * thinned.counts / n_eff
-        prior_cov = _prior_covariance(data, h, params["prior_scale"])
         mix = _cores_and_tails(start)
+        prior_cov = _prior_covariance(data, h, params["prior_scale"])
         ll, n_iter = em(thinned, mix, every, params["tol"], nu, prior_cov)
         # BIC = -2 log L + (6J - 1) log n: a merge lowers it when it costs under 3 log n nats
         merged = _merge_down(thinned, mix, 3.0 * np.log(thinned.counts))
@@ -407,6 +410,10 @@ def initial_parameters_many(
     floor = bandwidth[cluster_loc] ** 2
     for a in (0, 1):
         cov[:, a, a] += np.maximum(floor[:, a] - cov[:, a, a], 0.0)
+    # a cluster of two points (or of points on a line) is singular: its
+    # correlation is capped so that EM starts from a density
+    bound = MAX_CORRELATION * np.sqrt(cov[:, 0, 0] * cov[:, 1, 1])
+    cov[:, 0, 1] = cov[:, 1, 0] = np.clip(cov[:, 0, 1], -bound, bound)
 
     index = np.flatnonzero(kept)
     owner = cluster_loc[index]
