@@ -214,7 +214,7 @@ def test_merge_matches_moments_across_the_cut():
     np.testing.assert_allclose(mcov[0], [[0.01 + 0.0075, 0.0375], [0.0375, 0.01 + 0.1875]])
 
 
-@pytest.mark.parametrize("method", ["cv", "paper"])
+@pytest.mark.parametrize("method", ["shrinkage", "paper"])
 def test_both_methods_find_two_separate_flows(rng, method):
     X = np.vstack([flow(rng, 500, 1.0, 1.0, 0.35, 0.25), flow(rng, 300, 4.0, 0.8)])
     model = SWGMM(method=method).fit(X)
@@ -223,20 +223,38 @@ def test_both_methods_find_two_separate_flows(rng, method):
     np.testing.assert_allclose(np.sort(big[:, 0]), [1.0, 4.0], atol=0.1)
 
 
-def test_cross_validation_keeps_precise_flows_precise_and_widens_scattered_ones(rng):
-    """Many people on two tight flows: the weak prior wins; six who each stray: the strong one."""
+def test_the_prior_widens_flows_seen_by_few_people_and_leaves_busy_ones_precise(rng):
+    """Eighty people on two tight flows: a weak prior; six who each stray: a strong one."""
     tight = np.vstack([flow(rng, 200, 2.0, 1.2, 0.05, 0.03), flow(rng, 200, 5.0, 1.2, 0.05, 0.03)])
     model = SWGMM().fit(tight, groups=np.repeat(np.arange(80), 5))
-    assert model.prior_strength_ == pytest.approx(0.3)  # 5 per track: every sample is used
-    strong = SWGMM(prior_strengths=(3.0,)).fit(tight, groups=np.repeat(np.arange(80), 5))
-    assert model.n_components_ == strong.n_components_ == 2
-    weak_sd, strong_sd = (np.sqrt(m.covariances_[:, 0, 0]).max() for m in (model, strong))
-    assert weak_sd < 0.25 < 0.4 < strong_sd
+    # n = 400 effective observations (5 per track, under 3 per track × 80): ν = (40/400)^1.7
+    assert model.prior_strength_ == pytest.approx((40 / 400) ** 1.7)
+    assert model.n_components_ == 2
+    assert np.sqrt(model.covariances_[:, 0, 0]).max() < 0.1  # 0.05 each, 3 rad apart
     centres = rng.normal(2.0, 0.4, 6)
     scattered = np.vstack([flow(rng, 60, c, 1.2, 0.03, 0.03) for c in centres])
-    model = SWGMM().fit(scattered, groups=np.repeat(np.arange(6), 60))
-    assert model.prior_strength_ == pytest.approx(3.0 * 20)  # 60 per track: every 20th in CV
+    groups = np.repeat(np.arange(6), 60)
+    model = SWGMM().fit(scattered, groups=groups)
+    # every 20th is effective (3 per track): n = 18; EM sees every 6th (10 per track): 60
+    assert model.prior_strength_ == pytest.approx((40 / 18) ** 1.7 * 60 / 18)
     assert np.sqrt(model.covariances_[0, 0, 0]) > 0.2  # the people's spread, not one's
+    unshrunk = SWGMM(prior_strength=0.0).fit(scattered, groups=groups)
+    assert np.sqrt(unshrunk.covariances_[:, 0, 0]).min() < 0.1  # each person's own
+
+
+def test_a_flow_with_stragglers_predicts_new_people_as_well_as_the_truth(rng):
+    """Nine in ten walk the flow, one in ten strays widely: the tails are kept."""
+    from cliffmap import swgmm
+
+    w, mu = np.array([0.9, 0.1]), np.array([[1.0, 1.2], [1.0, 1.2]])
+    cov = np.array([np.diag([0.1**2, 0.05**2]), np.diag([0.6**2, 0.3**2])])
+    X, _ = swgmm.sample(4000, w, mu, cov, random_state=1)
+    new, _ = swgmm.sample(4000, w, mu, cov, random_state=2)
+    truth = swgmm.logpdf(new, w, mu, cov).mean()
+    ours = SWGMM().fit(X, groups=np.repeat(np.arange(400), 10)).score(new)
+    paper = SWGMM(method="paper").fit(X).score(new)
+    assert truth - 0.02 < ours < truth + 0.02
+    assert ours > paper + 0.05
 
 
 # --------------------------------------------------------- estimator contract
@@ -299,8 +317,9 @@ def test_fit_refuses_bad_input():
         ({"reg_covar": -1}, "reg_covar"),
         ({"min_weight": 2}, "min_weight"),
         ({"tol": float("nan")}, "tol"),
-        ({"prior_strengths": ()}, "prior_strengths"),
-        ({"prior_strengths": (1.0, -2.0)}, "prior_strengths"),
+        ({"prior_strength": -1.0}, "prior_strength"),
+        ({"prior_strength": "big"}, "prior_strength"),
+        ({"prior_scale": 0.0}, "prior_scale"),
     ],
 )
 def test_bad_parameters_are_refused_before_any_work(params, message, monkeypatch):

@@ -29,7 +29,7 @@ from oracles import (
 )
 
 PAPER = SWGMM(method="paper").validated_params()
-CV = SWGMM().validated_params()
+SHRINKAGE = SWGMM().validated_params()
 
 
 def _assert_matches_the_oracle(samples):
@@ -92,7 +92,7 @@ def test_the_paper_procedure_matches_its_numpy_oracle_on_a_real_day(monkeypatch)
     _assert_matches_the_oracle(samples[::6])
 
 
-@pytest.mark.parametrize("params", [CV, PAPER], ids=["cv", "paper"])
+@pytest.mark.parametrize("params", [SHRINKAGE, PAPER], ids=["shrinkage", "paper"])
 def test_a_location_does_not_depend_on_its_batch(rng, params):
     samples = _synthetic(rng)
     together = _mixtures(fit_many(samples, params))
@@ -261,9 +261,9 @@ def test_the_fit_does_not_depend_on_the_number_of_numba_threads(rng):
     threads = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
-        one = _mixtures(fit_many(samples, CV))
+        one = _mixtures(fit_many(samples, SHRINKAGE))
         numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
-        many = _mixtures(fit_many(samples, CV))
+        many = _mixtures(fit_many(samples, SHRINKAGE))
     finally:
         numba.set_num_threads(threads)
     for a, b in zip(one, many, strict=True):

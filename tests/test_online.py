@@ -40,8 +40,9 @@ def test_objective_never_decreases(rng):
     two_flows = pd.concat(
         [observations(rng, 1500, 0.3, 1.0), observations(rng, 1500, 3.5, 0.6)], ignore_index=True
     )
-    start = build(observations(rng, 800, 0.5, 1.1))
-    result = online.update_details(start, two_flows, decay=0.7, tol=0.0, max_iter=30)
+    # F rises between removals: none here (no weight or mass floor)
+    start = build(observations(rng, 800, 0.5, 1.1), method="paper", min_weight=0.0)
+    result = online.update_details(start, two_flows, decay=0.7, tol=0.0, max_iter=30, min_count=0.0)
     history = np.asarray(result.objective)
     assert history.size == 31
     assert np.all(np.diff(history) >= -1e-9)

@@ -65,8 +65,9 @@ def expected_failed_checks(estimator: SWGMM) -> dict[str, str]:
     failing = {name: FEATURES.format(k) for name, k in FEATURE_COUNT.items()}
     failing |= NOT_FEATURES
     failing["check_sample_weight_equivalence_on_dense_data"] = FEATURES.format(30) + (
-        "; and method='cv' holds out blocks of rows, so a weight of 2 is not two rows"
-        if estimator.method == "cv"
+        "; and method='shrinkage' counts rows, not weights, to set its prior's strength, "
+        "so a weight of 2 is not two rows"
+        if estimator.method == "shrinkage"
         else ""
     )
     return failing
@@ -120,7 +121,7 @@ def two_flows(rng, n=150):
 
 
 @pytest.mark.parametrize(
-    "grid", [{"prior_scale": [0.5, 2.0, 8.0]}, {"method": ["cv", "paper"]}], ids=str
+    "grid", [{"prior_scale": [0.5, 2.0, 8.0]}, {"method": ["shrinkage", "paper"]}], ids=str
 )
 def test_grid_search_picks_the_best_held_out_score(rng, grid):
     X, _ = two_flows(rng)
@@ -159,9 +160,9 @@ def test_pipeline(rng):
 
 def test_clone_keeps_parameters_not_the_fit(rng):
     X, groups = two_flows(rng)
-    model = SWGMM(
-        bandwidth=(0.3, 0.1), prior_strengths=(1.0, 10.0), max_iter=50, random_state=7
-    ).fit(X, groups=groups)
+    model = SWGMM(bandwidth=(0.3, 0.1), prior_strength=2.0, max_iter=50, random_state=7).fit(
+        X, groups=groups
+    )
     copy = clone(model)
     assert copy.get_params() == model.get_params()
     assert repr(copy) == repr(model)

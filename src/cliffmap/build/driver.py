@@ -140,7 +140,7 @@ def fit_locations(
     every tile is written there as soon as its batch is done.  A location's
     mixture depends neither on its batch nor on the thread count, so the result
     is the same for any ``jobs``.  ``groups`` are the track ids of the samples
-    (the ``"cv"`` method holds out whole tracks); ``params`` are
+    (the ``"shrinkage"`` method counts people by them); ``params`` are
     :class:`~cliffmap.fit.SWGMM` parameters, validated here before any work.
     ``label`` names the progress bar.
 

@@ -52,7 +52,7 @@ def build_from_files(
     explicit: dict[str, Any] | None = None,
     given: dict[str, Any] | None = None,
     *,
-    method: str = "cv",
+    method: str = "shrinkage",
     jobs: int = 1,
     progress: bool = False,
     tile: int | None = None,
@@ -76,7 +76,7 @@ def build_from_files(
         the format, the options every reader must take and the common ones
         (``frame_rate``, ``dequantize``, ``random_state``).  A store was read
         at ingest: none may be given with it.
-    method : {"cv", "paper"}
+    method : {"shrinkage", "paper"}
         The estimator's method (:class:`~cliffmap.fit.SWGMM`).
     jobs : int
         Local processes (``-1``: all cores); with ``dask``, the local

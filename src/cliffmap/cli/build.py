@@ -54,8 +54,9 @@ __all__ = ["build", "ingest", "update"]
     help="Fewest moving observations to fit a location (default 10).",
 )
 @method_option(
-    "How each location's mixture is fitted: cv (covariance prior chosen by "
-    "cross-validation over tracks) or paper (Sec. III-A: Silverman window, ridgeline merging).",
+    "How each location's mixture is fitted: shrinkage (covariances widened towards the "
+    "location's spread where few people were seen; chosen on held-out people) or paper "
+    "(Sec. III-A: Silverman window, ridgeline merging).",
 )
 @click.option(
     "--sensor",

@@ -63,7 +63,14 @@ def dpi_option(default: int) -> Decorator:
 def method_option(help: str) -> Decorator:
     """``--method``: how each location's mixture is fitted (the estimator's ``method``)."""
     return click.option(
-        "--method", type=click.Choice(["cv", "paper"]), default="cv", show_default=True, help=help
+        "--method",
+        # "cv", the name of "shrinkage" in 0.3, is still accepted but not shown
+        type=click.Choice(["shrinkage", "paper", "cv"]),
+        metavar="[shrinkage|paper]",
+        default="shrinkage",
+        show_default=True,
+        callback=lambda _ctx, _param, value: "shrinkage" if value == "cv" else value,
+        help=help,
     )
 
 

@@ -161,7 +161,7 @@ class Protocol:
         Share of the tracks scored in the held-out protocol.
     seed : int
         Seed of every random choice.
-    method : {"cv", "paper"}
+    method : {"shrinkage", "paper"}
         How every mixture is fitted (:class:`~cliffmap.fit.SWGMM`), for the
         dense map and the imputations.
     protocols : tuple of str
@@ -180,7 +180,7 @@ class Protocol:
     min_observations: int = DEFAULT_MIN_OBSERVATIONS
     test_fraction: float = 0.5
     seed: int = 0
-    method: str = "cv"
+    method: str = "shrinkage"
     protocols: tuple[str, ...] = PROTOCOLS
 
     def __post_init__(self) -> None:

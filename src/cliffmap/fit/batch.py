@@ -12,29 +12,25 @@ mixture depends neither on its batch nor on the number of threads.
 
 Two methods (``params["method"]``):
 
-``"cv"`` (the default)
-    Mean shift at half Silverman's window proposes the components (more than
-    the paper's window finds at a busy location); EM is the MAP estimate under
-    an inverse-Wishart prior on each covariance, :math:`\Sigma_j = (S_j +
+``"shrinkage"`` (the default)
+    Mean shift at a quarter of Silverman's window proposes the components
+    (more than the paper's window finds at a busy location), each started
+    as a core and a wider tail (:func:`_cores_and_tails`: people stray from a
+    flow more often than one Gaussian says).  EM is the MAP estimate under an
+    inverse-Wishart prior on each covariance, :math:`\Sigma_j = (S_j +
     \nu\Psi)/(N_j + \nu)`, with :math:`\Psi = \mathrm{diag}((c\hat\sigma_\theta)^2,
     (c\hat\sigma_\rho)^2)` from the location's own spread (circular standard
-    deviation for θ, :math:`c` = ``prior_scale``); and the prior's strength ν is
-    chosen per location from ``prior_strengths`` by 2-fold cross-validation
-    *by track*: fit on one half of the location's tracks, score the other
-    half's velocities under the truncated density (:mod:`cliffmap.swgmm`), and
-    keep the ν of the higher held-out log-likelihood.  The shrinkage keeps a
-    component fitted to a few people from being narrower than other people's
-    velocities are; cross-validation lets a precise, busy flow keep it weak.
-    Observations without a track (``groups`` None, or one group) are split
-    into alternate blocks of consecutive rows (a time series).  The
-    cross-validation fits see every k-th observation of their fold (about
-    :data:`CV_PER_TRACK` per track: a track's neighbouring velocities are
-    nearly equal) for at most :data:`CV_MAX_ITER` iterations; the full fit,
-    started from the chosen fold's mixture, uses k·ν, the same strength per
-    sampled observation.  Finally the closest pair of components is merged
-    while that lowers the BIC with the effective sample size n / k
-    (:func:`_merge_by_bic`), so that the weak prior does not leave one flow
-    split into near-copies (the paper's toy examples keep their components).
+    deviation for θ, :math:`c` = ``prior_scale``), and a strength that falls
+    with the location's effective sample size :math:`n` (about
+    :data:`PER_TRACK` observations per track, :func:`_prior_strength`):
+    components fitted to a few people are widened towards everyone's spread,
+    a busy location's are left as its data say.  EM runs on every k-th
+    observation (about :data:`FIT_PER_TRACK` per track: a track's
+    neighbouring velocities are nearly equal).  Finally pairs of components
+    are merged while that lowers the BIC (:func:`_merge_down`), so that one
+    flow is not left split into near-copies (the paper's toy examples keep
+    their components).  Chosen by the log-likelihood of held-out people's
+    velocities (``docs/estimator.md``).
 ``"paper"``
     Paper Sec. III-A: Silverman's window, maximum-likelihood EM, then pairs of
     components whose mixture is unimodal along their ridgeline are merged and
@@ -87,7 +83,7 @@ AUTO_PRIOR = (40.0, 1.7, 30.0)
 TAIL = (0.3, 4.0)
 
 #: Pairs of a location's components that each merge tries, closest first (:func:`_merge_down`).
-MERGE_CANDIDATES = 3
+MERGE_CANDIDATES = 2
 
 #: Largest correlation of a starting component (:func:`initial_parameters_many`).
 MAX_CORRELATION = 0.99
@@ -116,7 +112,7 @@ class Fit:
     converged : bool
         Whether that refinement met ``tol`` before ``max_iter``.
     prior_strength : float
-        The ν chosen (0 for the paper's method).
+        The ν used, pseudo-observations per observation EM saw (0 for the paper's method).
     """
 
     weights: NDArray[np.float64]
@@ -144,7 +140,8 @@ def fit_many(
     params : dict
         Validated :class:`~cliffmap.fit.SWGMM` parameters (all of them).
     groups : list of (ndarray, shape (n_l,), or None), optional
-        Track id of each observation, for the cross-validation of ``"cv"``.
+        Track id of each observation: ``"shrinkage"`` counts a location's
+        people by them (its thinning and prior strength).
     sample_weight : list of ndarray, shape (n_l,), optional
         Positive weight (count) of each observation.
 
@@ -176,9 +173,11 @@ def fit_many(
     every = np.arange(n_loc)
     if shrink:
         g = [None] * n_loc if groups is None else groups
+        every_row = np.ones(data.theta.size, dtype=bool)
         stride = np.array([_stride(len(X), g[i], FIT_PER_TRACK) for i, X in enumerate(samples)])
-        thinned = _subset(data, _thinned(data, np.ones(data.theta.size, dtype=bool), stride))
-        n_eff = np.array([len(X) / _stride(len(X), g[i], PER_TRACK) for i, X in enumerate(samples)])
+        thinned = _subset(data, _thinned(data, every_row, stride))
+        stride_eff = np.array([_stride(len(X), g[i], PER_TRACK) for i, X in enumerate(samples)])
+        n_eff = data.counts / stride_eff
         # ν per effective observation, as pseudo-observations of the thinned sample
         nu = _prior_strength(params["prior_strength"], n_eff) * thinned.counts / n_eff
         mix = _cores_and_tails(start)

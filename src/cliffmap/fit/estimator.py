@@ -144,25 +144,26 @@ class SWGMM:
 
     Parameters
     ----------
-    method : {"cv", "paper"}, default "cv"
-        ``"cv"``: mean shift at half Silverman's window, MAP-EM with an
-        inverse-Wishart prior whose strength is chosen per location by 2-fold
-        cross-validation by track; ``"paper"``: Silverman's window,
+    method : {"shrinkage", "paper"}, default "shrinkage"
+        ``"shrinkage"``: mean shift at a quarter of Silverman's window, each
+        cluster started as a core and a tail, MAP-EM with an inverse-Wishart
+        prior on the covariances whose strength falls with the number of
+        people seen, BIC merging; ``"paper"``: Silverman's window,
         maximum-likelihood EM and ridgeline merging, as Sec. III-A and the
-        reference code (:mod:`cliffmap.fit.batch`; why "cv" is the default:
-        ``docs/estimator.md``).
+        reference code (:mod:`cliffmap.fit.batch`; why "shrinkage" is the
+        default: ``docs/estimator.md``).  ``"cv"``, its name in 0.3, is
+        accepted.
     bandwidth : tuple of float or None, default None
         Mean-shift window ``(h_theta, h_rho)``; None uses Silverman's rule with
-        the circular standard deviation for θ (paper Sec. III-A-2), halved for
-        ``"cv"``.
-    prior_strengths : tuple of float, default (0.3, 3.0)
-        ``"cv"``: the pseudo-observation counts ν of the covariance prior
-        among which cross-validation chooses, per cross-validation sample
-        (every ``k``-th observation, about 3 per track; the full fit uses
-        ``k ν``).
-    prior_scale : float, default 2.0
-        ``"cv"``: the prior covariance is ``diag((c σ̂θ)², (c σ̂ρ)²)`` of the
-        sample's own spread, ``c = prior_scale``.
+        the circular standard deviation for θ (paper Sec. III-A-2), a quarter
+        of it for ``"shrinkage"``.
+    prior_strength : float or "auto", default "auto"
+        ``"shrinkage"``: the covariance prior's ν, pseudo-observations per
+        effective observation (about 3 per track); ``"auto"``: ``min(30, (40
+        / n) ** 1.7)`` for a location of effective size ``n``.
+    prior_scale : float, default 3.0
+        ``"shrinkage"``: the prior covariance is ``diag((c σ̂θ)², (c σ̂ρ)²)``
+        of the sample's own spread, ``c = prior_scale``.
     max_iter : int, default 200
         Largest number of EM iterations.
     tol : float, default 1e-3
@@ -195,7 +196,7 @@ class SWGMM:
         Always 2.
     bandwidth_ : ndarray, shape (2,)
     prior_strength_ : float
-        The ν cross-validation chose (0 for ``"paper"``).
+        The ν used (0 for ``"paper"``).
     converged_ : bool
     n_iter_ : int
     lower_bound_ : float
@@ -354,7 +355,7 @@ class SWGMM:
             Non-negative weight (count) of each observation; a zero weight
             drops the observation, as scikit-learn's convention is.
         groups : array_like, shape (n,), optional
-            Track id of each observation: ``"cv"`` holds out whole tracks.
+            Track id of each observation: ``"shrinkage"`` counts people by them.
             Without it, the rows are taken as a time series and held out in
             alternate blocks of consecutive rows.
 
