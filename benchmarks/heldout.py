@@ -1,7 +1,7 @@
 """Held-out-by-person log-likelihood of per-location velocity densities.
 
     python benchmarks/heldout.py [--data edinburgh,atc,...] [--days 24Aug,25Aug]
-        [--hours 9,10,11] [--models cv,paper,kde,hist] [--seed 0]
+        [--hours 9,10,11] [--models shrinkage,paper,kde,hist] [--seed 0]
         [--max-locations N] [--stability] [--csv OUT] [--data-dir DIR]
 
 The judge of a per-location distribution over (orientation θ ∈ [0, 2π),
@@ -54,10 +54,9 @@ Models
     ``groups`` keyword it also receives the track id (wind: block id) of each
     training observation.  Built in (:func:`models`):
 
-    ``cv``
-        ``cliffmap.SWGMM()``, the package's default (``method="cv"``); its
-        ``fit`` takes ``groups``, so its cross-validation holds out the
-        training half's tracks.
+    ``shrinkage``
+        ``cliffmap.SWGMM()``, the package's default (``method="shrinkage"``); its
+        ``fit`` takes ``groups``, by which it counts the training half's people.
     ``paper``
         ``cliffmap.SWGMM(method="paper")``, the paper's Sec. III-A.
     ``swgmm:KEY=VALUE:...``
@@ -969,7 +968,7 @@ class Histogram:
         return X, np.where(broad, -1, cells)
 
 
-ALIASES = {"cv": "swgmm", "paper": "swgmm:method=paper"}
+ALIASES = {"shrinkage": "swgmm", "paper": "swgmm:method=paper"}
 """Short names of ``cliffmap.SWGMM`` specifications (:func:`models`)."""
 
 
@@ -996,7 +995,7 @@ def models(names: Sequence[str], *, speed_scale: float = 1.0, seed: int = 0) -> 
     names : sequence of str
         ``kde``, ``hist``, ``hist-raw``, or ``swgmm[:KEY=VALUE[:KEY=VALUE...]]``:
         ``cliffmap.SWGMM`` with these constructor arguments (e.g.
-        ``swgmm:prior_scale=3``); ``cv`` means ``swgmm`` (the package's
+        ``swgmm:prior_scale=3``); ``shrinkage`` means ``swgmm`` (the package's
         default) and ``paper`` means ``swgmm:method=paper`` (:data:`ALIASES`).
     speed_scale : float
         Multiplies the KDE's speed bandwidths and the histogram's speed bin.
@@ -1098,7 +1097,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--data", default="edinburgh", help="comma-separated data sets")
     parser.add_argument("--days", default=",".join(EDINBURGH_DAYS), help="Edinburgh days")
     parser.add_argument("--hours", default=",".join(map(str, ATC_HOURS)), help="ATC hours")
-    parser.add_argument("--models", default="cv,paper,kde,hist", help="comma-separated models")
+    parser.add_argument("--models", default="shrinkage,paper,kde,hist", help="comma-separated models")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-locations", type=int, default=None)
     parser.add_argument("--stability", action="store_true", help="also measure stability")

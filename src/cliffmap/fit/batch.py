@@ -83,7 +83,7 @@ AUTO_PRIOR = (40.0, 1.7, 30.0)
 TAIL = (0.3, 4.0)
 
 #: Pairs of a location's components that each merge tries, closest first (:func:`_merge_down`).
-MERGE_CANDIDATES = 2
+MERGE_CANDIDATES = 5
 
 #: Largest correlation of a starting component (:func:`initial_parameters_many`).
 MAX_CORRELATION = 0.99
