@@ -89,12 +89,8 @@ def mean_resultant_length(
 
     Parameters
     ----------
-    theta : array_like
-        Angles, rad.
-    weights : array_like, optional
-        Non-negative weights, broadcast against ``theta``; default equal.
-    axis : int, optional
-        Axis to reduce; default all.
+    theta, weights, axis
+        As in :func:`circular_mean`.
     """
     c, s = _resultant(theta, weights, axis)
     return np.minimum(np.hypot(c, s), 1.0)
@@ -111,12 +107,8 @@ def circular_std(
 
     Parameters
     ----------
-    theta : array_like
-        Angles, rad.
-    weights : array_like, optional
-        Non-negative weights, broadcast against ``theta``; default equal.
-    axis : int, optional
-        Axis to reduce; default all.
+    theta, weights, axis
+        As in :func:`circular_mean`.
     """
     r = mean_resultant_length(theta, weights, axis)
     with np.errstate(divide="ignore"):

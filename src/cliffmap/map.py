@@ -383,13 +383,7 @@ class CliffMap:
 
         Parameters
         ----------
-        x, y : array_like
-            Points, m.
-        theta, speed : array_like
-            Velocities (θ rad, ρ m/s), broadcast with the points.
-        interpolation : {"nearest", "kernel"}
-            As in :meth:`logpdf`.
-        bandwidth : float, optional
+        x, y, theta, speed, interpolation, bandwidth
             As in :meth:`logpdf`.
         """
         return np.exp(self.logpdf(x, y, theta, speed, interpolation, bandwidth))

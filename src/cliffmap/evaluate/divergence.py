@@ -349,22 +349,8 @@ def knn_divergence_details(
 
     Parameters
     ----------
-    X : array_like, shape (n, d)
-        Samples of p.
-    Y : array_like, shape (m, d)
-        Samples of q.
-    k : int
-        Neighbour order.
-    periodic : bool or sequence of bool
-        Which axes are periodic angles.
-    scale : float or array_like, optional
-        Per-axis factors before the neighbour search; default :func:`default_scale`.
-    base : float
-        Base of the logarithm (2: bits).
-    ties : {"jitter", "drop", "raise"}
-        The tie policy.
-    random_state : int, numpy.random.Generator or None
-        Seed of the jitter.
+    X, Y, k, periodic, scale, base, ties, random_state
+        As in :func:`knn_divergence`.
 
     Returns
     -------

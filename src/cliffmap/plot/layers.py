@@ -341,12 +341,8 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
 
     Parameters
     ----------
-    cliffmap : CliffMap
-        The map.
-    ax : matplotlib.axes.Axes, optional
-        Where to draw; default the current axes.
-    cmap : str
-        Colour map.
+    cliffmap, ax, cmap
+        As in :func:`plot_values`.
     """
     p = cliffmap.dataset["motion_probability"].to_numpy()
     return plot_values(cliffmap, p, ax, cmap=cmap, label="motion probability p̄ = T_m / T_o",
@@ -359,12 +355,8 @@ def plot_trust(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "virid
 
     Parameters
     ----------
-    cliffmap : CliffMap
-        The map.
-    ax : matplotlib.axes.Axes, optional
-        Where to draw; default the current axes.
-    cmap : str
-        Colour map.
+    cliffmap, ax, cmap
+        As in :func:`plot_values`.
     """
     trust = cliffmap.dataset["trust"].to_numpy()
     title = f"trust ({cliffmap.dataset.attrs.get('imputation', 'measured')})"
