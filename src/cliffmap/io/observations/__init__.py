@@ -10,30 +10,18 @@
 :mod:`cliffmap.observations`.
 """
 
-from cliffmap.io.observations.detect import detect_format
-from cliffmap.io.observations.edinburgh import read_edinburgh
-from cliffmap.io.observations.generic import read_generic_csv
-from cliffmap.io.observations.readers import (
-    FORMATS,
-    read,
-    read_atc,
-    read_eth_ucy,
-    read_station,
-    read_thor,
-    read_thor_magni,
-)
-from cliffmap.io.observations.rosbag import read_rosbag
+from cliffmap.io import _READER_NAMES
+from cliffmap.io.observations.detect import detect_format as detect_format
+from cliffmap.io.observations.edinburgh import read_edinburgh as read_edinburgh
+from cliffmap.io.observations.generic import read_generic_csv as read_generic_csv
+from cliffmap.io.observations.readers import FORMATS as FORMATS
+from cliffmap.io.observations.readers import read as read
+from cliffmap.io.observations.readers import read_atc as read_atc
+from cliffmap.io.observations.readers import read_eth_ucy as read_eth_ucy
+from cliffmap.io.observations.readers import read_station as read_station
+from cliffmap.io.observations.readers import read_thor as read_thor
+from cliffmap.io.observations.readers import read_thor_magni as read_thor_magni
+from cliffmap.io.observations.rosbag import read_rosbag as read_rosbag
 
-__all__ = [
-    "FORMATS",
-    "detect_format",
-    "read",
-    "read_atc",
-    "read_edinburgh",
-    "read_eth_ucy",
-    "read_generic_csv",
-    "read_rosbag",
-    "read_station",
-    "read_thor",
-    "read_thor_magni",
-]
+# the names cliffmap.io re-exports on first use: listed there, which imports none of them
+__all__ = list(_READER_NAMES)
