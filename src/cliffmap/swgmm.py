@@ -210,12 +210,8 @@ def component_logpdf(
 
     Parameters
     ----------
-    X : array_like, shape (n, 2) or (2,)
-        Observations :math:`(\theta, \rho)`; θ may be any real angle.
-    means : array_like, shape (J, 2)
-    covariances : array_like, shape (J, 2, 2)
-    tol : float
-        Largest neglected mass of the winding sum (:func:`winding_range`).
+    X, means, covariances, tol
+        As in :func:`logpdf`.
 
     Returns
     -------
@@ -247,7 +243,9 @@ def logpdf(
     weights : array_like, shape (J,)
         Mixing factors :math:`\pi_j`, summing to 1.
     means : array_like, shape (J, 2)
+        Component means :math:`(\theta, \rho)`.
     covariances : array_like, shape (J, 2, 2)
+        Component covariances.
     tol : float
         Largest neglected mass of the winding sum (:func:`winding_range`).
 
@@ -303,16 +301,8 @@ def pdf(
 
     Parameters
     ----------
-    X : array_like, shape (n, 2) or (2,)
-        Observations (θ, ρ).
-    weights : array_like, shape (J,)
-        Mixing factors.
-    means : array_like, shape (J, 2)
-        Component means.
-    covariances : array_like, shape (J, 2, 2)
-        Component covariances.
-    tol : float
-        Largest neglected mass of the winding sum.
+    X, weights, means, covariances, tol
+        As in :func:`logpdf`.
     """
     return np.exp(logpdf(X, weights, means, covariances, tol))
 
@@ -338,12 +328,8 @@ def sample(
     ----------
     n : int
         Number of observations.
-    weights : array_like, shape (J,)
-        Mixing factors.
-    means : array_like, shape (J, 2)
-        Component means.
-    covariances : array_like, shape (J, 2, 2)
-        Component covariances.
+    weights, means, covariances
+        As in :func:`logpdf`.
     random_state : int, numpy.random.Generator or None
         Seed or generator.
 

@@ -265,10 +265,8 @@ class TableSource:
 
         Parameters
         ----------
-        box : (x_min, x_max, y_min, y_max)
-            The region, m.
-        columns : sequence of str
-            The columns wanted.
+        box, columns
+            As in :meth:`Source.read`.
         """
         x, y = self.observations["x"].to_numpy(), self.observations["y"].to_numpy()
         inside = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])

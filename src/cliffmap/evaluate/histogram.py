@@ -132,10 +132,8 @@ def histogram_cells(grid: HistogramGrid, theta: ArrayLike, speed: ArrayLike) -> 
 
     Parameters
     ----------
-    grid : HistogramGrid
-        The bins.
-    theta, speed : array_like
-        Observations (θ rad, ρ m/s).
+    grid, theta, speed
+        As in :func:`histogram`.
     """
     t = wrap_angle(theta)
     s = np.asarray(speed, dtype=float)

@@ -461,8 +461,8 @@ class SWGMM:
 
         Parameters
         ----------
-        X : array_like, shape (n, 2)
-            (θ, ρ) rows, finite.
+        X
+            As in :meth:`score_samples`.
 
         Returns
         -------
@@ -480,12 +480,12 @@ class SWGMM:
         )
 
     def predict(self, X: ArrayLike) -> NDArray[np.int64]:
-        """Index of the most probable component of each observation.
+        """Index of each observation's most probable component (argmax of :meth:`predict_proba`).
 
         Parameters
         ----------
-        X : array_like, shape (n, 2)
-            (θ, ρ) rows, finite.
+        X
+            As in :meth:`predict_proba`.
 
         Returns
         -------

@@ -89,10 +89,8 @@ def sparse_map(cliffmap: CliffMap, spacing: float) -> CliffMap:
 
     Parameters
     ----------
-    cliffmap : CliffMap
-        A map on a regular grid.
-    spacing : float
-        Sub-grid spacing, m; a whole multiple of the map's step.
+    cliffmap, spacing
+        As in :func:`subgrid`.
     """
     keep, (n_rows, n_cols) = subgrid(cliffmap, spacing)
     step = float(cliffmap.dataset.attrs["step"])

@@ -224,10 +224,8 @@ def dominant_flow(
 
     Parameters
     ----------
-    cliffmap : CliffMap
-        The map.
-    x, y : array_like
-        Points, m (broadcast together).
+    cliffmap, x, y
+        As in :func:`nearest_location`.
     """
     location = nearest_location(cliffmap, x, y)
     ds = cliffmap.dataset

@@ -162,10 +162,8 @@ def read_thor(path: str | Path, *, max_speed: float = PEDESTRIAN_MAX_SPEED) -> p
 
     Parameters
     ----------
-    path : str or pathlib.Path
-        The file (``.gz`` is decompressed).
-    max_speed : float
-        Faster rows (m/s) are dropped as tracker glitches.
+    path, max_speed
+        As in :func:`read_atc`.
     """
     table = _headerless(path, (SPEED_ANGLE,))
     return _from_speed_angle(table, path, "thor", max_speed=max_speed)
