@@ -189,10 +189,8 @@ def modes(cliffmap: CliffMap, x: float, y: float, min_weight: float = 0.05) -> p
 
     Parameters
     ----------
-    cliffmap : CliffMap
-        The map.
-    x, y : float
-        The point, m.
+    cliffmap, x, y
+        As in :func:`sample`.
     min_weight : float
         Smallest mixing factor listed.
     """

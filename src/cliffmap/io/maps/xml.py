@@ -366,21 +366,13 @@ def write_xml(cliffmap: CliffMap, path: str | os.PathLike[str]) -> Path:
     than ``step``) is written location by location, with ``grid="none"`` on
     ``<map>`` and a :class:`UserWarning`.
 
+    The path written is returned, and an invalid component raised, as by
+    :func:`~cliffmap.io.maps.csv.write_csv`.
+
     Parameters
     ----------
-    cliffmap : CliffMap
-    path : str or os.PathLike
-
-    Returns
-    -------
-    pathlib.Path
-        The file written.
-
-    Raises
-    ------
-    InputError
-        A component is not valid (non-finite, negative weight, covariance not
-        symmetric positive definite); nothing is written.
+    cliffmap, path
+        As in :func:`~cliffmap.io.maps.csv.write_csv`.
     """
     comps, _ = exportable_components(cliffmap)
     target = Path(path)
