@@ -294,6 +294,17 @@ class CliffMap:
         both.  The result is that of :meth:`isel` on those locations, in the
         map's order.
 
+        Parameters
+        ----------
+        x, y : float, slice or sequence of float, optional
+            The wanted ``x`` and ``y`` coordinates, m; None (the default)
+            selects every location along that coordinate.
+
+        Raises
+        ------
+        InputError
+            No location of the map matches.
+
         Examples
         --------
         >>> import numpy as np

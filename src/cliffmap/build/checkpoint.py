@@ -37,7 +37,13 @@ _FORMAT = "cliffmap-checkpoint-1"
 
 
 def checkpoint_dir(output: str | Path) -> Path:
-    """The hidden checkpoint folder of a build writing ``output``: ``.NAME.checkpoint``."""
+    """The hidden checkpoint folder of a build writing ``output``: ``.NAME.checkpoint``.
+
+    Parameters
+    ----------
+    output : str or pathlib.Path
+        The map file the build writes; the folder is beside it.
+    """
     output = Path(output)
     return output.parent / f".{output.name}.checkpoint"
 

@@ -74,6 +74,18 @@ def figure_size(cliffmap: CliffMap, width: float = 9.0) -> tuple[float, float]:
     The plot area is ``width - 1.5`` in wide and as tall as the map's extent
     (plus one step of margin) asks, within 3–12 in; 1 in more for the title
     and the axis labels.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map whose extent and step set the height.
+    width : float
+        Figure width, in.
+
+    Returns
+    -------
+    (float, float)
+        ``(width, height)``, in.
     """
     pad = map_step(cliffmap)
     dx = float(np.ptp(cliffmap.x)) + 2 * pad
@@ -84,13 +96,29 @@ def figure_size(cliffmap: CliffMap, width: float = 9.0) -> tuple[float, float]:
 
 
 def map_figure(cliffmap: CliffMap, width: float = 9.0) -> tuple[Figure, Axes]:
-    """``plt.subplots`` of :func:`figure_size` (what ``cliffmap plot`` draws a layer on)."""
+    """``plt.subplots`` of :func:`figure_size` (what ``cliffmap plot`` draws a layer on).
+
+    Parameters
+    ----------
+    cliffmap, width
+        As in :func:`figure_size`.
+
+    Returns
+    -------
+    (matplotlib.figure.Figure, matplotlib.axes.Axes)
+    """
     figure, ax = plt.subplots(figsize=figure_size(cliffmap, width), layout="constrained")
     return figure, ax
 
 
 def nice_speed(value: float) -> float:
-    """The 1-2-5 number nearest below ``value`` (a speed key's length), 1 for nothing."""
+    """The 1-2-5 number nearest below ``value`` (a speed key's length), 1 for nothing.
+
+    Parameters
+    ----------
+    value : float
+        A speed, m/s; 1 is returned when it is not a positive finite number.
+    """
     if not (np.isfinite(value) and value > 0):
         return 1.0
     exponent = np.floor(np.log10(value))
@@ -148,6 +176,12 @@ def observation_scale(observations: pd.DataFrame) -> float:
     An observation at the 95th percentile of speed spans 1/30 of the larger
     side of the observed area: wind at 0.05 m/s in a 4 m room and people at
     1.5 m/s in a 90 m hall both get visible arrows.
+
+    Parameters
+    ----------
+    observations : pandas.DataFrame
+        Observations table (``x``, ``y``, ``speed``); zero-speed rows are
+        left out, and 1 is returned when none moves.
     """
     moving = observations[observations["speed"] > 0]
     if moving.empty:
@@ -262,7 +296,14 @@ def arrow_scale(cliffmap: CliffMap, speeds: NDArray[np.float64]) -> float:
 
 
 def map_label(cliffmap: CliffMap) -> str:
-    """What a map was built from, for titles: input file, format and span, from its attrs."""
+    """What a map was built from, for titles: input file, format and span, from its attrs.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map; its ``source``, ``input_format`` and ``total_time``
+        attributes are used, each when present.
+    """
     attrs = cliffmap.dataset.attrs
     parts = [str(attrs.get("source", "") or "")]
     if attrs.get("input_format"):

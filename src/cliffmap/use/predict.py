@@ -583,8 +583,9 @@ def evaluate(
         Prediction horizons, s, at which the errors are measured.
     history, history_sigma : float
         The state predicted from: :func:`current_motion`.
-    step : float
-        Time step of the rollouts, s.
+    time_step : float
+        Time step of the rollouts, s; also the shortest future a track must
+        have to be predicted (``min_future`` of :func:`split_tracks`).
     idle : (float, float) or None
         The idle-track filter of :func:`split_tracks`.
     **options

@@ -161,7 +161,7 @@ def sample(
         The map.
     x, y : float
         The point, m.
-    n : int
+    n_samples : int
         Number of velocities.
     random_state : int, numpy.random.Generator or None
         Seed or generator.

@@ -396,7 +396,15 @@ def _window_number(text: str, labels: list[str], starts: Any) -> int | None:
 
 def load_map(path: str | os.PathLike[str], window: str | None = None) -> CliffMap:
     """The map of a map file, or of the window ``window`` of a time-of-day file
-    (:func:`pick_window`)."""
+    (:func:`pick_window`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        As in :func:`load_any`.
+    window : str or None
+        As in :func:`pick_window`.
+    """
     return pick_window(load_any(path), window, path)
 
 

@@ -444,6 +444,15 @@ def observation_share(cliffmap: CliffMap) -> NDArray[np.float64]:
     location whose count is unknown (-1) when others are known.  A map with no
     count at all (e.g. read from a CSV or an XML of another tool) gives its
     ``observation_share`` if it has one (read from a CSV), else q̄ as before.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        The map.
+
+    Returns
+    -------
+    ndarray of float, shape (L,)
     """
     ds = cliffmap.dataset
     count = ds["n_observations"].to_numpy()

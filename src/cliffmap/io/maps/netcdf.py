@@ -123,7 +123,13 @@ def _location_order(attrs: dict) -> str:
 
 
 def cf_attributes(dataset: xr.Dataset) -> xr.Dataset:
-    """A shallow copy of ``dataset`` with the CF attributes of the module docstring."""
+    """A shallow copy of ``dataset`` with the CF attributes of the module docstring.
+
+    Parameters
+    ----------
+    dataset : xarray.Dataset
+        A map's dataset (not modified).
+    """
     ds = dataset.copy(deep=False)
     attrs = dict(ds.attrs)
     if "source" in attrs:
@@ -171,6 +177,12 @@ def strip_cf_attributes(ds: xr.Dataset) -> xr.Dataset:
     """Undo :func:`cf_attributes` on a loaded dataset (in place): the map as it was saved.
 
     A ``title`` or ``history`` of the map's own (not the generated one) is kept.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A map's dataset as read from a netCDF file; its attributes and
+        those of its variables are changed in place, and it is returned.
     """
     attrs = dict(ds.attrs)
     generated = _auto_title_history({k: v for k, v in attrs.items()})
@@ -348,6 +360,12 @@ def grid_of(ds: xr.Dataset) -> Grid:
     ``step`` (m) is kept whenever it is a positive number, also without a
     regular grid (the locations of a sliced grid are still ``step`` apart);
     ``shape`` is ``(grid_ny, grid_nx)`` only when both attributes are there.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A map's dataset: its ``x`` and ``y`` coordinates and its ``step``,
+        ``grid_nx``, ``grid_ny`` attributes.
     """
     x = np.asarray(ds["x"].to_numpy(), dtype=float).ravel()
     y = np.asarray(ds["y"].to_numpy(), dtype=float).ravel()

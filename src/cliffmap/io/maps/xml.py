@@ -260,14 +260,20 @@ def _round_half_away(values: NDArray[np.float64]) -> NDArray[np.float64]:
 class GridLayout:
     """Where ``organizeAsGrid`` of cliffmap_ros puts each location (module docstring).
 
-    Attributes
+    Parameters
     ----------
     columns, rows : int
         ``round((x_max - x_min) / step) + 1`` and the same in y.
-    cell : ndarray of int, shape (L,)
+    x_min, y_min : float
+        The smallest ``x`` and ``y`` of the map's locations, m: the centre of
+        cell 0.
+    step : float
+        The grid step, m.
+    cell : ndarray of int, shape (L,), or None
         ``row * columns + column`` of each of the map's locations, or None
         when two locations fall into one cell (the reader would overwrite
-        one with the other): the map is then written as it is.
+        one with the other) or the grid has more than ``MAX_LOCATIONS``
+        cells: the map is then written as it is.
     """
 
     columns: int
@@ -284,7 +290,19 @@ class GridLayout:
 
 
 def grid_layout(x: NDArray[np.float64], y: NDArray[np.float64], step: float) -> GridLayout:
-    """The grid cliffmap_ros derives from the parameters we write, and each location's cell."""
+    """The grid cliffmap_ros derives from the parameters we write, and each location's cell.
+
+    Parameters
+    ----------
+    x, y : ndarray of float, shape (L,)
+        The map's locations, m.
+    step : float
+        The grid step written in ``<parameters>``, m.
+
+    Returns
+    -------
+    GridLayout
+    """
     if x.size == 0:
         return GridLayout(0, 0, 0.0, 0.0, step, np.empty(0, dtype=np.int64))
     x_min, y_min = float(x.min()), float(y.min())
