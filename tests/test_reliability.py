@@ -151,8 +151,7 @@ def test_a_million_observations_in_one_location(rng):
     assert model.n_components_ == 2
     order = np.argsort(model.means_[:, 0])
     np.testing.assert_allclose(model.means_[order], [[0.3, 1.0], [3.0, 1.3]], atol=0.01)
-    # MAP: the covariance prior (ν ≈ 300 pseudo-observations of the whole sample's
-    # spread) widens the variances by ~0.005 against 5·10⁵ observations
+    # EM sees every 50th (20 000): its prior is negligible there, ν = (40/20000)^1.7
     np.testing.assert_allclose(
         model.covariances_[order][:, [0, 1], [0, 1]], [[0.09, 0.04], [0.25, 0.09]], rtol=0.1
     )

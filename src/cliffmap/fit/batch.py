@@ -74,7 +74,7 @@ WINDOW = 0.25
 #: prior's strength and the BIC, counts :data:`PER_TRACK` per track.
 PER_TRACK = 3
 FIT_PER_TRACK = 10
-MAX_FITTED = 5000
+MAX_FITTED = 20000
 
 #: ``(n0, a, most)`` of ``prior_strength="auto"``: ν = min(most, (n0 / n) ** a).
 AUTO_PRIOR = (40.0, 1.7, 30.0)
@@ -84,6 +84,9 @@ TAIL = (0.3, 4.0)
 
 #: Pairs of a location's components that each merge tries, closest first (:func:`_merge_down`).
 MERGE_CANDIDATES = 5
+
+#: The BIC merging judges a location on at most about this many of its fitted observations.
+MERGE_POINTS = 2000
 
 #: Largest correlation of a starting component (:func:`initial_parameters_many`).
 MAX_CORRELATION = 0.99
@@ -184,7 +187,18 @@ def fit_many(
         prior_cov = _prior_covariance(data, h, params["prior_scale"])
         ll, n_iter = em(thinned, mix, every, params["tol"], nu, prior_cov)
         # BIC = -2 log L + (6J - 1) log n: a merge lowers it when it costs under 3 log n nats
-        merged = _merge_down(thinned, mix, 3.0 * np.log(thinned.counts))
+        # merges are judged on at most MERGE_POINTS of them: a moment merge is not
+        # refitted, so on a large sample its cost would block the merge of two
+        # fragments of one Gaussian flow
+        judged = _subset(
+            thinned,
+            _thinned(
+                thinned,
+                np.ones(thinned.theta.size, dtype=bool),
+                -(-thinned.counts // MERGE_POINTS),
+            ),
+        )
+        merged = _merge_down(judged, mix, 3.0 * np.log(judged.counts))
         if merged.size:
             ll[merged], n_iter[merged] = em(thinned, mix, merged, params["tol"], nu, prior_cov)
     else:
