@@ -10,7 +10,7 @@ and p̄/q̄), mean shift, EM, the rest of the fit, assembly of the map and save,
 ``--repeats`` runs (the machine is shared), and the CPU time of the process.  On a sample
 of the same cells, the reference of ``tests/reference.py`` (per-point O(n²) mean shift,
 then EM in probability space, as the original code) is timed against ``SWGMM().fit``
-(``method="cv"``, the default) and ``SWGMM(method="paper").fit``, with the numbers of
+(``method="shrinkage"``, the default) and ``SWGMM(method="paper").fit``, with the numbers of
 components, the largest mean difference of the paper method and the mean log-likelihoods.
 The reference runs only up to ``--reference-max`` observations.  Not part of the test
 suite.

@@ -91,6 +91,9 @@ MERGE_POINTS = 2000
 #: Largest correlation of a starting component (:func:`initial_parameters_many`).
 MAX_CORRELATION = 0.99
 
+#: The arrays of a :class:`~cliffmap.fit.em.Mixtures`, in its constructor's order.
+_FIELDS = ("weights", "means", "covariances", "size")
+
 #: Mean-shift modes closer than this many windows are one (both methods).
 MERGE_RADIUS = 1.0
 
@@ -465,14 +468,24 @@ def _merge_down(data: Segments, mix: Mixtures, threshold: NDArray[np.float64]) -
         pairs = np.diff(np.append(first, loc.size))
         best = np.full(active.size, -np.inf)
         chosen = mix.take(active)
+        trials, owners = [], []
         for rank in range(min(MERGE_CANDIDATES, int(pairs.max()))):
             has = np.flatnonzero(pairs > rank)
             trial = mix.take(active[has])
             _merge_pairs(trial, i[first[has] + rank], j[first[has] + rank])
-            ll = truncated_log_likelihood(sub.take(has)[0], trial)
-            better = ll > best[has]
+            trials.append(trial)
+            owners.append(has)
+        # every candidate of the round scored in one compiled call
+        ll = truncated_log_likelihood(
+            sub.take(np.concatenate(owners))[0],
+            Mixtures(*(np.concatenate([getattr(t, f) for t in trials]) for f in _FIELDS)),
+        )
+        for trial, has, part in zip(
+            trials, owners, np.split(ll, np.cumsum([h.size for h in owners])[:-1]), strict=True
+        ):
+            better = part > best[has]
             chosen.put(has[better], trial.take(np.flatnonzero(better)))
-            best[has[better]] = ll[better]
+            best[has[better]] = part[better]
         cheap = np.flatnonzero(n[active] * (current[active] - best) < threshold[active])
         at = active[cheap]
         mix.put(at, chosen.take(cheap))
