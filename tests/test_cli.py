@@ -382,3 +382,37 @@ def test_a_missing_map_file_is_a_quick_one_line_error(args, tmp_path):
     assert done.stderr.strip().endswith("nothere.nc: no such map file")
     assert len(done.stderr.strip().splitlines()) == 1
     assert time.perf_counter() - started < 3.0  # generous: a shared CI machine
+
+
+READ = ("--format", "csv", "--option", "vx=vx", "--option", "vy=vy", "--step", "1", "--radius", "1")
+
+
+def test_an_output_that_is_an_input_is_refused_and_the_input_kept(tmp_path):
+    """`-o` naming the input file (#13.6): a one-line error, the file untouched."""
+    data = two_flows_csv(tmp_path / "obs.csv")
+    before = data.read_bytes()
+    result = subprocess.run(
+        [sys.executable, "-m", "cliffmap", "build", str(data), *READ, "-q", "-o", str(data)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode != 0
+    assert "the output is an input file" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert data.read_bytes() == before
+    built = tmp_path / "m.nc"
+    subprocess.run(
+        [sys.executable, "-m", "cliffmap", "build", str(data), *READ, "-q", "-o", str(built)],
+        check=True,
+    )
+    kept = built.read_bytes()
+    result = subprocess.run(
+        [sys.executable, "-m", "cliffmap", "export", str(built), "--to", "xml", "-o", str(built)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert result.returncode != 0
+    assert "the output is an input file" in result.stderr
+    assert built.read_bytes() == kept

@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -101,14 +101,23 @@ def user_errors(command: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
-def output_path(path: str) -> Path:
-    """Check, before any work, that an output file can be created there."""
+def output_path(path: str, inputs: Sequence[str] = ()) -> Path:
+    """Check, before any work, that an output file can be created there.
+
+    An output that is one of the command's ``inputs`` (the same file, by any
+    path) is refused: writing it would replace what is being read.
+    """
     out = Path(path)
     parent = out.parent if str(out.parent) else Path(".")
     if not parent.is_dir():
         raise InputError("output directory does not exist", parent)
     if out.is_dir():
         raise InputError("output path is a directory", out)
+    if out.exists():
+        for given in inputs:
+            source = Path(given)
+            if source.exists() and out.samefile(source):
+                raise InputError("the output is an input file: it would be replaced", out)
     return out
 
 

@@ -138,7 +138,7 @@ def build(
     from cliffmap.map import CliffMap
     from cliffmap.use.describe import occupancy_note, summary_line
 
-    out = output_path(output)
+    out = output_path(output, inputs)
     if window is not None and resume:
         raise InputError("--resume does not apply to --window builds (they keep no checkpoint)")
     occupancy = read_occupancy(occupancy_yaml)
@@ -277,7 +277,7 @@ def update(
     from cliffmap.use.describe import summary_line
     from cliffmap.use.online import update_details
 
-    out = output_path(output)
+    out = output_path(output, inputs)  # MAP_FILE itself may be replaced (atomically)
     old = load(map_file)
     observations = reading.read(inputs)
     result = update_details(old, observations, decay=decay, jobs=jobs, progress=not quiet)

@@ -82,7 +82,7 @@ def impute(
     from cliffmap.use.impute import impute as impute_map
     from cliffmap.use.impute import sparse_map
 
-    out = output_path(output)
+    out = output_path(output, (sparse_file,))
     occupancy = read_occupancy(occupancy_yaml)
     sparse = load(sparse_file)
     if spacing is not None:

@@ -109,7 +109,7 @@ def predict(
     from cliffmap.use.predict import NO_DISTRIBUTION
     from cliffmap.use.predict import predict as predict_tracks
 
-    out = output_path(output)
+    out = output_path(output, (map_file, *tracks))
     cliffmap = read_map(map_file, window)
     if predictor == "cliff" and not (cliffmap.dataset["n_components"] > 0).any():
         raise InputError(NO_DISTRIBUTION, map_file)

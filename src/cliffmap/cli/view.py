@@ -168,7 +168,7 @@ def export(map_file: str, target: str, output: str, window: str | None) -> None:
     from cliffmap.io.maps import xml as map_xml
     from cliffmap.use.temporal import load_map
 
-    out = output_path(output)
+    out = output_path(output, (map_file,))
     cliffmap = load_map(map_file, window)
     writers = {"xml": map_xml.write_xml, "csv": map_csv.write_csv, "html": map_html.write_html}
     writers[target](cliffmap, out)
