@@ -249,3 +249,44 @@ def test_step_and_grid_are_read_in_one_place(rng):
     from cliffmap.use.cost import cell_size
 
     assert cell_size(stations) == 3.0  # the spacing of the locations, not the NaN step
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        lambda c: c.__setitem__((0, 0), -0.1),  # negative variance
+        lambda c: c.__setitem__((0, 1), 5.0) or c.__setitem__((1, 0), 5.0),  # not positive definite
+        lambda c: c.__setitem__((1, 1), np.nan),
+        lambda c: c.__setitem__((0, 1), c[0, 1] + 0.5),  # not symmetric
+    ],
+    ids=["negative", "indefinite", "nan", "asymmetric"],
+)
+def test_a_map_whose_covariance_is_not_a_density_is_refused_or_dropped(rng, tmp_path, damage):
+    """Issue 13 point 4: load refuses it, naming where; invalid='drop' leaves it out, saying so."""
+    m = build_map(_crossing(rng, people=20), step=1.0, radius=0.75)
+    ds = m.dataset.copy(deep=True)
+    fitted = np.flatnonzero(ds["n_components"].to_numpy() > 0)
+    at = int(fitted[np.argmax(ds["n_components"].to_numpy()[fitted])])
+    cov = ds["covariance"].values
+    damage(cov[at, 0])
+    path = write_netcdf(ds, tmp_path / "bad.nc")
+    with pytest.raises(MapFormatError, match=f"not a density .*location {at}, component 0"):
+        load(path)
+    with pytest.warns(UserWarning, match="left out 1 component"):
+        kept = load(path, invalid="drop")
+    n_before = int(ds["n_components"][at])
+    assert int(kept.dataset["n_components"][at]) == n_before - 1
+    w, mu, _ = kept.mixture(at)
+    assert w.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(mu, m.mixture(at)[1][1:])  # the others, in their order
+    assert np.all(np.isfinite(kept.pdf(5.0, 5.0, np.array([0.8]), np.array([1.0]))))
+    assert kept.dataset.attrs["dropped_components"] == 1
+
+
+def test_mixing_factors_that_do_not_sum_to_one_are_refused(rng, tmp_path):
+    m = build_map(_crossing(rng, people=4), step=1.0, radius=0.75)
+    ds = m.dataset.copy(deep=True)
+    at = int(np.flatnonzero(ds["n_components"].to_numpy() > 0)[0])
+    ds["weight"].values[at, 0] += 0.3
+    with pytest.raises(MapFormatError, match=f"mixing factors of location {at} sum to 1.3"):
+        load(write_netcdf(ds, tmp_path / "bad.nc"))

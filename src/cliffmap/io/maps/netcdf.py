@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import threading
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -41,6 +42,7 @@ __all__ = [
     "cf_attributes",
     "check_layout",
     "grid_of",
+    "invalid_components",
     "load",
     "read_netcdf",
     "strip_cf_attributes",
@@ -52,26 +54,105 @@ __all__ = [
 FORMAT_VERSION = 1
 
 
-def load(path: str | os.PathLike[str]) -> CliffMap:
+def load(path: str | os.PathLike[str], invalid: str = "raise") -> CliffMap:
     """Read a map written by :meth:`CliffMap.save`.
 
     Parameters
     ----------
     path : str or os.PathLike
         A ``.nc`` file written by :meth:`CliffMap.save`.
+    invalid : {"raise", "drop"}
+        What to do with a component that is not a density (a covariance that
+        is not finite, symmetric and positive definite): refuse the file, or
+        leave the component out (the location's other mixing factors
+        renormalised; ``attrs["dropped_components"]`` counts them, and a
+        warning says how many).
 
     Raises
     ------
     MapFormatError
-        The file is missing, not netCDF, not a cliffmap file, corrupt, or of a
-        newer format version than this release reads.
+        The file is missing, not netCDF, not a cliffmap file, corrupt, of a
+        newer format version than this release reads, or (``invalid="raise"``)
+        holds a component that is not a density.
     """
     from cliffmap.map import CliffMap
 
+    if invalid not in ("raise", "drop"):
+        raise ValueError(f"invalid must be 'raise' or 'drop', not {invalid!r}")
     path = Path(path)
     ds = read_netcdf(path)
+    if invalid == "drop" and "n_components" in ds.variables and "covariance" in ds.variables:
+        ds = _drop_invalid(ds)
     check_layout(ds, path)
     return CliffMap(ds)
+
+
+#: Largest |Σ πⱼ − 1| of a location's mixing factors that a map file may hold.
+WEIGHT_TOLERANCE = 1e-6
+
+
+def invalid_components(ds: xr.Dataset) -> np.ndarray:
+    """Which used components of a map's dataset are not a density.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A map's dataset (its ``n_components`` and ``covariance``).
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (L, J)
+        True where component ``j < n_components`` of location ``l`` has a
+        covariance that is not finite, symmetric and positive definite.
+    """
+    n = ds["n_components"].to_numpy()
+    cov = ds["covariance"].to_numpy()
+    used = np.arange(ds.sizes["component"])[None, :] < n[:, None]
+    with np.errstate(invalid="ignore", over="ignore"):
+        s00, s01, s10, s11 = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 0], cov[..., 1, 1]
+        good = (
+            np.isfinite(cov).all(axis=(-2, -1))
+            & (s00 > 0)
+            & (s11 > 0)
+            & (np.abs(s01 - s10) <= 1e-9 * np.sqrt(np.abs(s00 * s11)))
+            & (s00 * s11 - s01 * s10 > 0)
+        )
+    return used & ~good
+
+
+def _drop_invalid(ds: xr.Dataset) -> xr.Dataset:
+    """``ds`` without its components that are not a density, each location's others renormalised."""
+    bad = invalid_components(ds)
+    if not bad.any():
+        return ds
+    n = ds["n_components"].to_numpy()
+    used = np.arange(ds.sizes["component"])[None, :] < n[:, None]
+    keep = used & ~bad
+    # the kept components first, in their order; the rest padding as the format has it
+    order = np.argsort(~keep, axis=1, kind="stable")
+    out = ds.copy(deep=True)
+    for name in ("weight", "mean_theta", "mean_speed", "covariance", "component_mass"):
+        if name in out.variables:
+            values = np.take_along_axis(
+                out[name].to_numpy(), order.reshape(order.shape + (1,) * (out[name].ndim - 2)), 1
+            )
+            out[name].values = values
+    size = keep.sum(axis=1)
+    live = np.arange(ds.sizes["component"])[None, :] < size[:, None]
+    weight = np.where(live, out["weight"].to_numpy(), 0.0)
+    total = weight.sum(axis=1, keepdims=True)
+    out["weight"].values = np.divide(weight, total, out=np.zeros_like(weight), where=total > 0)
+    out["covariance"].values = np.where(
+        live[..., None, None], out["covariance"].to_numpy(), np.eye(2)
+    )
+    out["n_components"].values = size.astype(out["n_components"].dtype)
+    out.attrs["dropped_components"] = int(bad.sum())
+    warnings.warn(
+        f"left out {int(bad.sum())} component(s) that are not a density, at "
+        f"{int(bad.any(axis=1).sum())} location(s)",
+        stacklevel=3,
+    )
+    return out
 
 
 CONVENTIONS = "CF-1.11"
@@ -328,6 +409,24 @@ def check_layout(ds: xr.Dataset, path: Path) -> None:
             raise MapFormatError(f"variable {name} has non-finite values in used components", path)
     if np.any(ds["weight"].to_numpy()[used] < 0):
         raise MapFormatError("negative mixing factors", path)
+    bad = invalid_components(ds)
+    if bad.any():
+        location, component = np.argwhere(bad)[0]
+        raise MapFormatError(
+            f"{int(bad.sum())} component(s) are not a density (covariance not finite, "
+            f"symmetric and positive definite), the first at location {location}, "
+            f"component {component}; load(path, invalid='drop') leaves them out",
+            path,
+        )
+    fitted = n > 0
+    totals = np.where(used, ds["weight"].to_numpy(), 0.0).sum(axis=1)[fitted]
+    if fitted.any() and np.max(np.abs(totals - 1.0)) > WEIGHT_TOLERANCE:
+        first = int(np.flatnonzero(fitted)[np.argmax(np.abs(totals - 1.0))])
+        raise MapFormatError(
+            f"the mixing factors of location {first} sum to "
+            f"{totals.max() if totals.max() != 1 else totals.min():.6g}, not 1",
+            path,
+        )
     for name in ("step", "radius"):
         if name in ds.attrs:
             try:
