@@ -416,3 +416,27 @@ def test_an_output_that_is_an_input_is_refused_and_the_input_kept(tmp_path):
     assert result.returncode != 0
     assert "the output is an input file" in result.stderr
     assert built.read_bytes() == kept
+
+
+def test_jobs_above_the_cpu_count_are_capped_with_a_note(tmp_path):
+    """Issue 13 point 7: `--jobs 999` starts no more processes than there are CPUs."""
+    data = two_flows_csv(tmp_path / "obs.csv")
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cliffmap",
+            "build",
+            str(data),
+            *READ,
+            "-q",
+            "-j",
+            "999",
+            "-o",
+            str(tmp_path / "m.nc"),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert f"--jobs 999 is more than the {os.cpu_count()} CPUs here" in result.stderr

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -45,9 +46,29 @@ JOBS = click.IntRange(min=-1)  # -1 = all cores; 0 is refused by the library
 quiet_option: Decorator = click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 
 
+def _at_most_the_cpus(_ctx: click.Context, _param: click.Parameter, value: int) -> int:
+    """``--jobs`` above the CPU count is that count, with a note (more processes only contend)."""
+    cpus = os.cpu_count() or 1
+    if value > cpus:
+        click.echo(
+            f"cliffmap: note: --jobs {value} is more than the {cpus} CPUs here; using {cpus}",
+            err=True,
+        )
+        return cpus
+    return value
+
+
 def jobs_option(help: str | None = None) -> Decorator:
-    """``--jobs`` / ``-j``: parallel processes (``-1``: all cores)."""
-    return click.option("--jobs", "-j", type=JOBS, default=1, show_default=True, help=help)
+    """``--jobs`` / ``-j``: parallel processes (``-1``: all cores; at most the CPU count)."""
+    return click.option(
+        "--jobs",
+        "-j",
+        type=JOBS,
+        default=1,
+        show_default=True,
+        callback=_at_most_the_cpus,
+        help=help,
+    )
 
 
 def output_option(help: str) -> Decorator:
