@@ -440,3 +440,17 @@ def test_jobs_above_the_cpu_count_are_capped_with_a_note(tmp_path):
         check=True,
     )
     assert f"--jobs 999 is more than the {os.cpu_count()} CPUs here" in result.stderr
+
+
+@pytest.mark.parametrize("step", ["0", "inf", "nan"])
+def test_an_impossible_step_is_one_line_without_warnings(tmp_path, step):
+    """Issue 13 point 8: `--step 0` printed numpy warnings before the error."""
+    data = two_flows_csv(tmp_path / "obs.csv")
+    args = [sys.executable, "-m", "cliffmap", "build", str(data), *READ[:6], "--step", step]
+    result = subprocess.run(
+        [*args, "-q", "-o", str(tmp_path / "m.nc")], capture_output=True, text=True, check=False
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        f"cliffmap: error: column step: step must be positive and finite, got {float(step)}"
+    ]

@@ -52,6 +52,12 @@ __all__ = [
 MAX_LOCATIONS = 10_000_000
 
 
+def _check_step(step: float) -> None:
+    """A ``step`` that can space a grid, or the :class:`InputError` naming the column."""
+    if not (np.isfinite(step) and step > 0):
+        raise InputError(f"step must be positive and finite, got {step}", column="step")
+
+
 @dataclass(frozen=True)
 class Grid:
     """The map's locations.
@@ -87,8 +93,7 @@ class Grid:
             Spacing, m.
         """
         x_min, x_max, y_min, y_max = (float(b) for b in bounds)
-        if not (np.isfinite(step) and step > 0):
-            raise InputError(f"step must be positive and finite, got {step}", column="step")
+        _check_step(step)
         if not np.all(np.isfinite([x_min, x_max, y_min, y_max])):
             raise InputError(f"bounds must be finite, got {bounds}", column="bounds")
         if not (x_max >= x_min and y_max >= y_min):
@@ -117,6 +122,7 @@ class Grid:
         step : float
             Spacing, m.
         """
+        _check_step(step)
         bounds = (
             np.floor(x.min() / step) * step,
             np.ceil(x.max() / step) * step,
