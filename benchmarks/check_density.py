@@ -218,7 +218,7 @@ def main() -> None:
     )
 
     paper = cliffmap.build_map(observations, step=0.5, radius=0.5, method="paper")
-    for name, m in (("cv (default)", flow_map), ("paper", paper)):
+    for name, m in (("shrinkage (default)", flow_map), ("paper", paper)):
         t = truncation(m)
         print(
             f"mass below rho = 0, {name}: {t['components']} components at "
