@@ -454,3 +454,33 @@ def test_an_impossible_step_is_one_line_without_warnings(tmp_path, step):
     assert result.stderr.strip().splitlines() == [
         f"cliffmap: error: column step: step must be positive and finite, got {float(step)}"
     ]
+
+
+@pytest.mark.parametrize("source", ["/dev/zero", "secret"])
+def test_no_command_reads_the_file_a_map_names_as_its_source(runner, csv_input, tmp_path, source):
+    """Issue 13 point 3: a map's ``source`` is informational; no command opens it."""
+    secret = tmp_path / "secret.txt"
+    secret.write_text("PRIVATE-LINE-7f3a\n")
+    out = tmp_path / "map.nc"
+    assert _build(runner, csv_input, out).exit_code == 0
+    flow_map = load(out)
+    flow_map.dataset.attrs["source"] = str(secret) if source == "secret" else source
+    crafted = flow_map.save(tmp_path / "crafted.nc")
+    commands = [
+        ["info", str(crafted)],
+        ["export", str(crafted), "--to", "xml", "-o", str(tmp_path / "m.xml")],
+        ["export", str(crafted), "--to", "csv", "-o", str(tmp_path / "m.csv")],
+        ["plot", str(crafted), "--layer", "modes", "-o", str(tmp_path / "m.png")],
+        ["impute", str(crafted), "--spacing", "2", "-q", "-o", str(tmp_path / "d.nc")],
+    ]
+    for command in commands:
+        result = subprocess.run(
+            [sys.executable, "-m", "cliffmap", *command],
+            capture_output=True,
+            text=True,
+            check=False,
+            timeout=120,  # reading /dev/zero would not end
+        )
+        assert "PRIVATE-LINE" not in result.stdout + result.stderr, command
+        assert "Traceback" not in result.stderr, (command, result.stderr)
+        assert result.returncode == 0, (command, result.stderr)
