@@ -358,13 +358,20 @@ def test_a_first_build_says_it_is_compiling(runner, csv_input, tmp_path, monkeyp
     from cliffmap.build import driver
 
     monkeypatch.setattr(driver, "_kernels_cached", lambda: False)
+    compiled = []
+    warm_up = driver._compile
+    monkeypatch.setattr(driver, "_compile", lambda params: compiled.append(warm_up(params)))
     args = ["build", str(csv_input), "--format", "csv", "--option", "vx=vx", "--option", "vy=vy",
             "--step", "1", "--radius", "1", "-o", str(tmp_path / "m.nc")]  # fmt: skip
     result = runner.invoke(cli, args)
     assert result.exit_code == 0, result.output
     assert "compiling the fitting kernels" in result.output
+    # compiled before the bar starts, so that its rate and time left are the fit's
+    assert len(compiled) == 1
+    assert result.output.index("compiling") < result.output.index("fitting")
     quiet = runner.invoke(cli, [*args, "-q"])
     assert "compiling" not in quiet.output
+    assert len(compiled) == 2
 
 
 @pytest.mark.parametrize(

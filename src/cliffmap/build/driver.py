@@ -121,6 +121,13 @@ def _kernels_cached() -> bool:
     return any(cache.glob("em_kernel.em_segments-*.nbi"))
 
 
+def _compile(params: dict[str, Any]) -> None:
+    """Fit one small synthetic location: Numba compiles (and caches) the kernels ``params`` use."""
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.normal(1.0, 0.3, 60) % (2 * np.pi), np.abs(rng.normal(1.0, 0.2, 60))])
+    fit_many([X], params, [np.repeat(np.arange(6), 10)])
+
+
 def fit_locations(
     samples: list[NDArray[np.float64]],
     params: dict[str, Any],
@@ -171,11 +178,13 @@ def fit_locations(
             if loaded is not None:
                 done[t] = loaded
     todo = [t for t in range(len(tiles)) if t not in done]
-    if progress and not _kernels_cached():
-        tqdm.write(
-            "cliffmap: compiling the fitting kernels, once per install (up to a minute)...",
-            file=sys.stderr,
-        )
+    if todo and not _kernels_cached():
+        if progress:
+            tqdm.write(
+                "cliffmap: compiling the fitting kernels, once per install (up to a minute)...",
+                file=sys.stderr,
+            )
+        _compile(params)  # before the bar, so that its rate and time left are the fit's
     bar = tqdm(total=len(samples), desc=label, unit="loc", disable=not progress, leave=False)
     with bar:
         bar.update(sum(len(tiles[t]) for t in done))
