@@ -491,3 +491,28 @@ def test_no_command_reads_the_file_a_map_names_as_its_source(runner, csv_input, 
         assert "PRIVATE-LINE" not in result.stdout + result.stderr, command
         assert "Traceback" not in result.stderr, (command, result.stderr)
         assert result.returncode == 0, (command, result.stderr)
+
+
+def test_info_plot_and_export_read_the_csv_and_xml_maps_predict_reads(runner, csv_input, tmp_path):
+    """Issue 12 point 8: the other tools' map files are maps to every command."""
+    out = tmp_path / "map.nc"
+    assert _build(runner, csv_input, out).exit_code == 0
+    for target in ("csv", "xml"):
+        foreign = tmp_path / f"map.{target}"
+        assert (
+            runner.invoke(cli, ["export", str(out), "--to", target, "-o", str(foreign)]).exit_code
+            == 0
+        )
+        info = runner.invoke(cli, ["info", str(foreign)])
+        assert info.exit_code == 0, info.output
+        assert "fitted locations:" in info.output
+        assert "observation ratio range: [nan" not in info.output  # unknown q̄ is not shown
+        figure = tmp_path / f"{target}.png"
+        drawn = runner.invoke(cli, ["plot", str(foreign), "--layer", "modes", "-o", str(figure)])
+        assert drawn.exit_code == 0, drawn.output
+        assert figure.stat().st_size > 0
+        other = "xml" if target == "csv" else "csv"
+        again = tmp_path / f"again.{other}"
+        moved = runner.invoke(cli, ["export", str(foreign), "--to", other, "-o", str(again)])
+        assert moved.exit_code == 0, moved.output
+        assert again.stat().st_size > 0

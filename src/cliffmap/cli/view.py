@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 import click
@@ -29,10 +30,12 @@ def info(map_file: str, as_json: bool, window: str | None) -> None:
     Of a time-of-day map file: its windows, each with its label and summary
     (or, with --window, that window's map as a map is described).
     """
+    from cliffmap.io.maps.dispatch import FOREIGN_SUFFIXES, read_map
     from cliffmap.use.describe import describe, describe_windows
     from cliffmap.use.temporal import TimeOfDayMaps, load_any, pick_window
 
-    loaded = load_any(map_file)
+    foreign = Path(map_file).suffix.lower() in FOREIGN_SUFFIXES
+    loaded = read_map(map_file, window) if foreign else load_any(map_file)
     if isinstance(loaded, TimeOfDayMaps) and window is None:
         facts = describe_windows(loaded)
     else:
@@ -115,10 +118,10 @@ def plot(
     """Draw a map layer to a figure file."""
 
     from cliffmap.io.inputs import read_like_map
+    from cliffmap.io.maps.dispatch import read_map
     from cliffmap.occupancy import OccupancyGrid
     from cliffmap.plot import layers as plots
     from cliffmap.use.query import samples_at
-    from cliffmap.use.temporal import load_map
 
     def observations() -> Any:
         if not data:
@@ -126,7 +129,7 @@ def plot(
         return read_like_map(cliffmap.dataset.attrs, data, fmt, note=note)
 
     out = figure_path(output)
-    cliffmap = load_map(map_file, window)
+    cliffmap = read_map(map_file, window)
     walls = OccupancyGrid.from_dataset(cliffmap.dataset)
     if layer == "location":
         index = location_index(cliffmap, location, at)
@@ -166,10 +169,10 @@ def export(map_file: str, target: str, output: str, window: str | None) -> None:
     from cliffmap.io.maps import csv as map_csv
     from cliffmap.io.maps import html as map_html
     from cliffmap.io.maps import xml as map_xml
-    from cliffmap.use.temporal import load_map
+    from cliffmap.io.maps.dispatch import read_map
 
     out = output_path(output, (map_file,))
-    cliffmap = load_map(map_file, window)
+    cliffmap = read_map(map_file, window)
     writers = {"xml": map_xml.write_xml, "csv": map_csv.write_csv, "html": map_html.write_html}
     writers[target](cliffmap, out)
     click.echo(f"{out}: {target}", err=True)

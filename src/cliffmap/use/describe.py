@@ -49,8 +49,8 @@ def describe(cliffmap: CliffMap) -> dict[str, Any]:
         "fitted_locations": int((n > 0).sum()),
         "components_per_location": {str(k): int(c) for k, c in enumerate(counts) if c},
         "mean_components_per_fitted_location": float(n[n > 0].mean()) if (n > 0).any() else 0.0,
-        "motion_probability_range": [float(np.nanmin(p)), float(np.nanmax(p))],
-        "observation_ratio_range": [float(np.nanmin(q)), float(np.nanmax(q))],
+        "motion_probability_range": _known_range(p),
+        "observation_ratio_range": _known_range(q),
         # an observation within the radius of several locations counts at each
         "observations_at_locations": int(ds["n_observations"].to_numpy().clip(0).sum()),
         "sensor": ds.attrs.get("sensor"),
@@ -111,3 +111,9 @@ def occupancy_note(cliffmap: CliffMap) -> str | None:
         f"{int((state == OCCUPIED).sum())} locations in occupied cells skipped, "
         f"{int((state == UNKNOWN).sum())} in unknown cells (treated as free)"
     )
+
+
+def _known_range(values: np.ndarray) -> list[float] | None:
+    """``[min, max]`` of the known (not NaN) values; None if none is (q̄ of a CSV map)."""
+    known = values[~np.isnan(values)]
+    return [float(known.min()), float(known.max())] if known.size else None

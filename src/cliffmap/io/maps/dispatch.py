@@ -12,7 +12,10 @@ from cliffmap.errors import InputError
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
 
-__all__ = ["read_map"]
+__all__ = ["FOREIGN_SUFFIXES", "read_map"]
+
+#: Suffixes of the other tools' map files (read by :func:`read_map`, never netCDF).
+FOREIGN_SUFFIXES = (".csv", ".xml")
 
 
 def read_map(path: str | os.PathLike[str], window: str | None = None) -> CliffMap:
@@ -27,7 +30,7 @@ def read_map(path: str | os.PathLike[str], window: str | None = None) -> CliffMa
     from cliffmap.use.temporal import load_map
 
     suffix = Path(path).suffix.lower()
-    if suffix in (".csv", ".xml") and window is not None:
+    if suffix in FOREIGN_SUFFIXES and window is not None:
         raise InputError("--window is for time-of-day map files; this file is one map", path)
     if suffix == ".csv":
         return map_csv.read_csv(path, invalid="drop")
