@@ -520,4 +520,5 @@ def test_readme_snippet(tmp_path, monkeypatch):
     namespace = {name: SNIPPET_VALUES[name] for name in free}
     exec(compile(code, f"{README.name} ({SECTION} snippet)", "exec"), namespace)
     assert isinstance(namespace["flow_map"], cliffmap.CliffMap)
+    assert namespace["weights"].size > 0  # the location the snippet picks has a distribution
     assert (tmp_path / "forum.nc").stat().st_size > 0
