@@ -70,7 +70,7 @@ WINDOW = 0.25
 
 #: The ``"shrinkage"`` fit takes about :data:`FIT_PER_TRACK` observations per
 #: track at a location, and at most :data:`MAX_FITTED` of a location
-#: (:func:`_stride`); the location's effective sample size, which sets the
+#: (:func:`_strides`); the location's effective sample size, which sets the
 #: prior's strength and the BIC, counts :data:`PER_TRACK` per track.
 PER_TRACK = 3
 FIT_PER_TRACK = 10
@@ -118,7 +118,7 @@ class Fit:
     converged : bool
         Whether that refinement met ``tol`` before ``max_iter``.
     prior_strength : float
-        The ν used, pseudo-observations per observation EM saw (0 for the paper's method).
+        The ν used, in pseudo-observations of the sample EM saw (0 for the paper's method).
     """
 
     weights: NDArray[np.float64]
@@ -179,28 +179,19 @@ def fit_many(
     every = np.arange(n_loc)
     if shrink:
         g = [None] * n_loc if groups is None else groups
-        every_row = np.ones(data.theta.size, dtype=bool)
-        stride = np.array([_stride(len(X), g[i], FIT_PER_TRACK) for i, X in enumerate(samples)])
-        thinned = _subset(data, _thinned(data, every_row, stride))
-        stride_eff = np.array([_stride(len(X), g[i], PER_TRACK) for i, X in enumerate(samples)])
-        n_eff = data.counts / stride_eff
+        tracks = np.array([_track_count(g[i]) for i in range(n_loc)])
+        thinned = _every_kth(data, _strides(data.counts, tracks, FIT_PER_TRACK))
+        n_eff = data.counts / _strides(data.counts, tracks, PER_TRACK)
         # ν per effective observation, as pseudo-observations of the thinned sample
         nu = _prior_strength(params["prior_strength"], n_eff) * thinned.counts / n_eff
         mix = _cores_and_tails(start)
         prior_cov = _prior_covariance(data, h, params["prior_scale"])
         ll, n_iter = em(thinned, mix, every, params["tol"], nu, prior_cov)
-        # BIC = -2 log L + (6J - 1) log n: a merge lowers it when it costs under 3 log n nats
+        # BIC = -2 log L + (6J - 1) log n: a merge lowers it when it costs under 3 log n nats;
         # merges are judged on at most MERGE_POINTS of them: a moment merge is not
         # refitted, so on a large sample its cost would block the merge of two
         # fragments of one Gaussian flow
-        judged = _subset(
-            thinned,
-            _thinned(
-                thinned,
-                np.ones(thinned.theta.size, dtype=bool),
-                -(-thinned.counts // MERGE_POINTS),
-            ),
-        )
+        judged = _every_kth(thinned, -(-thinned.counts // MERGE_POINTS))
         merged = _merge_down(judged, mix, 3.0 * np.log(judged.counts))
         if merged.size:
             ll[merged], n_iter[merged] = em(thinned, mix, merged, params["tol"], nu, prior_cov)
@@ -278,26 +269,34 @@ class _EM:
         )
 
 
-def _stride(n: int, groups: NDArray[Any] | None, per_track: int) -> int:
-    """Every how many of a location's observations its fit takes.
+def _track_count(groups: NDArray[Any] | None) -> int:
+    """How many tracks a location's ``groups`` name (0 without them)."""
+    return 0 if groups is None else int(np.unique(np.asarray(groups)).size)
+
+
+def _strides(
+    counts: NDArray[np.int64], tracks: NDArray[np.int64], per_track: int
+) -> NDArray[np.int64]:
+    """Every how many of each location's observations its fit takes.
 
     About ``per_track`` observations per track at the location (a track's
     neighbouring velocities are nearly equal: what the fit must learn is how
     far other people stray), and at most :data:`MAX_FITTED` in all; without
-    tracks (``groups`` None or one group), only the latter.
+    tracks (none or one), only the latter.
     """
-    stride = max(1, -(-n // MAX_FITTED))
-    if groups is not None:
-        tracks = np.unique(np.asarray(groups)).size
-        if tracks > 1:
-            stride = max(stride, n // (tracks * per_track))
-    return stride
+    by_tracks = np.where(tracks > 1, counts // np.maximum(tracks * per_track, 1), 1)
+    return np.maximum.reduce([np.ones_like(counts), -(-counts // MAX_FITTED), by_tracks])
+
+
+def _every_kth(data: Segments, stride: NDArray[np.int64]) -> Segments:
+    """Every ``stride``-th observation of each segment, in order (:func:`_thinned`)."""
+    return _subset(data, _thinned(data, np.ones(data.theta.size, dtype=bool), stride))
 
 
 def _prior_strength(given: float | str, n_eff: NDArray[np.float64]) -> NDArray[np.float64]:
     r"""ν of each location: ``given``, or for ``"auto"`` :math:`\min(\nu_{max}, (n_0/n)^a)`.
 
-    ``n`` is the number of observations the fit takes (:func:`_stride`);
+    ``n`` is the location's effective sample size (:data:`PER_TRACK` per track, :func:`_strides`);
     :math:`n_0`, :math:`a`, :math:`\nu_{max}` are :data:`AUTO_PRIOR`.  The
     curve is the strength that per-location 2-fold cross-validation by track,
     pooled over locations of similar ``n``, chose on Edinburgh, ATC, THÖR1,
@@ -462,7 +461,6 @@ def _merge_down(data: Segments, mix: Mixtures, threshold: NDArray[np.float64]) -
     merged = np.zeros(n_loc, dtype=bool)
     active = np.flatnonzero(mix.size > 1)
     while active.size:
-        sub = data.take(active)[0]
         loc, i, j = _pairs_by_distance(mix, active)
         first = np.searchsorted(loc, active)
         pairs = np.diff(np.append(first, loc.size))
@@ -477,7 +475,7 @@ def _merge_down(data: Segments, mix: Mixtures, threshold: NDArray[np.float64]) -
             owners.append(has)
         # every candidate of the round scored in one compiled call
         ll = truncated_log_likelihood(
-            sub.take(np.concatenate(owners))[0],
+            data.take(active[np.concatenate(owners)])[0],
             Mixtures(*(np.concatenate([getattr(t, f) for t in trials]) for f in _FIELDS)),
         )
         for trial, has, part in zip(
