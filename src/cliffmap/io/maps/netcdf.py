@@ -62,8 +62,8 @@ def load(path: str | os.PathLike[str], invalid: str = "raise") -> CliffMap:
     path : str or os.PathLike
         A ``.nc`` file written by :meth:`CliffMap.save`.
     invalid : {"raise", "drop"}
-        What to do with a component that is not a density (a covariance that
-        is not finite, symmetric and positive definite): refuse the file, or
+        What to do with a component that is not a density
+        (:func:`invalid_components`): refuse the file, or
         leave the component out (the location's other mixing factors
         renormalised; ``attrs["dropped_components"]`` counts them, and a
         warning says how many).
@@ -81,11 +81,16 @@ def load(path: str | os.PathLike[str], invalid: str = "raise") -> CliffMap:
         raise ValueError(f"invalid must be 'raise' or 'drop', not {invalid!r}")
     path = Path(path)
     ds = read_netcdf(path)
-    if invalid == "drop" and "n_components" in ds.variables and "covariance" in ds.variables:
+    if invalid == "drop" and all(
+        name in ds.variables and ds[name].dims == _VARIABLES[name] for name in MIXTURE_VARIABLES
+    ):
         ds = _drop_invalid(ds)
     check_layout(ds, path)
     return CliffMap(ds)
 
+
+#: The variables that hold a map's mixtures.
+MIXTURE_VARIABLES = ("n_components", "weight", "mean_theta", "mean_speed", "covariance")
 
 #: Largest |Σ πⱼ − 1| of a location's mixing factors that a map file may hold.
 WEIGHT_TOLERANCE = 1e-6
@@ -94,30 +99,36 @@ WEIGHT_TOLERANCE = 1e-6
 def invalid_components(ds: xr.Dataset) -> np.ndarray:
     """Which used components of a map's dataset are not a density.
 
+    The checks of the CSV and XML readers
+    (:func:`cliffmap.io.maps.csv.component_problems`).
+
     Parameters
     ----------
     ds : xarray.Dataset
-        A map's dataset (its ``n_components`` and ``covariance``).
+        A map's dataset (its mixture variables, :data:`MIXTURE_VARIABLES`).
 
     Returns
     -------
     numpy.ndarray of bool, shape (L, J)
         True where component ``j < n_components`` of location ``l`` has a
-        covariance that is not finite, symmetric and positive definite.
+        mixing factor, mean or covariance that is not a number, a negative
+        mixing factor, or a covariance that is not symmetric positive definite.
     """
+    from cliffmap.io.maps.csv import Components, component_problems
+
     n = ds["n_components"].to_numpy()
-    cov = ds["covariance"].to_numpy()
     used = np.arange(ds.sizes["component"])[None, :] < n[:, None]
-    with np.errstate(invalid="ignore", over="ignore"):
-        s00, s01, s10, s11 = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 0], cov[..., 1, 1]
-        good = (
-            np.isfinite(cov).all(axis=(-2, -1))
-            & (s00 > 0)
-            & (s11 > 0)
-            & (np.abs(s01 - s10) <= 1e-9 * np.sqrt(np.abs(s00 * s11)))
-            & (s00 * s11 - s01 * s10 > 0)
-        )
-    return used & ~good
+    location, component = np.nonzero(used)
+    comps = Components(
+        location,
+        ds["weight"].to_numpy()[used],
+        np.column_stack([ds["mean_theta"].to_numpy()[used], ds["mean_speed"].to_numpy()[used]]),
+        ds["covariance"].to_numpy()[used],
+    )
+    problem, _ = component_problems(comps)
+    bad = np.zeros(used.shape, dtype=bool)
+    bad[location, component] = problem >= 0
+    return bad
 
 
 def _drop_invalid(ds: xr.Dataset) -> xr.Dataset:
