@@ -1097,7 +1097,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--data", default="edinburgh", help="comma-separated data sets")
     parser.add_argument("--days", default=",".join(EDINBURGH_DAYS), help="Edinburgh days")
     parser.add_argument("--hours", default=",".join(map(str, ATC_HOURS)), help="ATC hours")
-    parser.add_argument("--models", default="shrinkage,paper,kde,hist", help="comma-separated models")
+    parser.add_argument(
+        "--models", default="shrinkage,paper,kde,hist", help="comma-separated models"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-locations", type=int, default=None)
     parser.add_argument("--stability", action="store_true", help="also measure stability")

@@ -821,3 +821,45 @@ def paper_fit(
     em = refine(em.weights, em.means, em.covariances)
     order = np.argsort(-em.weights, kind="stable")
     return em.weights[order], em.means[order], em.covariances[order]
+
+
+def merge_down(
+    X: NDArray,
+    sample_weight: NDArray,
+    weights: NDArray,
+    means: NDArray,
+    covariances: NDArray,
+    threshold: float,
+    candidates: int,
+) -> tuple[NDArray, NDArray, NDArray]:
+    """The shrinkage method's greedy merging at one location, in NumPy (oracle of
+    :func:`cliffmap.fit.merge_kernel.merge_segments`).
+
+    Each round, of the ``candidates`` closest pairs the moment-matched union
+    that keeps the weighted mean truncated log-likelihood highest takes the
+    first member's place (the last component takes the second's); it is kept
+    when ``n`` times the loss of mean log-likelihood is below ``threshold``.
+    """
+    from cliffmap.swgmm import logpdf
+
+    def mean_ll(w, mu, cov):
+        return float(np.average(logpdf(X, w, mu, cov), weights=sample_weight))
+
+    w, mu, cov = weights.copy(), means.copy(), covariances.copy()
+    current = mean_ll(w, mu, cov)
+    while w.size > 1:
+        best = (-np.inf, None)
+        for a, b in _pairs_by_distance(mu, cov)[:candidates]:
+            uw, umu, ucov = merge_groups(w, mu, cov, [[a, b]])
+            trial = [np.array(p) for p in (w, mu, cov)]
+            for part, value in zip(trial, (uw[0], umu[0], ucov[0]), strict=True):
+                part[a] = value
+                part[b] = part[-1]
+            trial = [part[:-1] for part in trial]
+            ll = mean_ll(*trial)
+            if ll > best[0]:
+                best = (ll, trial)
+        if not len(X) * (current - best[0]) < threshold:
+            break
+        current, (w, mu, cov) = best[0], best[1]
+    return w, mu, cov

@@ -23,7 +23,11 @@ def _full_map() -> CliffMap:
     means = [np.column_stack([rng.uniform(0, 6.28, j), rng.uniform(0.2, 1.5, j)]) for j in sizes]
     covs = [np.tile(np.diag([0.2, 0.05]), (j, 1, 1)) for j in sizes]
     return CliffMap.from_components(
-        grid.x, grid.y, weights, means, covs,
+        grid.x,
+        grid.y,
+        weights,
+        means,
+        covs,
         motion_probability=rng.uniform(size=len(grid)),
         observation_ratio=np.ones(len(grid)),
         n_observations=rng.integers(0, 50, len(grid)),
@@ -139,8 +143,14 @@ def test_checker_rejects_ids_out_of_grid_order(tmp_path):
 
 def test_stations_in_one_cell_are_written_as_they_are_with_a_warning(tmp_path):
     cmap = CliffMap.from_components(
-        [0.0, 0.1, 1.0], [0.0, 0.0, 0.0], [[1.0]] * 3, [[[0.5, 1.0]]] * 3,
-        [[np.diag([0.1, 0.1])]] * 3, [0.5] * 3, [1.0] * 3, attrs={"step": 0.5},
+        [0.0, 0.1, 1.0],
+        [0.0, 0.0, 0.0],
+        [[1.0]] * 3,
+        [[[0.5, 1.0]]] * 3,
+        [[np.diag([0.1, 0.1])]] * 3,
+        [0.5] * 3,
+        [1.0] * 3,
+        attrs={"step": 0.5},
     )
     with pytest.warns(UserWarning, match="two locations fall into one cell"):
         path = write_xml(cmap, tmp_path / "map.xml")
@@ -156,8 +166,14 @@ def test_a_station_map_gets_a_step_with_a_cell_per_station(version, tmp_path):
     gx, gy = np.meshgrid(np.arange(4) * 0.66, np.arange(3) * 0.66)
     x, y = gx.ravel() + rng.uniform(-0.08, 0.08, 12), gy.ravel() + rng.uniform(-0.08, 0.08, 12)
     cmap = CliffMap.from_components(
-        x, y, [[1.0]] * 12, [[[0.5, 1.0]]] * 12, [[np.diag([0.1, 0.1])]] * 12,
-        [0.5] * 12, [1.0] * 12, attrs={"radius": 0.5},
+        x,
+        y,
+        [[1.0]] * 12,
+        [[[0.5, 1.0]]] * 12,
+        [[np.diag([0.1, 0.1])]] * 12,
+        [0.5] * 12,
+        [1.0] * 12,
+        attrs={"radius": 0.5},
     )
     path = write_xml(cmap, tmp_path / "map.xml")
     step = ET.parse(path).getroot().find("parameters/step")

@@ -10,7 +10,7 @@ import cliffmap
 from cliffmap import SWGMM, datasets
 from cliffmap.build import driver as build_module
 from cliffmap.circular import angle_difference
-from cliffmap.fit.batch import fit_many
+from cliffmap.fit.batch import MERGE_CANDIDATES, _merge_down, fit_many
 from cliffmap.fit.em import Mixtures, expectation_maximisation_many
 from cliffmap.fit.mean_shift import _grids, silverman_bandwidth_many
 from cliffmap.fit.mean_shift_kernel import kernel_sums, merge_windows
@@ -24,6 +24,7 @@ from oracles import (
     _merge,
     anchored_expectation_maximisation,
     expectation_maximisation,
+    merge_down,
     paper_fit,
     ridgeline_unimodal,
 )
@@ -253,6 +254,38 @@ def test_batched_ridgeline_agrees_with_the_pairwise_test(rng):
     slow = [ridgeline_unimodal(weights[p], means[p], covs[p], 0, 1) for p in range(n)]
     assert fast.tolist() == slow
     assert 0 < fast.sum() < n  # both kinds of pairs occur
+
+
+def test_compiled_merging_matches_the_numpy_merging(rng):
+    """Same merges, same order, same unions as the oracle, at thresholds that merge some."""
+    samples, mixtures, thresholds = [], [], []
+    for _ in range(40):
+        j = int(rng.integers(2, 12))
+        mu = np.column_stack([rng.uniform(0, TWO_PI, j), rng.uniform(0.2, 1.5, j)])
+        sd = np.column_stack([rng.uniform(0.1, 0.7, j), rng.uniform(0.1, 0.45, j)])
+        corr = 0.3 * rng.uniform(-1, 1, j) * sd[:, 0] * sd[:, 1]
+        cov = np.stack([np.diag(s**2) for s in sd])
+        cov[:, 0, 1] = cov[:, 1, 0] = corr
+        w = rng.dirichlet(np.ones(j))
+        k = rng.choice(j, 300, p=w)
+        theta = np.mod(mu[k, 0] + rng.normal(0, 0.4, 300), TWO_PI)
+        samples.append(np.column_stack([theta, np.abs(mu[k, 1] + rng.normal(0, 0.3, 300))]))
+        mixtures.append((w, mu, cov))
+        thresholds.append(3 * np.log(300) * rng.uniform(0.2, 3))
+    mix = Mixtures.pad(mixtures)
+    data = Segments.concatenate(
+        [X[:, 0] for X in samples], [X[:, 1] for X in samples], [np.ones(300)] * len(samples)
+    )
+    merged = _merge_down(data, mix, np.array(thresholds))
+    sizes = []
+    for i, (X, (w, mu, cov)) in enumerate(zip(samples, mixtures, strict=True)):
+        expected = merge_down(X, np.ones(300), w, mu, cov, thresholds[i], MERGE_CANDIDATES)
+        for got, want in zip(mix.get(i), expected, strict=True):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
+        sizes.append((len(w), mix.size[i]))
+    assert merged.tolist() == [i for i, (a, b) in enumerate(sizes) if b < a]
+    assert len(merged) > 0  # merges made
+    assert any(b > 1 for _, b in sizes)  # and refused
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="one Numba thread only")

@@ -16,15 +16,28 @@ from cliffmap.map import CliffMap
 @pytest.fixture
 def grid_map() -> CliffMap:
     return CliffMap.from_components(
-        x=[0.0, 0.5, 0.0, 0.5], y=[0.0, 0.0, 0.5, 0.5],
+        x=[0.0, 0.5, 0.0, 0.5],
+        y=[0.0, 0.0, 0.5, 0.5],
         weights=[[1.0], [], [0.4, 0.6], [1.0]],
         means=[[[0.5, 1.0]], np.empty((0, 2)), [[1.0, 0.8], [4.0, 1.2]], [[6.0, 0.3]]],
-        covariances=[[np.diag([0.1, 0.02])], np.empty((0, 2, 2)),
-                     [np.diag([0.2, 0.05]), [[0.3, 0.01], [0.01, 0.04]]], [np.diag([0.1, 0.1])]],
-        motion_probability=[0.5, np.nan, 0.9, 0.2], observation_ratio=[1.0] * 4,
+        covariances=[
+            [np.diag([0.1, 0.02])],
+            np.empty((0, 2, 2)),
+            [np.diag([0.2, 0.05]), [[0.3, 0.01], [0.01, 0.04]]],
+            [np.diag([0.1, 0.1])],
+        ],
+        motion_probability=[0.5, np.nan, 0.9, 0.2],
+        observation_ratio=[1.0] * 4,
         n_observations=[10, 0, 30, 12],
-        attrs={"step": 0.5, "radius": 0.5, "total_time": 3600.0, "grid_nx": 2, "grid_ny": 2,
-               "source": "tracks.24Aug.txt", "input_format": "edinburgh"},
+        attrs={
+            "step": 0.5,
+            "radius": 0.5,
+            "total_time": 3600.0,
+            "grid_nx": 2,
+            "grid_ny": 2,
+            "source": "tracks.24Aug.txt",
+            "input_format": "edinburgh",
+        },
     )
 
 

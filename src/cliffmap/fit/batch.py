@@ -47,15 +47,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
+from scipy.special import ndtri
 
 from cliffmap.circular import angle_difference, wrap_angle
 from cliffmap.fit.em import Mixtures, expectation_maximisation_many
 from cliffmap.fit.mean_shift import circular_mean_by, mean_shift_many, spread_many, summarise
+from cliffmap.fit.merge_kernel import merge_segments
 from cliffmap.fit.segments import Segments
 from cliffmap.fit.selection import merge_groups, ridgeline_unimodal_many
-from cliffmap.swgmm import log_speed_mass
+from cliffmap.swgmm import MAX_WINDING
 
 __all__ = ["COARSE_TOL", "METHODS", "Fit", "fit_many", "initial_parameters_many"]
 
@@ -96,6 +99,9 @@ _FIELDS = ("weights", "means", "covariances", "size")
 
 #: Mean-shift modes closer than this many windows are one (both methods).
 MERGE_RADIUS = 1.0
+
+#: Windings of the merge's densities: those beyond hold under 1e-12 of a component's mass.
+WINDING_Z = float(-ndtri(0.5e-12))
 
 
 @dataclass(frozen=True)
@@ -362,28 +368,6 @@ def _subset(data: Segments, keep: NDArray[np.bool_]) -> Segments:
     return Segments(data.theta[keep], data.rho[keep], data.weight[keep], starts)
 
 
-def truncated_log_likelihood(data: Segments, mix: Mixtures) -> NDArray[np.float64]:
-    r"""Mean log-density of each segment under its mixture truncated to ρ ≥ 0.
-
-    :math:`\log\sum_j \pi_j f_j / \Phi_j = \log\sum_j \pi'_j f_j + \log Z` with
-    :math:`\Phi_j = \Phi(\mu_{j\rho}/\sigma_{j\rho})`, :math:`Z = \sum_j\pi_j/\Phi_j`
-    and :math:`\pi'_j = \pi_j/(\Phi_j Z)`: the compiled E-step on the reweighted
-    mixture (:func:`~cliffmap.fit.em.expectation_maximisation_many` with
-    ``max_iter=0``), plus :math:`\log Z`.
-    """
-    scored = mix.copy()
-    live = np.arange(scored.weights.shape[1])[None, :] < scored.size[:, None]
-    # padding has identity covariances, so its (unused) mass is finite
-    inverse_mass = np.where(live, np.exp(-log_speed_mass(scored.means, scored.covariances)), 0.0)
-    scaled = scored.weights * inverse_mass
-    log_z = np.log(scaled.sum(axis=1))
-    scored.weights[:] = scaled / np.exp(log_z)[:, None]
-    ll, _ = expectation_maximisation_many(
-        data, scored, np.arange(scored.size.size), max_iter=0, min_weight=0.0, min_count=0.0
-    )
-    return ll + log_z
-
-
 def initial_parameters_many(
     data: Segments,
     labels: NDArray[np.int64],
@@ -447,49 +431,30 @@ def _merge_down(data: Segments, mix: Mixtures, threshold: NDArray[np.float64]) -
 
     Each merge is, among the location's :data:`MERGE_CANDIDATES` closest
     pairs (Mahalanobis distance under their mean covariance), the one whose
-    moment-matched union (:func:`_merge_pairs`, not refitted) keeps the
-    truncated log-likelihood of ``data`` highest; it is made, in place, when
-    it lowers the sum of the location's log-densities by less than its
-    ``threshold`` (nats).  Trying more than the closest pair matters: a core
-    and its own tail (:func:`_cores_and_tails`) are the closest and may be
-    worth keeping apart while two fragments of one flow are not.  Returns
-    the locations that merged.
+    moment-matched union (not refitted) keeps the truncated log-likelihood
+    of ``data`` highest; it is made, in place, when it lowers the sum of the
+    location's log-densities by less than its ``threshold`` (nats)
+    (:func:`cliffmap.fit.merge_kernel.merge_segments`; the NumPy version is
+    ``tests/oracles.py``'s ``merge_down``).  Trying more than the closest
+    pair matters: a core and its own tail (:func:`_cores_and_tails`) are the
+    closest and may be worth keeping apart while two fragments of one flow
+    are not.  Returns the locations that merged.
     """
-    n_loc = data.counts.size
-    n = data.counts.astype(float)
-    current = truncated_log_likelihood(data, mix)
-    merged = np.zeros(n_loc, dtype=bool)
-    active = np.flatnonzero(mix.size > 1)
-    while active.size:
-        loc, i, j = _pairs_by_distance(mix, active)
-        first = np.searchsorted(loc, active)
-        pairs = np.diff(np.append(first, loc.size))
-        best = np.full(active.size, -np.inf)
-        chosen = mix.take(active)
-        trials, owners = [], []
-        for rank in range(min(MERGE_CANDIDATES, int(pairs.max()))):
-            has = np.flatnonzero(pairs > rank)
-            trial = mix.take(active[has])
-            _merge_pairs(trial, i[first[has] + rank], j[first[has] + rank])
-            trials.append(trial)
-            owners.append(has)
-        # every candidate of the round scored in one compiled call
-        ll = truncated_log_likelihood(
-            data.take(active[np.concatenate(owners)])[0],
-            Mixtures(*(np.concatenate([getattr(t, f) for t in trials]) for f in _FIELDS)),
+    with numba.parallel_chunksize(1):
+        merged = merge_segments(
+            data.theta,
+            data.rho,
+            data.weight,
+            data.starts,
+            mix.weights,
+            mix.means,
+            mix.covariances,
+            mix.size,
+            np.ascontiguousarray(threshold, dtype=float),
+            MERGE_CANDIDATES,
+            WINDING_Z,
+            MAX_WINDING,
         )
-        for trial, has, part in zip(
-            trials, owners, np.split(ll, np.cumsum([h.size for h in owners])[:-1]), strict=True
-        ):
-            better = part > best[has]
-            chosen.put(has[better], trial.take(np.flatnonzero(better)))
-            best[has[better]] = part[better]
-        cheap = np.flatnonzero(n[active] * (current[active] - best) < threshold[active])
-        at = active[cheap]
-        mix.put(at, chosen.take(cheap))
-        current[at] = best[cheap]
-        merged[at] = True
-        active = at[mix.size[at] > 1]
     return np.flatnonzero(merged)
 
 
@@ -513,35 +478,6 @@ def _pairs_by_distance(
     distance = np.einsum("pi,pi->p", d, np.linalg.solve(mean_cov, d[..., None])[..., 0])
     order = np.lexsort((j, i, distance, loc))
     return loc[order], i[order], j[order]
-
-
-def _merge_pairs(mix: Mixtures, a: NDArray[np.int64], b: NDArray[np.int64]) -> None:
-    r"""Replace components ``a`` and ``b`` of every location by their moment-matched union.
-
-    :math:`\pi = \pi_a + \pi_b`, :math:`\mu = (\pi_a\mu_a + \pi_b\mu_b)/\pi` with
-    :math:`\theta_b` unwrapped next to :math:`\theta_a`, :math:`\Sigma = \sum_c
-    \tfrac{\pi_c}{\pi}(\Sigma_c + (\mu_c - \mu)(\mu_c - \mu)^T)` (as
-    :func:`~cliffmap.fit.selection.merge_groups`); the union takes ``a``'s
-    place and the last component ``b``'s.
-    """
-    k = np.arange(mix.size.size)
-    wa, wb = mix.weights[k, a], mix.weights[k, b]
-    ma, mb = mix.means[k, a].copy(), mix.means[k, b].copy()
-    mb[:, 0] = ma[:, 0] + angle_difference(mb[:, 0], ma[:, 0])
-    w = wa + wb
-    mu = (wa[:, None] * ma + wb[:, None] * mb) / w[:, None]
-    da, db = ma - mu, mb - mu
-    cov = (
-        wa[:, None, None] * (mix.covariances[k, a] + da[:, :, None] * da[:, None, :])
-        + wb[:, None, None] * (mix.covariances[k, b] + db[:, :, None] * db[:, None, :])
-    ) / w[:, None, None]
-    mu[:, 0] = wrap_angle(mu[:, 0])
-    mix.weights[k, a], mix.means[k, a], mix.covariances[k, a] = w, mu, cov
-    last = mix.size - 1
-    mix.weights[k, b], mix.means[k, b] = mix.weights[k, last], mix.means[k, last]
-    mix.covariances[k, b] = mix.covariances[k, last]
-    mix.weights[k, last], mix.covariances[k, last] = 0.0, np.eye(2)
-    mix.size -= 1
 
 
 def _merge_unimodal_round(mix: Mixtures, locations: NDArray[np.int64]) -> NDArray[np.int64]:

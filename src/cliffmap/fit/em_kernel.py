@@ -62,7 +62,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["em_segments"]
+__all__ = ["em_segments", "winding_count"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -72,7 +72,7 @@ _NEGLIGIBLE = -40.0
 
 
 @numba.njit(cache=True)
-def _winding(variance: float, z: float, max_winding: int) -> int:
+def winding_count(variance: float, z: float, max_winding: int) -> int:
     """:func:`cliffmap.swgmm.winding_range` of one σθ² (scalar)."""
     sigma = math.sqrt(max(variance, 0.0))
     if not math.isfinite(sigma):
@@ -145,7 +145,7 @@ def _em_one(
     ll = -np.inf
     for iteration in range(max_iter + 1):
         for j in range(size):
-            n_wind[j] = _winding(cov[j, 0, 0], z, max_winding)
+            n_wind[j] = winding_count(cov[j, 0, 0], z, max_winding)
             det = cov[j, 0, 0] * cov[j, 1, 1] - cov[j, 0, 1] * cov[j, 0, 1]
             a[j] = cov[j, 1, 1] / det
             b[j] = -cov[j, 0, 1] / det

@@ -22,7 +22,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from cliffmap.fit.em_kernel import _winding
+from cliffmap.fit.em_kernel import winding_count
 
 __all__ = ["ridgeline_unimodal_pairs"]
 
@@ -89,7 +89,7 @@ def ridgeline_unimodal_pairs(
             norm[j] = -math.log(_TWO_PI) - 0.5 * math.log(det)
             share = weights[p, j] / wsum
             log_w[j] = math.log(share) if share > 0 else -np.inf
-        n_wind = _winding(max(cov[0, 0, 0], cov[1, 0, 0]), z, max_winding)
+        n_wind = winding_count(max(cov[0, 0, 0], cov[1, 0, 0]), z, max_winding)
         t1, r1 = mu[0, 0], mu[0, 1]
         d = mu[1, 0] - t1 + math.pi
         t2 = t1 + (d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi)

@@ -1,0 +1,240 @@
+r"""Compiled greedy merging of mixture components by likelihood cost (``method="shrinkage"``).
+
+The loop of :func:`cliffmap.fit.batch.merge_down`, one location per thread.
+At each round the :math:`C` closest pairs of live components (squared
+Mahalanobis distance of the means, θ wrapped, under the pair's mean
+covariance; ties in ``(a, b)`` order) are each replaced by their
+moment-matched union
+
+.. math:: \pi = \pi_a + \pi_b,\quad \mu = (\pi_a\mu_a + \pi_b\mu_b)/\pi,\quad
+          \Sigma = \textstyle\sum_{c\in\{a,b\}} \frac{\pi_c}{\pi}
+          \big(\Sigma_c + (\mu_c - \mu)(\mu_c - \mu)^T\big)
+
+(:math:`\theta_b` unwrapped next to :math:`\theta_a`), the weighted mean
+log-likelihood of the data under the mixture truncated to ρ ≥ 0,
+:math:`\bar\ell = \sum_i w_i \log\sum_j \pi_j f_j(x_i)/\Phi_j \,/ \sum_i w_i`
+with :math:`\Phi_j = \Phi(\mu_{j\rho}/\sigma_{j\rho})`, is computed for each,
+and the best union is kept when :math:`n(\bar\ell - \bar\ell') <` the
+location's threshold (``n`` observations).  Each round costs the union's
+density at every observation, :math:`O(Cn)`, plus the sum of the other
+components', which are evaluated once and kept (scaled by each observation's
+largest term so that none underflows): the NumPy version
+(``tests/oracles.py``) re-evaluates the whole mixture for every candidate.
+
+Written by hand because no library merges semi-wrapped components: the
+merge rule is this package's (``docs/estimator.md``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from cliffmap.fit.em_kernel import winding_count
+
+__all__ = ["merge_segments"]
+
+_TWO_PI = 2.0 * math.pi
+_LOG_TWO_PI = math.log(_TWO_PI)
+
+
+@numba.njit(cache=True)
+def _wrapped(d: float) -> float:
+    """``d`` wrapped to ``[-π, π)``."""
+    d += math.pi
+    return d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
+
+
+@numba.njit(cache=True, fastmath={"contract", "nsz", "arcp"})
+def _log_terms(
+    theta: NDArray,
+    rho: NDArray,
+    w: float,
+    mu: NDArray,
+    cov: NDArray,
+    z: float,
+    max_winding: int,
+    out: NDArray,
+) -> None:
+    r"""Log of one weighted, truncated component at each point:
+
+    ``out[i]`` = :math:`\log\pi + \log f(x_i) - \log\Phi(\mu_\rho/\sigma_\rho)`.
+    """
+    det = cov[0, 0] * cov[1, 1] - cov[0, 1] * cov[0, 1]
+    a, b, c = cov[1, 1] / det, -cov[0, 1] / det, cov[0, 0] / det
+    sigma_rho = math.sqrt(cov[1, 1])
+    log_mass = math.log(0.5 * math.erfc(-mu[1] / (sigma_rho * math.sqrt(2.0))))
+    norm = math.log(w) - _LOG_TWO_PI - 0.5 * math.log(det) - log_mass
+    n_wind = winding_count(cov[0, 0], z, max_winding)
+    for i in range(theta.size):
+        d = _wrapped(theta[i] - mu[0])
+        v = rho[i] - mu[1]
+        peak = -np.inf
+        for k in range(-n_wind, n_wind + 1):
+            u = d + _TWO_PI * k
+            peak = max(peak, -0.5 * (a * u * u + 2.0 * b * u * v + c * v * v))
+        total = 0.0
+        for k in range(-n_wind, n_wind + 1):
+            u = d + _TWO_PI * k
+            total += math.exp(-0.5 * (a * u * u + 2.0 * b * u * v + c * v * v) - peak)
+        out[i] = norm + peak + math.log(total)
+
+
+@numba.njit(cache=True)
+def _union(w: NDArray, mu: NDArray, cov: NDArray, a: int, b: int) -> tuple:
+    """Moment-matched union of components ``a`` and ``b`` (weight, mean, covariance)."""
+    wa, wb = w[a], w[b]
+    total = wa + wb
+    theta_b = mu[a, 0] + _wrapped(mu[b, 0] - mu[a, 0])
+    mean = np.empty(2)
+    mean[0] = (wa * mu[a, 0] + wb * theta_b) / total
+    mean[1] = (wa * mu[a, 1] + wb * mu[b, 1]) / total
+    da = np.array([mu[a, 0] - mean[0], mu[a, 1] - mean[1]])
+    db = np.array([theta_b - mean[0], mu[b, 1] - mean[1]])
+    out = np.empty((2, 2))
+    for r in range(2):
+        for s in range(2):
+            out[r, s] = (
+                wa * (cov[a, r, s] + da[r] * da[s]) + wb * (cov[b, r, s] + db[r] * db[s])
+            ) / total
+    mean[0] -= _TWO_PI * math.floor(mean[0] / _TWO_PI)
+    if mean[0] >= _TWO_PI:
+        mean[0] = 0.0
+    return total, mean, out
+
+
+@numba.njit(cache=True)
+def _closest_pairs(mu: NDArray, cov: NDArray, size: int, count: int) -> NDArray:
+    """The ``count`` closest pairs ``(a, b)``, ``a < b``, closest first, ties in pair order."""
+    n_pairs = size * (size - 1) // 2
+    pairs = np.empty((n_pairs, 2), dtype=np.int64)
+    distance = np.empty(n_pairs)
+    p = 0
+    for a in range(size):
+        for b in range(a + 1, size):
+            d0 = _wrapped(mu[b, 0] - mu[a, 0])
+            d1 = mu[b, 1] - mu[a, 1]
+            s00 = 0.5 * (cov[a, 0, 0] + cov[b, 0, 0])
+            s01 = 0.5 * (cov[a, 0, 1] + cov[b, 0, 1])
+            s11 = 0.5 * (cov[a, 1, 1] + cov[b, 1, 1])
+            det = s00 * s11 - s01 * s01
+            distance[p] = (s11 * d0 * d0 - 2.0 * s01 * d0 * d1 + s00 * d1 * d1) / det
+            pairs[p, 0], pairs[p, 1] = a, b
+            p += 1
+    order = np.argsort(distance, kind="mergesort")
+    return pairs[order[: min(count, n_pairs)]]
+
+
+@numba.njit(cache=True, fastmath={"contract", "nsz", "arcp"})
+def _merge_one(
+    theta: NDArray,
+    rho: NDArray,
+    sw: NDArray,
+    w: NDArray,
+    mu: NDArray,
+    cov: NDArray,
+    size: int,
+    threshold: float,
+    candidates: int,
+    z: float,
+    max_winding: int,
+) -> tuple[int, bool]:
+    """Merge one location's components in place while a merge is cheap; (new size, merged?)."""
+    n = theta.size
+    total_weight = 0.0
+    for i in range(n):
+        total_weight += sw[i]
+    logs = np.empty((w.size, n))
+    for j in range(size):
+        _log_terms(theta, rho, w[j], mu[j], cov[j], z, max_winding, logs[j])
+    # each observation's terms scaled by its largest, kept between rounds
+    peak = np.full(n, -np.inf)
+    for j in range(size):
+        for i in range(n):
+            peak[i] = max(peak[i], logs[j, i])
+    scaled = np.empty((w.size, n))
+    for j in range(size):
+        for i in range(n):
+            scaled[j, i] = math.exp(logs[j, i] - peak[i])
+    current = 0.0
+    for i in range(n):
+        point = 0.0
+        for j in range(size):
+            point += scaled[j, i]
+        current += sw[i] * (peak[i] + math.log(point))
+    current /= total_weight
+    union_log = np.empty(n)
+    best_log = np.empty(n)
+    merged = False
+    while size > 1:
+        best, best_a, best_b = -np.inf, -1, -1
+        best_w, best_mu, best_cov = 0.0, np.empty(2), np.empty((2, 2))
+        for pair in _closest_pairs(mu, cov, size, candidates):
+            a, b = pair[0], pair[1]
+            uw, umu, ucov = _union(w, mu, cov, a, b)
+            _log_terms(theta, rho, uw, umu, ucov, z, max_winding, union_log)
+            ll = 0.0
+            for i in range(n):
+                point = math.exp(union_log[i] - peak[i])
+                for j in range(size):
+                    if j != a and j != b:
+                        point += scaled[j, i]
+                ll += sw[i] * (peak[i] + math.log(point))
+            ll /= total_weight
+            if ll > best:
+                best, best_a, best_b = ll, a, b
+                best_w, best_mu, best_cov = uw, umu, ucov
+                best_log[:] = union_log
+        if not n * (current - best) < threshold:
+            break
+        last = size - 1
+        w[best_a], mu[best_a], cov[best_a] = best_w, best_mu, best_cov
+        for i in range(n):
+            scaled[best_a, i] = math.exp(best_log[i] - peak[i])
+        w[best_b], mu[best_b], cov[best_b] = w[last], mu[last], cov[last]
+        scaled[best_b] = scaled[last]
+        w[last] = 0.0
+        cov[last] = np.eye(2)
+        size -= 1
+        current = best
+        merged = True
+    return size, merged
+
+
+@numba.njit(cache=True, parallel=True)
+def merge_segments(
+    theta: NDArray,
+    rho: NDArray,
+    sw: NDArray,
+    starts: NDArray,
+    weights: NDArray,
+    means: NDArray,
+    covariances: NDArray,
+    size: NDArray,
+    threshold: NDArray,
+    candidates: int,
+    z: float,
+    max_winding: int,
+) -> NDArray:
+    """:func:`_merge_one` at every segment ``starts[l]:starts[l+1]``, in place; which merged."""
+    n_loc = starts.size - 1
+    merged = np.zeros(n_loc, dtype=np.bool_)
+    for loc in numba.prange(n_loc):
+        s, e = starts[loc], starts[loc + 1]
+        size[loc], merged[loc] = _merge_one(
+            theta[s:e],
+            rho[s:e],
+            sw[s:e],
+            weights[loc],
+            means[loc],
+            covariances[loc],
+            size[loc],
+            threshold[loc],
+            candidates,
+            z,
+            max_winding,
+        )
+    return merged
