@@ -11,13 +11,16 @@ from cliffmap.circular import angle_difference
 from cliffmap.errors import ConvergenceWarning
 from cliffmap.fit.estimator import NotFittedError
 from cliffmap.fit.selection import merge_groups
+from cliffmap.swgmm import undirected
 from conftest import TWO_PI, flow
 from oracles import expectation_maximisation, mean_shift, ridgeline_unimodal, silverman_bandwidth
 from reference import em_probability_space, mean_shift_per_point, modes_of
 
 
 def _sorted_means(model):
-    return model.means_[np.argsort(model.means_[:, 0])]
+    """The flows' means (the background left out), by θ."""
+    flows = model.means_[: model.n_flows_]
+    return flows[np.argsort(flows[:, 0])]
 
 
 # --------------------------------------------------------------- toy examples
@@ -25,11 +28,12 @@ def test_two_crossing_flows_give_two_modes_in_the_right_directions(rng):
     """Paper Fig. 3: same speed, orthogonal directions."""
     X = np.vstack([flow(rng, 400, np.pi / 4, 1.0), flow(rng, 400, 3 * np.pi / 4, 1.0)])
     model = SWGMM().fit(X)
-    assert model.n_components_ == 2
+    assert model.n_flows_ == 2
+    assert undirected(model.covariances_).tolist() == [False, False, True]  # and the background
     means = _sorted_means(model)
     np.testing.assert_allclose(means[:, 0], [np.pi / 4, 3 * np.pi / 4], atol=0.03)
     np.testing.assert_allclose(means[:, 1], [1.0, 1.0], atol=0.03)
-    np.testing.assert_allclose(model.weights_, [0.5, 0.5], atol=0.05)
+    np.testing.assert_allclose(model.weights_, [0.45, 0.45, 0.1], atol=0.05)
 
 
 def test_two_speeds_along_one_line_give_two_modes_at_the_right_speeds(rng):
@@ -38,10 +42,10 @@ def test_two_speeds_along_one_line_give_two_modes_at_the_right_speeds(rng):
         [flow(rng, 400, 1.0, 0.6, sd_speed=0.08), flow(rng, 400, 1.0, 1.8, sd_speed=0.08)]
     )
     model = SWGMM().fit(X)
-    assert model.n_components_ == 2
-    speeds = np.sort(model.means_[:, 1])
+    assert model.n_flows_ == 2
+    speeds = np.sort(model.means_[:2, 1])
     np.testing.assert_allclose(speeds, [0.6, 1.8], atol=0.03)
-    np.testing.assert_allclose(model.means_[:, 0], [1.0, 1.0], atol=0.03)
+    np.testing.assert_allclose(model.means_[:2, 0], [1.0, 1.0], atol=0.03)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -50,7 +54,7 @@ def test_one_flow_straddling_the_cut_gives_one_mode(seed):
     assert (X[:, 0] < 1).mean() > 0.4
     assert (X[:, 0] > 5).mean() > 0.4
     model = SWGMM().fit(X)
-    assert model.n_components_ == 1
+    assert model.n_flows_ == 1
     assert abs(angle_difference(model.means_[0, 0], 0.0)) < 0.03
     assert model.covariances_[0, 0, 0] == pytest.approx(0.04, rel=0.15)
 
@@ -62,8 +66,8 @@ def test_rotating_every_angle_rotates_every_mean(rng, c):
     rotated = X.copy()
     rotated[:, 0] = (rotated[:, 0] + c) % TWO_PI
     b = SWGMM().fit(rotated)
-    assert a.n_components_ == b.n_components_ == 3
-    order_a, order_b = np.argsort(a.weights_), np.argsort(b.weights_)
+    assert a.n_flows_ == b.n_flows_ == 3
+    order_a, order_b = np.argsort(a.weights_[:3]), np.argsort(b.weights_[:3])
     np.testing.assert_allclose(
         angle_difference(b.means_[order_b, 0], a.means_[order_a, 0] + c), 0.0, atol=1e-3
     )
@@ -79,7 +83,7 @@ def test_known_mixture_is_recovered(rng):
     from cliffmap import swgmm
 
     X, _ = swgmm.sample(6000, true_w, true_mu, true_cov, random_state=3)
-    model = SWGMM().fit(X)
+    model = SWGMM(background=0.0).fit(X)
     assert model.n_components_ == 2
     np.testing.assert_allclose(model.weights_, true_w, atol=0.02)
     np.testing.assert_allclose(angle_difference(model.means_[:, 0], true_mu[:, 0]), 0, atol=0.02)
@@ -227,17 +231,17 @@ def test_the_prior_widens_flows_seen_by_few_people_and_leaves_busy_ones_precise(
     """Eighty people on two tight flows: a weak prior; six who each stray: a strong one."""
     tight = np.vstack([flow(rng, 200, 2.0, 1.2, 0.05, 0.03), flow(rng, 200, 5.0, 1.2, 0.05, 0.03)])
     model = SWGMM().fit(tight, groups=np.repeat(np.arange(80), 5))
-    # n = 400 effective observations (5 per track, under 3 per track × 80): ν = (40/400)^1.7
-    assert model.prior_strength_ == pytest.approx((40 / 400) ** 1.7)
-    assert model.n_components_ == 2
-    assert np.sqrt(model.covariances_[:, 0, 0]).max() < 0.1  # 0.05 each, 3 rad apart
+    # n = 400 effective observations (5 per track, under 3 per track × 80): ν = (15/400)^3
+    assert model.prior_strength_ == pytest.approx((15 / 400) ** 3)
+    assert model.n_flows_ == 2
+    assert np.sqrt(model.covariances_[:2, 0, 0]).max() < 0.1  # 0.05 each, 3 rad apart
     centres = rng.normal(2.0, 0.4, 6)
     scattered = np.vstack([flow(rng, 60, c, 1.2, 0.03, 0.03) for c in centres])
     groups = np.repeat(np.arange(6), 60)
     model = SWGMM().fit(scattered, groups=groups)
     # every 20th is effective (3 per track): n = 18; EM sees every 6th (10 per track): 60
-    assert model.prior_strength_ == pytest.approx((40 / 18) ** 1.7 * 60 / 18)
-    assert np.sqrt(model.covariances_[0, 0, 0]) > 0.2  # the people's spread, not one's
+    assert model.prior_strength_ == pytest.approx((15 / 18) ** 3 * 60 / 18)
+    assert np.sqrt(model.covariances_[0, 0, 0]) > 0.15  # the people's spread (0.4), not one's
     unshrunk = SWGMM(prior_strength=0.0).fit(scattered, groups=groups)
     assert np.sqrt(unshrunk.covariances_[:, 0, 0]).min() < 0.1  # each person's own
 
@@ -251,10 +255,14 @@ def test_a_flow_with_stragglers_predicts_new_people_as_well_as_the_truth(rng):
     X, _ = swgmm.sample(4000, w, mu, cov, random_state=1)
     new, _ = swgmm.sample(4000, w, mu, cov, random_state=2)
     truth = swgmm.logpdf(new, w, mu, cov).mean()
-    ours = SWGMM().fit(X, groups=np.repeat(np.arange(400), 10)).score(new)
+    groups = np.repeat(np.arange(400), 10)
+    flows = SWGMM(background=0.0).fit(X, groups=groups).score(new)
+    ours = SWGMM().fit(X, groups=groups).score(new)
     paper = SWGMM(method="paper").fit(X).score(new)
-    assert truth - 0.02 < ours < truth + 0.02
-    assert ours > paper + 0.05
+    assert truth - 0.02 < flows < truth + 0.02
+    # the background costs at most log(1 / (1 - 0.1)) where the flows are the truth
+    assert truth + np.log(0.9) - 0.02 < ours < flows
+    assert flows > paper + 0.05
 
 
 # --------------------------------------------------------- estimator contract
@@ -273,7 +281,8 @@ def test_sklearn_contract(rng):
     assert labels.shape == (50,)
     np.testing.assert_array_equal(samples, again)  # random_state makes sampling repeatable
     # the truncated density is at least the untruncated one EM maximised
-    assert model.score(X) >= model.lower_bound_ - 1e-3
+    # the truncated density is above EM's, less the background's share log(1 / (1 - 0.1))
+    assert model.score(X) >= model.lower_bound_ + np.log(1 - model.background) - 1e-3
     assert model.n_features_in_ == 2
     proba = model.predict_proba(X)
     np.testing.assert_allclose(proba.sum(axis=1), 1.0)
@@ -356,7 +365,7 @@ def test_tiny_samples_fit_whatever_their_tracks(rng, n, tracks):
 def test_identical_observations_give_one_finite_component():
     X = np.tile([[1.0, 0.8]], (50, 1))
     model = SWGMM().fit(X)
-    assert model.n_components_ == 1
+    assert model.n_flows_ == 1
     np.testing.assert_allclose(model.means_[0], [1.0, 0.8])
     assert np.all(np.isfinite(model.covariances_))
     assert np.linalg.det(model.covariances_[0]) > 0

@@ -12,6 +12,7 @@ from cliffmap.errors import InputError, MapFormatError
 from cliffmap.io.maps.netcdf import FORMAT_VERSION, load, write_netcdf
 from cliffmap.map import CliffMap
 from cliffmap.observations import velocities_from_tracks
+from cliffmap.swgmm import undirected
 
 TWO_PI = 2 * np.pi
 
@@ -65,10 +66,10 @@ def test_two_speeds_along_one_line(rng):
     tracks += [_track(rng, (0, 5), 0.0, 1.6, n=120, track_id=100 + k) for k in range(10)]
     m = build_map(_observations(tracks), step=1.0, radius=0.5, bounds=(0, 10, 4, 6))
     middle = int(np.flatnonzero((m.x == 5) & (m.y == 5))[0])
-    weights, means, _ = m.mixture(middle)
-    assert weights.size == 2
-    np.testing.assert_allclose(np.sort(means[:, 1]), [0.6, 1.6], atol=0.05)
-    np.testing.assert_allclose(angle_difference(means[:, 0], 0.0), 0.0, atol=0.05)
+    weights, means, covariances = m.mixture(middle)
+    assert undirected(covariances).tolist() == [False, False, True]  # two flows, the background
+    np.testing.assert_allclose(np.sort(means[:2, 1]), [0.6, 1.6], atol=0.05)
+    np.testing.assert_allclose(angle_difference(means[:2, 0], 0.0), 0.0, atol=0.05)
 
 
 @pytest.mark.slow

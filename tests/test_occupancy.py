@@ -24,6 +24,7 @@ from cliffmap.map import CliffMap
 from cliffmap.observations import validate
 from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid, mask_occupied
 from cliffmap.plot.layers import plot_modes, plot_occupancy
+from cliffmap.swgmm import undirected
 from cliffmap.use import impute as impute_module
 from cliffmap.use.impute import impute, sparse_map, trust_nw
 
@@ -262,9 +263,11 @@ def _at(cliffmap, x, y):
 
 
 def _weight_near(cliffmap, location, theta):
-    """Total mixing factor of the components within 0.5 rad of ``theta``."""
-    w, mu, _ = cliffmap.mixture(location)
-    return float(w[np.abs(angle_difference(mu[:, 0], theta)) < 0.5].sum())
+    """Share of the flows (the background left out) within 0.5 rad of ``theta``."""
+    w, mu, cov = cliffmap.mixture(location)
+    flows = ~undirected(cov)
+    near = np.abs(angle_difference(mu[:, 0], theta)) < 0.5
+    return float(w[near & flows].sum() / w[flows].sum())
 
 
 @pytest.mark.slow

@@ -9,6 +9,8 @@ import pytest
 import cliffmap
 import cliffmap.io.maps.csv
 from cliffmap.errors import InputError
+from cliffmap.fit import SWGMM
+from cliffmap.swgmm import undirected
 from cliffmap.use import online
 
 TWO_PI = 2 * np.pi
@@ -76,15 +78,17 @@ def test_decay_tracks_a_changed_flow(rng):
     w, mu, _ = heaviest(m, 4)
     assert abs(mu[0] - 3.3) < 0.05
     assert abs(mu[1] - 1.5) < 0.02
-    assert w > 0.95
+    assert w > 0.95 * (1 - SWGMM().background)  # nearly all of the flows
     assert np.all(np.diff(scores) > 0)
     # without decay the old flow keeps its share: one old batch against four new ones
     kept = build(observations(rng, 2000, 0.2, 1.0))
     for k in range(4):
         kept = online.update(kept, observations(rng, 2000, 3.3, 1.5, t0=200 * (k + 1)))
-    weights, means, _ = kept.mixture(4)
-    old = np.abs(np.angle(np.exp(1j * (means[:, 0] - 0.2)))) < 0.2
-    np.testing.assert_allclose(weights[old].sum(), 0.2, atol=0.03)
+    weights, means, covs = kept.mixture(4)
+    old = (np.abs(np.angle(np.exp(1j * (means[:, 0] - 0.2)))) < 0.2) & ~undirected(covs)
+    np.testing.assert_allclose(
+        weights[old].sum() / weights[~undirected(covs)].sum(), 0.2, atol=0.03
+    )
 
 
 def test_update_from_an_empty_map_matches_a_batch_fit(rng):
@@ -165,8 +169,9 @@ def test_atc_next_hour_improves_and_reference_maps_update(data_dir):
     hour10 = crop(cliffmap.read(part / "atc-1024-10_train.csv"))
     test = crop(cliffmap.read(part / "atc-1024-11_test.csv"))
     test = test[test.speed > 0]
-    start = cliffmap.build_map(hour9, 1.0, 1.0, bounds=(18, 30, -20, -12))
-    result = online.update_details(start, hour10, decay=0.5)
+    # no weight floor: F then rises at every iteration (removals may lower it)
+    start = cliffmap.build_map(hour9, 1.0, 1.0, bounds=(18, 30, -20, -12), min_weight=0.0)
+    result = online.update_details(start, hour10, decay=0.5, min_count=0.0)
     assert np.all(np.diff(result.objective) >= -1e-9)
     cols = test[["x", "y", "theta", "speed"]]
     before, after = start.logpdf(**cols), result.map.logpdf(**cols)

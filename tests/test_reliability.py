@@ -148,10 +148,10 @@ def test_a_million_observations_in_one_location(rng):
     start = time.perf_counter()
     model = SWGMM().fit(X)
     assert time.perf_counter() - start < 60
-    assert model.n_components_ == 2
-    order = np.argsort(model.means_[:, 0])
+    assert model.n_flows_ == 2
+    order = np.argsort(model.means_[:2, 0])
     np.testing.assert_allclose(model.means_[order], [[0.3, 1.0], [3.0, 1.3]], atol=0.01)
-    # EM sees every 50th (20 000): its prior is negligible there, ν = (40/20000)^1.7
+    # EM sees every 50th (20 000): its prior is negligible there, ν = (15/20000)^3
     np.testing.assert_allclose(
         model.covariances_[order][:, [0, 1], [0, 1]], [[0.09, 0.04], [0.25, 0.09]], rtol=0.1
     )
@@ -163,7 +163,7 @@ def test_one_and_two_observations(rng):
     assert int(m.dataset["n_components"].sum()) == 0  # counted, not fitted
     assert int(m.dataset["n_observations"].sum()) >= 1
     model = SWGMM().fit([[1.0, 1.0], [1.0, 1.0]])
-    assert model.n_components_ == 1
+    assert model.n_flows_ == 1
     assert np.all(np.isfinite(model.covariances_))
 
 

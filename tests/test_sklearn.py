@@ -138,7 +138,7 @@ def test_grid_search_picks_the_best_held_out_score(rng, grid):
     best = SWGMM(**search.best_params_).fit(X)
     assert search.best_estimator_.get_params() == best.get_params()
     assert search.score(X) == pytest.approx(best.score(X))
-    assert search.best_estimator_.n_components_ == 2
+    assert search.best_estimator_.n_flows_ == 2
 
 
 def test_pipeline(rng):

@@ -65,6 +65,24 @@ __all__ = [
 #: machine precision anyway.
 MAX_WINDING = 32
 
+#: σθ of an undirected component: its wrapped θ marginal is uniform to 5e-9
+#: (:func:`undirected`).
+UNDIRECTED = 2.0 * np.pi
+
+
+def undirected(covariances: ArrayLike) -> NDArray[np.bool_]:
+    """Which components are undirected (σθ ≥ :data:`UNDIRECTED`): a uniform θ marginal.
+
+    Parameters
+    ----------
+    covariances : array_like, shape (..., 2, 2)
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (...)
+    """
+    return np.asarray(covariances, dtype=float)[..., 0, 0] >= UNDIRECTED**2
+
 
 def winding_range(sigma_theta: ArrayLike, tol: float = 1e-12) -> NDArray[np.int64]:
     r"""Smallest winding range :math:`W` that leaves less than ``tol`` of the mass out.

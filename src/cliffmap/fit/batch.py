@@ -29,8 +29,10 @@ Two methods (``params["method"]``):
     neighbouring velocities are nearly equal).  Finally pairs of components
     are merged while that lowers the BIC (:func:`_merge_down`), so that one
     flow is not left split into near-copies (the paper's toy examples keep
-    their components).  Chosen by the log-likelihood of held-out people's
-    velocities (``docs/estimator.md``).
+    their components), and the flows share the density with an undirected
+    background component of weight ``background`` (:func:`_with_background`).
+    Chosen by the log-likelihood of held-out people's velocities
+    (``docs/estimator.md``).
 ``"paper"``
     Paper Sec. III-A: Silverman's window, maximum-likelihood EM, then pairs of
     components whose mixture is unimodal along their ridgeline are merged and
@@ -58,7 +60,7 @@ from cliffmap.fit.mean_shift import circular_mean_by, mean_shift_many, spread_ma
 from cliffmap.fit.merge_kernel import merge_segments
 from cliffmap.fit.segments import Segments
 from cliffmap.fit.selection import merge_groups, ridgeline_unimodal_many
-from cliffmap.swgmm import MAX_WINDING
+from cliffmap.swgmm import MAX_WINDING, UNDIRECTED, undirected
 
 __all__ = ["COARSE_TOL", "METHODS", "Fit", "fit_many", "initial_parameters_many"]
 
@@ -80,7 +82,7 @@ FIT_PER_TRACK = 10
 MAX_FITTED = 20000
 
 #: ``(n0, a, most)`` of ``prior_strength="auto"``: ν = min(most, (n0 / n) ** a).
-AUTO_PRIOR = (40.0, 1.7, 30.0)
+AUTO_PRIOR = (15.0, 3.0, 30.0)
 
 #: ``(share, scale)`` of the tail component started beside each core (:func:`_cores_and_tails`).
 TAIL = (0.3, 4.0)
@@ -99,6 +101,10 @@ _FIELDS = ("weights", "means", "covariances", "size")
 
 #: Mean-shift modes closer than this many windows are one (both methods).
 MERGE_RADIUS = 1.0
+
+#: Speed spread of the undirected background component, in the location's standard
+#: deviations of speed (:func:`_with_background`).
+BACKGROUND_SPREAD = 2.0
 
 #: Windings of the merge's densities: those beyond hold under 1e-12 of a component's mass.
 WINDING_Z = float(-ndtri(0.5e-12))
@@ -201,6 +207,7 @@ def fit_many(
         merged = _merge_down(judged, mix, 3.0 * np.log(judged.counts))
         if merged.size:
             ll[merged], n_iter[merged] = em(thinned, mix, merged, params["tol"], nu, prior_cov)
+        mix = _with_background(data, mix, h, float(params["background"]))
     else:
         nu = np.zeros(n_loc)
         mix = start.copy()
@@ -214,7 +221,7 @@ def fit_many(
     out = []
     for i in every:
         w, mu, cov = mix.get(i)
-        order = np.argsort(-w, kind="stable")
+        order = np.lexsort((-w, undirected(cov)))  # flows by weight, then the background
         out.append(
             Fit(
                 w[order],
@@ -303,12 +310,13 @@ def _prior_strength(given: float | str, n_eff: NDArray[np.float64]) -> NDArray[n
     r"""ν of each location: ``given``, or for ``"auto"`` :math:`\min(\nu_{max}, (n_0/n)^a)`.
 
     ``n`` is the location's effective sample size (:data:`PER_TRACK` per track, :func:`_strides`);
-    :math:`n_0`, :math:`a`, :math:`\nu_{max}` are :data:`AUTO_PRIOR`.  The
-    curve is the strength that per-location 2-fold cross-validation by track,
-    pooled over locations of similar ``n``, chose on Edinburgh, ATC, THÖR1,
-    THÖR-MAGNI and the wind (``docs/estimator.md``): a location seen by a few
-    people needs its components widened to everyone's spread, a busy one
-    hardly at all.
+    :math:`n_0`, :math:`a`, :math:`\nu_{max}` are :data:`AUTO_PRIOR`: of the
+    curves tried with the background component, the one with the best
+    held-out log-likelihood over the five Edinburgh days, ATC, THÖR and
+    THÖR-MAGNI together (``docs/estimator.md``): a location seen by a few
+    people needs its components widened to everyone's spread, one seen by
+    more than about 15 effective observations hardly at all (the background
+    takes the strays).
     """
     if given == "auto":
         n0, power, most = AUTO_PRIOR
@@ -338,6 +346,38 @@ def _cores_and_tails(start: Mixtures) -> Mixtures:
         mix.covariances[rows[live], at[live]] = c * start.covariances[live]
     mix.size[:] = 2 * size
     return mix
+
+
+def _with_background(
+    data: Segments, mix: Mixtures, bandwidth: NDArray[np.float64], weight: float
+) -> Mixtures:
+    r"""Each location's mixture scaled by :math:`1-\epsilon` and joined by an undirected component.
+
+    The background component has weight :math:`\epsilon` = ``weight``, θ
+    uniform (:math:`\sigma_\theta = 2\pi`, :data:`cliffmap.swgmm.UNDIRECTED`)
+    and in ρ the location's mean speed and :data:`BACKGROUND_SPREAD` times its
+    standard deviation (never below the mean-shift window): the noise
+    component of model-based clustering (Banfield & Raftery, "Model-based
+    Gaussian and non-Gaussian clustering", Biometrics 49, 1993), on the
+    cylinder.  People a location's flows do not describe (stopping,
+    turning, crossing) are then not -∞-unlikely.
+    """
+    if weight == 0.0:
+        return mix
+    n_loc, j = mix.weights.shape
+    out = Mixtures.empty(n_loc, j + 1)
+    out.weights[:, :j] = (1.0 - weight) * mix.weights
+    out.means[:, :j], out.covariances[:, :j] = mix.means, mix.covariances
+    k = np.arange(n_loc)
+    out.weights[k, mix.size] = weight
+    mean_rho = data.sum(data.weight * data.rho) / data.sum(data.weight)
+    spread = np.maximum(BACKGROUND_SPREAD * spread_many(data)[:, 1], bandwidth[:, 1])
+    out.means[k, mix.size] = np.column_stack([np.zeros(n_loc), mean_rho])
+    out.covariances[k, mix.size] = 0.0
+    out.covariances[k, mix.size, 0, 0] = UNDIRECTED**2
+    out.covariances[k, mix.size, 1, 1] = spread**2
+    out.size[:] = mix.size + 1
+    return out
 
 
 def _prior_covariance(

@@ -148,7 +148,8 @@ class SWGMM:
         ``"shrinkage"``: mean shift at a quarter of Silverman's window, each
         cluster started as a core and a tail, MAP-EM with an inverse-Wishart
         prior on the covariances whose strength falls with the number of
-        people seen, BIC merging; ``"paper"``: Silverman's window,
+        people seen, BIC merging, then an undirected background component
+        (``background``); ``"paper"``: Silverman's window,
         maximum-likelihood EM and ridgeline merging, as Sec. III-A and the
         reference code (:mod:`cliffmap.fit.batch`; why "shrinkage" is the
         default: ``docs/estimator.md``).  ``"cv"``, its name in 0.3, is
@@ -159,11 +160,17 @@ class SWGMM:
         of it for ``"shrinkage"``.
     prior_strength : float or "auto", default "auto"
         ``"shrinkage"``: the covariance prior's ν, pseudo-observations per
-        effective observation (about 3 per track); ``"auto"``: ``min(30, (40
-        / n) ** 1.7)`` for a location of effective size ``n``.
+        effective observation (about 3 per track); ``"auto"``: ``min(30, (15
+        / n) ** 3)`` for a location of effective size ``n``.
     prior_scale : float, default 3.0
         ``"shrinkage"``: the prior covariance is ``diag((c σ̂θ)², (c σ̂ρ)²)``
         of the sample's own spread, ``c = prior_scale``.
+    background : float, default 0.1
+        ``"shrinkage"``: weight of the undirected background component, θ
+        uniform and ρ Gaussian at the sample's mean speed with twice its
+        standard deviation (the noise component of model-based clustering),
+        which the fitted flows share the rest with; 0: none.  It is the last
+        component; :func:`cliffmap.swgmm.undirected` tells it apart.
     max_iter : int, default 200
         Largest number of EM iterations.
     tol : float, default 1e-3
@@ -187,11 +194,14 @@ class SWGMM:
     Attributes
     ----------
     weights_ : ndarray, shape (J,)
-        Decreasing.
+        Decreasing, except the undirected background component, which is last.
     means_ : ndarray, shape (J, 2)
         (θ in ``[0, 2π)``, ρ).
     covariances_ : ndarray, shape (J, 2, 2)
     n_components_ : int
+        Every component, the background included.
+    n_flows_ : int
+        The directed components (all but the background).
     n_features_in_ : int
         Always 2.
     bandwidth_ : ndarray, shape (2,)
@@ -200,7 +210,7 @@ class SWGMM:
     converged_ : bool
     n_iter_ : int
     lower_bound_ : float
-        Mean log-likelihood of the training data under the untruncated mixture
+        Mean log-likelihood of the training data under the untruncated flows
         EM fitted (:meth:`score` gives the truncated density's).
 
     Examples
@@ -210,8 +220,11 @@ class SWGMM:
     >>> rng = np.random.default_rng(0)
     >>> X = np.column_stack([rng.normal(0.0, 0.2, 500) % (2 * np.pi), rng.normal(1.2, 0.1, 500)])
     >>> model = SWGMM().fit(X)
-    >>> model.n_components_
-    1
+    >>> model.n_components_  # one flow and the background
+    2
+    >>> from cliffmap.swgmm import undirected
+    >>> undirected(model.covariances_).tolist()
+    [False, True]
     """
 
     def __init__(
@@ -220,6 +233,7 @@ class SWGMM:
         bandwidth: tuple[float, float] | None = None,
         prior_strength: float | str = "auto",
         prior_scale: float = 3.0,
+        background: float = 0.1,
         max_iter: int = 200,
         tol: float = 1e-3,
         reg_covar: float = 1e-6,
@@ -232,6 +246,7 @@ class SWGMM:
         self.bandwidth = bandwidth
         self.prior_strength = prior_strength
         self.prior_scale = prior_scale
+        self.background = background
         self.max_iter = max_iter
         self.tol = tol
         self.reg_covar = reg_covar
@@ -316,6 +331,7 @@ class SWGMM:
         number("min_weight", 0.0, 0.5)
         number("min_cluster_size", 1.0)
         number("prior_scale", 1e-6, 1e6)
+        number("background", 0.0, 0.5)
         h = p["bandwidth"]
         if h is not None:
             h = tuple(np.asarray(h, dtype=float).ravel())
@@ -409,6 +425,7 @@ class SWGMM:
         self.means_ = result.means
         self.covariances_ = result.covariances
         self.n_components_ = int(result.weights.size)
+        self.n_flows_ = int(np.count_nonzero(~swgmm.undirected(result.covariances)))
         self.n_features_in_ = 2
         self.bandwidth_ = result.bandwidth
         self.prior_strength_ = result.prior_strength

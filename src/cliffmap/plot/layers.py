@@ -36,6 +36,7 @@ from cliffmap.fileutil import atomic_path
 from cliffmap.grid import median_spacing
 from cliffmap.map import CliffMap
 from cliffmap.occupancy import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
+from cliffmap.swgmm import undirected
 
 __all__ = [
     "ORIENTATION_CMAP",
@@ -241,7 +242,7 @@ def plot_observations(
 
 
 def mode_table(cliffmap: CliffMap, min_weight: float = 0.05) -> pd.DataFrame:
-    """One row per component with mixing factor above ``min_weight``.
+    """One row per flow with mixing factor above ``min_weight`` (not the undirected background).
 
     Parameters
     ----------
@@ -252,7 +253,7 @@ def mode_table(cliffmap: CliffMap, min_weight: float = 0.05) -> pd.DataFrame:
     """
     ds = cliffmap.dataset
     weight = ds["weight"].to_numpy()
-    loc, comp = np.nonzero(weight > min_weight)
+    loc, comp = np.nonzero((weight > min_weight) & ~undirected(ds["covariance"].to_numpy()))
     return pd.DataFrame(
         {
             "x": ds["x"].to_numpy()[loc],

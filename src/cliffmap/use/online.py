@@ -90,6 +90,7 @@ from cliffmap.fit.segments import Segments
 from cliffmap.grid import associate, motion_times
 from cliffmap.map import CliffMap
 from cliffmap.observations import validate
+from cliffmap.swgmm import UNDIRECTED, undirected
 
 __all__ = ["MASS", "UpdateResult", "component_mass", "update", "update_details"]
 
@@ -446,14 +447,18 @@ def _update(
     """:func:`update_details` after its checks, showing its stages on ``bar``."""
     max_iter, tol, novelty, min_count = em
     radius, params, min_observations, min_weight, reg_covar = fit
+    shrinkage = params.get("method", "shrinkage") in ("shrinkage", "cv")
+    fit_background = float(params.get("background", SWGMM().background)) if shrinkage else 0.0
     ds = cliffmap.dataset
     _stage(bar, "associating")
     obs = validate(observations)
     mass = component_mass(cliffmap) * decay
     w_all = np.where(_used(ds), ds["weight"].to_numpy(), 0.0)
-    n_before = int((w_all > 0).sum())
     mu_all = np.stack([ds["mean_theta"].to_numpy(), ds["mean_speed"].to_numpy()], -1)
     cov_all = ds["covariance"].to_numpy()
+    background, w_all, mass = _without_background(w_all, mu_all, cov_all, mass)
+    n_before = int((w_all > 0).sum())
+    params = {**params, "background": 0.0}  # new flows join the flows; the background is kept
 
     grid = cliffmap.grid
     loc, idx = associate(grid, obs["x"].to_numpy(), obs["y"].to_numpy(), float(radius))
@@ -522,7 +527,10 @@ def _update(
     w_all = np.where(keep, w_all, 0.0)
     sums = w_all.sum(axis=1, keepdims=True)
     w_all = w_all / np.where(sums > 0, sums, 1.0)
+    if touched.size:
+        _new_backgrounds(background, touched, pair_loc, rho, w_all, fit_background)
     n_removed = n_before + n_new - int((w_all > 0).sum())
+    w_all, mu_all, cov_all, mass = _with_background(background, w_all, mu_all, cov_all, mass)
     w_all, mu_all, cov_all, mass, n_comp = _compact(w_all, mu_all, cov_all, mass)
 
     times = _batch_times(ds, loc, obs["time"].to_numpy()[idx], moving, len(grid), obs)
@@ -530,6 +538,85 @@ def _update(
     new_ds.attrs["radius"] = float(radius)
     bar.update(1)
     return UpdateResult(CliffMap(new_ds), objective, n_new, n_removed)
+
+
+@dataclass
+class _Background:
+    """Each location's undirected background component (weight 0: none) and its mass."""
+
+    weight: NDArray
+    mean: NDArray
+    cov: NDArray
+    mass: NDArray
+
+
+def _without_background(
+    w: NDArray, mu: NDArray, cov: NDArray, mass: NDArray
+) -> tuple[_Background, NDArray, NDArray]:
+    """The background of each location, and the flows' weights renormalised without it.
+
+    The update folds the batch into the flows only: EM would narrow an
+    undirected component, and its θ ellipse would call nothing novel.
+    """
+    bg = (w > 0) & undirected(np.nan_to_num(cov, nan=0.0))
+    if w.shape[1] == 0:
+        bg = np.zeros((w.shape[0], 1), dtype=bool)
+        w, mu, cov, mass = (_pad_components(a, 1, 0.0) for a in (w, mu, cov, mass))
+    first = np.argmax(bg, axis=1)
+    rows = np.arange(w.shape[0])
+    has = bg[rows, first]
+    out = _Background(
+        np.where(has, w[rows, first], 0.0),
+        mu[rows, first].copy(),
+        cov[rows, first].copy(),
+        np.where(has, mass[rows, first], 0.0),
+    )
+    flows = np.where(bg, 0.0, w)
+    sums = flows.sum(axis=1, keepdims=True)
+    return out, flows / np.where(sums > 0, sums, 1.0), np.where(bg, 0.0, mass)
+
+
+def _new_backgrounds(
+    background: _Background,
+    touched: NDArray,
+    pair_loc: NDArray,
+    rho: NDArray,
+    w: NDArray,
+    weight: float,
+) -> None:
+    """A background for the touched locations that have flows and had none, from the batch.
+
+    As the build's (:func:`cliffmap.fit.batch._with_background`): θ uniform,
+    ρ at the batch's mean speed there with twice its standard deviation.
+    """
+    count = np.bincount(pair_loc, minlength=touched.size)
+    mean = np.bincount(pair_loc, rho, touched.size) / np.maximum(count, 1)
+    sd = np.sqrt(
+        np.bincount(pair_loc, (rho - mean[pair_loc]) ** 2, touched.size) / np.maximum(count, 1)
+    )
+    new = (background.weight[touched] == 0) & (w[touched].sum(axis=1) > 0) & (weight > 0)
+    at = touched[new]
+    background.weight[at] = weight
+    background.mean[at] = np.column_stack([np.zeros(at.size), mean[new]])
+    background.cov[at] = 0.0
+    background.cov[at, 0, 0] = UNDIRECTED**2
+    background.cov[at, 1, 1] = np.maximum(2.0 * sd[new], 1e-3) ** 2
+
+
+def _with_background(
+    background: _Background, w: NDArray, mu: NDArray, cov: NDArray, mass: NDArray
+) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """The flows scaled by ``1 - ε`` and each location's background appended.
+
+    Every component's mass is then its weight times the location's total:
+    the flows' masses after EM plus the background's old (decayed) mass.
+    """
+    eps = np.where(w.sum(axis=1) > 0, background.weight, 0.0)
+    w = np.column_stack([w * (1.0 - eps)[:, None], eps])
+    mass = w * (mass.sum(axis=1) + background.mass)[:, None]
+    mu = np.concatenate([mu, background.mean[:, None]], axis=1)
+    cov = np.concatenate([cov, background.cov[:, None]], axis=1)
+    return w, mu, cov, mass
 
 
 def _batch_times(

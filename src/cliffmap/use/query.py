@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 
 from cliffmap import swgmm
 from cliffmap._compat import renamed_keywords
+from cliffmap.swgmm import undirected
 
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
@@ -182,7 +183,9 @@ def sample(
 
 
 def modes(cliffmap: CliffMap, x: float, y: float, min_weight: float = 0.05) -> pd.DataFrame:
-    """Components of the location nearest to ``(x, y)`` with mixing factor ≥ ``min_weight``.
+    """Flows of the location nearest to ``(x, y)`` with mixing factor ≥ ``min_weight``.
+
+    The undirected background component is not a mode and is left out.
 
     Returns a table with columns ``weight, theta, speed, var_theta,
     cov_theta_speed, var_speed``, heaviest first.
@@ -198,7 +201,7 @@ def modes(cliffmap: CliffMap, x: float, y: float, min_weight: float = 0.05) -> p
     if location < 0:
         raise ValueError(f"the point ({x}, {y}) is not finite")
     weights, means, covs = cliffmap.mixture(location)
-    keep = weights >= min_weight
+    keep = (weights >= min_weight) & ~undirected(covs)
     table = pd.DataFrame(
         {
             "weight": weights[keep],
@@ -215,7 +218,7 @@ def modes(cliffmap: CliffMap, x: float, y: float, min_weight: float = 0.05) -> p
 def dominant_flow(
     cliffmap: CliffMap, x: ArrayLike, y: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Orientation, speed and weight of the heaviest component at each point.
+    """Orientation, speed and weight of the heaviest flow at each point (never the background).
 
     Arrays of the broadcast shape of ``x`` and ``y``; NaN where the nearest
     location has no distribution.
@@ -227,7 +230,7 @@ def dominant_flow(
     """
     location = nearest_location(cliffmap, x, y)
     ds = cliffmap.dataset
-    weight = ds["weight"].to_numpy()
+    weight = np.where(undirected(ds["covariance"].to_numpy()), 0.0, ds["weight"].to_numpy())
     if weight.shape[1] == 0:
         nan = np.full(location.shape, np.nan)
         return nan, nan.copy(), nan.copy()
