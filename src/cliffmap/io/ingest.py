@@ -43,7 +43,7 @@ import pandas as pd
 
 from cliffmap.errors import InputError
 from cliffmap.io import detect_format, read
-from cliffmap.io.observations.text import GZIP_MAGIC
+from cliffmap.io.observations.text import GZIP_MAGIC, read_lines
 from cliffmap.io.store import CELLS, METADATA, STORE_FORMAT, ObservationStore, cell_name
 from cliffmap.observations import OPTIONAL_COLUMNS, session_shifts
 
@@ -141,8 +141,9 @@ def _line_chunks(path: Path, chunk_rows: int) -> Iterator[tuple[int, bytes]]:
         gzipped = raw.read(2) == GZIP_MAGIC
         raw.seek(0)
         stream = gzip.GzipFile(fileobj=raw) if gzipped else raw
+        lines = read_lines(stream, path)
         before = 0
-        while chunk := list(itertools.islice(stream, chunk_rows)):
+        while chunk := list(itertools.islice(lines, chunk_rows)):
             yield before, b"".join(chunk)
             before += len(chunk)
 
@@ -297,6 +298,7 @@ def ingest(
     if output.exists() and not (output / METADATA).is_file():
         raise InputError("output exists and is not an observation store; not replacing it", output)
     staging = Path(tempfile.mkdtemp(prefix=f".{output.name}.", suffix=".tmp", dir=parent))
+    scratch = Path(tempfile.mkdtemp(prefix=f".{output.name}.", suffix=".scratch", dir=parent))
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(staging, 0o777 & ~umask)  # mkdtemp makes it private; give it normal permissions
@@ -312,7 +314,7 @@ def ingest(
             for k, (path, opts) in enumerate(zip(files, options, strict=True)):
                 fmt = detect_format(path) if format == "auto" else format
                 session = _ingest_session(
-                    path, fmt, opts, chunk_rows, staging, cells, (k, len(files) > 1, seq), bar
+                    path, fmt, opts, chunk_rows, scratch, cells, (k, len(files) > 1, seq), bar
                 )
                 seq += session["rows"]
                 sessions.append(session)
@@ -323,6 +325,7 @@ def ingest(
         (staging / METADATA).write_text(json.dumps(metadata, indent=1))
         _replace_folder(staging, output)
     finally:
+        shutil.rmtree(scratch, ignore_errors=True)
         shutil.rmtree(staging, ignore_errors=True)
     return ObservationStore.open(output)
 

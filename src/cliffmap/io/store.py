@@ -42,6 +42,25 @@ METADATA = "cliffmap-observations.json"
 STORE_FORMAT = "cliffmap-observations-1"
 CELLS = "cells"
 
+_NUMBER = (int, float)
+_KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
+    "rows": (int, "an integer"),
+    "sensor": (str, "a string"),
+    "period": (_NUMBER, "a number"),
+    "dequantized": (bool, "true or false"),
+    "source": (str, "a string"),
+    "input_format": (str, "a string"),
+    "extent": (list, "a list of 4 numbers"),
+    "span": (list, "a list of 2 numbers"),
+    "shifts": (list, "a list"),
+    "id_columns": (list, "a list"),
+    "cell": (_NUMBER, "a number"),
+    "cells": (list, "a list"),
+    "sessions": (list, "a list"),
+}
+"""The metadata a store must have: each key's type, and what it is in words."""
+_LENGTHS = {"extent": 4, "span": 2}
+
 
 def is_store(path: str | Path) -> bool:
     """Whether ``path`` is a folder written by :func:`cliffmap.io.ingest.ingest`.
@@ -87,8 +106,14 @@ class ObservationStore:
             metadata = json.loads((path / METADATA).read_text())
         except (OSError, ValueError):
             raise InputError(f"not an observation store (no readable {METADATA})", path) from None
-        if metadata.get("format") != STORE_FORMAT:
-            raise InputError(f"unknown store format {metadata.get('format')!r}", path)
+        if not isinstance(metadata, dict) or metadata.get("format") != STORE_FORMAT:
+            found = metadata.get("format") if isinstance(metadata, dict) else None
+            raise InputError(f"unknown store format {found!r}", path)
+        for key, (kind, what) in _KEYS.items():
+            if not isinstance(metadata.get(key), kind) or (
+                key in _LENGTHS and len(metadata[key]) != _LENGTHS[key]
+            ):
+                raise InputError(f"{METADATA}: key {key!r} missing or not {what}", path)
         return cls(path.resolve(), metadata)
 
     @property
@@ -134,6 +159,7 @@ class ObservationStore:
         columns : sequence of str, optional
             Only these columns.
         """
+        import pyarrow as pa
         import pyarrow.dataset as ds
 
         files = self._cells(box)
@@ -143,12 +169,16 @@ class ObservationStore:
         if not files:
             frame = pd.DataFrame({c: np.empty(0) for c in columns})
         else:
-            dataset = ds.dataset(files, format="parquet")
             where = None
             if box is not None:
                 x, y = ds.field("x"), ds.field("y")
                 where = (x >= box[0]) & (x <= box[1]) & (y >= box[2]) & (y <= box[3])
-            frame = dataset.to_table(columns=columns, filter=where, use_threads=False).to_pandas()
+            try:
+                dataset = ds.dataset(files, format="parquet")
+                table = dataset.to_table(columns=columns, filter=where, use_threads=False)
+            except (pa.ArrowException, OSError) as exc:
+                raise _unreadable(files, exc) from None
+            frame = table.to_pandas()
         frame = frame.iloc[np.argsort(frame["seq"].to_numpy(), kind="stable")]
         shifts = np.asarray(self.metadata["shifts"], dtype=float)
         session = frame["session"].to_numpy().astype(np.int64)
@@ -172,6 +202,23 @@ class ObservationStore:
             ):
                 files.append(str(self.path / CELLS / cell_name(i, j)))
         return files
+
+
+def _unreadable(files: list[str], exc: Exception) -> InputError:
+    """The error of a store whose cell files cannot be read: naming the first bad one."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    for name in files:
+        try:
+            pq.read_metadata(name)
+        except (pa.ArrowException, OSError) as bad:
+            exc = bad
+            break
+    else:
+        name = str(Path(files[0]).parent)
+    reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return InputError(f"corrupt or truncated store cell ({reason})", name)
 
 
 def cell_name(i: int, j: int) -> str:

@@ -1,44 +1,52 @@
-"""Reading a file as text: gzip, UTF-8 and operating-system errors as :class:`InputError`."""
+"""Reading a file as text: gzip, UTF-8 and operating-system errors as :class:`InputError`.
+
+What a reader holds is bounded before it is read: at most :data:`MAX_BYTES`
+of (decompressed) content and lines of at most :data:`MAX_LINE_BYTES`, so
+that a small gzip file expanding to gigabytes, or a file that is one huge
+line, is a one-line error rather than memory exhausted.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import gzip
+import io
+import os
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NoReturn
 
 from cliffmap.errors import InputError
 
-__all__ = ["read_bytes", "read_text"]
+__all__ = ["MAX_BYTES", "MAX_LINE_BYTES", "read_bytes", "read_lines", "read_text"]
 
 GZIP_MAGIC = b"\x1f\x8b"
 
+MAX_BYTES = int(float(os.environ.get("CLIFFMAP_MAX_INPUT_MB", "512")) * 2**20)
+"""Most (decompressed) bytes a reader takes from one file: 512 MiB, or the
+environment variable ``CLIFFMAP_MAX_INPUT_MB`` (MiB).  Larger row-wise files
+are read in chunks by ``cliffmap ingest``."""
 
-def read_bytes(path: str | Path, limit: int | None = None) -> bytes:
-    """The content of ``path`` (decompressed if it is gzip), at most ``limit`` bytes.
+MAX_LINE_BYTES = 8 * 2**20
+"""Longest line a reader takes, 8 MiB (the longest Edinburgh track line is 82 kB)."""
 
-    Parameters
-    ----------
-    path : str or pathlib.Path
-        The file (gzip is recognised by its magic bytes).
-    limit : int, optional
-        Read at most this many bytes; default all.
+_CHUNK = 2**20
+"""Bytes read at a time; no larger than :data:`MAX_LINE_BYTES` (see :func:`_bounded`)."""
 
-    Raises
-    ------
-    InputError
-        The file does not exist, is a directory, cannot be read, or is a
-        corrupt gzip file.
-    """
+
+@contextlib.contextmanager
+def _opened(path: str | Path) -> Iterator[io.BufferedIOBase]:
+    """``path`` opened for reading bytes, gzip decompressed; its errors as :class:`InputError`."""
     try:
         with open(path, "rb") as stream:
             gzipped = stream.read(2) == GZIP_MAGIC
             stream.seek(0)
             if not gzipped:
-                return stream.read(-1 if limit is None else limit)
+                yield stream
+                return
             with gzip.GzipFile(fileobj=stream) as unzipped:
-                return unzipped.read(-1 if limit is None else limit)
+                yield unzipped
     except FileNotFoundError:
         raise InputError("no such file", path) from None
     except IsADirectoryError:
@@ -49,6 +57,81 @@ def read_bytes(path: str | Path, limit: int | None = None) -> bytes:
         raise InputError(f"corrupt gzip file ({exc})", path) from None
     except OSError as exc:
         raise InputError(f"cannot read the file ({exc.strerror or exc})", path) from None
+
+
+def _too_long(row: int, path: object) -> InputError:
+    return InputError(
+        f"line longer than {MAX_LINE_BYTES >> 20} MiB: not a text file of observations", path, row
+    )
+
+
+def _bounded(stream: io.BufferedIOBase, path: object) -> bytearray:
+    """All of ``stream``; InputError past :data:`MAX_BYTES` or a line past :data:`MAX_LINE_BYTES`.
+
+    A line within one chunk is shorter than the chunk, so only the line running
+    across chunks (``line``: its bytes so far) needs counting.
+    """
+    data = bytearray()
+    line = 0
+    while chunk := stream.read(_CHUNK):
+        first = chunk.find(b"\n")
+        if line + (len(chunk) if first < 0 else first) > MAX_LINE_BYTES:
+            raise _too_long(data.count(b"\n") + 1, path)
+        line = line + len(chunk) if first < 0 else len(chunk) - chunk.rfind(b"\n") - 1
+        data += chunk
+        if len(data) > MAX_BYTES:
+            raise InputError(
+                f"more than {MAX_BYTES >> 20} MiB of text (decompressed): too large to read "
+                "whole; `cliffmap ingest` reads large files in chunks, or raise "
+                "CLIFFMAP_MAX_INPUT_MB",
+                path,
+            )
+    return data
+
+
+def read_bytes(path: str | Path, limit: int | None = None) -> bytes:
+    """The content of ``path`` (decompressed if it is gzip), at most ``limit`` bytes.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file (gzip is recognised by its magic bytes).
+    limit : int, optional
+        Read at most this many bytes (a head: no limit is checked); default
+        all of it, within :data:`MAX_BYTES` and :data:`MAX_LINE_BYTES`.
+
+    Raises
+    ------
+    InputError
+        The file does not exist, is a directory, cannot be read, is a corrupt
+        gzip file, or is larger than :data:`MAX_BYTES` (decompressed) or has a
+        line longer than :data:`MAX_LINE_BYTES`.
+    """
+    with _opened(path) as stream:
+        return stream.read(limit) if limit is not None else bytes(_bounded(stream, path))
+
+
+def read_lines(stream: io.BufferedIOBase, path: object) -> Iterator[bytes]:
+    """The lines of ``stream`` (each with its newline), each within :data:`MAX_LINE_BYTES`.
+
+    Parameters
+    ----------
+    stream : binary file
+        Open for reading.
+    path : str or os.PathLike
+        Its file, for errors.
+
+    Raises
+    ------
+    InputError
+        A line longer than :data:`MAX_LINE_BYTES`, naming its row.
+    """
+    row = 0
+    while line := stream.readline(MAX_LINE_BYTES + 1):
+        row += 1
+        if len(line) > MAX_LINE_BYTES:
+            raise _too_long(row, path)
+        yield line
 
 
 def read_text(path: str | Path, column_at: Callable[[str], str] | None = None) -> str:
@@ -70,7 +153,8 @@ def read_text(path: str | Path, column_at: Callable[[str], str] | None = None) -
         return that does not end a line (which would make line numbers
         ambiguous), naming its row and column.
     """
-    data = read_bytes(path)
+    with _opened(path) as stream:
+        data = _bounded(stream, path)
     try:
         text = data.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError as exc:

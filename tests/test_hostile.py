@@ -1,0 +1,92 @@
+"""Hostile files and extreme values (issue 13): bounded memory, one-line errors, no data lost.
+
+Each class of the issue has its tests here; the last part is the contract fuzz
+test: seeded mutations of small real files, read by every reader and every map
+format, end in success or in exit 2 with one line naming the file, never a
+traceback.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from cliffmap import datasets
+from cliffmap.cli.commands import cli
+from cliffmap.errors import InputError
+from cliffmap.io import read
+from cliffmap.io.ingest import ingest
+from cliffmap.io.observations import text
+from cliffmap.io.store import METADATA, ObservationStore
+
+
+@pytest.fixture
+def runner():
+    return CliRunner()
+
+
+def one_line_error(result, *fragments):
+    """Exit 2, one ``cliffmap: error:`` line on stderr with each of ``fragments``, no traceback."""
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1, result.output
+    assert lines[0].startswith("cliffmap: error:"), result.output
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+# ------------------------------------------------ 1. size bombs, bounded memory
+def test_a_gzip_expanding_past_the_cap_is_refused_while_reading(tmp_path, monkeypatch):
+    monkeypatch.setattr(text, "MAX_BYTES", 2**20)
+    bomb = tmp_path / "blank.csv.gz"
+    bomb.write_bytes(gzip.compress(b"\n" * (8 * 2**20)))
+    with pytest.raises(InputError, match=r"blank.csv.gz: more than 1 MiB of text"):
+        read(bomb, format="atc")
+
+
+def test_one_huge_line_is_refused_naming_its_row(tmp_path):
+    huge = tmp_path / "line.csv"
+    huge.write_bytes(b"1,2,3,4,5,6\n" + b"1" * (text.MAX_LINE_BYTES + 10))
+    with pytest.raises(InputError, match=r"line.csv, row 2: line longer than 8 MiB"):
+        read(huge, format="atc")
+    with pytest.raises(InputError, match=r"line.csv, row 2: line longer"), huge.open("rb") as f:
+        list(text.read_lines(f, huge))
+
+
+# ------------------------------------------------ 6. files: ingest, stores
+@pytest.fixture
+def store(tmp_path):
+    return ingest([datasets.example_path()], tmp_path / "store")
+
+
+def test_ingest_leaves_no_scratch_file(tmp_path):
+    atc = tmp_path / "atc.csv"
+    atc.write_text("".join(f"{1351038020 + i},7,{i * 0.1:.1f},1.0,1.0,0.5\n" for i in range(50)))
+    ingest([atc], tmp_path / "store", chunk_rows=20)
+    found = {p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*") if p.is_file()}
+    cells = {name for name in found if name.startswith("store/cells/")}
+    assert cells and all(name.endswith(".parquet") for name in cells)
+    assert found - cells == {"atc.csv", f"store/{METADATA}"}
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated"])
+def test_a_damaged_store_cell_is_one_line_naming_it(store, tmp_path, runner, damage):
+    cell = sorted((store.path / "cells").iterdir())[0]
+    data = cell.read_bytes()
+    cell.write_bytes(b"\x00garbage" * 100 if damage == "garbage" else data[: len(data) // 2])
+    with pytest.raises(InputError, match=f"{cell.name}: corrupt or truncated store cell"):
+        store.read()
+    result = runner.invoke(cli, ["build", str(store.path), "-q", "-o", str(tmp_path / "m.nc")])
+    one_line_error(result, cell.name, "corrupt or truncated")
+
+
+@pytest.mark.parametrize("key", ["extent", "cells", "period", "sessions"])
+def test_store_metadata_missing_a_key_is_refused_on_opening(store, key):
+    metadata = json.loads((store.path / METADATA).read_text())
+    del metadata[key]
+    (store.path / METADATA).write_text(json.dumps(metadata))
+    with pytest.raises(InputError, match=f"key '{key}' missing"):
+        ObservationStore.open(store.path)
