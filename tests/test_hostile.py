@@ -11,12 +11,14 @@ from __future__ import annotations
 import gzip
 import json
 
+import h5py
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from cliffmap import datasets
+from cliffmap import datasets, limits, load
 from cliffmap.cli.commands import cli
-from cliffmap.errors import InputError
+from cliffmap.errors import InputError, MapFormatError
 from cliffmap.io import read
 from cliffmap.io.ingest import ingest
 from cliffmap.io.observations import text
@@ -40,7 +42,7 @@ def one_line_error(result, *fragments):
 
 # ------------------------------------------------ 1. size bombs, bounded memory
 def test_a_gzip_expanding_past_the_cap_is_refused_while_reading(tmp_path, monkeypatch):
-    monkeypatch.setattr(text, "MAX_BYTES", 2**20)
+    monkeypatch.setattr(limits, "MAX_INPUT_BYTES", 2**20)
     bomb = tmp_path / "blank.csv.gz"
     bomb.write_bytes(gzip.compress(b"\n" * (8 * 2**20)))
     with pytest.raises(InputError, match=r"blank.csv.gz: more than 1 MiB of text"):
@@ -49,11 +51,36 @@ def test_a_gzip_expanding_past_the_cap_is_refused_while_reading(tmp_path, monkey
 
 def test_one_huge_line_is_refused_naming_its_row(tmp_path):
     huge = tmp_path / "line.csv"
-    huge.write_bytes(b"1,2,3,4,5,6\n" + b"1" * (text.MAX_LINE_BYTES + 10))
+    huge.write_bytes(b"1,2,3,4,5,6\n" + b"1" * (limits.MAX_LINE_BYTES + 10))
     with pytest.raises(InputError, match=r"line.csv, row 2: line longer than 8 MiB"):
         read(huge, format="atc")
     with pytest.raises(InputError, match=r"line.csv, row 2: line longer"), huge.open("rb") as f:
         list(text.read_lines(f, huge))
+
+
+def _declaring(path, n):
+    """An HDF5 file claiming to be a map with ``n`` locations, none of them stored."""
+    with h5py.File(path, "w") as f:
+        f.attrs.update(format="cliffmap", format_version=1)
+        for name in ("x", "y", "n_components", "weight"):
+            f.create_dataset(name, shape=(n,), dtype="f8", chunks=(2**16,))
+    return path
+
+
+def test_a_map_declaring_2e8_locations_is_refused_before_reading_arrays(tmp_path, runner):
+    bomb = _declaring(tmp_path / "bomb.nc", 2 * 10**8)
+    assert bomb.stat().st_size < 100_000
+    with pytest.raises(MapFormatError, match=r"bomb.nc: its arrays would take 6,104 MiB"):
+        load(bomb)
+    one_line_error(runner.invoke(cli, ["info", str(bomb)]), "bomb.nc", "more than a map")
+
+
+# ------------------------------------------------ 8. messages of one line
+def test_an_hdf5_file_that_is_not_a_map_is_one_line(tmp_path, runner):
+    plain = tmp_path / "plain.h5"
+    with h5py.File(plain, "w") as f:
+        f["a"] = np.arange(10)
+    one_line_error(runner.invoke(cli, ["info", str(plain)]), "plain.h5", "not a cliffmap file")
 
 
 # ------------------------------------------------ 6. files: ingest, stores

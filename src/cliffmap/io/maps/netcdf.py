@@ -30,6 +30,7 @@ import numpy as np
 import xarray as xr
 from xarray.backends import H5NetCDFStore
 
+from cliffmap import limits
 from cliffmap.errors import MapFormatError
 from cliffmap.fileutil import atomic_path
 from cliffmap.grid import Grid
@@ -338,13 +339,38 @@ def read_netcdf(path: Path) -> xr.Dataset:
     if not path.is_file():
         raise MapFormatError("no such map file", path)
     try:
-        with xr.open_dataset(path, engine="h5netcdf") as opened:
+        declared = _declared_bytes(path)
+        if declared > limits.MAX_MAP_BYTES:
+            raise MapFormatError(
+                f"its arrays would take {limits.mebibytes(declared)}, more than a map may "
+                f"declare ({limits.mebibytes(limits.MAX_MAP_BYTES)}; CLIFFMAP_MAX_MAP_MB)",
+                path,
+            )
+        with xr.open_dataset(path, engine="h5netcdf", phony_dims="access") as opened:
             loaded = opened.load()
+    except MapFormatError:
+        raise
     except Exception as exc:  # h5py/h5netcdf raise many types on corrupt files
         raise MapFormatError(
             f"not a readable netCDF map ({type(exc).__name__}: {exc})", path
         ) from None
     return strip_cf_attributes(loaded)
+
+
+def _declared_bytes(path: Path) -> int:
+    """Bytes the arrays of an HDF5 file declare: read from its headers, no array read."""
+    import h5py
+
+    total = 0
+
+    def add(_: str, item: object) -> None:
+        nonlocal total
+        if isinstance(item, h5py.Dataset):
+            total += int(item.size or 0) * item.dtype.itemsize
+
+    with h5py.File(path, "r") as opened:
+        opened.visititems(add)
+    return total
 
 
 _VARIABLES: dict[str, tuple[str, ...]] = {

@@ -1,7 +1,8 @@
 """Reading a file as text: gzip, UTF-8 and operating-system errors as :class:`InputError`.
 
-What a reader holds is bounded before it is read: at most :data:`MAX_BYTES`
-of (decompressed) content and lines of at most :data:`MAX_LINE_BYTES`, so
+What a reader holds is bounded while it is read: at most
+:data:`~cliffmap.limits.MAX_INPUT_BYTES` of (decompressed) content and lines of
+at most :data:`~cliffmap.limits.MAX_LINE_BYTES`, so
 that a small gzip file expanding to gigabytes, or a file that is one huge
 line, is a one-line error rather than memory exhausted.
 """
@@ -17,22 +18,15 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NoReturn
 
+from cliffmap import limits
 from cliffmap.errors import InputError
 
-__all__ = ["MAX_BYTES", "MAX_LINE_BYTES", "read_bytes", "read_lines", "read_text"]
+__all__ = ["read_bytes", "read_lines", "read_text"]
 
 GZIP_MAGIC = b"\x1f\x8b"
 
-MAX_BYTES = int(float(os.environ.get("CLIFFMAP_MAX_INPUT_MB", "512")) * 2**20)
-"""Most (decompressed) bytes a reader takes from one file: 512 MiB, or the
-environment variable ``CLIFFMAP_MAX_INPUT_MB`` (MiB).  Larger row-wise files
-are read in chunks by ``cliffmap ingest``."""
-
-MAX_LINE_BYTES = 8 * 2**20
-"""Longest line a reader takes, 8 MiB (the longest Edinburgh track line is 82 kB)."""
-
 _CHUNK = 2**20
-"""Bytes read at a time; no larger than :data:`MAX_LINE_BYTES` (see :func:`_bounded`)."""
+"""Bytes read at a time (or the line limit, if smaller: see :func:`_bounded`)."""
 
 
 @contextlib.contextmanager
@@ -61,29 +55,33 @@ def _opened(path: str | Path) -> Iterator[io.BufferedIOBase]:
 
 def _too_long(row: int, path: object) -> InputError:
     return InputError(
-        f"line longer than {MAX_LINE_BYTES >> 20} MiB: not a text file of observations", path, row
+        f"line longer than {limits.mebibytes(limits.MAX_LINE_BYTES)}: not a text file of "
+        "observations",
+        path,
+        row,
     )
 
 
 def _bounded(stream: io.BufferedIOBase, path: object) -> bytearray:
-    """All of ``stream``; InputError past :data:`MAX_BYTES` or a line past :data:`MAX_LINE_BYTES`.
+    """All of ``stream``; InputError past the size or the line limit (:mod:`cliffmap.limits`).
 
     A line within one chunk is shorter than the chunk, so only the line running
     across chunks (``line``: its bytes so far) needs counting.
     """
     data = bytearray()
     line = 0
-    while chunk := stream.read(_CHUNK):
+    size = max(1, min(_CHUNK, limits.MAX_LINE_BYTES))
+    while chunk := stream.read(size):
         first = chunk.find(b"\n")
-        if line + (len(chunk) if first < 0 else first) > MAX_LINE_BYTES:
+        if line + (len(chunk) if first < 0 else first) > limits.MAX_LINE_BYTES:
             raise _too_long(data.count(b"\n") + 1, path)
         line = line + len(chunk) if first < 0 else len(chunk) - chunk.rfind(b"\n") - 1
         data += chunk
-        if len(data) > MAX_BYTES:
+        if len(data) > limits.MAX_INPUT_BYTES:
             raise InputError(
-                f"more than {MAX_BYTES >> 20} MiB of text (decompressed): too large to read "
-                "whole; `cliffmap ingest` reads large files in chunks, or raise "
-                "CLIFFMAP_MAX_INPUT_MB",
+                f"more than {limits.mebibytes(limits.MAX_INPUT_BYTES)} of text (decompressed): "
+                "too large to read whole; `cliffmap ingest` reads large files in chunks, "
+                "or raise CLIFFMAP_MAX_INPUT_MB",
                 path,
             )
     return data
@@ -98,21 +96,22 @@ def read_bytes(path: str | Path, limit: int | None = None) -> bytes:
         The file (gzip is recognised by its magic bytes).
     limit : int, optional
         Read at most this many bytes (a head: no limit is checked); default
-        all of it, within :data:`MAX_BYTES` and :data:`MAX_LINE_BYTES`.
+        all of it, within the limits of :mod:`cliffmap.limits`.
 
     Raises
     ------
     InputError
         The file does not exist, is a directory, cannot be read, is a corrupt
-        gzip file, or is larger than :data:`MAX_BYTES` (decompressed) or has a
-        line longer than :data:`MAX_LINE_BYTES`.
+        gzip file, or is larger than :data:`~cliffmap.limits.MAX_INPUT_BYTES`
+        (decompressed) or has a line longer than
+        :data:`~cliffmap.limits.MAX_LINE_BYTES`.
     """
     with _opened(path) as stream:
         return stream.read(limit) if limit is not None else bytes(_bounded(stream, path))
 
 
 def read_lines(stream: io.BufferedIOBase, path: object) -> Iterator[bytes]:
-    """The lines of ``stream`` (each with its newline), each within :data:`MAX_LINE_BYTES`.
+    """The lines of ``stream`` (each with its newline), each within the line limit.
 
     Parameters
     ----------
@@ -124,12 +123,12 @@ def read_lines(stream: io.BufferedIOBase, path: object) -> Iterator[bytes]:
     Raises
     ------
     InputError
-        A line longer than :data:`MAX_LINE_BYTES`, naming its row.
+        A line longer than :data:`~cliffmap.limits.MAX_LINE_BYTES`, naming its row.
     """
     row = 0
-    while line := stream.readline(MAX_LINE_BYTES + 1):
+    while line := stream.readline(limits.MAX_LINE_BYTES + 1):
         row += 1
-        if len(line) > MAX_LINE_BYTES:
+        if len(line) > limits.MAX_LINE_BYTES:
             raise _too_long(row, path)
         yield line
 
