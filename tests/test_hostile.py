@@ -23,6 +23,7 @@ from cliffmap.io import read
 from cliffmap.io.ingest import ingest
 from cliffmap.io.observations import text
 from cliffmap.io.store import METADATA, ObservationStore
+from cliffmap.occupancy import OccupancyGrid
 
 
 @pytest.fixture
@@ -73,6 +74,35 @@ def test_a_map_declaring_2e8_locations_is_refused_before_reading_arrays(tmp_path
     with pytest.raises(MapFormatError, match=r"bomb.nc: its arrays would take 6,104 MiB"):
         load(bomb)
     one_line_error(runner.invoke(cli, ["info", str(bomb)]), "bomb.nc", "more than a map")
+
+
+def _occupancy(folder, image, header):
+    (folder / image).write_bytes(header + bytes(1000))
+    yaml_file = folder / "map.yaml"
+    yaml_file.write_text(f"image: {image}\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    return yaml_file
+
+
+@pytest.mark.parametrize(
+    ("header", "case"),
+    [(b"P5\n100000 100000\n255\n", "Pillow's bomb"), (b"P5\n12000 9000\n255\n", "our cap")],
+)
+def test_an_occupancy_image_declaring_too_many_pixels_is_refused_before_decoding(
+    tmp_path, header, case
+):
+    yaml_file = _occupancy(tmp_path, "big.pgm", header)
+    with pytest.raises(InputError, match=r"map.yaml: key 'image': .*big.pgm has more than 100,000"):
+        OccupancyGrid.from_yaml(yaml_file)
+
+
+def test_a_yaml_alias_bomb_is_refused(tmp_path):
+    levels = ['a: &a ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    for name, below in zip("bcdefghi", "abcdefgh", strict=True):
+        levels.append(f"{name}: &{name} [{', '.join([f'*{below}'] * 9)}]")
+    bomb = tmp_path / "laughs.yaml"
+    bomb.write_text("\n".join([*levels, "image: m.pgm", "resolution: 0.05", "origin: *i"]))
+    with pytest.raises(InputError, match=r"laughs.yaml, row 2, column 8: .*aliases are refused"):
+        OccupancyGrid.from_yaml(bomb)
 
 
 # ------------------------------------------------ 8. messages of one line

@@ -45,9 +45,9 @@ MAX_MAP_BYTES = _setting("CLIFFMAP_MAX_MAP_MB", 2048) * MiB
 """Most bytes of arrays a map file may declare, 2 GiB (``CLIFFMAP_MAX_MAP_MB``):
 about 3.5 million locations of 8 components."""
 
-MAX_IMAGE_PIXELS = _setting("CLIFFMAP_MAX_IMAGE_PIXELS", 2 * 10**8)
-"""Most pixels of an occupancy image, 2·10⁸ (``CLIFFMAP_MAX_IMAGE_PIXELS``):
-14 142 pixels square, 700 m at 5 cm."""
+MAX_IMAGE_PIXELS = _setting("CLIFFMAP_MAX_IMAGE_PIXELS", 10**8)
+"""Most pixels of an occupancy image, 10⁸ (``CLIFFMAP_MAX_IMAGE_PIXELS``): 10 000
+pixels square, 500 m at 5 cm.  Above 1.8·10⁸, Pillow refuses the image itself."""
 
 MAX_LOCATIONS = _setting("CLIFFMAP_MAX_LOCATIONS", 2 * 10**6)
 """Most grid locations a build allocates, 2 million (``--max-locations``,

@@ -60,6 +60,7 @@ import numpy as np
 import xarray as xr
 from numpy.typing import ArrayLike, NDArray
 
+from cliffmap import limits
 from cliffmap.errors import InputError
 
 __all__ = ["FREE", "MODES", "OCCUPIED", "UNKNOWN", "OccupancyGrid", "mask_occupied"]
@@ -176,14 +177,24 @@ class OccupancyGrid:
         """
         import yaml
 
+        from cliffmap.io.observations.text import read_text
+
         path = Path(path)
+        if not path.is_file():
+            raise InputError("no such occupancy map file", path)
+        loader = _no_alias_loader()(read_text(path))
         try:
-            meta = yaml.safe_load(path.read_text())
-        except FileNotFoundError:
-            raise InputError("no such occupancy map file", path) from None
-        except (yaml.YAMLError, UnicodeDecodeError) as exc:
+            meta = loader.get_single_data()
+        except yaml.MarkedYAMLError as exc:
+            mark = exc.problem_mark or exc.context_mark
+            row, column = (mark.line + 1, str(mark.column + 1)) if mark else (None, None)
+            problem = exc.problem or exc.context
+            raise InputError(f"not a readable YAML file ({problem})", path, row, column) from None
+        except yaml.YAMLError as exc:
             problem = str(exc).replace("\n", " ")
             raise InputError(f"not a readable YAML file ({problem})", path) from None
+        finally:
+            loader.dispose()
         if not isinstance(meta, Mapping):
             raise InputError("an occupancy map YAML must be a mapping of keys", path)
         unknown = sorted(set(map(str, meta)) - set(_REQUIRED) - set(_DEFAULTS))
@@ -472,15 +483,47 @@ def _number(settings: Mapping[str, Any], key: str, path: Path) -> float:
     return float(value)
 
 
+@functools.cache
+def _no_alias_loader() -> type:
+    """PyYAML's safe loader refusing aliases (``*name``): no "billion laughs" expansion."""
+    import yaml
+
+    class NoAliasLoader(yaml.SafeLoader):
+        def compose_node(self, parent: Any, index: Any) -> Any:
+            if self.check_event(yaml.AliasEvent):
+                mark = self.peek_event().start_mark
+                raise yaml.composer.ComposerError(None, None, "aliases are refused", mark)
+            return super().compose_node(parent, index)
+
+    return NoAliasLoader
+
+
 def _read_image(image: Path, yaml_path: Path) -> NDArray[np.float64]:
-    """The mean of the colour channels of every pixel, 0–255, row 0 at the top."""
+    """The mean of the colour channels of every pixel, 0–255, row 0 at the top.
+
+    The pixel count of the image's header is checked against
+    :data:`~cliffmap.limits.MAX_IMAGE_PIXELS` before anything is decoded.
+    """
+    import warnings
+
     from PIL import Image, UnidentifiedImageError
 
+    too_large = (
+        f"key 'image': {image} has more than {limits.MAX_IMAGE_PIXELS:,} pixels "
+        "(CLIFFMAP_MAX_IMAGE_PIXELS)"
+    )
     try:
-        with Image.open(image) as opened:
+        with warnings.catch_warnings():  # PIL's own bomb check: the pixel cap here replaces it
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            opened = Image.open(image)
+        with opened:
+            if opened.width * opened.height > limits.MAX_IMAGE_PIXELS:
+                raise InputError(too_large, yaml_path)
             picture = opened.convert("RGBA") if opened.mode == "P" else opened.copy()
     except FileNotFoundError:
         raise InputError(f"key 'image': no such image file {image}", yaml_path) from None
+    except Image.DecompressionBombError:
+        raise InputError(too_large, yaml_path) from None
     except (UnidentifiedImageError, OSError) as exc:
         raise InputError(f"key 'image': cannot read {image} ({exc})", yaml_path) from None
     if picture.mode == "1":
