@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from cliffmap import datasets, limits, load
+from cliffmap import build_map, datasets, limits, load
 from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.io import read
@@ -111,6 +111,56 @@ def test_an_hdf5_file_that_is_not_a_map_is_one_line(tmp_path, runner):
     with h5py.File(plain, "w") as f:
         f["a"] = np.arange(10)
     one_line_error(runner.invoke(cli, ["info", str(plain)]), "plain.h5", "not a cliffmap file")
+
+
+# ------------------------------------------------ 2. extents that explode the grid
+def _atc(path, rows):
+    path.write_text("".join(f"{t},{p},{x},{y},1.0,0.5\n" for t, p, x, y in rows))
+    return path
+
+
+def test_groups_1400_m_apart_at_half_a_metre_are_refused_before_allocating(tmp_path, runner):
+    rows = [(1351038020 + k, g, g * 1400 + k * 0.01, g * 1400.0) for g in (0, 1) for k in range(50)]
+    far = _atc(tmp_path / "far.csv", rows)
+    out = tmp_path / "m.nc"
+    result = runner.invoke(cli, ["build", str(far), "--format", "atc", "-q", "-o", str(out)])
+    one_line_error(result, "7.85e+06 locations", "more than 2,000,000", "--bounds", "--step")
+    assert not out.exists()
+    result = runner.invoke(
+        cli, ["build", str(far), "--format", "atc", "-q", "--max-locations", "100", "--step",
+              "20", "-o", str(out)]
+    )
+    one_line_error(result, "more than 100")
+    with pytest.raises(InputError, match="more than 10"):
+        build_map(read(far, format="atc"), step=100.0, max_locations=10)
+
+
+@pytest.mark.parametrize(
+    ("row", "column", "value"), [(5, "x", "1e+308"), (7, "y", "-1e+308"), (3, "time", "1e+19")]
+)
+def test_coordinates_and_times_near_the_float_limits_name_file_row_and_column(
+    tmp_path, runner, row, column, value
+):
+    rows = [[str(1351038020 + k), "1", str(k * 0.1), "1.0"] for k in range(20)]
+    rows[row - 1][{"time": 0, "x": 2, "y": 3}[column]] = value
+    bad = _atc(tmp_path / "far.csv", rows)
+    result = runner.invoke(cli, ["build", str(bad), "--format", "atc", "-q", "-o", "m.nc"])
+    one_line_error(result, f"far.csv, row {row}, column {column}: {value}", "beyond")
+
+
+def test_bounds_overflowing_to_infinity_are_one_line(tmp_path, runner):
+    atc = _atc(tmp_path / "a.csv", [(1351038020 + k, 1, k * 0.1, 1.0) for k in range(20)])
+    args = ["build", str(atc), "--format", "atc", "-q", "-o", str(tmp_path / "m.nc")]
+    result = runner.invoke(cli, [*args, "--bounds", "-1e308,1e308,0,1"])
+    one_line_error(result, "inf locations")
+
+
+def test_distinct_time_bins_do_not_overflow(rng):
+    from cliffmap.grid import _distinct_bins
+
+    loc = np.array([0, 0, 1, 1999999])
+    bins = np.array([5, 2**60, 5, 5])
+    np.testing.assert_array_equal(_distinct_bins(loc, bins, 2_000_000)[[0, 1, 1999999]], [2, 1, 1])
 
 
 # ------------------------------------------------ 6. files: ingest, stores

@@ -36,20 +36,16 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from cliffmap import limits
 from cliffmap.errors import InputError
 
 __all__ = [
-    "MAX_LOCATIONS",
     "Grid",
     "MotionTimes",
     "associate",
     "median_spacing",
     "motion_times",
 ]
-
-#: Largest regular grid accepted (a 0.1 m grid over 1 km², far beyond any
-#: real map, but small enough to fit in memory).
-MAX_LOCATIONS = 10_000_000
 
 
 def _check_step(step: float) -> None:
@@ -79,7 +75,12 @@ class Grid:
     shape: tuple[int, int] | None = None
 
     @classmethod
-    def regular(cls, bounds: tuple[float, float, float, float], step: float) -> Grid:
+    def regular(
+        cls,
+        bounds: tuple[float, float, float, float],
+        step: float,
+        max_locations: int | None = None,
+    ) -> Grid:
         """Locations every ``step`` m over ``bounds = (x_min, x_max, y_min, y_max)``.
 
         The first location is at ``(x_min, y_min)``; the last ones are the last
@@ -91,28 +92,48 @@ class Grid:
             Extent, m.
         step : float
             Spacing, m.
+        max_locations : int, optional
+            Most locations allocated; default
+            :data:`cliffmap.limits.MAX_LOCATIONS`.
+
+        Raises
+        ------
+        InputError
+            A bad step or bounds, or a grid of more than ``max_locations``
+            (checked before anything is allocated).
         """
         x_min, x_max, y_min, y_max = (float(b) for b in bounds)
         _check_step(step)
         if not np.all(np.isfinite([x_min, x_max, y_min, y_max])):
-            raise InputError(f"bounds must be finite, got {bounds}", column="bounds")
+            shown = ", ".join(f"{b:g}" for b in (x_min, x_max, y_min, y_max))
+            raise InputError(f"bounds must be finite, got {shown}", column="bounds")
         if not (x_max >= x_min and y_max >= y_min):
             raise InputError(f"bounds must be x_min,x_max,y_min,y_max with min <= max: {bounds}")
-        nx = int(np.floor((x_max - x_min) / step + 1e-9)) + 1
-        ny = int(np.floor((y_max - y_min) / step + 1e-9)) + 1
-        if nx * ny > MAX_LOCATIONS:
+        cap = limits.MAX_LOCATIONS if max_locations is None else max_locations
+        with np.errstate(over="ignore"):
+            sides = np.floor(np.array([x_max - x_min, y_max - y_min]) / step + 1e-9) + 1
+        if not np.prod(sides) <= cap:  # also an extent overflowing to inf
+            width, height = (f"{b - a:.4g}" for a, b in ((x_min, x_max), (y_min, y_max)))
             raise InputError(
-                f"a {nx} x {ny} grid has more than {MAX_LOCATIONS} locations; "
-                "use a larger step or smaller bounds",
+                f"a {width} m x {height} m grid at step {step:g} m has {np.prod(sides):.3g} "
+                f"locations, more than {cap:,}; give --bounds around the region wanted or a "
+                "larger --step (or raise --max-locations)",
                 column="step",
             )
+        nx, ny = (int(side) for side in sides)
         xs = x_min + step * np.arange(nx)
         ys = y_min + step * np.arange(ny)
         gx, gy = np.meshgrid(xs, ys)
         return cls(gx.ravel(), gy.ravel(), float(step), (ny, nx))
 
     @classmethod
-    def covering(cls, x: NDArray[np.float64], y: NDArray[np.float64], step: float) -> Grid:
+    def covering(
+        cls,
+        x: NDArray[np.float64],
+        y: NDArray[np.float64],
+        step: float,
+        max_locations: int | None = None,
+    ) -> Grid:
         """Regular grid on multiples of ``step`` covering the points ``(x, y)``.
 
         Parameters
@@ -121,6 +142,8 @@ class Grid:
             The points, m.
         step : float
             Spacing, m.
+        max_locations : int, optional
+            As in :meth:`regular`.
         """
         _check_step(step)
         bounds = (
@@ -129,7 +152,7 @@ class Grid:
             np.floor(y.min() / step) * step,
             np.ceil(y.max() / step) * step,
         )
-        return cls.regular(bounds, step)
+        return cls.regular(bounds, step, max_locations)
 
     @classmethod
     def points(cls, x: NDArray[np.float64], y: NDArray[np.float64]) -> Grid:
@@ -283,6 +306,9 @@ def _distinct_bins(loc: NDArray[np.int64], bins: NDArray[np.int64], n_loc: int) 
     if loc.size == 0:
         return np.zeros(n_loc)
     n_bins = int(bins.max()) + 1
+    if n_bins > np.iinfo(np.int64).max // max(n_loc, 1):  # the key would overflow: renumber
+        bins = np.unique(bins, return_inverse=True)[1].astype(np.int64)
+        n_bins = int(bins.max()) + 1
     key = np.sort(loc * n_bins + bins)
     first = np.concatenate([[True], key[1:] != key[:-1]])
     return np.bincount(key[first] // n_bins, minlength=n_loc).astype(float)
@@ -326,6 +352,11 @@ def motion_times(
             zeros = np.zeros(n_locations)
             return MotionTimes(zeros, zeros, 0.0)
         span = (float(time.min()), float(time.max()))
+    if not (span[1] - span[0]) / period < 2.0**62:
+        raise InputError(
+            f"{span[1] - span[0]:g} s at a period of {period:g} s are too many time steps",
+            column="period",
+        )
     if sensor == "fixed":
         bins = np.floor((time - span[0]) / period + 1e-9).astype(np.int64)
     else:  # each measurement is one period of observation, however its clock jitters

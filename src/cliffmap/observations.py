@@ -38,7 +38,9 @@ from cliffmap.circular import wrap_angle
 from cliffmap.errors import InputError
 
 __all__ = [
+    "ABSURD_POSITION",
     "ABSURD_SPEED",
+    "ABSURD_TIME",
     "COLUMNS",
     "EPOCH_START",
     "OPTIONAL_COLUMNS",
@@ -56,6 +58,12 @@ COLUMNS = ("time", "x", "y", "theta", "speed")
 #: Speeds above this (m/s) are refused by every reader as a unit mistake
 #: (mm/s read as m/s, say): nothing this library maps moves that fast.
 ABSURD_SPEED = 100.0
+
+#: Coordinates (m) and times (s) beyond these are refused by every reader as a
+#: unit or parsing mistake: a billion metres is 25 times around the Earth, and
+#: 10¹³ s is 300 000 years (Unix epoch times in ms, 1.7·10¹², are below it).
+ABSURD_POSITION = 1e9
+ABSURD_TIME = 1e13
 OPTIONAL_COLUMNS = ("track_id", "station_id")
 
 #: A session whose first time is at least this (s; 1973-03-03 as a Unix epoch
@@ -115,6 +123,13 @@ def validate(
         if row is not None:
             raise InputError("value is missing, not a number or infinite", path, row, name)
         out[name] = values
+    limits = [("time", ABSURD_TIME, "s"), ("x", ABSURD_POSITION, "m"), ("y", ABSURD_POSITION, "m")]
+    for name, limit, unit in limits:
+        values = out[name].to_numpy()
+        row = _first_bad(np.abs(values) > limit, frame)
+        if row is not None:
+            value = values[np.flatnonzero(np.abs(values) > limit)[0]]
+            raise InputError(f"{value:g} {unit} is beyond ±{limit:g} (wrong units?)", path, row, name)
     row = _first_bad(out["speed"].to_numpy() < 0, frame)
     if row is not None:
         raise InputError("negative speed", path, row, "speed")

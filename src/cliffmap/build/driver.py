@@ -220,6 +220,7 @@ def build_map(
     resume: bool = False,
     occupancy: OccupancyGrid | None = None,
     label: str = "fitting",
+    max_locations: int | None = None,
     **fit_params: Any,
 ) -> CliffMap:
     """Build a CLiFF-map from velocity observations.
@@ -264,6 +265,10 @@ def build_map(
         belongs only to the locations within ``radius`` that can see it, and
         locations in occupied cells are skipped (kept, with no mixture and
         the variable ``occupancy`` = 1; see :func:`~cliffmap.occupancy.mask_occupied`).
+    max_locations : int, optional
+        Most grid locations to allocate (default
+        :data:`cliffmap.limits.MAX_LOCATIONS`): a larger grid is refused
+        before any work.
     **fit_params
         Passed to :class:`~cliffmap.fit.SWGMM` (e.g. ``method="paper"``).
 
@@ -285,6 +290,7 @@ def build_map(
         period=period,
         fit_params=fit_params,
         occupancy=occupancy,
+        max_locations=max_locations,
     )
     tile = discretise(plan, obs)
     saved = None
@@ -386,6 +392,7 @@ def plan_for_table(
     period: float | None = None,
     fit_params: dict[str, Any] | None = None,
     occupancy: OccupancyGrid | None = None,
+    max_locations: int | None = None,
 ) -> Plan:
     """The :class:`~cliffmap.build.tiles.Plan` of a build of the validated table ``obs``.
 
@@ -398,7 +405,7 @@ def plan_for_table(
     ----------
     obs : pandas.DataFrame
         A validated observations table.
-    step, radius, bounds, locations, min_observations, sensor, period, occupancy
+    step, radius, bounds, locations, min_observations, sensor, period, occupancy, max_locations
         As in :func:`build_map`.
     fit_params : dict, optional
         :class:`~cliffmap.fit.SWGMM` parameters.
@@ -424,6 +431,7 @@ def plan_for_table(
         fit_params=fit_params or {},
         source_attrs=obs.attrs,
         occupancy=occupancy,
+        max_locations=max_locations,
     )
 
 
@@ -439,6 +447,7 @@ def plan_for_store(
     period: float | None = None,
     fit_params: dict[str, Any] | None = None,
     occupancy: OccupancyGrid | None = None,
+    max_locations: int | None = None,
 ) -> Plan:
     """The plan of a build of an observation store, from its metadata alone.
 
@@ -450,7 +459,7 @@ def plan_for_store(
     ----------
     store : ObservationStore
         The opened store.
-    step, radius, bounds, locations, min_observations, sensor, period, occupancy
+    step, radius, bounds, locations, min_observations, sensor, period, occupancy, max_locations
         As in :func:`build_map`.
     fit_params : dict, optional
         :class:`~cliffmap.fit.SWGMM` parameters.
@@ -474,6 +483,7 @@ def plan_for_store(
         fit_params=fit_params or {},
         source_attrs=store.attrs,
         occupancy=occupancy,
+        max_locations=max_locations,
     )
 
 

@@ -95,7 +95,7 @@ def build_from_files(
         Told what the readers left out (:func:`~cliffmap.io.inputs.read_inputs`).
     **options
         The plan's: ``step``, ``radius``, ``bounds``, ``locations``,
-        ``min_observations``, ``sensor``, ``occupancy``.
+        ``min_observations``, ``sensor``, ``occupancy``, ``max_locations``.
 
     Returns
     -------

@@ -131,6 +131,7 @@ def make_plan(
     fit_params: dict[str, Any],
     source_attrs: dict[str, Any],
     occupancy: OccupancyGrid | None = None,
+    max_locations: int | None = None,
 ) -> Plan:
     """The plan of a build from the observations' extent, time span and period.
 
@@ -147,7 +148,7 @@ def make_plan(
         First and last time of the recording, s.
     period : float
         Sensor period, s.
-    step, radius, bounds, locations, min_observations, sensor, occupancy
+    step, radius, bounds, locations, min_observations, sensor, occupancy, max_locations
         As in :func:`~cliffmap.build.driver.build_map`.
     fit_params : dict
         :class:`~cliffmap.fit.SWGMM` parameters.
@@ -161,9 +162,9 @@ def make_plan(
         locs = np.asarray(locations, dtype=float).reshape(-1, 2)
         grid = Grid.points(locs[:, 0], locs[:, 1])
     elif bounds is not None:
-        grid = Grid.regular(bounds, step)
+        grid = Grid.regular(bounds, step, max_locations)
     else:
-        grid = Grid.covering(np.asarray(extent[:2]), np.asarray(extent[2:]), step)
+        grid = Grid.covering(np.asarray(extent[:2]), np.asarray(extent[2:]), step, max_locations)
     attrs: dict[str, Any] = {
         "step": float(step) if locations is None else float("nan"),
         "radius": float(radius),

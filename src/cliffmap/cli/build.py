@@ -43,6 +43,13 @@ __all__ = ["build", "ingest", "update"]
 )
 @click.option("--bounds", default=None, help="Grid extent x_min,x_max,y_min,y_max [m].")
 @click.option(
+    "--max-locations",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Most grid locations to allocate; a larger grid is refused before any work "
+    "(default 2000000, or CLIFFMAP_MAX_LOCATIONS).",
+)
+@click.option(
     "--at-stations",
     is_flag=True,
     help="One location per measurement station (its mean position) instead of a grid.",
@@ -104,6 +111,7 @@ def build(
     step: float,
     radius: float,
     bounds: str | None,
+    max_locations: int | None,
     at_stations: bool,
     min_observations: int | None,
     method: str,
@@ -163,6 +171,7 @@ def build(
         step=step,
         radius=radius,
         bounds=parse_bounds(bounds),
+        max_locations=max_locations,
         locations="stations" if at_stations else None,
         min_observations=DEFAULT_MIN_OBSERVATIONS if min_observations is None else min_observations,
         sensor=sensor,

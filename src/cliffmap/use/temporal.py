@@ -110,7 +110,9 @@ class TimeOfDayMaps:
             raise InputError(f"window must be in (0, 86400] s, not {window}", column="window")
         obs = validate(observations)
         if bounds is None:
-            grid = Grid.covering(obs["x"].to_numpy(), obs["y"].to_numpy(), step)
+            grid = Grid.covering(
+                obs["x"].to_numpy(), obs["y"].to_numpy(), step, build_options.get("max_locations")
+            )
             bounds = (grid.x.min(), grid.x.max(), grid.y.min(), grid.y.max())
         period = build_options.pop("period", obs.attrs.get("period"))
         if period is None:

@@ -104,10 +104,10 @@ from xml.parsers import expat
 import numpy as np
 from numpy.typing import NDArray
 
-from cliffmap import __version__
+from cliffmap import __version__, limits
 from cliffmap.errors import MapFormatError
 from cliffmap.fileutil import atomic_path
-from cliffmap.grid import MAX_LOCATIONS, median_spacing
+from cliffmap.grid import median_spacing
 from cliffmap.io.maps.csv import (
     PQ_PAPER,
     PQ_RANGE_MESSAGE,
@@ -272,7 +272,8 @@ class GridLayout:
     cell : ndarray of int, shape (L,), or None
         ``row * columns + column`` of each of the map's locations, or None
         when two locations fall into one cell (the reader would overwrite
-        one with the other) or the grid has more than ``MAX_LOCATIONS``
+        one with the other) or the grid has more than
+        :data:`~cliffmap.limits.MAX_LOCATIONS`
         cells: the map is then written as it is.
     """
 
@@ -312,7 +313,7 @@ def grid_layout(x: NDArray[np.float64], y: NDArray[np.float64], step: float) -> 
     row = _round_half_away((y - y_min) / step).astype(np.int64)
     cell = row * columns + col
     distinct = np.unique(cell).size == cell.size
-    fits = columns * rows <= MAX_LOCATIONS
+    fits = columns * rows <= limits.MAX_LOCATIONS
     return GridLayout(columns, rows, x_min, y_min, step, cell if distinct and fits else None)
 
 
