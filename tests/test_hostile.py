@@ -8,12 +8,17 @@ traceback.
 
 from __future__ import annotations
 
+import errno
 import gzip
 import json
+import os
+import shutil
 
 import h5py
 import numpy as np
+import pandas as pd
 import pytest
+import xarray as xr
 from click.testing import CliRunner
 
 from cliffmap import build_map, datasets, limits, load
@@ -197,3 +202,55 @@ def test_store_metadata_missing_a_key_is_refused_on_opening(store, key):
     (store.path / METADATA).write_text(json.dumps(metadata))
     with pytest.raises(InputError, match=f"key '{key}' missing"):
         ObservationStore.open(store.path)
+
+
+def _obs(rng, n=2000):
+    frame = pd.DataFrame(
+        {
+            "time": np.sort(rng.uniform(0, 600, n)),
+            "x": rng.uniform(0, 6, n),
+            "y": rng.uniform(0, 4, n),
+            "theta": rng.uniform(0, 2 * np.pi, n),
+            "speed": np.abs(rng.normal(1.0, 0.2, n)),
+        }
+    )
+    frame.attrs.update(sensor="fixed", period=0.1)
+    return frame
+
+
+def test_a_tampered_checkpoint_tile_is_refused_by_resume(rng, tmp_path):
+    obs = _obs(rng)
+    build_map(obs, step=1.0, radius=1.0, checkpoint=tmp_path / "ck")
+    tile = sorted((tmp_path / "ck").glob("tile-*.npz"))[0]
+    with np.load(tile, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    assert arrays["means"].size
+    arrays["means"][0, 1] += 0.25  # a plausible speed, not the fitted one
+    with tile.open("wb") as handle:
+        np.savez(handle, allow_pickle=False, **arrays)
+    with pytest.raises(InputError, match=f"{tile.name}: this checkpoint tile does not match"):
+        build_map(obs, step=1.0, radius=1.0, checkpoint=tmp_path / "ck", resume=True)
+
+
+def test_a_full_disk_during_save_is_one_line_and_keeps_the_earlier_map(
+    tmp_path, runner, monkeypatch
+):
+    from cliffmap.io.maps import netcdf
+
+    small = tmp_path / "obs.csv"
+    small.write_text("".join(f"{1351038020 + k},7,{k * 0.1:.1f},1.0,1.0,0.5\n" for k in range(30)))
+    out = tmp_path / "map.nc"
+    out.write_bytes(b"the earlier map")
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(xr.Dataset, "dump_to_store", full)
+    args = ["build", str(small), "--format", "atc", "-q", "-o", str(out)]
+    one_line_error(runner.invoke(cli, args), "map.nc: cannot write the file (No space left")
+    assert out.read_bytes() == b"the earlier map"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.nc", "obs.csv"]
+    monkeypatch.undo()
+    monkeypatch.setattr(netcdf.shutil, "disk_usage", lambda _: shutil._ntuple_diskusage(1, 1, 0))
+    one_line_error(runner.invoke(cli, args), "map.nc: cannot write the file (no space left")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.nc", "obs.csv"]

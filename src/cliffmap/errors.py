@@ -9,7 +9,7 @@ so that callers can catch it.
 
 from __future__ import annotations
 
-__all__ = ["ConvergenceWarning", "InputError", "MapFormatError"]
+__all__ = ["ConvergenceWarning", "InputError", "MapFormatError", "reason"]
 
 
 class InputError(ValueError):
@@ -66,6 +66,21 @@ class MapFormatError(InputError):
     column : str, optional
         Field or column name.
     """
+
+
+def reason(exc: BaseException) -> str:
+    """What a library's exception says, on one line: ``"KeyError: 'op'"``.
+
+    For the message of an :class:`InputError` translating an error raised
+    inside a library (a corrupt file's many exception types).
+
+    Parameters
+    ----------
+    exc : BaseException
+        The exception.
+    """
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 class ConvergenceWarning(UserWarning):

@@ -24,7 +24,8 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
     :func:`os.replace` is atomic on POSIX and Windows: readers see either the
     previous file or the complete new one.  On any exception (including
     ``KeyboardInterrupt``) the temporary file is removed and ``target`` is
-    left untouched.
+    left untouched; an :class:`OSError` of the writing (a full disk, say) is
+    raised as :class:`~cliffmap.errors.InputError` naming ``target``.
 
     Parameters
     ----------
@@ -56,6 +57,8 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; give it normal permissions
         os.replace(tmp, target)
+    except OSError as exc:
+        raise InputError(f"cannot write the file ({exc.strerror or exc})", target) from None
     finally:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()

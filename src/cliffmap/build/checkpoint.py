@@ -9,8 +9,10 @@ The folder holds ``manifest.json`` (the format, and a fingerprint of
 everything the fits depend on: the samples of every location, the fit
 parameters and the tiling) and ``tile-NNNNNN.npz`` files of plain numeric
 arrays, read with ``allow_pickle=False``: nothing in a checkpoint can run
-code.  A checkpoint of a different build is refused rather than mixed in;
-an unreadable tile file is fitted again.
+code.  Each tile file carries the SHA-256 digest of its arrays, its tile
+number and the build's fingerprint: a tile edited afterwards (or copied from
+another build) is refused, not used.  A checkpoint of a different build is
+refused rather than mixed in; an unreadable tile file is fitted again.
 """
 
 from __future__ import annotations
@@ -100,6 +102,7 @@ class Checkpoint:
 
     def __init__(self, directory: Path, key: str, *, resume: bool) -> None:
         self.directory = Path(directory)
+        self.key = key
         manifest = self.directory / "manifest.json"
         if resume and manifest.is_file():
             try:
@@ -121,6 +124,14 @@ class Checkpoint:
     def _path(self, tile: int) -> Path:
         return self.directory / f"tile-{tile:06d}.npz"
 
+    def _digest(self, tile: int, arrays: Sequence[NDArray[Any]]) -> str:
+        """SHA-256 of a tile's arrays (dtype, shape, bytes), its number and the build's key."""
+        digest = hashlib.sha256(f"{self.key};tile={tile}".encode())
+        for array in arrays:
+            digest.update(f"{array.dtype.str}{array.shape}".encode())
+            digest.update(np.ascontiguousarray(array).tobytes())
+        return digest.hexdigest()
+
     def load(self, tile: int, size: int) -> list[Mixture] | None:
         """The fitted mixtures of ``tile`` (``size`` locations), or None if not done.
 
@@ -130,12 +141,25 @@ class Checkpoint:
             Tile number.
         size : int
             Its number of locations (a file of another size is not used).
+
+        Raises
+        ------
+        InputError
+            The tile's arrays do not match the digest it carries.
         """
         try:
             with self._path(tile).open("rb") as handle, np.load(handle, allow_pickle=False) as data:
-                counts, w, mu, cov = (data[k] for k in ("counts", "weights", "means", "covs"))
+                arrays = [data[k] for k in ("counts", "weights", "means", "covs")]
+                digest = str(data["digest"]) if "digest" in data else ""
         except Exception:  # any damage (truncated zip, empty file, not an npz): fit it again
             return None
+        if digest != self._digest(tile, arrays):
+            raise InputError(
+                "this checkpoint tile does not match its digest (edited, or of another build); "
+                "rerun without --resume to start afresh",
+                self._path(tile),
+            )
+        counts, w, mu, cov = arrays
         shapes_ok = (
             counts.shape == (size,)
             and bool(np.all(counts >= 0))
@@ -160,14 +184,15 @@ class Checkpoint:
         mixtures : sequence of (weights, means, covariances)
             One per fitted location of the tile.
         """
+        arrays = {
+            "counts": np.array([m[0].size for m in mixtures], dtype=np.int64),
+            "weights": np.concatenate([m[0] for m in mixtures] or [np.empty(0)]),
+            "means": np.concatenate([m[1] for m in mixtures] or [np.empty((0, 2))]),
+            "covs": np.concatenate([m[2] for m in mixtures] or [np.empty((0, 2, 2))]),
+        }
+        digest = np.array(self._digest(tile, list(arrays.values())))
         with atomic_path(self._path(tile)) as tmp, tmp.open("wb") as handle:
-            np.savez(
-                handle,
-                counts=np.array([m[0].size for m in mixtures], dtype=np.int64),
-                weights=np.concatenate([m[0] for m in mixtures] or [np.empty(0)]),
-                means=np.concatenate([m[1] for m in mixtures] or [np.empty((0, 2))]),
-                covs=np.concatenate([m[2] for m in mixtures] or [np.empty((0, 2, 2))]),
-            )
+            np.savez(handle, allow_pickle=False, digest=digest, **arrays)
 
     def remove(self) -> None:
         """Delete the folder (after the map is safely written)."""

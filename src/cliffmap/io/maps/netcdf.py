@@ -21,6 +21,7 @@ these attributes load as before (nothing here is required on reading).
 from __future__ import annotations
 
 import os
+import shutil
 import threading
 import warnings
 from pathlib import Path
@@ -31,7 +32,7 @@ import xarray as xr
 from xarray.backends import H5NetCDFStore
 
 from cliffmap import limits
-from cliffmap.errors import MapFormatError
+from cliffmap.errors import InputError, MapFormatError, reason
 from cliffmap.fileutil import atomic_path
 from cliffmap.grid import Grid
 
@@ -317,10 +318,22 @@ def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
     # through the store rather than ``to_netcdf``, which imports dask.distributed
     # (~0.4 s) only to look for a scheduler's lock; the values are computed first
     dataset = dataset.compute()
+    # HDF5 may crash the process when a write fails (ENOSPC): room is checked first
+    directory = target.parent if str(target.parent) else Path(".")
+    needed = int(dataset.nbytes * 1.1) + 2**20  # arrays uncompressed, headers, attributes
+    free = shutil.disk_usage(directory).free
+    if free < needed:
+        raise InputError(
+            f"cannot write the file (no space left: the map needs up to "
+            f"{limits.mebibytes(needed)}, {limits.mebibytes(free)} free)",
+            target,
+        )
     with atomic_path(target) as tmp:
         store = H5NetCDFStore.open(tmp, mode="w", lock=threading.Lock())
         try:
             dataset.dump_to_store(store, encoding=encoding)
+        except RuntimeError as exc:  # h5py's failed write
+            raise InputError(f"cannot write the file ({reason(exc)})", target) from None
         finally:
             store.close()
     return target

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from cliffmap.errors import InputError
+from cliffmap.errors import InputError, reason
 from cliffmap.io.observations._common import PEDESTRIAN_MAX_SPEED, choice, finish, positive
 from cliffmap.observations import estimate_period, from_velocity_components, velocities_from_tracks
 
@@ -233,8 +233,6 @@ def _messages(path: Path, topics: list[str] | None) -> tuple[list[list[Any]], se
 
     Also returns the message types read.
     """
-    from rosbags.highlevel import AnyReaderError
-
     rows: list[list[Any]] = []
     try:
         with _open(path) as reader:
@@ -245,9 +243,9 @@ def _messages(path: Path, topics: list[str] | None) -> tuple[list[list[Any]], se
             ):
                 try:
                     msg = reader.deserialize(raw, connection.msgtype)
-                except AnyReaderError as exc:
+                except Exception as exc:  # a corrupt message: rosbags raises many types
                     raise InputError(
-                        f"cannot decode this {connection.msgtype} message ({exc})",
+                        f"cannot decode this {connection.msgtype} message ({reason(exc)})",
                         path,
                         number,
                         connection.topic,
@@ -256,8 +254,10 @@ def _messages(path: Path, topics: list[str] | None) -> tuple[list[list[Any]], se
                     stamp = header.stamp.sec * 10**9 + header.stamp.nanosec
                     frame = header.frame_id.lstrip("/")
                     rows.append([number, connection.topic, bag_time, stamp, frame, name, *values])
-    except AnyReaderError as exc:
-        raise InputError(f"not a readable ROS bag ({exc})", path) from None
+    except InputError:
+        raise
+    except Exception as exc:  # a corrupt bag: AssertionError, KeyError, UnicodeDecodeError, ...
+        raise InputError(f"not a readable ROS bag ({reason(exc)})", path) from None
     return rows, kinds
 
 
