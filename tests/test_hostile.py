@@ -249,8 +249,10 @@ def test_a_full_disk_during_save_is_one_line_and_keeps_the_earlier_map(
     args = ["build", str(small), "--format", "atc", "-q", "-o", str(out)]
     one_line_error(runner.invoke(cli, args), "map.nc: cannot write the file (No space left")
     assert out.read_bytes() == b"the earlier map"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.nc", "obs.csv"]
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == [".map.nc.checkpoint", "map.nc", "obs.csv"]  # the fits kept for --resume
     monkeypatch.undo()
     monkeypatch.setattr(netcdf.shutil, "disk_usage", lambda _: shutil._ntuple_diskusage(1, 1, 0))
     one_line_error(runner.invoke(cli, args), "map.nc: cannot write the file (no space left")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.nc", "obs.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == left
+    assert out.read_bytes() == b"the earlier map"
