@@ -256,3 +256,29 @@ def test_a_full_disk_during_save_is_one_line_and_keeps_the_earlier_map(
     one_line_error(runner.invoke(cli, args), "map.nc: cannot write the file (no space left")
     assert sorted(p.name for p in tmp_path.iterdir()) == left
     assert out.read_bytes() == b"the earlier map"
+
+
+# ------------------------------------------------ 7. environment and services
+def test_kernels_compile_where_the_package_folder_is_not_writable(monkeypatch, capsys):
+    """Numba finds no cache locator (a read-only install): a temporary-folder cache, said once."""
+    import numba
+    from numba.core import caching
+
+    from cliffmap.fit import _jit
+
+    monkeypatch.setattr(caching.CacheImpl, "_locator_classes", [caching.UserProvidedCacheLocator])
+    monkeypatch.setattr(numba.config, "CACHE_DIR", "")
+    monkeypatch.setattr(_jit, "_said", [])
+    with pytest.raises(RuntimeError, match="no locator available"):
+        numba.njit(cache=True)(lambda a: a + 1)
+    first = _jit.njit()(lambda a: a + 1)
+    second = _jit.njit(parallel=False)(lambda a: a * 2)
+    assert (first(1), second(2)) == (2, 4)
+    said = capsys.readouterr().err.splitlines()
+    assert len(said) == 1
+    assert said[0].startswith("cliffmap: note: the package folder is not writable")
+    monkeypatch.setattr(_jit, "_fallback_folder", lambda: None)
+    monkeypatch.setattr(numba.config, "CACHE_DIR", "")
+    monkeypatch.setattr(_jit, "_said", [])
+    assert _jit.njit()(lambda a: a - 1)(1) == 0
+    assert "compiled again in every process" in capsys.readouterr().err

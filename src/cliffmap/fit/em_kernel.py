@@ -62,6 +62,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from cliffmap.fit._jit import njit
+
 __all__ = ["em_segments"]
 
 _TWO_PI = 2.0 * math.pi
@@ -71,7 +73,7 @@ _TWO_PI = 2.0 * math.pi
 _NEGLIGIBLE = -40.0
 
 
-@numba.njit(cache=True)
+@njit()
 def _winding(variance: float, z: float, max_winding: int) -> int:
     """:func:`cliffmap.swgmm.winding_range` of one σθ² (scalar)."""
     sigma = math.sqrt(max(variance, 0.0))
@@ -80,7 +82,7 @@ def _winding(variance: float, z: float, max_winding: int) -> int:
     return min(max(math.ceil((z * sigma / math.pi - 1.0) / 2.0), 0), max_winding)
 
 
-@numba.njit(cache=True, fastmath={"contract", "nsz", "arcp"})
+@njit(fastmath={"contract", "nsz", "arcp"})
 def _em_one(
     theta: NDArray,
     rho: NDArray,
@@ -284,7 +286,7 @@ def _em_one(
     return ll, size, iteration
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def em_segments(
     theta: NDArray,
     rho: NDArray,

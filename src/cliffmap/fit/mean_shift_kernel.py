@@ -20,24 +20,26 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from cliffmap.fit._jit import njit
+
 __all__ = ["climb"]
 
 _TWO_PI = 2.0 * math.pi
 
 
-@numba.njit(cache=True)
+@njit()
 def _wrap(theta: float) -> float:
     wrapped = theta - _TWO_PI * math.floor(theta / _TWO_PI)
     return 0.0 if wrapped >= _TWO_PI else wrapped
 
 
-@numba.njit(cache=True)
+@njit()
 def _cyclic(i: int, n: int) -> int:
     """``i mod n`` for ``0 <= i < 2n`` (θ in ``[0, 2π)``), without an integer division."""
     return i - n if i >= n else i
 
 
-@numba.njit(cache=True)
+@njit()
 def _read(fields: NDArray, offset: int, grid: NDArray, theta: float, rho: float, out: NDArray):
     """Bilinear interpolation of the first ``out.size`` fields at a point (``_interpolate``)."""
     n_theta, cell_theta, rho0, n_rho, cell_rho = (
@@ -63,7 +65,7 @@ def _read(fields: NDArray, offset: int, grid: NDArray, theta: float, rho: float,
         )
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def climb(
     fields: NDArray,
     offset: NDArray,
@@ -111,7 +113,7 @@ def climb(
     return density
 
 
-@numba.njit(cache=True)
+@njit()
 def _gaussian_weights(sigma: float) -> NDArray:
     """Normalised taps :math:`e^{-x^2/2\\sigma^2}`, ``x = -r..r``, ``r = int(5σ + 0.5)``.
 
@@ -124,7 +126,7 @@ def _gaussian_weights(sigma: float) -> NDArray:
     return taps / taps.sum()
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def kernel_sums(
     theta: NDArray,
     rho: NDArray,
@@ -197,14 +199,14 @@ def kernel_sums(
     return fields
 
 
-@numba.njit(cache=True)
+@njit()
 def _angle_difference(a: float, b: float) -> float:
     """``a - b`` wrapped to ``[-π, π)`` (:func:`cliffmap.circular.angle_difference`)."""
     d = a - b + math.pi
     return d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def merge_windows(
     s_theta: NDArray,
     s_rho: NDArray,

@@ -22,6 +22,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from cliffmap.fit._jit import njit
 from cliffmap.fit.em_kernel import _winding
 
 __all__ = ["ridgeline_unimodal_pairs"]
@@ -29,7 +30,7 @@ __all__ = ["ridgeline_unimodal_pairs"]
 _TWO_PI = 2.0 * math.pi
 
 
-@numba.njit(cache=True)
+@njit()
 def _log_density(theta, rho, log_w, means, a, b, c, norm, n_wind):
     """Log-density of the pair's mixture at one point (a logsumexp over j and k)."""
     terms = np.empty((2, 2 * n_wind + 1))
@@ -52,7 +53,7 @@ def _log_density(theta, rho, log_w, means, a, b, c, norm, n_wind):
     return math.log(total) + peak
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def ridgeline_unimodal_pairs(
     weights: NDArray, means: NDArray, covariances: NDArray, n_alpha: int, z: float, max_winding: int
 ) -> NDArray:
