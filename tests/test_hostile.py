@@ -13,6 +13,8 @@ import gzip
 import json
 import os
 import shutil
+import socket
+import threading
 
 import h5py
 import numpy as np
@@ -282,3 +284,34 @@ def test_kernels_compile_where_the_package_folder_is_not_writable(monkeypatch, c
     monkeypatch.setattr(_jit, "_said", [])
     assert _jit.njit()(lambda a: a - 1)(1) == 0
     assert "compiled again in every process" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("address", "said"),
+    [
+        ("localhost", "with a port"),
+        ("tcp://10.0.0.1", "with a port"),
+        ("http://localhost:8787", "http:// is not a Dask protocol"),
+        ("localhost:99999", "with a port"),
+    ],
+)
+def test_a_bad_scheduler_address_is_refused_before_reading_inputs(tmp_path, runner, address, said):
+    args = ["build", str(tmp_path / "absent.csv"), "--scheduler", address, "-o", "m.nc"]
+    one_line_error(runner.invoke(cli, args), said)
+
+
+def test_a_scheduler_answering_garbage_is_one_line(tmp_path, runner):
+    pytest.importorskip("distributed")
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+
+    def answer():
+        connection, _ = server.accept()
+        with connection:
+            connection.sendall(b"\xff" * 64 + b"HTTP/1.1 200 OK\r\n\r\n" * 10)
+
+    threading.Thread(target=answer, daemon=True).start()
+    atc = _atc(tmp_path / "a.csv", [(1351038020 + k, 1, k * 0.1, 1.0) for k in range(20)])
+    args = ["build", str(atc), "--format", "atc", "-q", "--scheduler", f"127.0.0.1:{port}"]
+    one_line_error(runner.invoke(cli, [*args, "-o", str(tmp_path / "m.nc")]), "cannot reach")
+    server.close()

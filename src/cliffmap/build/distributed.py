@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cliffmap.build.tiles import Plan, Source, Tile
-from cliffmap.errors import InputError
+from cliffmap.errors import InputError, reason
 
 __all__ = ["client_for", "run_tiles"]
 
@@ -53,6 +53,40 @@ def run_tiles(
         yield future.result()
 
 
+#: Seconds to connect to a scheduler and hear its handshake.
+CONNECT_TIMEOUT = 10
+
+_PROTOCOLS = ("tcp", "tls", "ucx", "inproc")
+
+
+def scheduler_address(text: str) -> str:
+    """A Dask scheduler address, ``[tcp://]host:port``, checked before connecting.
+
+    Parameters
+    ----------
+    text : str
+        The address given (``--scheduler``).
+
+    Raises
+    ------
+    InputError
+        A web address (the dashboard's), no port, or a port out of range.
+    """
+    protocol, sep, rest = text.partition("://")
+    if not sep:
+        protocol, rest = "tcp", text
+    if protocol not in _PROTOCOLS:
+        hint = " (the dashboard's? the scheduler's is tcp://host:8786)" if "http" in protocol else ""
+        raise InputError(
+            f"--scheduler must be [tcp://]host:port, not {text!r}: "
+            f"{protocol}:// is not a Dask protocol{hint}"
+        )
+    host, colon, port = rest.rpartition(":")
+    if protocol != "inproc" and not (colon and host and port.isdigit() and 0 < int(port) < 65536):
+        raise InputError(f"--scheduler must be [tcp://]host:port with a port, not {text!r}")
+    return f"{protocol}://{rest}"
+
+
 @contextlib.contextmanager
 def client_for(scheduler: str | None = None, workers: int = 1) -> Iterator[Any]:
     """A Dask client: of the cluster at ``scheduler``, else of a new local cluster.
@@ -82,10 +116,11 @@ def client_for(scheduler: str | None = None, workers: int = 1) -> Iterator[Any]:
         raise InputError("--dask and --scheduler need Dask: pip install 'cliffmap[dask]'") from None
 
     if scheduler is not None:
+        address = scheduler_address(scheduler)
         try:
-            client = Client(scheduler, timeout="10s")
-        except (OSError, TimeoutError) as exc:
-            raise InputError(f"cannot reach the Dask scheduler {scheduler} ({exc})") from None
+            client = Client(address, timeout=f"{CONNECT_TIMEOUT}s")
+        except Exception as exc:  # refused, timed out, or an answer that is not Dask's
+            raise InputError(f"cannot reach the Dask scheduler {scheduler} ({reason(exc)})") from None
         with client:
             yield client
         return

@@ -106,6 +106,10 @@ def build_from_files(
     explicit, given = explicit or {}, dict(_DEFAULT_READING if given is None else given)
     if window is not None and resume:
         raise InputError("--resume does not apply to --window builds (they keep no checkpoint)")
+    if scheduler is not None:
+        from cliffmap.build.distributed import scheduler_address
+
+        scheduler_address(scheduler)  # a bad address fails before the inputs are read
     run = {"jobs": jobs, "progress": progress, "tile": tile, "dask": dask, "scheduler": scheduler}
     if is_tiled(inputs, dask=dask, scheduler=scheduler, tile=tile):
         if resume or window is not None:
