@@ -11,6 +11,9 @@ from __future__ import annotations
 import errno
 import gzip
 import json
+import resource
+import subprocess
+import sys
 import os
 import shutil
 import socket
@@ -315,3 +318,107 @@ def test_a_scheduler_answering_garbage_is_one_line(tmp_path, runner):
     args = ["build", str(atc), "--format", "atc", "-q", "--scheduler", f"127.0.0.1:{port}"]
     one_line_error(runner.invoke(cli, [*args, "-o", str(tmp_path / "m.nc")]), "cannot reach")
     server.close()
+
+
+# ------------------------------------------------ the contract, fuzzed
+_TOKENS = [b"nan", b"inf", b"-1e308", b"1e19", b"\x00", b"\xff\xfe", b",", b"\n", b"\r", b"<", b"-"]
+
+
+def _mutants(data, seed, count):
+    """``count`` seeded mutations of ``data``: flipped bytes, tokens, cuts, repeats."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        out = bytearray(data)
+        for _ in range(int(rng.integers(1, 4))):
+            at = int(rng.integers(0, max(len(out), 1)))
+            kind = int(rng.integers(0, 5))
+            if kind == 0:
+                out[at : at + 1] = bytes([int(rng.integers(0, 256))])
+            elif kind == 1:
+                out[at:at] = _TOKENS[int(rng.integers(0, len(_TOKENS)))]
+            elif kind == 2:
+                del out[at:]
+            elif kind == 3:
+                del out[at : at + int(rng.integers(1, 40))]
+            else:
+                out[at:at] = out[at : at + int(rng.integers(1, 200))] * 3
+        yield bytes(out)
+
+
+def _head(path, lines=60):
+    with open(path, "rb") as f:
+        return b"".join(f.readline() for _ in range(lines))
+
+
+_SAMPLES = {  # format: (folder file, lines kept)
+    "atc": ("atc-20121024-1hz/split_data_random/atc-1024-10_test.csv", 60),
+    "thor": ("thor-cliff-lhmp/trajectories/thor1_exp-1-run-2.csv", 60),
+    "thor-magni": ("thor-magni-sc1/A.csv", 60),
+    "eth-ucy": ("eth-ucy/ETH/seq_eth/obsmat.txt", 60),
+    "station": ("wind-wada2010/air.csv", 60),
+    "edinburgh": ("edinburgh-forum/tracks.25Aug.txt", 30),
+}
+
+
+def _contract(call, path):
+    """``call()`` succeeds or raises an InputError whose one line names ``path``."""
+    try:
+        call()
+    except InputError as exc:
+        assert str(exc).startswith(str(path)), str(exc)
+        assert "\n" not in str(exc), str(exc)
+
+
+@pytest.mark.parametrize("fmt", sorted(_SAMPLES))
+def test_fuzzed_observation_files_succeed_or_name_the_file(tmp_path, fmt):
+    from conftest import data_path
+
+    folder_file, lines = _SAMPLES[fmt]
+    sample = _head(data_path(*folder_file.split("/")), lines)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for k, mutant in enumerate(_mutants(sample, seed=sum(fmt.encode()), count=25)):
+        path = tmp_path / f"mutant{k}.txt"
+        path.write_bytes(mutant)
+        _contract(lambda: read(path, format=fmt), path)
+        _contract(lambda: read(path), path)
+    grown_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    assert grown_kib < 512 * 1024
+
+
+@pytest.mark.parametrize(
+    "reference",
+    ["thor-cliff-lhmp/reference_cliffmaps/thor1_cliff.csv", "xml"],
+)
+def test_fuzzed_map_files_succeed_or_name_the_file(tmp_path, reference):
+    from conftest import data_path
+
+    from cliffmap.io.maps.dispatch import read_map
+    from cliffmap.io.maps.xml import write_xml
+
+    if reference == "xml":
+        built = build_map(read(datasets.example_path()).iloc[:3000], step=2.0, radius=2.0)
+        sample, suffix = write_xml(built, tmp_path / "map.xml").read_bytes(), ".xml"
+    else:
+        sample, suffix = _head(data_path(*reference.split("/")), 80), ".csv"
+    for k, mutant in enumerate(_mutants(sample, seed=7, count=25)):
+        path = tmp_path / f"mutant{k}{suffix}"
+        path.write_bytes(mutant)
+        _contract(lambda: read_map(path), path)
+
+
+@pytest.mark.slow
+def test_fuzzed_netcdf_maps_through_the_command_line(tmp_path):
+    """HDF5 may crash on a corrupt file: each mutant in its own process, the contract on exit."""
+    built = build_map(read(datasets.example_path()).iloc[:3000], step=2.0, radius=2.0)
+    built.save(tmp_path / "map.nc")
+    sample = (tmp_path / "map.nc").read_bytes()
+    for k, mutant in enumerate(_mutants(sample, seed=3, count=8)):
+        path = tmp_path / f"mutant{k}.nc"
+        path.write_bytes(mutant)
+        done = subprocess.run(
+            [sys.executable, "-m", "cliffmap", "info", str(path)], capture_output=True, text=True
+        )
+        assert done.returncode in (0, 2), done.stderr
+        if done.returncode == 2:
+            lines = done.stderr.strip().splitlines()
+            assert len(lines) == 1 and str(path) in lines[0], done.stderr
