@@ -114,7 +114,7 @@ def test_save_replaces_atomically_and_leaves_no_temporary(rng, tmp_path, monkeyp
         raise RuntimeError("disk full")
 
     monkeypatch.setattr(type(m.dataset), "dump_to_store", broken)
-    with pytest.raises(RuntimeError):
+    with pytest.raises(InputError, match="map.nc: cannot write the file .*disk full"):
         m.save(target)
     assert target.read_bytes() == b"previous map"
     assert [p.name for p in tmp_path.iterdir()] == ["map.nc"]

@@ -518,7 +518,7 @@ def test_failing_csv_write_leaves_old_file(sample_map, tmp_path, monkeypatch):
         return "partial,row\n"
 
     monkeypatch.setattr(map_csv, "_format_row", fail_on_third)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(InputError, match=r"cannot write the file \(disk full\)"):
         write_csv(sample_map, target)
     assert target.read_text() == "old content\n"
     assert not _leftovers(tmp_path, "map.csv")
@@ -532,7 +532,7 @@ def test_failing_xml_write_leaves_old_file(sample_map, tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(map_xml.ET.ElementTree, "write", broken_write)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(InputError, match=r"cannot write the file \(disk full\)"):
         write_xml(sample_map, target)
     assert target.read_text() == "<old/>"
     assert not _leftovers(tmp_path, "map.xml")
