@@ -66,7 +66,7 @@ def test_two_speeds_along_one_line(rng):
     tracks += [_track(rng, (0, 5), 0.0, 1.6, n=120, track_id=100 + k) for k in range(10)]
     m = build_map(_observations(tracks), step=1.0, radius=0.5, bounds=(0, 10, 4, 6))
     middle = int(np.flatnonzero((m.x == 5) & (m.y == 5))[0])
-    weights, means, covariances = m.mixture(middle)
+    _, means, covariances = m.mixture(middle)
     assert undirected(covariances).tolist() == [False, False, True]  # two flows, the background
     np.testing.assert_allclose(np.sort(means[:2, 1]), [0.6, 1.6], atol=0.05)
     np.testing.assert_allclose(angle_difference(means[:2, 0], 0.0), 0.0, atol=0.05)
@@ -115,7 +115,7 @@ def test_save_replaces_atomically_and_leaves_no_temporary(rng, tmp_path, monkeyp
         raise RuntimeError("disk full")
 
     monkeypatch.setattr(type(m.dataset), "dump_to_store", broken)
-    with pytest.raises(RuntimeError):
+    with pytest.raises(InputError, match="map.nc: cannot write the file .*disk full"):
         m.save(target)
     assert target.read_bytes() == b"previous map"
     assert [p.name for p in tmp_path.iterdir()] == ["map.nc"]

@@ -33,6 +33,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from cliffmap.fit._jit import njit
 from cliffmap.fit.em_kernel import winding_count
 
 __all__ = ["merge_segments"]
@@ -41,14 +42,14 @@ _TWO_PI = 2.0 * math.pi
 _LOG_TWO_PI = math.log(_TWO_PI)
 
 
-@numba.njit(cache=True)
+@njit()
 def _wrapped(d: float) -> float:
     """``d`` wrapped to ``[-π, π)``."""
     d += math.pi
     return d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
 
 
-@numba.njit(cache=True, fastmath={"contract", "nsz", "arcp"})
+@njit(fastmath={"contract", "nsz", "arcp"})
 def _log_terms(
     theta: NDArray,
     rho: NDArray,
@@ -83,7 +84,7 @@ def _log_terms(
         out[i] = norm + peak + math.log(total)
 
 
-@numba.njit(cache=True)
+@njit()
 def _union(w: NDArray, mu: NDArray, cov: NDArray, a: int, b: int) -> tuple:
     """Moment-matched union of components ``a`` and ``b`` (weight, mean, covariance)."""
     wa, wb = w[a], w[b]
@@ -106,7 +107,7 @@ def _union(w: NDArray, mu: NDArray, cov: NDArray, a: int, b: int) -> tuple:
     return total, mean, out
 
 
-@numba.njit(cache=True)
+@njit()
 def _closest_pairs(mu: NDArray, cov: NDArray, size: int, count: int) -> NDArray:
     """The ``count`` closest pairs ``(a, b)``, ``a < b``, closest first, ties in pair order."""
     n_pairs = size * (size - 1) // 2
@@ -128,7 +129,7 @@ def _closest_pairs(mu: NDArray, cov: NDArray, size: int, count: int) -> NDArray:
     return pairs[order[: min(count, n_pairs)]]
 
 
-@numba.njit(cache=True, fastmath={"contract", "nsz", "arcp"})
+@njit(fastmath={"contract", "nsz", "arcp"})
 def _merge_one(
     theta: NDArray,
     rho: NDArray,
@@ -204,7 +205,7 @@ def _merge_one(
     return size, merged
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def merge_segments(
     theta: NDArray,
     rho: NDArray,

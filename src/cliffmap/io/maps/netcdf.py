@@ -21,6 +21,7 @@ these attributes load as before (nothing here is required on reading).
 from __future__ import annotations
 
 import os
+import shutil
 import threading
 import warnings
 from pathlib import Path
@@ -30,7 +31,8 @@ import numpy as np
 import xarray as xr
 from xarray.backends import H5NetCDFStore
 
-from cliffmap.errors import MapFormatError
+from cliffmap import limits
+from cliffmap.errors import InputError, MapFormatError, reason
 from cliffmap.fileutil import atomic_path
 from cliffmap.grid import Grid
 
@@ -316,10 +318,22 @@ def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
     # through the store rather than ``to_netcdf``, which imports dask.distributed
     # (~0.4 s) only to look for a scheduler's lock; the values are computed first
     dataset = dataset.compute()
+    # HDF5 may crash the process when a write fails (ENOSPC): room is checked first
+    directory = target.parent if str(target.parent) else Path(".")
+    needed = int(dataset.nbytes * 1.1) + 2**20  # arrays uncompressed, headers, attributes
+    free = shutil.disk_usage(directory).free
+    if free < needed:
+        raise InputError(
+            f"cannot write the file (no space left: the map needs up to "
+            f"{limits.mebibytes(needed)}, {limits.mebibytes(free)} free)",
+            target,
+        )
     with atomic_path(target) as tmp:
         store = H5NetCDFStore.open(tmp, mode="w", lock=threading.Lock())
         try:
             dataset.dump_to_store(store, encoding=encoding)
+        except RuntimeError as exc:  # h5py's failed write
+            raise InputError(f"cannot write the file ({reason(exc)})", target) from None
         finally:
             store.close()
     return target
@@ -338,13 +352,38 @@ def read_netcdf(path: Path) -> xr.Dataset:
     if not path.is_file():
         raise MapFormatError("no such map file", path)
     try:
-        with xr.open_dataset(path, engine="h5netcdf") as opened:
+        declared = _declared_bytes(path)
+        if declared > limits.MAX_MAP_BYTES:
+            raise MapFormatError(
+                f"its arrays would take {limits.mebibytes(declared)}, more than a map may "
+                f"declare ({limits.mebibytes(limits.MAX_MAP_BYTES)}; CLIFFMAP_MAX_MAP_MB)",
+                path,
+            )
+        with xr.open_dataset(path, engine="h5netcdf", phony_dims="access") as opened:
             loaded = opened.load()
+    except MapFormatError:
+        raise
     except Exception as exc:  # h5py/h5netcdf raise many types on corrupt files
         raise MapFormatError(
             f"not a readable netCDF map ({type(exc).__name__}: {exc})", path
         ) from None
     return strip_cf_attributes(loaded)
+
+
+def _declared_bytes(path: Path) -> int:
+    """Bytes the arrays of an HDF5 file declare: read from its headers, no array read."""
+    import h5py
+
+    total = 0
+
+    def add(_: str, item: object) -> None:
+        nonlocal total
+        if isinstance(item, h5py.Dataset):
+            total += int(item.size or 0) * item.dtype.itemsize
+
+    with h5py.File(path, "r") as opened:
+        opened.visititems(add)
+    return total
 
 
 _VARIABLES: dict[str, tuple[str, ...]] = {
