@@ -42,11 +42,13 @@ Observable Environments", IEEE RA-L 2(2), 2017, eqs. 2–3.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import log_ndtr, ndtri
 
+from cliffmap._signature import same_parameters_as
 from cliffmap.circular import TWO_PI, angle_difference, wrap_angle
 
 __all__ = [
@@ -290,13 +292,8 @@ def logsumexp(a: NDArray[np.float64], axis: tuple[int, ...]) -> NDArray[np.float
     return np.log(np.exp(a - peak).sum(axis=axis)) + np.squeeze(peak, axis=axis)
 
 
-def pdf(
-    X: ArrayLike,
-    weights: ArrayLike,
-    means: ArrayLike,
-    covariances: ArrayLike,
-    tol: float = 1e-12,
-) -> NDArray[np.float64]:
+@same_parameters_as(logpdf)
+def pdf(*args: Any, **kwargs: Any) -> NDArray[np.float64]:
     """Density of an SWGMM at ``X``: ``exp`` of :func:`logpdf`.
 
     Parameters
@@ -304,7 +301,7 @@ def pdf(
     X, weights, means, covariances, tol
         As in :func:`logpdf`.
     """
-    return np.exp(logpdf(X, weights, means, covariances, tol))
+    return np.exp(logpdf(*args, **kwargs))
 
 
 def sample(
