@@ -45,6 +45,7 @@ import xarray as xr
 from numpy.typing import NDArray
 
 from cliffmap._compat import renamed_keywords
+from cliffmap._signature import same_parameters_as
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.grid import Grid
 from cliffmap.io.maps.netcdf import (
@@ -276,6 +277,9 @@ class CliffMap:
         (2, 4)
         >>> m.isel(location=[0, 5]).grid_shape is None, m.isel(location=[0, 5]).step
         (True, 1.0)
+        >>> part = m.sel(x=slice(0, 1), y=slice(1, None))  # by x and y (:meth:`sel`)
+        >>> part.n_locations, part.grid_shape
+        (4, (2, 2))
         """
         index = (
             [location] if np.ndim(location) == 0 and not isinstance(location, slice) else location
@@ -307,16 +311,7 @@ class CliffMap:
 
         Examples
         --------
-        >>> import numpy as np
-        >>> from cliffmap.grid import Grid
-        >>> g = Grid.regular((0, 3, 0, 2), 1.0)
-        >>> m = CliffMap.from_components(
-        ...     x=g.x, y=g.y, weights=[[1.0]] * 12, means=[[[0.5, 1.0]]] * 12,
-        ...     covariances=[[np.eye(2) * 0.1]] * 12, motion_probability=np.ones(12),
-        ...     observation_ratio=np.ones(12), attrs={"step": 1.0, "grid_nx": 4, "grid_ny": 3})
-        >>> part = m.sel(x=slice(0, 1), y=slice(1, None))
-        >>> part.n_locations, part.grid_shape
-        (4, (2, 2))
+        With those of :meth:`isel`, on the same map.
         """
         keep = np.ones(self.n_locations, dtype=bool)
         for name, wanted in (("x", x), ("y", y)):
@@ -354,42 +349,22 @@ class CliffMap:
         """
         return query.nearest_location(self, x, y)
 
-    def logpdf(
-        self,
-        x: Any,
-        y: Any,
-        theta: Any,
-        speed: Any,
-        interpolation: str = "nearest",
-        bandwidth: float | None = None,
-    ) -> NDArray[np.float64]:
+    @same_parameters_as(query.logpdf)
+    def logpdf(self, *args: Any, **kwargs: Any) -> NDArray[np.float64]:
         """Log-density of velocities at points, broadcast (:func:`cliffmap.use.query.logpdf`).
 
         Parameters
         ----------
-        x, y : array_like
-            Points, m.
-        theta, speed : array_like
-            Velocities (θ rad, ρ m/s), broadcast with the points.
-        interpolation : {"nearest", "kernel"}
-            The nearest location's mixture, or a Gaussian-kernel blend of the
-            neighbours' (:func:`cliffmap.use.query.logpdf`).
-        bandwidth : float, optional
-            Kernel σ, m, for ``interpolation="kernel"``; default the map's radius.
+        x, y, theta, speed, interpolation, bandwidth
+            As in :func:`cliffmap.use.query.logpdf`: points (m) and velocities
+            (θ rad, ρ m/s) broadcast together; the nearest location's mixture
+            or a Gaussian-kernel blend of the neighbours' (σ ``bandwidth``, m,
+            default the map's radius).
         """
-        return query.logpdf(
-            self, x, y, theta, speed, interpolation=interpolation, bandwidth=bandwidth
-        )
+        return query.logpdf(self, *args, **kwargs)
 
-    def pdf(
-        self,
-        x: Any,
-        y: Any,
-        theta: Any,
-        speed: Any,
-        interpolation: str = "nearest",
-        bandwidth: float | None = None,
-    ) -> NDArray[np.float64]:
+    @same_parameters_as(logpdf)
+    def pdf(self, *args: Any, **kwargs: Any) -> NDArray[np.float64]:
         """Density of velocities at points: ``exp`` of :meth:`logpdf`.
 
         Parameters
@@ -397,7 +372,7 @@ class CliffMap:
         x, y, theta, speed, interpolation, bandwidth
             As in :meth:`logpdf`.
         """
-        return np.exp(self.logpdf(x, y, theta, speed, interpolation, bandwidth))
+        return np.exp(self.logpdf(*args, **kwargs))
 
     @renamed_keywords(n="n_samples")
     def sample(

@@ -75,7 +75,6 @@ def logpdf(
     y: ArrayLike,
     theta: ArrayLike,
     speed: ArrayLike,
-    *,
     interpolation: str = "nearest",
     bandwidth: float | None = None,
 ) -> NDArray[np.float64]:
