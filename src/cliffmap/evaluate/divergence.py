@@ -56,11 +56,13 @@ import math
 import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from cliffmap._signature import same_parameters_as
 from cliffmap.circular import TWO_PI, circular_std
 from cliffmap.errors import InputError
 
@@ -437,17 +439,8 @@ def knn_divergence_details(
     )
 
 
-def knn_divergence(
-    X: ArrayLike,
-    Y: ArrayLike,
-    k: int = 1,
-    *,
-    periodic: bool | Sequence[bool] = (True, False),
-    scale: ArrayLike | None = None,
-    base: float = 2,
-    ties: str = "jitter",
-    random_state: int | np.random.Generator | None = 0,
-) -> float:
+@same_parameters_as(knn_divergence_details)
+def knn_divergence(*args: Any, **kwargs: Any) -> float:
     r"""k-NN estimate of the divergence :math:`D(p\|q)` (paper eq. 19; Wang et al. 2009, eq. 5).
 
     .. math:: \hat D_{n,m}(p\|q) = \frac{d}{n} \sum_{i=1}^{n}
@@ -543,13 +536,4 @@ def knn_divergence(
     >>> abs(knn_divergence(X, Y)) < 0.1
     True
     """
-    return knn_divergence_details(
-        X,
-        Y,
-        k,
-        periodic=periodic,
-        scale=scale,
-        base=base,
-        ties=ties,
-        random_state=random_state,
-    ).value
+    return knn_divergence_details(*args, **kwargs).value
