@@ -9,7 +9,7 @@ import xarray as xr
 from click.testing import CliRunner
 
 from cliffmap import build_map
-from cliffmap.build.driver import build_tiled, plan_for_store, plan_for_table
+from cliffmap.build.driver import build_tiled, plan_for
 from cliffmap.build.tiles import TableSource, split_tiles
 from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError
@@ -54,7 +54,7 @@ def test_every_tiling_gives_the_map_of_the_whole_table(rng, sensor, min_observat
     """Overlapping locations (radius > step / 2): tiles need their halo."""
     obs = _observations(rng, sensor=sensor)
     whole = build_map(obs, step=1.0, radius=1.3, min_observations=min_observations)
-    plan = plan_for_table(obs, step=1.0, radius=1.3, min_observations=min_observations)
+    plan = plan_for(obs, step=1.0, radius=1.3, min_observations=min_observations)
     assert (whole.dataset["n_components"].to_numpy().max() >= 1) == (sensor == "fixed")
     for size in (1, 3, 100):
         _identical(build_tiled(plan, TableSource(obs), tile=size), whole)
@@ -66,10 +66,10 @@ def test_points_and_a_wide_radius_tiled_in_two_processes(rng):
     obs = _observations(rng)
     points = np.column_stack([rng.uniform(0, 12, 20), rng.uniform(0, 8, 20)])
     whole = build_map(obs, step=0.5, radius=1.6, locations=points)
-    plan = plan_for_table(obs, step=0.5, radius=1.6, locations=points)
+    plan = plan_for(obs, step=0.5, radius=1.6, locations=points)
     _identical(build_tiled(plan, TableSource(obs), tile=2, jobs=2), whole)
     grid = build_map(obs, step=0.4, radius=1.7, min_observations=10**6)  # reach > 3 steps
-    plan = plan_for_table(obs, step=0.4, radius=1.7, min_observations=10**6)
+    plan = plan_for(obs, step=0.4, radius=1.7, min_observations=10**6)
     _identical(build_tiled(plan, TableSource(obs), tile=5), grid)
 
 
@@ -115,7 +115,7 @@ def test_a_store_on_a_local_cluster_gives_the_map_in_memory(tmp_path, rng, clien
     files = [_atc_like(tmp_path / "a.csv", rng, 1.35e9), _atc_like(tmp_path / "b.csv", rng, 0.0)]
     store = ingest(files, tmp_path / "store", chunk_rows=700, cell=3.0)
     whole = build_map(concatenate([read(f) for f in files]), step=1.0, radius=1.2)
-    plan = plan_for_store(store, step=1.0, radius=1.2)
+    plan = plan_for(store, step=1.0, radius=1.2)
     _identical(build_tiled(plan, store, tile=3, client=client), whole)
     _identical(build_tiled(plan, store, tile=5), whole)  # streaming on this machine
 
@@ -188,7 +188,7 @@ def test_atc_hours_on_a_cluster_equal_the_local_build(tmp_path, data_dir, client
     files = [str(folder / f"atc-1024-{h}_{part}.csv") for h in (20,) for part in ("train", "test")]
     store = ingest(files, tmp_path / "store", chunk_rows=5000)
     local = build_map(concatenate([read(f) for f in files]), step=1.0, radius=1.0)
-    distributed_map = build_tiled(plan_for_store(store, step=1.0, radius=1.0), store, client=client)
+    distributed_map = build_tiled(plan_for(store, step=1.0, radius=1.0), store, client=client)
     _identical(distributed_map, local)
     assert int((local.dataset["n_components"] > 0).sum()) > 500
 
@@ -206,6 +206,6 @@ def test_tiles_without_any_observation(tmp_path, rng):
     points = np.array([[1.0, 1.0], [50.0, 50.0], [2.0, 2.5]])
     for where in ({"bounds": (-20, 20, -20, 20)}, {"locations": points}):
         whole = build_map(obs, step=1.0, radius=0.7, **where)
-        _identical(build_tiled(plan_for_store(store, step=1.0, radius=0.7, **where), store), whole)
+        _identical(build_tiled(plan_for(store, step=1.0, radius=0.7, **where), store), whole)
     with pytest.raises(InputError, match="no observation lies within"):
-        build_tiled(plan_for_store(store, step=1.0, radius=0.7, locations=points[1:2]), store)
+        build_tiled(plan_for(store, step=1.0, radius=0.7, locations=points[1:2]), store)

@@ -492,13 +492,13 @@ def test_cli_bad_occupancy_is_one_line_and_no_output(tmp_path, walled_inputs):
 
 @pytest.mark.slow
 def test_tiled_builds_see_the_walls_as_the_build_in_memory(rng):
-    from cliffmap.build.driver import build_tiled, plan_for_table
+    from cliffmap.build.driver import build_tiled, plan_for
     from cliffmap.build.tiles import TableSource
 
     obs = validate(_two_flows_beside_a_wall(rng))
     options = {"step": 0.5, "radius": 1.0, "occupancy": _wall_grid()}
     whole = build_map(obs, **options)
-    plan = plan_for_table(obs, **options)
+    plan = plan_for(obs, **options)
     for size in (1, 2):
         xr.testing.assert_identical(
             build_tiled(plan, TableSource(obs), tile=size).dataset, whole.dataset

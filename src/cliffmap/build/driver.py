@@ -17,6 +17,7 @@ and assemble steps of :mod:`cliffmap.build.tiles`.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import sys
 from collections.abc import Iterable, Iterator
@@ -30,6 +31,7 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
+from cliffmap._version import __version__
 from cliffmap.build.checkpoint import Checkpoint, fingerprint
 from cliffmap.build.tiles import (
     COLUMNS,
@@ -40,12 +42,12 @@ from cliffmap.build.tiles import (
     Tile,
     assemble,
     discretise,
-    make_plan,
     split_tiles,
 )
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
 from cliffmap.fit.batch import fit_many
+from cliffmap.grid import Grid
 from cliffmap.io.store import ObservationStore
 from cliffmap.map import CliffMap
 from cliffmap.observations import estimate_period, validate
@@ -58,8 +60,7 @@ __all__ = [
     "build_tiled",
     "fit_locations",
     "fit_tile",
-    "plan_for_store",
-    "plan_for_table",
+    "plan_for",
 ]
 
 #: Locations per tile: the unit of parallel work and of checkpoints.
@@ -274,7 +275,7 @@ def build_map(
     if jobs == 0 or jobs < -1:
         raise InputError(f"jobs must be a positive number of processes or -1 (all), not {jobs}")
     obs = validate(observations)
-    plan = plan_for_table(
+    plan = plan_for(
         obs,
         step=step,
         radius=radius,
@@ -374,8 +375,8 @@ def _station_locations(obs: pd.DataFrame, name: str) -> NDArray[np.float64]:
     return obs.groupby("station_id", sort=True)[["x", "y"]].mean().to_numpy()
 
 
-def plan_for_table(
-    obs: pd.DataFrame,
+def plan_for(
+    source: pd.DataFrame | ObservationStore,
     *,
     step: float,
     radius: float,
@@ -387,93 +388,90 @@ def plan_for_table(
     fit_params: dict[str, Any] | None = None,
     occupancy: OccupancyGrid | None = None,
 ) -> Plan:
-    """The :class:`~cliffmap.build.tiles.Plan` of a build of the validated table ``obs``.
+    """The :class:`~cliffmap.build.tiles.Plan` of a build of a validated table or a store.
 
-    Defaults as :func:`build_map`: ``sensor`` and ``period`` from
-    ``obs.attrs``, else ``"fixed"`` and the median time step within tracks
-    or stations (:func:`~cliffmap.observations.estimate_period`); the time
-    span is the first and last time of the table.
+    The grid is ``locations`` if given, else a regular grid over ``bounds``,
+    else over the observations' extent rounded out to multiples of ``step``;
+    the map's attributes record the options and, of the observations'
+    ``attrs``, ``dequantized``, the file names of ``source`` and ``format``.
+    Defaults as :func:`build_map`.  Of a table: ``sensor`` and ``period``
+    from ``source.attrs``, else ``"fixed"`` and the median time step within
+    tracks or stations (:func:`~cliffmap.observations.estimate_period`); the
+    extent and time span are those of its rows.  Of an
+    :class:`~cliffmap.io.store.ObservationStore`: all from its metadata,
+    computed exactly over the whole input at ingest, so the plan is that of
+    the store's table.
 
     Parameters
     ----------
-    obs : pandas.DataFrame
-        A validated observations table.
+    source : pandas.DataFrame or ObservationStore
+        A validated observations table, or an opened store.
     step, radius, bounds, locations, min_observations, sensor, period, occupancy
-        As in :func:`build_map`.
+        As in :func:`build_map`; ``locations="stations"`` needs a table.
     fit_params : dict, optional
         :class:`~cliffmap.fit.SWGMM` parameters.
     """
-    if period is None:
-        period = obs.attrs.get("period")
-    if period is None:
-        group = next((obs[c].to_numpy() for c in ("track_id", "station_id") if c in obs), None)
-        period = estimate_period(obs["time"].to_numpy(), group)
-    if isinstance(locations, str):
-        locations = _station_locations(obs, locations)
-    x, y, t = (obs[c].to_numpy() for c in ("x", "y", "time"))
-    return make_plan(
-        (x.min(), x.max(), y.min(), y.max()),
-        (t.min(), t.max()),
+    source_attrs = source.attrs
+    if isinstance(source, ObservationStore):
+        if isinstance(locations, str):
+            raise InputError(
+                "locations at the stations need the observations in memory; "
+                "build from the input files instead of the store",
+                source.path,
+            )
+        extent, span = source.extent, source.span
+        period = source_attrs["period"] if period is None else period
+        sensor = sensor or source_attrs["sensor"]
+    else:
+        if period is None:
+            period = source_attrs.get("period")
+        if period is None:
+            group = next(
+                (source[c].to_numpy() for c in ("track_id", "station_id") if c in source), None
+            )
+            period = estimate_period(source["time"].to_numpy(), group)
+        if isinstance(locations, str):
+            locations = _station_locations(source, locations)
+        x, y, t = (source[c].to_numpy() for c in ("x", "y", "time"))
+        extent, span = (x.min(), x.max(), y.min(), y.max()), (t.min(), t.max())
+        sensor = sensor or source_attrs.get("sensor", "fixed")
+    fit_params = fit_params or {}
+    if min_observations < 0:
+        raise InputError(f"min_observations must be >= 0, not {min_observations}")
+    params = SWGMM(**fit_params).validated_params()  # bad parameters fail here, before any work
+    if locations is not None:
+        locs = np.asarray(locations, dtype=float).reshape(-1, 2)
+        grid = Grid.points(locs[:, 0], locs[:, 1])
+    elif bounds is not None:
+        grid = Grid.regular(bounds, step)
+    else:
+        grid = Grid.covering(np.asarray(extent[:2]), np.asarray(extent[2:]), step)
+    attrs: dict[str, Any] = {
+        "step": float(step) if locations is None else float("nan"),
+        "radius": float(radius),
+        "total_time": float("nan"),  # set by assemble
+        "sensor": sensor,
+        "period": float(period),
+        "min_observations": int(min_observations),
+        "fit_parameters": json.dumps(params, sort_keys=True),
+        "dequantized": int(bool(source_attrs.get("dequantized", False))),
+        # file names only: a map carries no paths of the machine it was built on
+        "source": ";".join(Path(s).name for s in str(source_attrs.get("source", "")).split(";")),
+        "input_format": str(source_attrs.get("format", "")),
+        "cliffmap_version": __version__,
+    }
+    if grid.shape is not None:
+        attrs.update({"grid_ny": grid.shape[0], "grid_nx": grid.shape[1]})
+    return Plan(
+        grid,
+        float(radius),
+        (float(span[0]), float(span[1])),
         float(period),
-        step=step,
-        radius=radius,
-        bounds=bounds,
-        locations=locations,
-        min_observations=min_observations,
-        sensor=sensor or obs.attrs.get("sensor", "fixed"),
-        fit_params=fit_params or {},
-        source_attrs=obs.attrs,
-        occupancy=occupancy,
-    )
-
-
-def plan_for_store(
-    store: ObservationStore,
-    *,
-    step: float,
-    radius: float,
-    bounds: Box | None = None,
-    locations: NDArray[np.float64] | None = None,
-    min_observations: int = DEFAULT_MIN_OBSERVATIONS,
-    sensor: str | None = None,
-    period: float | None = None,
-    fit_params: dict[str, Any] | None = None,
-    occupancy: OccupancyGrid | None = None,
-) -> Plan:
-    """The plan of a build of an observation store, from its metadata alone.
-
-    The same plan as :func:`plan_for_table` of the store's table: the
-    extent, span and period in the metadata were computed exactly over the
-    whole input at ingest.
-
-    Parameters
-    ----------
-    store : ObservationStore
-        The opened store.
-    step, radius, bounds, locations, min_observations, sensor, period, occupancy
-        As in :func:`build_map`.
-    fit_params : dict, optional
-        :class:`~cliffmap.fit.SWGMM` parameters.
-    """
-    if isinstance(locations, str):
-        raise InputError(
-            "locations at the stations need the observations in memory; "
-            "build from the input files instead of the store",
-            store.path,
-        )
-    return make_plan(
-        store.extent,
-        store.span,
-        float(store.attrs["period"] if period is None else period),
-        step=step,
-        radius=radius,
-        bounds=bounds,
-        locations=locations,
-        min_observations=min_observations,
-        sensor=sensor or store.attrs["sensor"],
-        fit_params=fit_params or {},
-        source_attrs=store.attrs,
-        occupancy=occupancy,
+        sensor,
+        int(min_observations),
+        dict(fit_params),
+        attrs,
+        occupancy,
     )
 
 

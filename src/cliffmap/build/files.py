@@ -163,7 +163,7 @@ def _build_in_tiles(
     ``dask``, ``scheduler``, ``tile``).
     """
     from cliffmap.build.distributed import client_for
-    from cliffmap.build.driver import build_tiled, plan_for_store, plan_for_table
+    from cliffmap.build.driver import build_tiled, plan_for
     from cliffmap.build.tiles import DEFAULT_TILE, TableSource
     from cliffmap.io.store import ObservationStore, is_store
     from cliffmap.observations import validate
@@ -173,13 +173,13 @@ def _build_in_tiles(
         if explicit or common != _DEFAULT_READING or fmt != "auto":
             raise InputError("reader options were fixed at ingest; give none with a store")
         source: Any = ObservationStore.open(inputs[0])
-        plan = plan_for_store(source, **options)
+        plan = plan_for(source, **options)
         recorded = str(source.metadata.get("reader_options", "{}"))
     elif any(is_store(p) for p in inputs):
         raise InputError("an observation store must be the only input")
     else:
         observations = validate(read_inputs(inputs, fmt, explicit, note=note, **common))
-        plan = plan_for_table(observations, **options)
+        plan = plan_for(observations, **options)
         source = TableSource(observations)
         recorded = json.dumps({**common, **explicit}, sort_keys=True)
     size, progress = run["tile"] or DEFAULT_TILE, run["progress"]

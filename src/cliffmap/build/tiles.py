@@ -4,9 +4,9 @@ Every way of building a map — the whole table in memory, a store larger than
 memory read tile by tile (:mod:`cliffmap.io.store`), tiles run on a Dask cluster
 (:mod:`cliffmap.build.distributed`) — is the same three steps:
 
-1. a :class:`Plan`: the grid, and what p̄ and q̄ need from the whole
-   recording (its first and last time, the sensor period; eqs. 6–7), fixed
-   before any location is looked at;
+1. a :class:`Plan` (:func:`~cliffmap.build.driver.plan_for`): the grid, and
+   what p̄ and q̄ need from the whole recording (its first and last time, the
+   sensor period; eqs. 6–7), fixed before any location is looked at;
 2. per tile of locations, :func:`discretise` the observations within
    ``radius`` of them (paper Sec. III-B) into counts, T_o, T_m and the
    moving (θ, ρ) samples of every location, then fit each location's SWGMM
@@ -25,19 +25,15 @@ identical for every tiling and every worker count.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from cliffmap._version import __version__
 from cliffmap.errors import InputError
-from cliffmap.fit import SWGMM
 from cliffmap.grid import Grid, MotionTimes, associate, motion_times
 from cliffmap.map import CliffMap
 from cliffmap.observations import OPTIONAL_COLUMNS
@@ -53,7 +49,6 @@ __all__ = [
     "Tile",
     "assemble",
     "discretise",
-    "make_plan",
     "split_tiles",
 ]
 
@@ -115,82 +110,6 @@ class Plan:
         reach = self.radius * (1 + 1e-9)
         x, y = self.grid.x[locations], self.grid.y[locations]
         return (x.min() - reach, x.max() + reach, y.min() - reach, y.max() + reach)
-
-
-def make_plan(
-    extent: Box,
-    span: tuple[float, float],
-    period: float,
-    *,
-    step: float,
-    radius: float,
-    bounds: Box | None,
-    locations: NDArray[np.float64] | None,
-    min_observations: int,
-    sensor: str,
-    fit_params: dict[str, Any],
-    source_attrs: dict[str, Any],
-    occupancy: OccupancyGrid | None = None,
-) -> Plan:
-    """The plan of a build from the observations' extent, time span and period.
-
-    The grid is ``locations`` if given, else a regular grid over ``bounds``,
-    else over ``extent`` (the observations' ``(x_min, x_max, y_min, y_max)``)
-    rounded out to multiples of ``step``.  ``source_attrs`` are the
-    observations' ``attrs`` (``dequantized``, ``source``, ``format``).
-
-    Parameters
-    ----------
-    extent : (x_min, x_max, y_min, y_max)
-        Extent of the observations, m.
-    span : (float, float)
-        First and last time of the recording, s.
-    period : float
-        Sensor period, s.
-    step, radius, bounds, locations, min_observations, sensor, occupancy
-        As in :func:`~cliffmap.build.driver.build_map`.
-    fit_params : dict
-        :class:`~cliffmap.fit.SWGMM` parameters.
-    source_attrs : dict
-        The observations' ``attrs``.
-    """
-    if min_observations < 0:
-        raise InputError(f"min_observations must be >= 0, not {min_observations}")
-    params = SWGMM(**fit_params).validated_params()  # bad parameters fail here, before any work
-    if locations is not None:
-        locs = np.asarray(locations, dtype=float).reshape(-1, 2)
-        grid = Grid.points(locs[:, 0], locs[:, 1])
-    elif bounds is not None:
-        grid = Grid.regular(bounds, step)
-    else:
-        grid = Grid.covering(np.asarray(extent[:2]), np.asarray(extent[2:]), step)
-    attrs: dict[str, Any] = {
-        "step": float(step) if locations is None else float("nan"),
-        "radius": float(radius),
-        "total_time": float("nan"),  # set by assemble
-        "sensor": sensor,
-        "period": float(period),
-        "min_observations": int(min_observations),
-        "fit_parameters": json.dumps(params, sort_keys=True),
-        "dequantized": int(bool(source_attrs.get("dequantized", False))),
-        # file names only: a map carries no paths of the machine it was built on
-        "source": ";".join(Path(s).name for s in str(source_attrs.get("source", "")).split(";")),
-        "input_format": str(source_attrs.get("format", "")),
-        "cliffmap_version": __version__,
-    }
-    if grid.shape is not None:
-        attrs.update({"grid_ny": grid.shape[0], "grid_nx": grid.shape[1]})
-    return Plan(
-        grid,
-        float(radius),
-        (float(span[0]), float(span[1])),
-        float(period),
-        sensor,
-        int(min_observations),
-        dict(fit_params),
-        attrs,
-        occupancy,
-    )
 
 
 def split_tiles(grid: Grid, size: int = DEFAULT_TILE) -> list[NDArray[np.int64]]:
