@@ -54,7 +54,7 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import xarray as xr
@@ -87,6 +87,23 @@ _EDGE = 1e-9
 #: Names in a map's dataset.
 _GRID_VARIABLE, _LOCATION_VARIABLE = "occupancy_grid", "occupancy"
 _GRID_DIMS = ("occupancy_row", "occupancy_col")
+
+
+class _Segments(NamedTuple):
+    """Segments from ``(ua, va)`` to ``(ub, vb)``, in cells from the lower-left corner."""
+
+    ua: NDArray[np.float64]
+    va: NDArray[np.float64]
+    ub: NDArray[np.float64]
+    vb: NDArray[np.float64]
+
+    def take(self, index: NDArray[np.int64]) -> _Segments:
+        """The segments at ``index``."""
+        return _Segments(*(end[index] for end in self))
+
+    def transposed(self) -> _Segments:
+        """The same segments with u and v swapped."""
+        return _Segments(self.va, self.ua, self.vb, self.ub)
 
 
 @dataclass(frozen=True, eq=False)
@@ -292,11 +309,14 @@ class OccupancyGrid:
         a, b = np.broadcast_arrays(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
         if a.shape[-1:] != (2,):
             raise InputError(f"line_of_sight takes points of shape (..., 2), not {a.shape}")
-        ua, va = self._cell_coordinates(a[..., 0].ravel(), a[..., 1].ravel())
-        ub, vb = self._cell_coordinates(b[..., 0].ravel(), b[..., 1].ravel())
+        segments = _Segments(
+            *self._cell_coordinates(a[..., 0].ravel(), a[..., 1].ravel()),
+            *self._cell_coordinates(b[..., 0].ravel(), b[..., 1].ravel()),
+        )
+        ua, va, ub, vb = segments
         ends = self._is_wall(np.floor(ua).astype(np.int64), np.floor(va).astype(np.int64))
         ends |= self._is_wall(np.floor(ub).astype(np.int64), np.floor(vb).astype(np.int64))
-        clear = self._walls_in_box(ua, va, ub, vb) == 0  # no wall near: nothing to traverse
+        clear = self._walls_in_box(segments) == 0  # no wall near: nothing to traverse
         crossings_u = np.abs(np.floor(ub) - np.floor(ua)).astype(np.int64)
         crossings_v = np.abs(np.floor(vb) - np.floor(va)).astype(np.int64)
         cost = crossings_u + crossings_v
@@ -309,23 +329,15 @@ class OccupancyGrid:
             part = order[start : start + size]
             todo = part[~(blocked[part] | clear[part])]
             if todo.size:
-                hit = self._crosses_wall(ua[todo], va[todo], ub[todo], vb[todo], crossings_u[todo])
-                hit |= self._crosses_wall(
-                    va[todo], ua[todo], vb[todo], ub[todo], crossings_v[todo], transposed=True
-                )
+                some = segments.take(todo)
+                hit = self._crosses_wall(some, crossings_u[todo])
+                hit |= self._crosses_wall(some.transposed(), crossings_v[todo], transposed=True)
                 blocked[todo] = hit
             start += size
         return ~blocked.reshape(a.shape[:-1])
 
     def _crosses_wall(
-        self,
-        ua: NDArray[np.float64],
-        va: NDArray[np.float64],
-        ub: NDArray[np.float64],
-        vb: NDArray[np.float64],
-        count: NDArray[np.int64],
-        *,
-        transposed: bool = False,
+        self, segments: _Segments, count: NDArray[np.int64], *, transposed: bool = False
     ) -> NDArray[np.bool_]:
         """Whether the segment enters a wall where it crosses a line ``u = integer``.
 
@@ -338,6 +350,7 @@ class OccupancyGrid:
         directions (``transposed`` swaps u and v) and the end cells cover
         it, the four cells around a corner included.
         """
+        ua, va, ub, vb = segments
         width = int(count.max(initial=0))
         if width == 0:
             return np.zeros(ua.size, dtype=bool)
@@ -362,14 +375,9 @@ class OccupancyGrid:
         table[1:, 1:] = walls.cumsum(axis=0, dtype=np.int32).cumsum(axis=1, dtype=np.int32)
         return table
 
-    def _walls_in_box(
-        self,
-        ua: NDArray[np.float64],
-        va: NDArray[np.float64],
-        ub: NDArray[np.float64],
-        vb: NDArray[np.float64],
-    ) -> NDArray[np.int32]:
+    def _walls_in_box(self, segments: _Segments) -> NDArray[np.int32]:
         """Walls in each segment's bounding box of cells (widened by :data:`_EDGE`), O(1) each."""
+        ua, va, ub, vb = segments
         rows, cols = self.shape
         c0 = np.clip(np.floor(np.minimum(ua, ub) - _EDGE) + 1, 0, cols + 1).astype(np.int64)
         c1 = np.clip(np.floor(np.maximum(ua, ub) + _EDGE) + 2, 0, cols + 2).astype(np.int64)
