@@ -18,6 +18,7 @@ from cliffmap.cli._common import (
 )
 from cliffmap.cli.options import (
     Reading,
+    fraction_option,
     input_options,
     jobs_option,
     method_option,
@@ -252,12 +253,8 @@ def ingest(
 @click.argument("map_file", type=MapFile())
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @input_options
-@click.option(
-    "--decay",
-    type=click.FloatRange(0, 1),
-    default=1.0,
-    show_default=True,
-    help="Weight of the map's old statistics (1: all observations alike; <1: forget).",
+@fraction_option(
+    "--decay", 1.0, "Weight of the map's old statistics (1: all observations alike; <1: forget)."
 )
 @jobs_option()
 @quiet_option

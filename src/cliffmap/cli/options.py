@@ -28,6 +28,7 @@ __all__ = [
     "JOBS",
     "Reading",
     "dpi_option",
+    "fraction_option",
     "input_options",
     "jobs_option",
     "map_window_option",
@@ -79,6 +80,23 @@ def output_option(help: str) -> Decorator:
 def dpi_option(default: int) -> Decorator:
     """``--dpi``: resolution of a figure."""
     return click.option("--dpi", type=click.IntRange(10, 1200), default=default, show_default=True)
+
+
+def fraction_option(flag: str, default: float, help: str) -> Decorator:
+    """An option taking a number in [0, 1] (a weight, a share), its default shown.
+
+    Parameters
+    ----------
+    flag : str
+        The option, e.g. ``"--decay"``.
+    default : float
+        Its value when not given.
+    help : str
+        Its line in ``--help``.
+    """
+    return click.option(
+        flag, type=click.FloatRange(0, 1), default=default, show_default=True, help=help
+    )
 
 
 def method_option(help: str) -> Decorator:

@@ -9,7 +9,7 @@ from typing import Any
 import click
 
 from cliffmap.cli._common import MapFile, figure_path, note, numbers, output_path, user_errors
-from cliffmap.cli.options import dpi_option, map_window_option, output_option
+from cliffmap.cli.options import dpi_option, fraction_option, map_window_option, output_option
 from cliffmap.errors import InputError
 from cliffmap.io import FORMAT_NAMES
 
@@ -65,13 +65,7 @@ def info(map_file: str, as_json: bool, window: str | None) -> None:
     show_default=True,
     help="What to draw (paper Fig. 10a-c, Fig. 1).",
 )
-@click.option(
-    "--min-weight",
-    type=click.FloatRange(0, 1),
-    default=0.05,
-    show_default=True,
-    help="Modes layer: smallest mixing factor drawn.",
-)
+@fraction_option("--min-weight", 0.05, "Modes layer: smallest mixing factor drawn.")
 @click.option(
     "--location",
     "location",
