@@ -222,21 +222,16 @@ def write_html(
 ) -> Path:
     """Write the interactive map (:func:`html_figure`) as one self-contained page, atomically.
 
+    The path written is returned as by :func:`~cliffmap.io.maps.csv.write_csv`.
+
     Parameters
     ----------
-    cliffmap : CliffMap
-        The map.
-    path : str or os.PathLike
-        The ``.html`` file to write.
+    cliffmap, path
+        As in :func:`~cliffmap.io.maps.csv.write_csv` (``path`` the ``.html`` file).
     min_weight : float
         Smallest mixing factor drawn as an arrow.
     title : str, optional
         Page and figure title.
-
-    Returns
-    -------
-    pathlib.Path
-        The file written.
 
     Raises
     ------
