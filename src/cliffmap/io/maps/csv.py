@@ -96,7 +96,7 @@ import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -105,6 +105,9 @@ from cliffmap.circular import wrap_angle
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.fileutil import atomic_path
 from cliffmap.map import CliffMap
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 __all__ = ["LAYOUTS", "Layout", "observation_share", "read_csv", "write_csv"]
 
@@ -390,9 +393,14 @@ def assemble_map(
     )
 
 
-def component_table(cliffmap: CliffMap) -> tuple[Components, NDArray[np.int64]]:
-    """All components of a map, location by location, and their index within the location."""
-    ds = cliffmap.dataset
+def component_table(ds: xr.Dataset) -> tuple[Components, NDArray[np.int64]]:
+    """All components of a map's dataset, location by location, and their index within the location.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A map's dataset (its ``n_components`` and mixture variables).
+    """
     n_comp = ds["n_components"].to_numpy()
     mask = np.arange(ds.sizes["component"])[None, :] < n_comp[:, None]
     owner, index = np.nonzero(mask)
@@ -417,7 +425,7 @@ def exportable_components(cliffmap: CliffMap) -> tuple[Components, NDArray[np.in
     if not np.isfinite(xy).all():
         location = int(np.flatnonzero(~np.isfinite(xy).all(axis=1))[0])
         raise InputError(f"cannot export: location {location} has a non-finite x or y")
-    comps, index = component_table(cliffmap)
+    comps, index = component_table(cliffmap.dataset)
     problem, checks = component_problems(comps)
     bad = np.flatnonzero(problem >= 0)
     if bad.size:

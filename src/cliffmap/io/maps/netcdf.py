@@ -114,20 +114,12 @@ def invalid_components(ds: xr.Dataset) -> np.ndarray:
         mixing factor, mean or covariance that is not a number, a negative
         mixing factor, or a covariance that is not symmetric positive definite.
     """
-    from cliffmap.io.maps.csv import Components, component_problems
+    from cliffmap.io.maps.csv import component_problems, component_table
 
-    n = ds["n_components"].to_numpy()
-    used = np.arange(ds.sizes["component"])[None, :] < n[:, None]
-    location, component = np.nonzero(used)
-    comps = Components(
-        location,
-        ds["weight"].to_numpy()[used],
-        np.column_stack([ds["mean_theta"].to_numpy()[used], ds["mean_speed"].to_numpy()[used]]),
-        ds["covariance"].to_numpy()[used],
-    )
+    comps, component = component_table(ds)
     problem, _ = component_problems(comps)
-    bad = np.zeros(used.shape, dtype=bool)
-    bad[location, component] = problem >= 0
+    bad = np.zeros((ds.sizes["location"], ds.sizes["component"]), dtype=bool)
+    bad[comps.owner, component] = problem >= 0
     return bad
 
 
