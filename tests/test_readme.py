@@ -144,11 +144,15 @@ def wind_session(name: str) -> Callable[[Path], None]:
 
 
 def wind_session_map(name: str) -> Callable[[Path], None]:
-    """One wind session built on a fixed grid, so that two sessions share it (stability)."""
+    """One wind session built as the README's wind command builds air.csv: at its stations.
+
+    Two sessions' stations are the same ones a few centimetres apart, which ``stability``
+    compares station by station (issue 12 point 5).
+    """
 
     def make(path: Path) -> None:
         observations = cliffmap.read(data_path("wind-wada2010", name), "station")
-        flow_map = cliffmap.build_map(observations, step=0.5, radius=0.5, bounds=(0, 4, 0, 3.5))
+        flow_map = cliffmap.build_map(observations, step=0.5, radius=0.5, locations="stations")
         flow_map.save(path)
 
     return make

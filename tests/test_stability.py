@@ -12,14 +12,16 @@ from cliffmap.evaluate.stability import discretised, stability, symmetric_kl
 from cliffmap.map import CliffMap
 
 
-def _map(thetas, x=None):
+def _map(thetas, x=None, y=None, step=1.0):
+    """A map of one component per location (none for None); ``step=None``: of stations."""
     n = len(thetas)
     x = np.arange(n, dtype=float) if x is None else np.asarray(x, dtype=float)
+    y = np.zeros(n) if y is None else np.asarray(y, dtype=float)
     weights = [[1.0] if t is not None else [] for t in thetas]
     means = [[[t, 1.0]] if t is not None else [] for t in thetas]
     covs = [[np.diag([0.05, 0.01])] if t is not None else [] for t in thetas]
-    return CliffMap.from_components(x, np.zeros(n), weights, means, covs, np.ones(n), np.ones(n),
-                                    attrs={"step": 1.0, "radius": 0.5})  # fmt: skip
+    attrs = {"radius": 0.5} if step is None else {"step": step, "radius": 0.5}
+    return CliffMap.from_components(x, y, weights, means, covs, np.ones(n), np.ones(n), attrs=attrs)
 
 
 def test_discretised_distributions_sum_to_one():
@@ -73,3 +75,25 @@ def test_maps_of_different_stations_are_refused_with_the_recipe():
     a, b = _map([0.3, 1.0], x=[0.0, 1.0]), _map([0.3, 1.0], x=[0.0, 1.5])
     with pytest.raises(InputError, match=r"cliffmap impute .* --step .* --bounds"):
         stability([a, b])
+
+
+def test_sessions_of_the_same_stations_moved_a_little_are_compared_station_by_station():
+    """Issue 12 point 5: two wind sessions built --at-stations, each station's mean a few cm off."""
+    x, y, thetas = [0.0, 1.0, 2.0], [0.0, 0.5, 0.0], [0.3, 1.0, 2.0]
+    first = _map(thetas, x, y, step=None)
+    exact = _map([0.3, 1.4, 4.0], x, y, step=None)
+    # the second session lists its stations in another order, each moved by up to 0.12 m
+    order = [2, 0, 1]
+    moved = _map([[0.3, 1.4, 4.0][k] for k in order], np.add(x, 0.08)[order],
+                 np.subtract(y, 0.12)[order], step=None)  # fmt: skip
+    np.testing.assert_allclose(stability([first, moved]), stability([first, exact]), rtol=1e-12)
+
+
+def test_stations_further_than_half_their_spacing_are_other_locations():
+    first = _map([0.3, 1.0], [0.0, 1.0], step=None)
+    with pytest.raises(InputError, match="share their locations"):
+        stability([first, _map([0.3, 1.0], [0.0, 1.5], step=None)])  # 0.5 m: half the spacing
+    with pytest.raises(InputError, match="share their locations"):  # two on one station
+        stability([first, _map([0.3, 1.0], [0.4, 0.45], step=None)])
+    with pytest.raises(InputError, match="share their locations"):  # grids are not moved
+        stability([_map([0.3, 1.0]), _map([0.3, 1.0], x=[0.1, 1.1])])

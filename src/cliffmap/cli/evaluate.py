@@ -59,7 +59,11 @@ def stability(
     table: str | None,
     dpi: int,
 ) -> None:
-    """Stability map of several sessions' maps on one grid (paper eqs. 20-22): lower is steadier."""
+    """Stability map of sessions' maps on one grid or of the same stations (paper eqs. 20-22).
+
+    Lower is steadier.  Maps built --at-stations are compared station by station, each
+    station within half the distance between two stations of where the first map has it.
+    """
 
     from cliffmap.evaluate.stability import stability as stability_of
     from cliffmap.fileutil import atomic_path

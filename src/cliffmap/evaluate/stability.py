@@ -15,6 +15,12 @@ pair once).  Lower is more stable.  ``eps`` is added to the density at every
 state before normalising, which keeps the divergence finite where one map
 puts no mass.  A location that has no distribution in one of the sessions is
 NaN: there is nothing to compare (its p̄ says how often it saw motion).
+
+Maps of stations (``--at-stations``, no grid step) are of the same locations
+when each session has the same stations, each within half the distance
+between two stations of where it was in the first session (a station's mean
+position moves by a few centimetres between sessions): each station is
+compared with itself, in the first map's order.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from cliffmap import swgmm
 from cliffmap.circular import TWO_PI
@@ -111,11 +118,17 @@ def stability(
     Parameters
     ----------
     maps : sequence of CliffMap
-        The sessions' maps, on the same locations.
+        The sessions' maps, on the same locations: the same grid, or the same
+        stations (module docstring).
     theta_bin, speed_bin : float
         Bin widths of the state space, rad and m/s (:func:`discretised`).
     max_speed : float, optional
         Largest speed of the state space, m/s; default from all the maps.
+
+    Returns
+    -------
+    ndarray, shape (L,)
+        :math:`I(k)` for each location of the first map, in its order.
 
     Raises
     ------
@@ -125,20 +138,52 @@ def stability(
     if len(maps) < 2:
         raise InputError("a stability map needs at least two maps")
     first = maps[0]
+    orders = [np.arange(first.n_locations)]
     for other in maps[1:]:
-        same = other.n_locations == first.n_locations and np.allclose(
-            [other.x, other.y], [first.x, first.y], atol=1e-6
-        )
-        if not same:
+        order = _same_locations(first, other)
+        if order is None:
             raise InputError(
                 "the maps do not share their locations: build them on one grid (the same "
                 "--step and --bounds), or rebuild maps of stations on one grid first, e.g. "
                 "cliffmap impute s.nc --step 0.25 --bounds 0,4,0,3.5 -o dense.nc"
             )
+        orders.append(order)
     if max_speed is None:
         max_speed = max(_speed_reach(m) for m in maps)
-    states = [discretised(m, theta_bin, speed_bin, max_speed) for m in maps]
+    states = [
+        discretised(m, theta_bin, speed_bin, max_speed)[order]
+        for m, order in zip(maps, orders, strict=True)
+    ]
     total = np.zeros(first.n_locations)
     for a, b in itertools.combinations(states, 2):
         total += symmetric_kl(a, b)
     return total
+
+
+def _same_locations(first: CliffMap, other: CliffMap) -> NDArray[np.int64] | None:
+    """Which location of ``other`` is each of ``first``'s, or None if they are not the same.
+
+    The same points (to 1e-6 m), or, for two maps of stations, the same
+    stations moved between sessions (module docstring).
+
+    Parameters
+    ----------
+    first, other : CliffMap
+        Two sessions' maps.
+    """
+    if other.n_locations != first.n_locations:
+        return None
+    here = np.column_stack([first.x, first.y])
+    there = np.column_stack([other.x, other.y])
+    if np.allclose(there, here, atol=1e-6):
+        return np.arange(first.n_locations)
+    if first.step is not None or other.step is not None or first.n_locations < 2:
+        return None
+    tree = cKDTree(here)
+    spacing = tree.query(here, k=2)[0][:, 1].min()
+    distance, index = tree.query(there)  # the first map's station nearest to each of other's
+    if distance.max() >= spacing / 2 or np.unique(index).size != index.size:
+        return None
+    order = np.empty_like(index)
+    order[index] = np.arange(index.size)
+    return order
