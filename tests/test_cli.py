@@ -353,6 +353,22 @@ def test_each_module_imports_first_in_a_fresh_interpreter(module):
     subprocess.run([sys.executable, "-c", f"import {module}"], check=True, capture_output=True)
 
 
+@pytest.mark.slow
+def test_kernels_are_looked_for_where_numba_caches_them(tmp_path):
+    """An empty NUMBA_CACHE_DIR is a first build, whatever is cached beside the sources.
+
+    Issue 12 point 4: the check looked only beside the sources, so with the cache elsewhere
+    (NUMBA_CACHE_DIR, or a user folder when the install is read-only) the first build
+    compiled for a minute under a progress bar at 0 %, with no message.
+    """
+    code = "from cliffmap.build import driver; print(driver._kernels_cached())"
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env
+    )
+    assert out.stdout.strip() == "False"
+
+
 def test_a_first_build_says_it_is_compiling(runner, csv_input, tmp_path, monkeypatch):
     """A fresh install compiles the kernels in the first fit: the user is told, not left waiting."""
     from cliffmap.build import driver

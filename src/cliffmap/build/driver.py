@@ -115,11 +115,15 @@ def _batches(tiles: list[list[_Samples]], todo: list[int]) -> list[list[int]]:
 
 
 def _kernels_cached() -> bool:
-    """Whether Numba has cached the compiled EM beside its source (else the first fit compiles)."""
+    """Whether Numba has cached the compiled EM (else the first fit compiles).
+
+    Where Numba's own cache locator puts it: beside the source, in
+    ``NUMBA_CACHE_DIR`` if set, or in a folder of the user's when the
+    source's folder is not writable (an install into a system Python).
+    """
     from cliffmap.fit import em_kernel
 
-    cache = Path(em_kernel.__file__).parent / "__pycache__"
-    return any(cache.glob("em_kernel.em_segments-*.nbi"))
+    return Path(em_kernel.em_segments._cache._cache_file._index_path).exists()
 
 
 def _compile(params: dict[str, Any]) -> None:
