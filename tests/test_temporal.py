@@ -89,6 +89,14 @@ def test_round_trip(morning_evening, tmp_path):
         TimeOfDayMaps.load(maps.at(MIDNIGHT + 9.5 * 3600).save(tmp_path / "one.nc"))
 
 
+def test_the_window_variables_have_units_and_names(morning_evening, tmp_path):
+    """CF (issue 12 point 14): compliance-checker asked for long_name of both in a --window file."""
+    back = TimeOfDayMaps.load(build(morning_evening).save(tmp_path / "tod.nc"))
+    for name in ("window_start", "total_time"):
+        assert back.dataset[name].attrs["units"] == "s"
+        assert back.dataset[name].attrs["long_name"]
+
+
 def write_atc(frame, path):
     """The 6-column 1 Hz ATC layout: time, person id, x, y, speed, motion angle."""
     table = frame.assign(person=np.arange(len(frame)) // 10)

@@ -160,6 +160,12 @@ class TimeOfDayMaps:
         stacked = stacked.assign_coords(
             window_start=("window", window * np.asarray(list(maps), dtype=float))
         )
+        stacked["window_start"].attrs.update(
+            {"units": "s", "long_name": "start of the window, time of day (time_base)"}
+        )
+        stacked["total_time"].attrs.update(
+            {"units": "s", "long_name": "total time T_t of the window's recording"}
+        )
         stacked.attrs.update(
             {
                 "format": FORMAT,
