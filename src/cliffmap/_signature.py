@@ -30,7 +30,9 @@ def same_parameters_as(original: Callable[P, Any]) -> Callable[[Callable[..., R]
     as ``exp`` of ``logpdf``, a method as the module function it calls with
     ``self`` first): type checkers and :func:`inspect.signature` (so the API
     reference) see ``original``'s parameters, with the decorated function's
-    own return annotation, so the parameter list is written once.
+    own return annotation, so the parameter list is written once.  A method
+    (first parameter ``self``) keeps ``self`` in place of ``original``'s first
+    parameter.
 
     Parameters
     ----------
@@ -45,9 +47,12 @@ def same_parameters_as(original: Callable[P, Any]) -> Callable[[Callable[..., R]
     """
 
     def decorate(func: Callable[..., R]) -> Callable[P, R]:
-        returns = inspect.signature(func).return_annotation
-        func.__signature__ = inspect.signature(original).replace(  # type: ignore[attr-defined]
-            return_annotation=returns
+        own = inspect.signature(func)
+        parameters = list(inspect.signature(original).parameters.values())
+        if parameters and next(iter(own.parameters), None) == "self":
+            parameters[0] = own.parameters["self"]
+        func.__signature__ = inspect.Signature(  # type: ignore[attr-defined]
+            parameters, return_annotation=own.return_annotation
         )
         return func
 

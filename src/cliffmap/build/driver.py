@@ -123,7 +123,12 @@ def _kernels_cached() -> bool:
     """
     from cliffmap.fit import em_kernel
 
-    return Path(em_kernel.em_segments._cache._cache_file._index_path).exists()
+    try:  # Numba's (private) cache of the dispatcher knows the index file it would read
+        index = em_kernel.em_segments._cache._cache_file._index_path  # type: ignore[attr-defined]
+    except AttributeError:  # a Numba laid out otherwise: its default place, beside the source
+        cache = Path(em_kernel.__file__).parent / "__pycache__"
+        return any(cache.glob("em_kernel.em_segments-*.nbi"))
+    return Path(index).exists()
 
 
 def _compile(params: dict[str, Any]) -> None:
