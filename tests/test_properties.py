@@ -78,8 +78,9 @@ def test_sampling_then_refitting_recovers_a_concentrated_component(component, se
     )
     X, _ = swgmm.sample(4000, [1.0], [mean], [cov], random_state=seed)
     model = SWGMM().fit(X)
-    main = int(np.argmax(model.weights_))
-    assert model.weights_[main] > 0.9
+    flows = model.weights_[: model.n_flows_]  # the background is last
+    main = int(np.argmax(flows))
+    assert flows[main] > 0.9 * flows.sum()
     d_theta = (model.means_[main, 0] - mean[0] + np.pi) % TWO_PI - np.pi
     assert abs(d_theta) < 4 * np.sqrt(cov[0, 0] / 4000) + 0.01
     assert abs(model.means_[main, 1] - mean[1]) < 4 * np.sqrt(cov[1, 1] / 4000) + 0.01
