@@ -73,6 +73,7 @@ from scipy.spatial import cKDTree
 from cliffmap._compat import renamed_keywords
 from cliffmap.circular import angle_difference, circular_mean, wrap_angle
 from cliffmap.use.cost import cell_size
+from cliffmap.use.query import location_logpdf
 
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
@@ -114,7 +115,12 @@ def _sorted_tracks(tracks: pd.DataFrame) -> pd.DataFrame:
 
 
 def current_motion(
-    tracks: pd.DataFrame, *, history: float = HISTORY, sigma: float = HISTORY_SIGMA
+    tracks: pd.DataFrame,
+    *,
+    history: float = HISTORY,
+    sigma: float = HISTORY_SIGMA,
+    heading: str = "velocity",
+    include_last: bool = True,
 ) -> pd.DataFrame:
     r"""The state each track is predicted from: its last detection and current velocity.
 
@@ -128,41 +134,56 @@ def current_motion(
     sigma : float
         σ of the weights :math:`g_i = \exp(-a_i^2/2\sigma^2)` by age
         :math:`a_i`, s.
+    heading : {"velocity", "angles"}
+        ``"velocity"``: the direction of :math:`\sum g_i \rho_i (\cos\theta_i,
+        \sin\theta_i)`; ``"angles"``: the weighted circular mean
+        :math:`\operatorname{atan2}(\sum g_i \sin\theta_i, \sum g_i \cos\theta_i)`
+        of the angles (CLiFF-LHMP's ``_calculate_current_motion``, which
+        counts a standing-still sample's angle 0 as a heading).
+    include_last : bool
+        Whether the last detection's own velocity is in the history (False:
+        CLiFF-LHMP, whose history is the 8 samples before the start).
 
     Returns
     -------
     pandas.DataFrame
         One row per track, by ``track_id``: ``track_id, time, x, y`` of the
-        last detection, ``speed`` :math:`\sum g_i\rho_i / \sum g_i` and
-        ``theta``, the direction of :math:`\sum g_i \rho_i (\cos\theta_i,
-        \sin\theta_i)` (0 for a track that never moved).
+        last detection, ``speed`` :math:`\sum g_i\rho_i / \sum g_i` (0 for an
+        empty history) and ``theta`` (0 for a track that never moved).
     """
+    if heading not in ("velocity", "angles"):
+        raise ValueError(f"heading must be 'velocity' or 'angles', not {heading!r}")
     frame = _sorted_tracks(tracks)
     last = frame.groupby("track_id", sort=True).tail(1).set_index("track_id")
     age = last["time"].reindex(frame["track_id"]).to_numpy() - frame["time"].to_numpy()
-    keep = age <= history * (1.0 + 1e-9)
+    keep = (age <= history * (1.0 + 1e-9)) & (include_last | (age > 0))
     g = np.exp(-0.5 * (age[keep] / sigma) ** 2)
     speed, theta = frame["speed"].to_numpy()[keep], frame["theta"].to_numpy()[keep]
+    along = g * speed if heading == "velocity" else g
     sums = (
         pd.DataFrame(
             {
                 "track_id": frame["track_id"].to_numpy()[keep],
                 "g": g,
                 "g_speed": g * speed,
-                "vx": g * speed * np.cos(theta),
-                "vy": g * speed * np.sin(theta),
+                "vx": along * np.cos(theta),
+                "vy": along * np.sin(theta),
             }
         )
         .groupby("track_id", sort=True)
         .sum()
+        .reindex(last.index, fill_value=0.0)
     )
+    weight = sums["g"].to_numpy()
     return pd.DataFrame(
         {
             "track_id": last.index.to_numpy(),
             "time": last["time"].to_numpy(),
             "x": last["x"].to_numpy(),
             "y": last["y"].to_numpy(),
-            "speed": (sums["g_speed"] / sums["g"]).to_numpy(),
+            "speed": np.divide(
+                sums["g_speed"].to_numpy(), weight, out=np.zeros(weight.size), where=weight > 0
+            ),
             "theta": wrap_angle(np.arctan2(sums["vy"], sums["vx"]).to_numpy()),
         }
     )
@@ -183,15 +204,51 @@ class Rollouts:
         At how many steps each rollout sampled the map (0: it never came
         within the sampling radius of a fitted location; None for constant
         velocity).
+    log_likelihood : ndarray, shape (n_tracks, n_samples), optional
+        Each rollout's mean log-density of its motions under the map
+        (:func:`rollout`); None for constant velocity.
     """
 
     track_id: NDArray
     time: NDArray[np.float64]
     xy: NDArray[np.float64]
     guided: NDArray[np.int64] | None = None
+    log_likelihood: NDArray[np.float64] | None = None
+
+    def rank(self) -> NDArray[np.int64]:
+        """Each rollout's rank within its track by ``log_likelihood``, 1 the most likely.
+
+        Ties keep the sample order; without likelihoods (constant velocity)
+        every sample ranks 1.
+
+        Returns
+        -------
+        ndarray of int, shape (n_tracks, n_samples)
+        """
+        if self.log_likelihood is None:
+            return np.ones(self.xy.shape[:2], dtype=np.int64)
+        order = np.argsort(-self.log_likelihood, axis=1, kind="stable")
+        return np.argsort(order, axis=1, kind="stable") + 1
+
+    def most_likely(self) -> Rollouts:
+        """The rank-1 rollout of each track (MoD-LHMP's single prediction), as one sample."""
+        best = np.zeros(len(self.track_id), dtype=np.int64)
+        if self.log_likelihood is not None:
+            best = np.argmax(self.log_likelihood, axis=1)
+        pick = (np.arange(best.size), best)
+        return Rollouts(
+            self.track_id,
+            self.time,
+            self.xy[pick][:, None],
+            None if self.guided is None else self.guided[pick][:, None],
+            None if self.log_likelihood is None else self.log_likelihood[pick][:, None],
+        )
 
     def to_frame(self) -> pd.DataFrame:
-        """A long table: ``track_id, sample, step, time, x, y`` (steps ≥ 1, finite only)."""
+        """A long table: ``track_id, sample, rank, step, time, x, y`` (steps ≥ 1, finite only).
+
+        ``rank`` is :meth:`rank`: 1 marks each track's most likely rollout.
+        """
         n_tracks, n_samples, n_steps, _ = self.xy.shape
         track, sample, step = np.meshgrid(
             np.arange(n_tracks), np.arange(n_samples), np.arange(1, n_steps), indexing="ij"
@@ -201,6 +258,7 @@ class Rollouts:
             {
                 "track_id": self.track_id[track.ravel()],
                 "sample": sample.ravel(),
+                "rank": self.rank()[track.ravel(), sample.ravel()],
                 "step": step.ravel(),
                 "time": self.time[track.ravel(), step.ravel()],
                 "x": xy[:, 0],
@@ -253,12 +311,19 @@ def _times(start: pd.DataFrame, k: NDArray, step: float) -> NDArray[np.float64]:
     return start["time"].to_numpy()[:, None] + k[None, :] * step
 
 
-class _Sampler:
-    """Orientations drawn from the map at the location CLiFF-LHMP samples from."""
+CHOICES = ("best", "first", "nearest")
+"""How :func:`rollout` picks the location it samples (its ``choose``)."""
 
-    def __init__(self, cliffmap: CliffMap, radius: float) -> None:
+
+class _Sampler:
+    """Velocities drawn from the map at the location a rollout samples from."""
+
+    def __init__(self, cliffmap: CliffMap, radius: float, choose: str = "best") -> None:
+        if choose not in CHOICES:
+            raise ValueError(f"choose must be one of {', '.join(CHOICES)}, not {choose!r}")
         self.cliffmap = cliffmap
         self.radius = radius
+        self.choose = choose
         ds = cliffmap.dataset
         self.fitted = np.flatnonzero(ds["n_components"].to_numpy() > 0)
         self.tree = cKDTree(np.column_stack([cliffmap.x[self.fitted], cliffmap.y[self.fitted]]))
@@ -268,28 +333,56 @@ class _Sampler:
         self.q = np.nan_to_num(ds[name].to_numpy()[self.fitted], nan=1.0)
 
     def locations(self, xy: NDArray[np.float64]) -> NDArray[np.int64]:
-        """Per point, the fitted location within the radius of highest q̄ (ties: nearest), or -1."""
+        """Per point, the fitted location within the radius that ``choose`` picks, or -1.
+
+        ``"best"``: highest q̄ (ties: the nearest); ``"first"``: highest q̄
+        (ties: the first in the map's order, CLiFF-LHMP's loop); ``"nearest"``:
+        the nearest.
+        """
         out = np.full(len(xy), -1, dtype=np.int64)
         if len(xy) == 0:
             return out
         pairs = cKDTree(xy).sparse_distance_matrix(self.tree, self.radius, output_type="ndarray")
         point, candidate, distance = pairs["i"], pairs["j"], pairs["v"]
-        order = np.lexsort((distance, -self.q[candidate], point))
+        keys = {
+            "best": (distance, -self.q[candidate], point),
+            "first": (candidate, -self.q[candidate], point),
+            "nearest": (distance, point),
+        }[self.choose]
+        order = np.lexsort(keys)
         first = order[np.r_[True, point[order][1:] != point[order][:-1]]] if order.size else order
         out[point[first]] = self.fitted[candidate[first]]
         return out
 
-    def orientations(self, location: NDArray[np.int64], rng: np.random.Generator) -> NDArray:
-        """θ drawn from each location's SWGMM: a component by π_j, then N(μθ_j, Σθθ_j), wrapped."""
+    def velocities(
+        self, location: NDArray[np.int64], rng: np.random.Generator
+    ) -> tuple[NDArray, NDArray]:
+        r"""(θ, ρ) drawn from each location's SWGMM: a component by :math:`\pi_j`, then its normal.
+
+        :math:`\theta = \mu_\theta + \sqrt{\Sigma_{\theta\theta}}\,z_1` (wrapped to
+        :math:`[0, 2\pi)`) and, given it, :math:`\rho = \mu_\rho +
+        \Sigma_{\rho\theta}/\Sigma_{\theta\theta}\,(\theta - \mu_\theta) +
+        \sqrt{\Sigma_{\rho\rho} - \Sigma_{\rho\theta}^2/\Sigma_{\theta\theta}}\,z_2`,
+        at least 0.
+        """
         if location.size == 0:
-            return np.empty(0)
+            return np.empty(0), np.empty(0)
         weights, means, covs = self.cliffmap.components_at(location)
         cumulative = np.cumsum(weights, axis=1)
         u = rng.random(location.size) * cumulative[:, -1]
         j = np.minimum((u[:, None] >= cumulative).sum(axis=1), weights.shape[1] - 1)
         rows = np.arange(location.size)
-        z = rng.standard_normal(location.size)
-        return wrap_angle(means[rows, j, 0] + np.sqrt(covs[rows, j, 0, 0]) * z)
+        z = rng.standard_normal((2, location.size))
+        mean, cov = means[rows, j], covs[rows, j]
+        offset = np.sqrt(cov[:, 0, 0]) * z[0]
+        slope = cov[:, 1, 0] / cov[:, 0, 0]
+        spread = np.sqrt(np.maximum(cov[:, 1, 1] - slope * cov[:, 1, 0], 0.0))
+        rho = np.maximum(mean[:, 1] + slope * offset + spread * z[1], 0.0)
+        return wrap_angle(mean[:, 0] + offset), rho
+
+
+SPEEDS = ("history", "blend")
+"""How :func:`rollout` sets the speed (its ``speed``)."""
 
 
 @renamed_keywords(step="time_step")
@@ -302,10 +395,18 @@ def rollout(
     time_step: float = STEP,
     beta: float = BETA,
     radius: float | None = None,
+    choose: str = "best",
+    speed: str = "history",
     outside: str = "constant",
     random_state: int | np.random.Generator | None = None,
 ) -> Rollouts:
-    """CLiFF-LHMP rollouts (module docstring, steps 2–4) of every track at once.
+    r"""CLiFF-LHMP rollouts (module docstring, steps 2–4) of every track at once.
+
+    Each rollout's ``log_likelihood`` is the mean over its guided steps of
+    :math:`\log p_{l_k}(\theta_k, \rho_k)`, the SWGMM density at the location
+    :math:`l_k` it sampled of the motion it then made (MoD-LHMP's ranking of
+    rollouts by their likelihood under the map); :math:`-\infty` for a rollout
+    the map never guided.
 
     Parameters
     ----------
@@ -321,9 +422,18 @@ def rollout(
     radius : float, optional
         Sampling radius :math:`r_s`, m; default the map's step (a map read
         from CSV: the median distance between neighbouring locations).
+    choose : {"best", "first", "nearest"}
+        Which fitted location within :math:`r_s` is sampled: highest q̄, ties
+        the nearest; highest q̄, ties the first in the map's order (the
+        published code); the nearest (the mixture at the predicted point).
+    speed : {"history", "blend"}
+        ``"history"``: the start's speed throughout (CLiFF-LHMP);
+        ``"blend"``: also the speed moves to the sampled one,
+        :math:`\rho \leftarrow \lambda\rho_s + (1 - \lambda)\rho`.
     outside : {"constant", "stop"}
         Where no fitted location lies within :math:`r_s`: keep the heading,
-        or end the rollout.
+        or end the rollout before that position (it and the rest are NaN:
+        the published code's ``break``).
     random_state : int or numpy.random.Generator, optional
         The same seed gives the same rollouts.
 
@@ -333,6 +443,8 @@ def rollout(
     """
     if outside not in ("constant", "stop"):
         raise ValueError(f"outside must be 'constant' or 'stop', not {outside!r}")
+    if speed not in SPEEDS:
+        raise ValueError(f"speed must be 'history' or 'blend', not {speed!r}")
     if n_samples < 1:
         raise ValueError(f"n_samples must be at least 1, not {n_samples}")
     r_s = float(radius if radius is not None else cell_size(cliffmap))
@@ -340,36 +452,70 @@ def rollout(
         raise ValueError(f"the sampling radius must be positive, not {r_s}")
     n_steps = _steps(horizon, time_step)
     rng = np.random.default_rng(random_state)
-    sampler = _Sampler(cliffmap, r_s)
+    sampler = _Sampler(cliffmap, r_s, choose)
     if sampler.fitted.size == 0:
         raise ValueError(NO_DISTRIBUTION)
-    repeat = np.repeat
-    xy = np.empty((len(start) * n_samples, n_steps + 1, 2))
-    xy[:, 0] = repeat(start[["x", "y"]].to_numpy(dtype=float), n_samples, axis=0)
-    heading = repeat(start["theta"].to_numpy(dtype=float), n_samples)
-    speed = repeat(start["speed"].to_numpy(dtype=float), n_samples)
-    active = np.ones(heading.size, dtype=bool)
-    guided = np.zeros(heading.size, dtype=np.int64)
-    for k in range(1, n_steps + 1):
-        location = np.full(heading.size, -1, dtype=np.int64)
-        location[active] = sampler.locations(xy[active, k - 1])
+    n = len(start) * n_samples
+    xy = np.empty((n, n_steps + 1, 2))
+    xy[:, 0] = np.repeat(start[["x", "y"]].to_numpy(dtype=float), n_samples, axis=0)
+    heading = np.repeat(start["theta"].to_numpy(dtype=float), n_samples)
+    rho = np.repeat(start["speed"].to_numpy(dtype=float), n_samples)
+    motion = np.full((n, n_steps, 3), np.nan)  # per step: the location sampled, θ, ρ moved with
+    active = np.ones(n, dtype=bool)
+    for k in range(n_steps + 1):
+        location = np.full(n, -1, dtype=np.int64)
+        location[active] = sampler.locations(xy[active, k])
         found = location >= 0
-        guided += found
-        sampled = sampler.orientations(location[found], rng)
-        current = heading[found]
-        lam = np.exp(-beta * angle_difference(sampled, current) ** 2)
-        heading[found] = circular_mean(
-            np.stack([sampled, current]), weights=np.stack([lam, 1.0 - lam]), axis=0
-        )
         if outside == "stop":
+            xy[active & ~found, k:] = np.nan
             active &= found
-        move = speed * time_step
-        xy[:, k, 0] = xy[:, k - 1, 0] + move * np.cos(heading)
-        xy[:, k, 1] = xy[:, k - 1, 1] + move * np.sin(heading)
-        xy[~active, k] = np.nan
+        if k == n_steps:
+            break
+        _blend(sampler.velocities(location[found], rng), found, heading, rho, beta, speed)
+        motion[:, k] = np.column_stack([np.where(found, location, -1), heading, rho])
+        xy[active, k + 1] = xy[active, k] + (rho * time_step)[active, None] * np.column_stack(
+            [np.cos(heading), np.sin(heading)]
+        )[active]
     shaped = xy.reshape(len(start), n_samples, n_steps + 1, 2)
     times = _times(start, np.arange(n_steps + 1), time_step)
-    return Rollouts(start["track_id"].to_numpy(), times, shaped, guided.reshape(len(start), -1))
+    guided = (motion[..., 0] >= 0).sum(axis=1)
+    return Rollouts(
+        start["track_id"].to_numpy(),
+        times,
+        shaped,
+        guided.reshape(len(start), -1),
+        _mean_log_likelihood(cliffmap, motion).reshape(len(start), -1),
+    )
+
+
+def _blend(
+    sampled: tuple[NDArray, NDArray],
+    found: NDArray[np.bool_],
+    heading: NDArray,
+    rho: NDArray,
+    beta: float,
+    speed: str,
+) -> None:
+    r"""Eq. 6 in place: :math:`\lambda = e^{-\beta\Delta\theta^2}`, heading the λ-weighted circular mean."""
+    theta_s, rho_s = sampled
+    current = heading[found]
+    lam = np.exp(-beta * angle_difference(theta_s, current) ** 2)
+    heading[found] = circular_mean(
+        np.stack([theta_s, current]), weights=np.stack([lam, 1.0 - lam]), axis=0
+    )
+    if speed == "blend":
+        rho[found] = lam * rho_s + (1.0 - lam) * rho[found]
+
+
+def _mean_log_likelihood(cliffmap: CliffMap, motion: NDArray) -> NDArray[np.float64]:
+    """Per rollout, the mean log-density of its guided steps' (θ, ρ); -inf if none."""
+    location = motion[..., 0].astype(np.int64).ravel()
+    log_p = location_logpdf(cliffmap, location, motion[..., 1:].reshape(-1, 2))
+    log_p = log_p.reshape(motion.shape[:2])
+    guided = np.isfinite(log_p)
+    total = np.where(guided, log_p, 0.0).sum(axis=1)
+    count = guided.sum(axis=1)
+    return np.divide(total, count, out=np.full(total.size, -np.inf), where=count > 0)
 
 
 @renamed_keywords(method="predictor")
@@ -381,6 +527,8 @@ def predict(
     predictor: str = "cliff",
     history: float = HISTORY,
     history_sigma: float = HISTORY_SIGMA,
+    heading: str = "velocity",
+    include_last: bool = True,
     **options: object,
 ) -> Rollouts:
     """Predict every track of ``tracks`` from its end, ``horizon`` s ahead.
@@ -396,16 +544,18 @@ def predict(
     predictor : {"cliff", "cv"}
         CLiFF-LHMP (:func:`rollout`, ``options`` are its keywords) or
         constant velocity (:func:`constant_velocity`, ``options``: ``time_step``).
-    history, history_sigma : float
-        The state predicted from: :func:`current_motion`.
+    history, history_sigma, heading, include_last
+        The state predicted from: :func:`current_motion` (``sigma`` there).
     **options
-        Keywords of :func:`rollout` (``method="cliff"``) or ``step`` (``"cv"``).
+        Keywords of :func:`rollout` (``predictor="cliff"``) or ``time_step`` (``"cv"``).
 
     Returns
     -------
     Rollouts
     """
-    start = current_motion(tracks, history=history, sigma=history_sigma)
+    start = current_motion(
+        tracks, history=history, sigma=history_sigma, heading=heading, include_last=include_last
+    )
     if predictor == "cv":
         return constant_velocity(start, horizon, **options)  # type: ignore[arg-type]
     if predictor != "cliff":

@@ -30,7 +30,15 @@ from cliffmap._compat import renamed_keywords
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
 
-__all__ = ["dominant_flow", "logpdf", "modes", "nearest_location", "sample", "samples_at"]
+__all__ = [
+    "dominant_flow",
+    "location_logpdf",
+    "logpdf",
+    "modes",
+    "nearest_location",
+    "sample",
+    "samples_at",
+]
 
 
 def nearest_location(cliffmap: CliffMap, x: ArrayLike, y: ArrayLike) -> NDArray[np.int64]:
@@ -52,10 +60,24 @@ def nearest_location(cliffmap: CliffMap, x: ArrayLike, y: ArrayLike) -> NDArray[
     return index.reshape(np.broadcast_shapes(np.shape(x), np.shape(y)))
 
 
-def _per_location_logpdf(
+def location_logpdf(
     cliffmap: CliffMap, location: NDArray[np.int64], X: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """log p_l(X_i) for pairs (location[i], X[i]); NaN where l has no mixture or is -1."""
+    r""":math:`\log p_{l_i}(X_i)` for pairs ``(location[i], X[i])``, SWGMM by :func:`.swgmm.logpdf`.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+    location : ndarray of int, shape (n,)
+        Location indices; -1 for none.
+    X : ndarray, shape (n, 2)
+        Velocities (θ, ρ).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        NaN where the location has no mixture or is -1.
+    """
     out = np.full(location.size, np.nan)
     order = np.argsort(location, kind="stable")
     order = order[location[order] >= 0]
@@ -104,7 +126,7 @@ def logpdf(
     shape = np.broadcast_shapes(*(np.shape(a) for a in (x, y, theta, speed)))
     X = np.column_stack([t.astype(float), s.astype(float)])
     if interpolation == "nearest":
-        return _per_location_logpdf(cliffmap, nearest_location(cliffmap, px, py), X).reshape(shape)
+        return location_logpdf(cliffmap, nearest_location(cliffmap, px, py), X).reshape(shape)
     if interpolation != "kernel":
         raise ValueError(f"interpolation must be 'nearest' or 'kernel', not {interpolation!r}")
     sigma = float(bandwidth if bandwidth is not None else cliffmap.dataset.attrs["radius"])
@@ -125,7 +147,7 @@ def logpdf(
     q = np.nan_to_num(cliffmap.dataset["observation_ratio"].to_numpy()[location], nan=1.0)
     with np.errstate(divide="ignore"):
         log_w = np.log(q) - 0.5 * (distance / sigma) ** 2
-    log_terms = log_w + _per_location_logpdf(cliffmap, location, X[point])
+    log_terms = log_w + location_logpdf(cliffmap, location, X[point])
     out = np.full(px.size, np.nan)
     has = counts > 0
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])[has]
