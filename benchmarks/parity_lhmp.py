@@ -56,7 +56,7 @@ import pandas as pd
 import cliffmap
 from cliffmap.io.maps.csv import read_csv, write_csv
 from cliffmap.observations import concatenate
-from cliffmap.use.predict import _truth_at, displacement_errors, predict
+from cliffmap.use.predict import truth_at, displacement_errors, predict
 
 N_OBSERVED = 8
 """``observed_tracklet_length``: rows of history before the start row."""
@@ -94,10 +94,12 @@ DIFFERENCES = {
     "+ heading from the mean velocity": {"heading": "velocity"},
     "+ radius a distance": {"squared_radius": False},
     "+ ties to the nearest location": {"choose": "best"},
-    "+ off the map: keep the heading": {"outside": "constant"},
 }
 """Our deliberate differences, each on its own (``cliffmap.use.predict`` docstring)."""
 OURS = {key: value for change in DIFFERENCES.values() for key, value in change.items()}
+"""Our default: the four differences; off the map the rollout stops, as published."""
+NOT_DEFAULT = {"+ off the map: keep the heading (not the default)": {"outside": "constant"}}
+"""Measured and rejected: the earlier default."""
 
 
 def person_rows(tracks: pd.DataFrame, time_step: float) -> pd.DataFrame:
@@ -122,10 +124,10 @@ def history_and_future(persons: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFram
     return persons[rank <= N_OBSERVED], persons[rank > N_OBSERVED]
 
 
-def _capped_truth(history, future, rollouts, setting: Setting) -> np.ndarray:
+def capped_truth(history, future, rollouts, setting: Setting) -> np.ndarray:
     """Truth at the predicted times, NaN after ``min(floor(t_last - t_8), H)`` s."""
     start = history.groupby("track_id", sort=True).tail(1)
-    truth = _truth_at(future, start, rollouts.time)
+    truth = truth_at(future, start, rollouts.time)
     last = future.groupby("track_id", sort=True)["time"].max().to_numpy()
     span = np.minimum(np.floor(last - start["time"].to_numpy()), setting.max_horizon)
     k_max = np.floor(span / setting.time_step + 1e-9)
@@ -134,15 +136,14 @@ def _capped_truth(history, future, rollouts, setting: Setting) -> np.ndarray:
     return truth
 
 
-def score(flow_map, persons, setting: Setting, config: dict, seed: int, period: float):
-    """ADE/FDE per horizon of one configuration, published protocol."""
-    history, future = history_and_future(persons)
+def predicted(flow_map, history, setting: Setting, config: dict, seed: int, period: float):
+    """Rollouts of one configuration from row 8 of each person (constant velocity: no map)."""
     radius = np.sqrt(setting.radius) if config["squared_radius"] else setting.radius
-    options = {"time_step": setting.time_step}
+    options: dict = {"time_step": setting.time_step}
     if flow_map is not None:
         options.update(radius=radius, choose=config["choose"], outside=config["outside"],
-                       random_state=seed)  # fmt: skip
-    rollouts = predict(
+                       speed=config.get("speed", "history"), random_state=seed)  # fmt: skip
+    return predict(
         flow_map,
         history,
         setting.max_horizon,
@@ -153,7 +154,13 @@ def score(flow_map, persons, setting: Setting, config: dict, seed: int, period: 
         include_last=config["include_last"],
         **options,
     )
-    truth = _capped_truth(history, future, rollouts, setting)
+
+
+def score(flow_map, persons, setting: Setting, config: dict, seed: int, period: float):
+    """ADE/FDE per horizon of one configuration, published protocol."""
+    history, future = history_and_future(persons)
+    rollouts = predicted(flow_map, history, setting, config, seed, period)
+    truth = capped_truth(history, future, rollouts, setting)
     return displacement_errors(rollouts, truth, np.array(setting.horizons), setting.time_step)
 
 
@@ -244,8 +251,8 @@ def run_setting(data, cache, name, seeds, published: Path | None) -> pd.DataFram
         add("-", "CLiFF-LHMP code, constant velocity", published_results(published, f"{name}_cv",
                                                                          setting.horizons))
     configs = {"published": PUBLISHED}
-    configs |= {label: PUBLISHED | change for label, change in DIFFERENCES.items()}
-    configs["ours (all five)"] = PUBLISHED | OURS
+    configs |= {label: PUBLISHED | change for label, change in (DIFFERENCES | NOT_DEFAULT).items()}
+    configs["ours (default: the four)"] = PUBLISHED | OURS
     for map_name, flow_map in maps.items():
         if published is not None:
             add(map_name, "CLiFF-LHMP code",

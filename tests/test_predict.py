@@ -128,12 +128,16 @@ def test_rollouts_ignore_a_flow_against_the_current_heading():
 def test_outside_the_map_constant_keeps_going_and_stop_ends_the_rollout():
     flow_map = uniform_flow(0.0, extent=1.0)  # fitted locations only within 1 m of the origin
     start = start_state(0.0, speed=1.0)
-    kept = rollout(flow_map, start, 4.0, n_samples=5, random_state=0)
+    kept = rollout(flow_map, start, 4.0, n_samples=5, outside="constant", random_state=0)
     assert np.isfinite(kept.xy).all()
     np.testing.assert_allclose(kept.xy[0, :, -1], [[4.0, 0.0]] * 5, atol=0.3)
-    stopped = rollout(flow_map, start, 4.0, n_samples=5, outside="stop", random_state=0)
+    stopped = rollout(flow_map, start, 4.0, n_samples=5, random_state=0)  # the default
     assert np.isnan(stopped.xy[0, :, -1]).all()
     assert np.isfinite(stopped.xy[0, :, 1]).all()
+    # the published code's break: the first position with no location within 0.5 m is not kept
+    last = np.isfinite(stopped.xy[0, :, :, 0]).sum(axis=1) - 1
+    reached = stopped.xy[0, np.arange(5), last]
+    assert (np.abs(reached).max(axis=1) <= 1.5).all()
     frame = stopped.to_frame()
     assert frame["x"].max() < 2.0
     assert np.isfinite(frame[["x", "y"]].to_numpy()).all()

@@ -73,10 +73,10 @@ __all__ = ["predict"]
 )
 @click.option(
     "--outside",
-    type=click.Choice(["constant", "stop"]),
-    default="constant",
+    type=click.Choice(["stop", "constant"]),
+    default="stop",
     show_default=True,
-    help="Where no map location is within the radius: keep the heading, or end the rollout.",
+    help="Where no map location is within the radius: end the rollout, or keep the heading.",
 )
 @output_option("CSV: track_id, sample, step, time, x, y.")
 @map_window_option

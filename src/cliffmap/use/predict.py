@@ -69,11 +69,12 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
+from scipy.special import logsumexp
 
 from cliffmap._compat import renamed_keywords
-from cliffmap.circular import angle_difference, circular_mean, wrap_angle
+from cliffmap.circular import TWO_PI, angle_difference, circular_mean, wrap_angle
 from cliffmap.use.cost import cell_size
-from cliffmap.use.query import location_logpdf
+from cliffmap.swgmm import windings
 
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
@@ -92,6 +93,8 @@ __all__ = [
     "predict",
     "rollout",
     "split_tracks",
+    "track_errors",
+    "truth_at",
 ]
 
 HISTORY = 3.2
@@ -205,7 +208,7 @@ class Rollouts:
         within the sampling radius of a fitted location; None for constant
         velocity).
     log_likelihood : ndarray, shape (n_tracks, n_samples), optional
-        Each rollout's mean log-density of its motions under the map
+        Each rollout's mean log-density of its headings under the map
         (:func:`rollout`); None for constant velocity.
     """
 
@@ -397,16 +400,18 @@ def rollout(
     radius: float | None = None,
     choose: str = "best",
     speed: str = "history",
-    outside: str = "constant",
+    outside: str = "stop",
     random_state: int | np.random.Generator | None = None,
 ) -> Rollouts:
     r"""CLiFF-LHMP rollouts (module docstring, steps 2–4) of every track at once.
 
-    Each rollout's ``log_likelihood`` is the mean over its guided steps of
-    :math:`\log p_{l_k}(\theta_k, \rho_k)`, the SWGMM density at the location
-    :math:`l_k` it sampled of the motion it then made (MoD-LHMP's ranking of
-    rollouts by their likelihood under the map); :math:`-\infty` for a rollout
-    the map never guided.
+    Each rollout's ``log_likelihood`` ranks it (MoD-LHMP: the rollouts ranked
+    by their likelihood under the map): the mean over the steps it took of
+    :math:`\log p_k(\theta_k)`, the density of the heading it moved with under
+    the θ-marginal of the SWGMM at the location it sampled,
+    :math:`\sum_j \pi_j\,\mathrm{WN}(\theta_k; \mu_{\theta j}, \Sigma_{\theta\theta j})`,
+    or :math:`1/2\pi` where no location was within :math:`r_s` (no flow: any
+    heading); :math:`-\infty` for a rollout that took no step.
 
     Parameters
     ----------
@@ -472,13 +477,13 @@ def rollout(
         if k == n_steps:
             break
         _blend(sampler.velocities(location[found], rng), found, heading, rho, beta, speed)
-        motion[:, k] = np.column_stack([np.where(found, location, -1), heading, rho])
+        motion[active, k] = np.column_stack([location, heading, rho])[active]
         xy[active, k + 1] = xy[active, k] + (rho * time_step)[active, None] * np.column_stack(
             [np.cos(heading), np.sin(heading)]
         )[active]
     shaped = xy.reshape(len(start), n_samples, n_steps + 1, 2)
     times = _times(start, np.arange(n_steps + 1), time_step)
-    guided = (motion[..., 0] >= 0).sum(axis=1)
+    guided = (motion[..., 0] >= 0).sum(axis=1)  # NaN (not taken) compares False
     return Rollouts(
         start["track_id"].to_numpy(),
         times,
@@ -508,14 +513,37 @@ def _blend(
 
 
 def _mean_log_likelihood(cliffmap: CliffMap, motion: NDArray) -> NDArray[np.float64]:
-    """Per rollout, the mean log-density of its guided steps' (θ, ρ); -inf if none."""
-    location = motion[..., 0].astype(np.int64).ravel()
-    log_p = location_logpdf(cliffmap, location, motion[..., 1:].reshape(-1, 2))
-    log_p = log_p.reshape(motion.shape[:2])
-    guided = np.isfinite(log_p)
-    total = np.where(guided, log_p, 0.0).sum(axis=1)
-    count = guided.sum(axis=1)
-    return np.divide(total, count, out=np.full(total.size, -np.inf), where=count > 0)
+    r"""Per rollout, the mean over its steps of :math:`\log p_k(\theta_k)` (:func:`rollout`)."""
+    location = motion[..., 0]
+    taken = np.isfinite(location)  # a stopped rollout takes no more steps
+    log_p = np.full(location.shape, -np.log(TWO_PI))  # unguided: a uniform heading
+    guided = taken & (location >= 0)
+    log_p[guided] = _heading_log_density(
+        cliffmap, location[guided].astype(np.int64), motion[..., 1][guided]
+    )
+    log_p[~taken] = 0.0
+    count = taken.sum(axis=1)
+    return np.divide(
+        log_p.sum(axis=1), count, out=np.full(count.size, -np.inf), where=count > 0
+    )
+
+
+def _heading_log_density(
+    cliffmap: CliffMap, location: NDArray[np.int64], theta: NDArray
+) -> NDArray[np.float64]:
+    r""":math:`\log \sum_j \pi_j \sum_w \mathcal N(\theta + 2\pi w; \mu_{\theta j}, \Sigma_{\theta\theta j})`.
+
+    The θ-marginal of each location's SWGMM (Kucner et al. 2017, eq. 3 with
+    ρ integrated out), windings by :func:`cliffmap.swgmm.windings`.
+    """
+    weights, means, covs = cliffmap.components_at(location)
+    real = weights > 0
+    var = np.where(real, covs[..., 0, 0], 1.0)[..., None]
+    log_w = np.log(weights, out=np.full(weights.shape, -np.inf), where=real)[..., None]
+    delta = angle_difference(theta[:, None], np.where(real, means[..., 0], 0.0))
+    unwrapped = delta[..., None] + windings(covs[real])  # (n, J, windings)
+    log_terms = log_w - 0.5 * unwrapped**2 / var - 0.5 * np.log(TWO_PI * var)
+    return logsumexp(log_terms.reshape(len(location), -1), axis=1)
 
 
 @renamed_keywords(method="predictor")
@@ -624,17 +652,82 @@ def _is_idle(t: NDArray, xy: NDArray, interval: float, distance: float) -> bool:
     return bool(np.any(gaps < distance))
 
 
-def _truth_at(future: pd.DataFrame, last: pd.DataFrame, times: NDArray) -> NDArray[np.float64]:
-    """True positions at ``times`` (n_tracks, n_steps + 1), linear in time; NaN beyond the track."""
+def truth_at(future: pd.DataFrame, last: pd.DataFrame, times: NDArray) -> NDArray[np.float64]:
+    """True positions at ``times``, linear in time between detections; NaN beyond the track.
+
+    Parameters
+    ----------
+    future : pandas.DataFrame
+        The detections after each track's start (``track_id, time, x, y``).
+    last : pandas.DataFrame
+        One row per track, the start (:func:`current_motion`), in the order of ``times``.
+    times : ndarray, shape (n_tracks, n_steps + 1)
+
+    Returns
+    -------
+    ndarray, shape (n_tracks, n_steps + 1, 2)
+        NaN also for a track without a detection in ``future``.
+    """
     out = np.full((*times.shape, 2), np.nan)
     groups = dict(tuple(future.groupby("track_id", sort=True)))
     for i, track_id in enumerate(last["track_id"].to_numpy()):
+        if track_id not in groups:  # no detection after the start: nothing to score
+            continue
         rows = pd.concat([last.iloc[[i]], groups[track_id]])
         t = rows["time"].to_numpy()
         inside = times[i] <= t[-1] + 1e-9
         for c, name in enumerate(("x", "y")):
             out[i, inside, c] = np.interp(times[i, inside], t, rows[name].to_numpy())
     return out
+
+
+def _horizon_steps(h: float, time_step: float, n_steps: int) -> int:
+    k = round(float(h) / time_step)
+    if not np.isclose(k * time_step, h, rtol=1e-9, atol=1e-9):
+        raise ValueError(f"horizon {h} s is not a multiple of the step ({time_step} s)")
+    if not 1 <= k <= n_steps:
+        raise ValueError(f"horizon {h} s is not within the {n_steps} predicted steps")
+    return k
+
+
+def track_errors(
+    predicted: Rollouts, truth: NDArray[np.float64], horizon: float, time_step: float
+) -> pd.DataFrame:
+    r"""Each track's ADE and FDE at one horizon (:func:`displacement_errors` defines them).
+
+    Parameters
+    ----------
+    predicted : Rollouts
+    truth : ndarray, shape (n_tracks, n_steps + 1, 2)
+        True positions at ``predicted.time``, NaN where unknown.
+    horizon, time_step : float
+        s; the horizon a multiple of the step.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per track that counts at ``horizon`` (its truth reaches it, and
+        a sample does): ``track_id, samples, ADE, FDE`` (the means over its
+        samples), ``minADE, minFDE`` (the best sample), m.
+    """
+    error = np.linalg.norm(predicted.xy - truth[:, None], axis=-1)[:, :, 1:]  # (T, S, K)
+    k = _horizon_steps(horizon, time_step, error.shape[2])
+    ade = error[:, :, :k].mean(axis=2)  # NaN where the sample or the truth is missing
+    fde = error[:, :, k - 1]
+    valid = np.isfinite(ade)
+    counted = valid.any(axis=1)
+    n = valid.sum(axis=1)[counted]
+    ade, fde, valid = ade[counted], fde[counted], valid[counted]
+    return pd.DataFrame(
+        {
+            "track_id": predicted.track_id[counted],
+            "samples": n,
+            "ADE": np.where(valid, ade, 0.0).sum(axis=1) / n,
+            "FDE": np.where(valid, fde, 0.0).sum(axis=1) / n,
+            "minADE": np.where(valid, ade, np.inf).min(axis=1),
+            "minFDE": np.where(valid, fde, np.inf).min(axis=1),
+        }
+    )
 
 
 @renamed_keywords(step="time_step")
@@ -669,39 +762,16 @@ def displacement_errors(
     Returns
     -------
     pandas.DataFrame
-        ``horizon, tracks, samples, ADE, FDE, minADE, minFDE`` (m).
+        ``horizon, tracks, samples, ADE, FDE, minADE, minFDE`` (m; NaN where no
+        track counts).
     """
-    error = np.linalg.norm(predicted.xy - truth[:, None], axis=-1)[:, :, 1:]  # (T, S, K)
     rows = []
     for h in np.asarray(horizons, dtype=float):
-        k = round(float(h) / time_step)
-        if not np.isclose(k * time_step, h, rtol=1e-9, atol=1e-9):
-            raise ValueError(f"horizon {h} s is not a multiple of the step ({time_step} s)")
-        if not 1 <= k <= error.shape[2]:
-            raise ValueError(f"horizon {h} s is not within the {error.shape[2]} predicted steps")
-        window = error[:, :, :k]
-        ade = window.mean(axis=2)  # NaN where the sample or the truth is missing
-        fde = window[:, :, -1]
-        valid = np.isfinite(ade)
-        counted = valid.any(axis=1)
-        with np.errstate(invalid="ignore"):
-            n = valid.sum(axis=1)
-            mean_ade = np.where(valid, ade, 0.0).sum(axis=1)[counted] / n[counted]
-            mean_fde = np.where(valid, fde, 0.0).sum(axis=1)[counted] / n[counted]
+        per_track = track_errors(predicted, truth, float(h), time_step)
+        means = per_track[["ADE", "FDE", "minADE", "minFDE"]].mean()
         rows.append(
-            {
-                "horizon": h,
-                "tracks": int(counted.sum()),
-                "samples": int(valid.sum()),
-                "ADE": float(mean_ade.mean()) if counted.any() else np.nan,
-                "FDE": float(mean_fde.mean()) if counted.any() else np.nan,
-                "minADE": float(np.where(valid, ade, np.inf).min(axis=1)[counted].mean())
-                if counted.any()
-                else np.nan,
-                "minFDE": float(np.where(valid, fde, np.inf).min(axis=1)[counted].mean())
-                if counted.any()
-                else np.nan,
-            }
+            {"horizon": h, "tracks": len(per_track), "samples": int(per_track["samples"].sum())}
+            | {name: float(value) for name, value in means.items()}
         )
     return pd.DataFrame(rows)
 
@@ -757,7 +827,7 @@ def evaluate(
         ("cliff", rollout(cliffmap, start, horizon, time_step=time_step, **options)),  # type: ignore[arg-type]
         ("cv", constant_velocity(start, horizon, time_step=time_step)),
     ):
-        truth = _truth_at(future, start, rollouts.time)
+        truth = truth_at(future, start, rollouts.time)
         table = displacement_errors(rollouts, truth, horizons, time_step)
         results.append(table.assign(method=method))
     return pd.concat(results, ignore_index=True)
