@@ -345,3 +345,161 @@ def test_cli_predict_refuses_an_empty_map_and_notes_tracks_off_the_map(tmp_path)
     assert "note: 1 of 2 tracks never came within the sampling radius" in stopped.output
     assert "they stopped there" in stopped.output
     assert set(pd.read_csv(tmp_path / "out.csv")["track_id"]) == {1}
+
+
+def band_flow(theta: float, x_band=(1.0, 3.0), sd=0.05, extra=None) -> CliffMap:
+    """One strong flow of orientation ``theta`` on the 0.5 m locations of a band x in x_band."""
+    g = np.arange(-10.0, 10.25, 0.5)
+    gx, gy = np.meshgrid(np.arange(x_band[0], x_band[1] + 0.25, 0.5), g)
+    n = gx.size
+    weights, means, covs = [[1.0]] * n, [[[theta, 1.0]]] * n, [[np.diag([sd**2, 0.01])]] * n
+    if extra is not None:  # a second, broad component beside the strong flow
+        weights = [[0.5, 0.5]] * n
+        means = [[[theta, 1.0], [extra, 1.0]]] * n
+        covs = [[np.diag([sd**2, 0.01]), np.diag([1.0, 0.01])]] * n
+    return CliffMap.from_components(gx.ravel(), gy.ravel(), weights, means, covs, np.ones(n),
+                                    np.ones(n), attrs={"step": 0.5, "radius": 0.5})  # fmt: skip
+
+
+def test_a_strong_flow_bends_the_rollout_onto_it():
+    """Walking 0.6 rad right of a northward flow into its band: the rollouts turn north."""
+    flow_map = band_flow(np.pi / 2)
+    start = start_state(np.pi / 2 - 0.6, speed=1.0, x=1.5, y=-6.0)
+    out = rollout(flow_map, start, 6.0, n_samples=20, random_state=3)
+    cv = constant_velocity(start, 6.0)
+    steps = np.diff(out.xy[0], axis=1)
+    late = np.arctan2(steps[:, 8:, 1], steps[:, 8:, 0])  # after 3.2 s
+    finite = np.isfinite(late)
+    assert finite.any()
+    off = np.abs(angle_difference(late[finite], np.pi / 2))  # constant velocity: 0.6 rad
+    assert off.mean() < 0.06 and off.max() < 0.25  # the flow's own spread, σ = 0.05 rad
+    # on the flow, left of where constant velocity would have taken the walker
+    reached = out.xy[0, :, 8]
+    assert np.all(reached[:, 0] < cv.xy[0, 0, 8, 0] - 0.5)
+
+
+def test_the_ranking_puts_the_rollout_along_the_flow_first():
+    """Half the mass a tight northward flow, half a broad eastward one: rank 1 goes north."""
+    flow_map = band_flow(np.pi / 2, x_band=(-10.0, 10.0), extra=0.0)
+    start = start_state(np.pi / 2, speed=1.0)
+    out = rollout(flow_map, start, 4.0, n_samples=40, beta=4.0, random_state=5)
+    steps = np.diff(out.xy[0], axis=1)
+    off = np.abs(angle_difference(np.arctan2(steps[..., 1], steps[..., 0]), np.pi / 2)).mean(axis=1)
+    rank = out.rank()[0]
+    assert sorted(rank) == list(range(1, 41))
+    assert off[rank == 1][0] <= np.percentile(off, 10)
+    assert off[rank == 1][0] < off[rank == 40][0]
+    best = out.most_likely()
+    np.testing.assert_array_equal(best.xy[0, 0], out.xy[0, rank == 1][0])
+    frame = out.to_frame()
+    assert set(frame.loc[frame["rank"] == 1, "sample"]) == {int(np.flatnonzero(rank == 1)[0])}
+
+
+def test_current_motion_as_the_published_code_takes_it():
+    """History without the start row, heading the circular mean of the angles (0 when idle)."""
+    track = straight_track(1, 0.0, 0.0, 1.0, 1.0)
+    track.loc[8, ["speed", "theta"]] = [5.0, 3.0]  # the start row: left out
+    track.loc[7, ["speed", "theta"]] = 0.0  # standing still, angle 0: counted as a heading
+    got = current_motion(track, heading="angles", include_last=False, sigma=0.6).iloc[0]
+    age = 3.2 - track["time"].to_numpy()[:8]
+    g = np.exp(-0.5 * (age / 0.6) ** 2)
+    theta = track["theta"].to_numpy()[:8]
+    assert got["speed"] == pytest.approx(np.sum(g * track["speed"].to_numpy()[:8]) / g.sum())
+    assert got["theta"] == pytest.approx(np.arctan2(g @ np.sin(theta), g @ np.cos(theta)))
+    assert got["x"] == pytest.approx(track["x"].iloc[8])
+
+
+def test_choose_first_takes_ties_in_map_order_and_nearest_ignores_the_ratio():
+    from cliffmap.use.predict import _Sampler
+
+    flow_map = CliffMap.from_components(
+        x=[0.0, 0.3, 0.6], y=[0.0, 0.0, 0.0], weights=[[1.0]] * 3, means=[[[0.0, 1.0]]] * 3,
+        covariances=[[np.diag([0.1, 0.1])]] * 3, motion_probability=[1.0] * 3,
+        observation_ratio=[0.5, 0.5, 0.9], attrs={"step": 1.0},
+    )  # fmt: skip
+    point = np.array([[0.35, 0.0]])
+    assert _Sampler(flow_map, 0.2, "first").locations(point)[0] == 1  # only 0.3 is near
+    assert _Sampler(flow_map, 0.4, "first").locations(point)[0] == 2  # highest ratio
+    flat = flow_map.dataset.assign(observation_ratio=("location", [0.5, 0.5, 0.5]))
+    tied = CliffMap(flat)
+    assert _Sampler(tied, 0.4, "first").locations(point)[0] == 0  # first of the tie
+    assert _Sampler(tied, 0.4, "best").locations(point)[0] == 1  # nearest of the tie
+    assert _Sampler(flow_map, 0.4, "nearest").locations(point)[0] == 1
+
+
+def _thor_file(tracks: pd.DataFrame, path) -> None:
+    tracks[["time", "track_id", "x", "y", "speed", "theta"]].to_csv(path, header=False, index=False)
+
+
+@pytest.fixture()
+def truth_case(tmp_path):
+    """A map of one flow, the first 3.2 s of three walkers and their whole tracks."""
+    map_nc = tmp_path / "flow.nc"
+    uniform_flow(0.2, extent=8.0).save(map_nc)
+    whole = pd.concat([straight_track(10 + i, -6.0, i - 1.0, 0.2, 1.0, n=20) for i in range(3)])
+    observed = whole.groupby("track_id").head(9)
+    _thor_file(observed, tmp_path / "observed.csv")
+    _thor_file(whole, tmp_path / "whole.csv")
+    return map_nc, tmp_path
+
+
+def _predict_cli(tmp_path, map_nc, *extra):
+    from click.testing import CliRunner
+
+    from cliffmap.cli.commands import cli
+
+    args = ["predict", str(map_nc), str(tmp_path / "observed.csv"), "--format", "thor",
+            "--horizon", "4", "-o", str(tmp_path / "out.csv"), *map(str, extra)]  # fmt: skip
+    return CliRunner().invoke(cli, args)
+
+
+def test_cli_predict_scores_against_the_truth_and_plots(truth_case):
+    map_nc, tmp_path = truth_case
+    done = _predict_cli(tmp_path, map_nc, "--truth", tmp_path / "whole.csv",
+                        "--plot", tmp_path / "p.png", "--seed", "1")  # fmt: skip
+    assert done.exit_code == 0, done.output
+    lines = [line.split() for line in done.stdout.splitlines()]
+    assert lines[0][:4] == ["horizon", "[s]", "tracks", "ADE"]
+    rows = np.array([[float(v) for v in line] for line in lines[1:]])
+    np.testing.assert_allclose(rows[:, 0], [0.8, 2.0, 2.8, 4.0])  # quarters of 4 s, in steps
+    assert (rows[:, 1] == 3).all()
+    assert (rows[:, 2:] < 0.1).all()  # walkers in their own flow (σθ = 0.05 rad)
+    assert (rows[:, 4] <= rows[:, 2]).all() and (rows[:, 5] <= rows[:, 3]).all()  # best of 20
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+    out = pd.read_csv(tmp_path / "out.csv")
+    assert list(out.columns) == ["track_id", "sample", "rank", "step", "time", "x", "y"]
+    assert (out.groupby(["track_id", "rank"])["sample"].nunique() == 1).all()
+
+
+def test_cli_predict_refuses_a_bad_truth_in_one_line(truth_case):
+    map_nc, tmp_path = truth_case
+    missing = _predict_cli(tmp_path, map_nc, "--truth", tmp_path / "nope.csv")
+    assert missing.exit_code == 2
+    assert missing.output.count("\n") == 1 and "nope.csv" in missing.output
+    others = tmp_path / "others.csv"
+    _thor_file(straight_track(99, 0.0, 0.0, 0.0, 1.0, n=20), others)
+    unrelated = _predict_cli(tmp_path, map_nc, "--truth", others)
+    assert unrelated.exit_code == 2
+    assert unrelated.output.count("\n") == 1
+    assert f"{others}: no track of the truth goes on" in unrelated.output
+    assert "Traceback" not in missing.output + unrelated.output
+
+
+def test_cli_predict_with_the_progress_display_on(truth_case):
+    """As a user runs it (no -q, bars redrawn at every update): the table, the figure, no noise."""
+    import os
+    import subprocess
+    import sys
+
+    map_nc, tmp_path = truth_case
+    args = [sys.executable, "-m", "cliffmap", "predict", map_nc, tmp_path / "observed.csv",
+            "--format", "thor", "--horizon", "4", "--truth", tmp_path / "whole.csv",
+            "--plot", tmp_path / "p.svg", "-o", tmp_path / "o.csv"]  # fmt: skip
+    env = {**os.environ, "TQDM_MININTERVAL": "0"}
+    done = subprocess.run(list(map(str, args)), capture_output=True, text=True, env=env)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[0].startswith("horizon [s]")
+    assert len(done.stdout.splitlines()) == 5
+    assert "Traceback" not in done.stderr and "Warning" not in done.stderr
+    assert done.stderr.strip().splitlines()[-1].startswith(f"{tmp_path / 'o.csv'}: 3 tracks")
+    assert (tmp_path / "p.svg").read_text().startswith("<?xml")

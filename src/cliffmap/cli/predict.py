@@ -78,7 +78,20 @@ __all__ = ["predict"]
     show_default=True,
     help="Where no map location is within the radius: end the rollout, or keep the heading.",
 )
-@output_option("CSV: track_id, sample, step, time, x, y.")
+@click.option(
+    "--truth",
+    type=click.Path(),
+    default=None,
+    help="Tracks that go on after TRACKS (same ids): print ADE/FDE per horizon [m].",
+)
+@click.option(
+    "--plot",
+    "plot_file",
+    type=click.Path(),
+    default=None,
+    help="Also draw the observed part, the rollouts over the map and the truth (.png/.pdf/.svg).",
+)
+@output_option("CSV: track_id, sample, rank (1: the most likely), step, time, x, y.")
 @map_window_option
 @old_spelling("--method", "--predictor", "predictor", type=click.Choice(["cliff", "cv"]))
 @old_spelling("--step", "--time-step", "time_step", type=click.FloatRange(min=0, min_open=True))
@@ -95,6 +108,8 @@ def predict(
     beta: float,
     radius: float | None,
     outside: str,
+    truth: str | None,
+    plot_file: str | None,
     output: str,
     window: str | None,
 ) -> None:
@@ -102,7 +117,10 @@ def predict(
 
     MAP_FILE is a map (.nc, or a CLiFF-LHMP .csv / cliffmap_ros .xml), or a
     time-of-day map file with --window.  The seed (--seed) also seeds the
-    rollouts.
+    rollouts.  Rank 1 in the output is each track's most likely rollout under
+    the map (MoD-LHMP's ranking).  With --truth, the ADE and FDE of the
+    rollouts (mean and best of --samples, and of the most likely one) at a
+    quarter, half, three quarters and all of the horizon go to stdout.
     """
     from cliffmap.fileutil import atomic_path
     from cliffmap.io.maps.dispatch import read_map
@@ -110,12 +128,14 @@ def predict(
     from cliffmap.use.predict import predict as predict_tracks
 
     out = output_path(output, (map_file, *tracks))
+    figure_out = output_path(plot_file, (map_file, *tracks)) if plot_file else None
     cliffmap = read_map(map_file, window)
     if predictor == "cliff" and not (cliffmap.dataset["n_components"] > 0).any():
         raise InputError(NO_DISTRIBUTION, map_file)
     observations = reading.read(tracks)
     if "track_id" not in observations.columns:
         raise InputError("the input has no tracks (no track ids): nothing to predict", tracks[0])
+    truth_tracks = _truth_tracks(reading, truth) if truth else None
     options: dict[str, Any] = {"time_step": time_step}
     if predictor == "cliff":
         options.update(
@@ -129,6 +149,10 @@ def predict(
         raise InputError(str(exc)) from None
     with atomic_path(out) as tmp:
         rollouts.to_frame().to_csv(tmp, index=False)
+    if truth_tracks is not None:
+        _print_scores(rollouts, observations, truth_tracks, horizon, time_step, truth)
+    if figure_out is not None:
+        _plot(cliffmap, observations, rollouts, truth_tracks, figure_out)
     n_tracks = len(rollouts.track_id)
     if rollouts.guided is not None and (unguided := int((rollouts.guided.max(axis=1) == 0).sum())):
         then = "stopped there" if outside == "stop" else "kept their heading"
@@ -138,3 +162,36 @@ def predict(
             err=True,
         )
     click.echo(f"{out}: {n_tracks} tracks, {rollouts.xy.shape[1]} samples, {predictor}", err=True)
+
+
+def _truth_tracks(reading: Reading, truth: str) -> Any:
+    """The --truth tracks, read as TRACKS are; a file without track ids is refused."""
+    frame = reading.read((truth,))
+    if "track_id" not in frame.columns:
+        raise InputError("the truth has no tracks (no track ids): nothing to score against", truth)
+    return frame
+
+
+def _print_scores(rollouts: Any, observed: Any, truth: Any, horizon: float, step: float,
+                  truth_file: str) -> None:  # fmt: skip
+    """ADE/FDE per horizon to stdout (:func:`cliffmap.use.predict.against_truth`)."""
+    from cliffmap.use.predict import against_truth, score_horizons
+
+    try:
+        table = against_truth(rollouts, observed, truth, score_horizons(horizon, step), step)
+    except ValueError as exc:
+        raise InputError(str(exc), truth_file) from None
+    n = rollouts.xy.shape[1]
+    click.echo(f"horizon [s]  tracks  ADE [m]  FDE [m]  best-of-{n} ADE  FDE  most likely ADE  FDE")
+    for row in table.itertuples(index=False):
+        values = (row.ADE, row.FDE, row.minADE, row.minFDE, *row[-2:])
+        click.echo(f"{row.horizon:11.1f}  {row.tracks:6d}  " + "  ".join(f"{v:7.3f}" for v in values))
+
+
+def _plot(cliffmap: Any, observed: Any, rollouts: Any, truth: Any, path: Any) -> None:
+    """The --plot figure (:func:`cliffmap.plot.layers.plot_prediction`)."""
+    from cliffmap.plot import layers
+
+    figure, ax = layers.map_figure(cliffmap)
+    layers.plot_prediction(cliffmap, observed, rollouts, truth, ax)
+    layers.save_figure(figure, path)

@@ -9,7 +9,9 @@
   fixed to 0–1 (black is 0, as on the forum maps);
 * :func:`plot_location` — one location's SWGMM on the cylinder, with its data
   (Fig. 1);
-* :func:`plot_occupancy` — an occupancy grid as the background of a map.
+* :func:`plot_occupancy` — an occupancy grid as the background of a map;
+* :func:`plot_prediction` — predicted rollouts over the map, with the observed
+  part and the truth (as the figures of CLiFF-LHMP, Zhu et al. 2023).
 
 Orientation colours use the cyclic ``hsv`` colour map, so that θ = 0 and
 θ = 2π get the same colour.  Every function takes an optional
@@ -28,6 +30,7 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.collections import PathCollection, QuadMesh
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from numpy.typing import NDArray
 
 from cliffmap import swgmm
@@ -53,6 +56,7 @@ __all__ = [
     "plot_motion",
     "plot_observations",
     "plot_occupancy",
+    "plot_prediction",
     "plot_trust",
     "plot_values",
     "save_figure",
@@ -610,6 +614,56 @@ def plot_occupancy(grid: OccupancyGrid, ax: Axes | None = None, *, zorder: float
     if limits is not None:
         ax.set_xlim(*limits[0])
         ax.set_ylim(*limits[1])
+    return ax
+
+
+def plot_prediction(
+    cliffmap: CliffMap,
+    observed: pd.DataFrame,
+    rollouts: Any,
+    truth: pd.DataFrame | None = None,
+    ax: Axes | None = None,
+) -> Axes:
+    """Rollouts over the map's modes: observed part, every rollout, the most likely, the truth.
+
+    Parameters
+    ----------
+    cliffmap : CliffMap
+        Drawn with :func:`plot_modes`.
+    observed : pandas.DataFrame
+        The tracks predicted from (``track_id, time, x, y``), black.
+    rollouts : cliffmap.use.predict.Rollouts
+        Every sample thin and blue, each track's most likely (rank 1) thick
+        and orange, from the start.
+    truth : pandas.DataFrame, optional
+        What happened next (the same ``track_id``, later times), green dashed.
+    ax : matplotlib.axes.Axes, optional
+
+    Returns
+    -------
+    matplotlib.axes.Axes
+    """
+    ax = plot_modes(cliffmap, _axes(ax, cliffmap))
+    for _, track in observed.sort_values("time").groupby("track_id"):
+        ax.plot(track["x"], track["y"], "k.-", lw=2, ms=3, zorder=5)
+    xy = rollouts.xy
+    for sample in xy.reshape(-1, *xy.shape[2:]):
+        ax.plot(sample[:, 0], sample[:, 1], color="tab:blue", lw=0.6, alpha=0.35, zorder=4)
+    for best in rollouts.most_likely().xy[:, 0]:
+        ax.plot(best[:, 0], best[:, 1], color="tab:orange", lw=2.2, zorder=6)
+    if truth is not None:
+        start = observed.groupby("track_id")["time"].max()
+        later = truth[truth["time"] >= truth["track_id"].map(start).fillna(np.inf)]
+        for _, track in later.sort_values("time").groupby("track_id"):
+            ax.plot(track["x"], track["y"], color="tab:green", ls="--", lw=2, zorder=7)
+    handles = [
+        Line2D([], [], color="k", lw=2, label="observed"),
+        Line2D([], [], color="tab:blue", lw=0.8, label="rollouts"),
+        Line2D([], [], color="tab:orange", lw=2.2, label="most likely"),
+    ]
+    if truth is not None:
+        handles.append(Line2D([], [], color="tab:green", ls="--", lw=2, label="truth"))
+    ax.legend(handles=handles, loc="upper right", fontsize="small")
     return ax
 
 

@@ -86,12 +86,14 @@ __all__ = [
     "N_SAMPLES",
     "STEP",
     "Rollouts",
+    "against_truth",
     "constant_velocity",
     "current_motion",
     "displacement_errors",
     "evaluate",
     "predict",
     "rollout",
+    "score_horizons",
     "split_tracks",
     "track_errors",
     "truth_at",
@@ -774,6 +776,72 @@ def displacement_errors(
             | {name: float(value) for name, value in means.items()}
         )
     return pd.DataFrame(rows)
+
+
+def score_horizons(horizon: float, time_step: float) -> NDArray[np.float64]:
+    """Quarter, half, three quarters and all of ``horizon``, each floored to a whole step.
+
+    Parameters
+    ----------
+    horizon, time_step : float
+        s.
+
+    Returns
+    -------
+    ndarray
+        Distinct horizons, s, ascending; at least one step.
+    """
+    n_steps = _steps(horizon, time_step)
+    k = np.unique(np.maximum(np.floor(n_steps * np.array([0.25, 0.5, 0.75, 1.0])), 1))
+    return k * time_step
+
+
+def against_truth(
+    predicted: Rollouts,
+    observed: pd.DataFrame,
+    truth: pd.DataFrame,
+    horizons: NDArray[np.float64],
+    time_step: float,
+) -> pd.DataFrame:
+    """ADE/FDE of rollouts predicted from the end of ``observed`` against ``truth``.
+
+    Each predicted track is continued by the detections of the same
+    ``track_id`` in ``truth`` after its last observed one (linear in time,
+    :func:`truth_at`); :func:`displacement_errors` scores the samples and the
+    most likely rollout (:meth:`Rollouts.most_likely`).
+
+    Parameters
+    ----------
+    predicted : Rollouts
+    observed : pandas.DataFrame
+        The tracks predicted from (their last detections are the starts).
+    truth : pandas.DataFrame
+        Observations with ``track_id``: what happened next.
+    horizons : ndarray
+        s, multiples of ``time_step``.
+    time_step : float
+
+    Returns
+    -------
+    pandas.DataFrame
+        :func:`displacement_errors` columns and ``ADE (most likely)``,
+        ``FDE (most likely)``.
+
+    Raises
+    ------
+    ValueError
+        No track of ``truth`` goes on after a predicted track's start.
+    """
+    last = _sorted_tracks(observed).groupby("track_id", sort=True).tail(1)
+    start_time = last.set_index("track_id")["time"]
+    later = _sorted_tracks(truth)
+    later = later[later["time"] > later["track_id"].map(start_time).fillna(np.inf).to_numpy()]
+    if later.empty:
+        raise ValueError("no track of the truth goes on after the end of a predicted track")
+    true_xy = truth_at(later, last, predicted.time)
+    table = displacement_errors(predicted, true_xy, horizons, time_step)
+    best = displacement_errors(predicted.most_likely(), true_xy, horizons, time_step)
+    return table.assign(**{"ADE (most likely)": best["ADE"], "FDE (most likely)": best["FDE"]})
 
 
 @renamed_keywords(step="time_step")
