@@ -150,7 +150,7 @@ def predict(
     with atomic_path(out) as tmp:
         rollouts.to_frame().to_csv(tmp, index=False)
     if truth_tracks is not None:
-        _print_scores(rollouts, observations, truth_tracks, horizon, time_step, truth)
+        _print_scores(rollouts, observations, truth_tracks, horizon, time_step, str(truth))
     if figure_out is not None:
         _plot(cliffmap, observations, rollouts, truth_tracks, figure_out)
     n_tracks = len(rollouts.track_id)
