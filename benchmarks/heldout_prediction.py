@@ -40,7 +40,7 @@ from parity_lhmp import (
 
 import cliffmap
 from cliffmap.observations import concatenate
-from cliffmap.use.predict import track_errors
+from cliffmap.use.predict import Rollouts, track_errors
 
 SEED = 0
 FOLDS = 5
@@ -48,19 +48,24 @@ RESAMPLES = 2000
 HORIZONS = {"thor": (4.8, 8.0, 10.0, 12.0), "atc": (4.0, 8.0, 12.0, 20.0, 30.0, 50.0)}
 DEFAULT = PUBLISHED | OURS
 VARIANTS = {
-    "CLiFF-LHMP as published": (PUBLISHED, False),
-    "published, most likely of 20": (PUBLISHED, True),
-    "ours (default)": (DEFAULT, False),
-    "ours, most likely of 20": (DEFAULT, True),
-    "ours, keep the heading off the map": (DEFAULT | {"outside": "constant"}, False),
-    "ours, nearest location's mixture": (DEFAULT | {"choose": "nearest"}, False),
-    "ours, speed blended with the map's": (DEFAULT | {"speed": "blend"}, False),
+    "CLiFF-LHMP as published": (PUBLISHED, "all"),
+    "published, most likely of 20": (PUBLISHED, "most likely"),
+    "published, mean of 20": (PUBLISHED, "mean"),
+    "ours (default)": (DEFAULT, "all"),
+    "ours, most likely of 20": (DEFAULT, "most likely"),
+    "ours, mean of 20": (DEFAULT, "mean"),
+    "ours, keep the heading off the map": (DEFAULT | {"outside": "constant"}, "all"),
+    "ours, nearest location's mixture": (DEFAULT | {"choose": "nearest"}, "all"),
+    "ours, speed blended with the map's": (DEFAULT | {"speed": "blend"}, "all"),
     "ours, nearest + speed blended, most likely": (
         DEFAULT | {"choose": "nearest", "speed": "blend"},
-        True,
+        "most likely",
     ),
+    "ours, follow the nearest mode": (DEFAULT | {"draw": "mode"}, "all"),
+    "ours, mean of 20, then CV off the map": (DEFAULT, "mean, then CV"),
+    "published, mean of 20, then CV off the map": (PUBLISHED, "mean, then CV"),
 }
-"""name: (configuration as in parity_lhmp, score the most likely rollout only)."""
+"""name: (configuration as in parity_lhmp, what is scored: all rollouts, most likely, mean path)."""
 
 
 def _build(tracks: pd.DataFrame, cache: Path, name: str, step: float) -> cliffmap.CliffMap:
@@ -98,6 +103,17 @@ def atc_parts(data: Path, cache: Path):
         )
 
 
+def then_cv(path: Rollouts, cv: Rollouts) -> Rollouts:
+    """``path`` until its last position, then on with constant velocity's steps (all of it if none)."""
+    xy = path.xy[:, 0].copy()
+    line = cv.xy[:, 0]
+    finite = np.isfinite(xy[..., 0])
+    last = np.where(finite.any(axis=1), finite.shape[1] - 1 - np.argmax(finite[:, ::-1], axis=1), -1)
+    for i, m in enumerate(last):
+        xy[i, m + 1 :] = line[i, m + 1 :] if m < 0 else xy[i, m] + line[i, m + 1 :] - line[i, m]
+    return Rollouts(path.track_id, path.time, xy[:, None])
+
+
 def per_person(parts, setting: Setting, horizons) -> pd.DataFrame:
     """Each person's ADE at each horizon, for every variant and both constant velocities."""
     rows = []
@@ -106,13 +122,17 @@ def per_person(parts, setting: Setting, horizons) -> pd.DataFrame:
         history, future = history_and_future(persons)
         period = float(tracks.groupby("track_id")["time"].diff().median())
         runs = {
-            "CV, published start": (predicted(None, history, setting, PUBLISHED, SEED, period),),
-            "CV": (predicted(None, history, setting, DEFAULT, SEED, period),),
+            "CV, published start": predicted(None, history, setting, PUBLISHED, SEED, period),
+            "CV": predicted(None, history, setting, DEFAULT, SEED, period),
         }
-        for name, (config, most_likely) in VARIANTS.items():
+        for name, (config, scored) in VARIANTS.items():
             rollouts = predicted(flow_map, history, setting, config, SEED, period)
-            runs[name] = (rollouts.most_likely() if most_likely else rollouts,)
-        for name, (rollouts,) in runs.items():
+            cv = runs["CV, published start" if config is PUBLISHED else "CV"]
+            pick = {"all": lambda r: r, "most likely": Rollouts.most_likely,
+                    "mean": Rollouts.mean_path,
+                    "mean, then CV": lambda r: then_cv(r.mean_path(), cv)}[scored]  # fmt: skip
+            runs[name] = pick(rollouts)
+        for name, rollouts in runs.items():
             truth = capped_truth(history, future, rollouts, setting)
             for h in horizons:
                 errors = track_errors(rollouts, truth, h, setting.time_step)
@@ -136,6 +156,8 @@ def summary(errors: pd.DataFrame, data: str) -> pd.DataFrame:
             base = "CV, published start" if "published" in variant else "CV"
             both = part[[variant, base]].dropna()
             own = part[variant].dropna().to_numpy()
+            if own.size == 0:
+                continue
             diff = (both[variant] - both[base]).to_numpy()
             rows.append(
                 {

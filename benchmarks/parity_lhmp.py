@@ -142,7 +142,8 @@ def predicted(flow_map, history, setting: Setting, config: dict, seed: int, peri
     options: dict = {"time_step": setting.time_step}
     if flow_map is not None:
         options.update(radius=radius, choose=config["choose"], outside=config["outside"],
-                       speed=config.get("speed", "history"), random_state=seed)  # fmt: skip
+                       speed=config.get("speed", "history"), draw=config.get("draw", "sample"),
+                       random_state=seed)  # fmt: skip
     return predict(
         flow_map,
         history,

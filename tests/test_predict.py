@@ -499,7 +499,17 @@ def test_cli_predict_with_the_progress_display_on(truth_case):
     done = subprocess.run(list(map(str, args)), capture_output=True, text=True, env=env)
     assert done.returncode == 0, done.stderr
     assert done.stdout.splitlines()[0].startswith("horizon [s]")
-    assert len(done.stdout.splitlines()) == 5
+    assert len(done.stdout.splitlines()) == 5  # the header and four horizons
     assert "Traceback" not in done.stderr and "Warning" not in done.stderr
     assert done.stderr.strip().splitlines()[-1].startswith(f"{tmp_path / 'o.csv'}: 3 tracks")
     assert (tmp_path / "p.svg").read_text().startswith("<?xml")
+
+
+def test_mean_path_averages_the_rollouts_still_running():
+    xy = np.zeros((1, 2, 4, 2))
+    xy[0, 0, :, 0] = [0.0, 1.0, 2.0, 3.0]
+    xy[0, 1, :, 0] = [0.0, 3.0, np.nan, np.nan]  # stopped after one step
+    rollouts = Rollouts(np.array([7]), np.tile(np.arange(4.0), (1, 1)), xy)
+    np.testing.assert_allclose(rollouts.mean_path().xy[0, 0, :, 0], [0.0, 2.0, 2.0, 3.0])
+    xy[0, :, 2:] = np.nan
+    assert np.isnan(Rollouts(rollouts.track_id, rollouts.time, xy).mean_path().xy[0, 0, 2:]).all()

@@ -119,8 +119,9 @@ def predict(
     time-of-day map file with --window.  The seed (--seed) also seeds the
     rollouts.  Rank 1 in the output is each track's most likely rollout under
     the map (MoD-LHMP's ranking).  With --truth, the ADE and FDE of the
-    rollouts (mean and best of --samples, and of the most likely one) at a
-    quarter, half, three quarters and all of the horizon go to stdout.
+    rollouts (mean and best of --samples, of the most likely one and of their
+    mean path) at a quarter, half, three quarters and all of the horizon go to
+    stdout.
     """
     from cliffmap.fileutil import atomic_path
     from cliffmap.io.maps.dispatch import read_map
@@ -182,9 +183,12 @@ def _print_scores(rollouts: Any, observed: Any, truth: Any, horizon: float, step
     except ValueError as exc:
         raise InputError(str(exc), truth_file) from None
     n = rollouts.xy.shape[1]
-    click.echo(f"horizon [s]  tracks  ADE [m]  FDE [m]  best-of-{n} ADE  FDE  most likely ADE  FDE")
+    click.echo(
+        f"horizon [s]  tracks  ADE [m]  FDE [m]  best-of-{n} ADE  FDE  most likely ADE  FDE"
+        "  mean path ADE  FDE"
+    )
     for row in table.itertuples(index=False):
-        values = (row.ADE, row.FDE, row.minADE, row.minFDE, *row[-2:])
+        values = (row.ADE, row.FDE, row.minADE, row.minFDE, *row[-4:])
         click.echo(f"{row.horizon:11.1f}  {row.tracks:6d}  " + "  ".join(f"{v:7.3f}" for v in values))
 
 

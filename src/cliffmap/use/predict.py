@@ -249,6 +249,19 @@ class Rollouts:
             None if self.log_likelihood is None else self.log_likelihood[pick][:, None],
         )
 
+    def mean_path(self) -> Rollouts:
+        r"""Each track's mean position over the rollouts still running at each step, as one sample.
+
+        :math:`\bar x_k = \frac{1}{|S_k|}\sum_{s \in S_k} \hat x_{sk}` with
+        :math:`S_k` the samples not stopped by step :math:`k`; NaN once all
+        have stopped.
+        """
+        with np.errstate(invalid="ignore"):
+            count = np.isfinite(self.xy[..., 0]).sum(axis=1)[..., None]
+            total = np.nansum(self.xy, axis=1)
+        mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
+        return Rollouts(self.track_id, self.time, mean[:, None])
+
     def to_frame(self) -> pd.DataFrame:
         """A long table: ``track_id, sample, rank, step, time, x, y`` (steps ≥ 1, finite only).
 
@@ -386,6 +399,19 @@ class _Sampler:
         return wrap_angle(mean[:, 0] + offset), rho
 
 
+    def modes(
+        self, location: NDArray[np.int64], heading: NDArray, beta: float
+    ) -> tuple[NDArray, NDArray]:
+        r"""(θ, ρ) of the component the walker follows: :math:`\arg\max_j \pi_j e^{-\beta\,\mathrm{wrap}(\mu_{\theta j} - \theta_c)^2}`."""
+        if location.size == 0:
+            return np.empty(0), np.empty(0)
+        weights, means, _ = self.cliffmap.components_at(location)
+        off = angle_difference(np.nan_to_num(means[..., 0]), heading[:, None])
+        j = np.argmax(weights * np.exp(-beta * off**2), axis=1)
+        rows = np.arange(location.size)
+        return wrap_angle(means[rows, j, 0]), np.maximum(means[rows, j, 1], 0.0)
+
+
 SPEEDS = ("history", "blend")
 """How :func:`rollout` sets the speed (its ``speed``)."""
 
@@ -402,6 +428,7 @@ def rollout(
     radius: float | None = None,
     choose: str = "best",
     speed: str = "history",
+    draw: str = "sample",
     outside: str = "stop",
     random_state: int | np.random.Generator | None = None,
 ) -> Rollouts:
@@ -437,10 +464,15 @@ def rollout(
         ``"history"``: the start's speed throughout (CLiFF-LHMP);
         ``"blend"``: also the speed moves to the sampled one,
         :math:`\rho \leftarrow \lambda\rho_s + (1 - \lambda)\rho`.
-    outside : {"constant", "stop"}
-        Where no fitted location lies within :math:`r_s`: keep the heading,
-        or end the rollout before that position (it and the rest are NaN:
-        the published code's ``break``).
+    draw : {"sample", "mode"}
+        ``"sample"``: (θ, ρ) drawn from the SWGMM (CLiFF-LHMP); ``"mode"``:
+        the mean of the component nearest the current heading,
+        :math:`\arg\max_j \pi_j \exp(-\beta\,\Delta\theta_j^2)` — every
+        rollout of a track is then the same.
+    outside : {"stop", "constant"}
+        Where no fitted location lies within :math:`r_s`: end the rollout
+        before that position (it and the rest are NaN: the published code's
+        ``break``), or keep the heading.
     random_state : int or numpy.random.Generator, optional
         The same seed gives the same rollouts.
 
@@ -452,6 +484,8 @@ def rollout(
         raise ValueError(f"outside must be 'constant' or 'stop', not {outside!r}")
     if speed not in SPEEDS:
         raise ValueError(f"speed must be 'history' or 'blend', not {speed!r}")
+    if draw not in ("sample", "mode"):
+        raise ValueError(f"draw must be 'sample' or 'mode', not {draw!r}")
     if n_samples < 1:
         raise ValueError(f"n_samples must be at least 1, not {n_samples}")
     r_s = float(radius if radius is not None else cell_size(cliffmap))
@@ -478,7 +512,12 @@ def rollout(
             active &= found
         if k == n_steps:
             break
-        _blend(sampler.velocities(location[found], rng), found, heading, rho, beta, speed)
+        drawn = (
+            sampler.velocities(location[found], rng)
+            if draw == "sample"
+            else sampler.modes(location[found], heading[found], beta)
+        )
+        _blend(drawn, found, heading, rho, beta, speed)
         motion[active, k] = np.column_stack([location, heading, rho])[active]
         xy[active, k + 1] = xy[active, k] + (rho * time_step)[active, None] * np.column_stack(
             [np.cos(heading), np.sin(heading)]
@@ -807,8 +846,9 @@ def against_truth(
 
     Each predicted track is continued by the detections of the same
     ``track_id`` in ``truth`` after its last observed one (linear in time,
-    :func:`truth_at`); :func:`displacement_errors` scores the samples and the
-    most likely rollout (:meth:`Rollouts.most_likely`).
+    :func:`truth_at`); :func:`displacement_errors` scores the samples, the
+    most likely rollout (:meth:`Rollouts.most_likely`) and the mean path
+    (:meth:`Rollouts.mean_path`).
 
     Parameters
     ----------
@@ -825,7 +865,7 @@ def against_truth(
     -------
     pandas.DataFrame
         :func:`displacement_errors` columns and ``ADE (most likely)``,
-        ``FDE (most likely)``.
+        ``FDE (most likely)``, ``ADE (mean path)``, ``FDE (mean path)``.
 
     Raises
     ------
@@ -840,8 +880,11 @@ def against_truth(
         raise ValueError("no track of the truth goes on after the end of a predicted track")
     true_xy = truth_at(later, last, predicted.time)
     table = displacement_errors(predicted, true_xy, horizons, time_step)
-    best = displacement_errors(predicted.most_likely(), true_xy, horizons, time_step)
-    return table.assign(**{"ADE (most likely)": best["ADE"], "FDE (most likely)": best["FDE"]})
+    singles = {"most likely": predicted.most_likely(), "mean path": predicted.mean_path()}
+    for name, single in singles.items():
+        scored = displacement_errors(single, true_xy, horizons, time_step)
+        table[f"ADE ({name})"], table[f"FDE ({name})"] = scored["ADE"], scored["FDE"]
+    return table
 
 
 @renamed_keywords(step="time_step")
