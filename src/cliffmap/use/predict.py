@@ -14,8 +14,9 @@ Using Spatial Dynamics Patterns for Long-Term Human Motion Prediction", IROS
 2. **Sample a velocity from the map** (Sec. IV-B): among the fitted
    locations within the sampling radius :math:`r_s` of the current position,
    the one with the highest observation ratio :math:`\bar q` (ties: the
-   nearest); a component drawn by its mixing factor, an orientation
-   :math:`\theta_s` drawn from it (wrapped to :math:`[0, 2\pi)`).
+   nearest); a component drawn by its mixing factor, a velocity
+   :math:`(\theta_s, \rho_s)` drawn from it (:math:`\theta_s` wrapped to
+   :math:`[0, 2\pi)`).
 3. **Blend it with the current heading** :math:`\theta_c` (eq. 6):
    :math:`\lambda = \exp(-\beta\,\mathrm{wrap}(\theta_s - \theta_c)^2)` and the
    new heading is the circular mean of :math:`\theta_s, \theta_c` with weights
@@ -24,9 +25,14 @@ Using Spatial Dynamics Patterns for Long-Term Human Motion Prediction", IROS
 4. **Move** at constant velocity for :math:`\Delta t`:
    :math:`x \leftarrow x + \bar\rho\,\Delta t\,(\cos\theta, \sin\theta)`.
 
-Where no fitted location lies within :math:`r_s`, ``outside="constant"``
-keeps the heading (the map has nothing to say there); ``outside="stop"``
-ends the rollout there, as the published code does (positions NaN after).
+Where no fitted location lies within :math:`r_s`, the rollout ends before
+that position (``outside="stop"``, the published code's ``break``; positions
+NaN after); ``outside="constant"`` keeps the heading instead.
+
+Each rollout's likelihood under the map ranks the rollouts of a track
+(:func:`rollout`, :meth:`Rollouts.rank`; MoD-LHMP, Zhu et al., RA-L 2025):
+rank 1 is the most likely trajectory.  :meth:`Rollouts.mean_path` is their
+mean position at each step.
 
 Parameters and their sources (the published code is
 ``github.com/test-bai-cpu/CLiFF-LHMP``, ``main.py`` and
@@ -46,13 +52,31 @@ parameter           default     source
 ``n_samples``       20          ``for _ in range(20)`` in ``predict_one_human_traj_mod``
 ==================  ==========  ==========================================================
 
-Deliberate differences from the published code: the current position is the
-last observed detection and its velocity counts in the history (the code
-starts from the detection after its 8-sample window); the heading is the
-direction of the weighted mean velocity, so standing-still samples (speed 0,
-angle 0 in the THÖR files) do not pull it towards +x; the sampling radius is
-a distance (the code compares the *squared* distance with it); and the
-orientation alone is drawn (its marginal), since the speed is not used.
+Deliberate differences from the published code, each a keyword that gives
+the published behaviour back (``benchmarks/parity_lhmp.py`` measures each
+one alone; ``docs/prediction.md`` has the figures):
+
+1. **The start's own velocity counts** (``include_last=True``; published:
+   ``False``, the history is the 8 samples before the start detection).
+   Constant velocity from this start is 0.04–0.09 m better in ADE at every
+   THÖR horizon, the rollouts 0.02–0.05 m.
+2. **The heading is the direction of the weighted mean velocity**
+   (``heading="velocity"``; published: ``"angles"``, the circular mean of the
+   angles, where a standing-still THÖR sample's angle 0 pulls towards +x).
+   Level within the seed noise on THÖR.
+3. **The sampling radius is a distance** (published: the *squared* distance
+   is compared with it, so 0.5 m acts as √0.5 = 0.71 m).  Better by 1–5 %
+   at 4.8–8 s.
+4. **Ties in q̄ go to the nearest location** (``choose="best"``; published:
+   ``"first"``, the first in the map's order, which pulls towards the
+   map's first corner where q̄ is 1 everywhere).  Level with the shipped
+   maps, better with ours.
+
+Kept as published because it measured better: the rollout ends where the map
+does (``outside="stop"``; ``"constant"`` was the default here before and is
+worse by 0.15–0.6 m at 8 s).  The orientation and the speed of a component
+are drawn jointly (``speed="blend"`` uses the speed; the default keeps the
+start's, as published).
 
 The constant-velocity baseline (:func:`constant_velocity`) moves on with the
 same current velocity.  :func:`displacement_errors` and :func:`evaluate`
