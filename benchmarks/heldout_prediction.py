@@ -104,14 +104,26 @@ def atc_parts(data: Path, cache: Path):
 
 
 def then_cv(path: Rollouts, cv: Rollouts) -> Rollouts:
-    """``path`` until its last position, then on with constant velocity's steps (all of it if none)."""
+    """``path`` up to its last position, then on with constant velocity's steps (all CV if none)."""
     xy = path.xy[:, 0].copy()
     line = cv.xy[:, 0]
     finite = np.isfinite(xy[..., 0])
-    last = np.where(finite.any(axis=1), finite.shape[1] - 1 - np.argmax(finite[:, ::-1], axis=1), -1)
+    from_end = np.argmax(finite[:, ::-1], axis=1)
+    last = np.where(finite.any(axis=1), finite.shape[1] - 1 - from_end, -1)
     for i, m in enumerate(last):
         xy[i, m + 1 :] = line[i, m + 1 :] if m < 0 else xy[i, m] + line[i, m + 1 :] - line[i, m]
     return Rollouts(path.track_id, path.time, xy[:, None])
+
+
+def _scored(rollouts: Rollouts, scored: str, cv: Rollouts) -> Rollouts:
+    """What a variant is scored on: every rollout, the most likely, the mean path (then CV)."""
+    if scored == "most likely":
+        return rollouts.most_likely()
+    if scored == "mean":
+        return rollouts.mean_path()
+    if scored == "mean, then CV":
+        return then_cv(rollouts.mean_path(), cv)
+    return rollouts
 
 
 def per_person(parts, setting: Setting, horizons) -> pd.DataFrame:
@@ -128,10 +140,7 @@ def per_person(parts, setting: Setting, horizons) -> pd.DataFrame:
         for name, (config, scored) in VARIANTS.items():
             rollouts = predicted(flow_map, history, setting, config, SEED, period)
             cv = runs["CV, published start" if config is PUBLISHED else "CV"]
-            pick = {"all": lambda r: r, "most likely": Rollouts.most_likely,
-                    "mean": Rollouts.mean_path,
-                    "mean, then CV": lambda r: then_cv(r.mean_path(), cv)}[scored]  # fmt: skip
-            runs[name] = pick(rollouts)
+            runs[name] = _scored(rollouts, scored, cv)
         for name, rollouts in runs.items():
             truth = capped_truth(history, future, rollouts, setting)
             for h in horizons:
@@ -178,7 +187,8 @@ def markdown(table: pd.DataFrame) -> str:
     """Per data set, one row per variant: ``ADE [low, high] (persons); Δ vs CV [low, high]``."""
 
     def cell(row) -> str:
-        text = f"{row['ADE']:.2f} [{row['ADE 95%'][0]:.2f}, {row['ADE 95%'][1]:.2f}] ({row['persons']})"
+        low, high = row["ADE 95%"]
+        text = f"{row['ADE']:.2f} [{low:.2f}, {high:.2f}] ({row['persons']})"
         if row["vs CV 95%"] is not None:
             low, high = row["vs CV 95%"]
             text += f"; {row['vs CV']:+.2f} [{low:+.2f}, {high:+.2f}]"

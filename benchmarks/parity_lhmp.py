@@ -56,7 +56,7 @@ import pandas as pd
 import cliffmap
 from cliffmap.io.maps.csv import read_csv, write_csv
 from cliffmap.observations import concatenate
-from cliffmap.use.predict import truth_at, displacement_errors, predict
+from cliffmap.use.predict import displacement_errors, predict, truth_at
 
 N_OBSERVED = 8
 """``observed_tracklet_length``: rows of history before the start row."""
@@ -183,8 +183,9 @@ def published_results(folder: Path, stem: str, horizons) -> pd.DataFrame | None:
         rows = rows[np.isin(rows["predict_horizon"].round(1), np.round(horizons, 1))]
         tables.append(
             rows.groupby("predict_horizon", as_index=False)
-            .agg(tracks=("person_id", "nunique"), ADE=("ADE_mean", "mean"),
-                 FDE=("FDE_mean", "mean"))  # fmt: skip
+            .agg(
+                tracks=("person_id", "nunique"), ADE=("ADE_mean", "mean"), FDE=("FDE_mean", "mean")
+            )
             .rename(columns={"predict_horizon": "horizon"})
         )
     return _seed_mean(tables)
@@ -195,7 +196,8 @@ def load(data: Path, cache: Path, name: str):
     root = data / "thor-cliff-lhmp"
     if name == "atc":
         split = data / "atc-20121024-1hz" / "split_data_random"
-        test = concatenate([cliffmap.read(p, format="atc") for p in sorted(split.glob("*_test.csv"))])
+        hours = sorted(split.glob("*_test.csv"))
+        test = concatenate([cliffmap.read(p, format="atc") for p in hours])
         _write_lhmp_atc(test, cache / "atc_tracks_lhmp.csv")
         train = [cliffmap.read(p, format="atc") for p in sorted(split.glob("*_train.csv"))]
         reference, tracks, built_from, step = "atc-20121024-cliff.csv", test, train, 1.0
@@ -249,8 +251,11 @@ def run_setting(data, cache, name, seeds, published: Path | None) -> pd.DataFram
     add("-", "constant velocity (published start)", cv)
     add("-", "constant velocity (our start)", score(None, persons, setting, OURS, 0, period))
     if published is not None:
-        add("-", "CLiFF-LHMP code, constant velocity", published_results(published, f"{name}_cv",
-                                                                         setting.horizons))
+        add(
+            "-",
+            "CLiFF-LHMP code, constant velocity",
+            published_results(published, f"{name}_cv", setting.horizons),
+        )
     configs = {"published": PUBLISHED}
     configs |= {label: PUBLISHED | change for label, change in (DIFFERENCES | NOT_DEFAULT).items()}
     configs["ours (default: the four)"] = PUBLISHED | OURS
@@ -267,8 +272,10 @@ def run_setting(data, cache, name, seeds, published: Path | None) -> pd.DataFram
 def markdown(table: pd.DataFrame) -> str:
     """One row per (data, map, variant), ``ADE / FDE (persons)`` per horizon."""
     table = table.assign(
-        cell=[f"{a:.3f} / {f:.3f} ({t:.0f})" for a, f, t in
-              zip(table["ADE"], table["FDE"], table["tracks"], strict=True)]  # fmt: skip
+        cell=[
+            f"{a:.3f} / {f:.3f} ({t:.0f})"
+            for a, f, t in zip(table["ADE"], table["FDE"], table["tracks"], strict=True)
+        ]
     )
     lines = []
     for name, part in table.groupby("data", sort=False):
@@ -286,11 +293,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     default = Path(__file__).resolve().parents[2] / "shared" / "data"
     parser.add_argument("data", nargs="?", type=Path, default=default)
-    parser.add_argument("--cache", type=Path, default=Path("parity-cache"),
-                        help="Where our maps and the ATC tracks in CLiFF-LHMP's layout go.")
+    parser.add_argument(
+        "--cache",
+        type=Path,
+        default=Path("parity-cache"),
+        help="Where our maps and the ATC tracks in CLiFF-LHMP's layout go.",
+    )
     parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--published", type=Path, default=None,
-                        help="Folder of the published code's result files.")
+    parser.add_argument(
+        "--published", type=Path, default=None, help="Folder of the published code's result files."
+    )
     parser.add_argument("--only", choices=sorted(SETTINGS), action="append")
     parser.add_argument("--csv", type=Path, default=None)  # fmt: skip
     args = parser.parse_args(argv)

@@ -372,7 +372,8 @@ def test_a_strong_flow_bends_the_rollout_onto_it():
     finite = np.isfinite(late)
     assert finite.any()
     off = np.abs(angle_difference(late[finite], np.pi / 2))  # constant velocity: 0.6 rad
-    assert off.mean() < 0.06 and off.max() < 0.25  # the flow's own spread, σ = 0.05 rad
+    assert off.mean() < 0.06
+    assert off.max() < 0.25
     # on the flow, left of where constant velocity would have taken the walker
     reached = out.xy[0, :, 8]
     assert np.all(reached[:, 0] < cv.xy[0, 0, 8, 0] - 0.5)
@@ -431,7 +432,7 @@ def _thor_file(tracks: pd.DataFrame, path) -> None:
     tracks[["time", "track_id", "x", "y", "speed", "theta"]].to_csv(path, header=False, index=False)
 
 
-@pytest.fixture()
+@pytest.fixture
 def truth_case(tmp_path):
     """A map of one flow, the first 3.2 s of three walkers and their whole tracks."""
     map_nc = tmp_path / "flow.nc"
@@ -464,7 +465,8 @@ def test_cli_predict_scores_against_the_truth_and_plots(truth_case):
     np.testing.assert_allclose(rows[:, 0], [0.8, 2.0, 2.8, 4.0])  # quarters of 4 s, in steps
     assert (rows[:, 1] == 3).all()
     assert (rows[:, 2:] < 0.1).all()  # walkers in their own flow (σθ = 0.05 rad)
-    assert (rows[:, 4] <= rows[:, 2]).all() and (rows[:, 5] <= rows[:, 3]).all()  # best of 20
+    assert (rows[:, 4] <= rows[:, 2]).all()
+    assert (rows[:, 5] <= rows[:, 3]).all()
     assert (tmp_path / "p.png").stat().st_size > 10_000
     out = pd.read_csv(tmp_path / "out.csv")
     assert list(out.columns) == ["track_id", "sample", "rank", "step", "time", "x", "y"]
@@ -475,7 +477,8 @@ def test_cli_predict_refuses_a_bad_truth_in_one_line(truth_case):
     map_nc, tmp_path = truth_case
     missing = _predict_cli(tmp_path, map_nc, "--truth", tmp_path / "nope.csv")
     assert missing.exit_code == 2
-    assert missing.output.count("\n") == 1 and "nope.csv" in missing.output
+    assert missing.output.count("\n") == 1
+    assert "nope.csv" in missing.output
     others = tmp_path / "others.csv"
     _thor_file(straight_track(99, 0.0, 0.0, 0.0, 1.0, n=20), others)
     unrelated = _predict_cli(tmp_path, map_nc, "--truth", others)
@@ -500,7 +503,8 @@ def test_cli_predict_with_the_progress_display_on(truth_case):
     assert done.returncode == 0, done.stderr
     assert done.stdout.splitlines()[0].startswith("horizon [s]")
     assert len(done.stdout.splitlines()) == 5  # the header and four horizons
-    assert "Traceback" not in done.stderr and "Warning" not in done.stderr
+    assert "Traceback" not in done.stderr
+    assert "Warning" not in done.stderr
     assert done.stderr.strip().splitlines()[-1].startswith(f"{tmp_path / 'o.csv'}: 3 tracks")
     assert (tmp_path / "p.svg").read_text().startswith("<?xml")
 
@@ -513,3 +517,28 @@ def test_mean_path_averages_the_rollouts_still_running():
     np.testing.assert_allclose(rollouts.mean_path().xy[0, 0, :, 0], [0.0, 2.0, 2.0, 3.0])
     xy[0, :, 2:] = np.nan
     assert np.isnan(Rollouts(rollouts.track_id, rollouts.time, xy).mean_path().xy[0, 0, 2:]).all()
+
+
+def test_speed_blend_moves_to_the_maps_speed_and_mode_follows_the_nearest_component():
+    """A flow at the walker's heading at 1 m/s: blended, a 0.5 m/s walker speeds up to it."""
+    flow_map = uniform_flow(0.0, sd=0.01)
+    start = start_state(0.0, speed=0.5)
+    kept = rollout(flow_map, start, 4.0, n_samples=5, random_state=0)
+    blended = rollout(flow_map, start, 4.0, n_samples=5, speed="blend", random_state=0)
+
+    def pace(r):
+        return np.hypot(*np.diff(r.xy[0], axis=1).transpose(2, 0, 1))
+
+    np.testing.assert_allclose(pace(kept), 0.5 * 0.4)
+    assert pace(blended)[:, -1].mean() == pytest.approx(1.0 * 0.4, abs=0.03)
+    two = CliffMap.from_components(
+        x=[0.0], y=[0.0], weights=[[0.7, 0.3]], means=[[[np.pi, 1.0], [0.3, 1.0]]],
+        covariances=[[np.diag([0.5, 0.01])] * 2], motion_probability=[1.0],
+        observation_ratio=[1.0], attrs={"step": 1.0},
+    )  # fmt: skip
+    mode = rollout(two, start_state(0.0, speed=0.01), 0.4, n_samples=4, draw="mode",
+                   radius=0.5, random_state=0)  # fmt: skip
+    step = mode.xy[0, :, 1] - mode.xy[0, :, 0]
+    lam = np.exp(-(0.3**2))  # the component at 0.3 rad: π_j exp(-β Δθ²) beats the heavier one at π
+    expected = np.arctan2(lam * np.sin(0.3), lam * np.cos(0.3) + 1 - lam)
+    np.testing.assert_allclose(np.arctan2(step[:, 1], step[:, 0]), expected, atol=1e-9)

@@ -189,7 +189,8 @@ def _print_scores(rollouts: Any, observed: Any, truth: Any, horizon: float, step
     )
     for row in table.itertuples(index=False):
         values = (row.ADE, row.FDE, row.minADE, row.minFDE, *row[-4:])
-        click.echo(f"{row.horizon:11.1f}  {row.tracks:6d}  " + "  ".join(f"{v:7.3f}" for v in values))
+        cells = "  ".join(f"{v:7.3f}" for v in values)
+        click.echo(f"{row.horizon:11.1f}  {row.tracks:6d}  {cells}")
 
 
 def _plot(cliffmap: Any, observed: Any, rollouts: Any, truth: Any, path: Any) -> None:

@@ -97,8 +97,8 @@ from scipy.special import logsumexp
 
 from cliffmap._compat import renamed_keywords
 from cliffmap.circular import TWO_PI, angle_difference, circular_mean, wrap_angle
-from cliffmap.use.cost import cell_size
 from cliffmap.swgmm import windings
+from cliffmap.use.cost import cell_size
 
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
@@ -422,11 +422,13 @@ class _Sampler:
         rho = np.maximum(mean[:, 1] + slope * offset + spread * z[1], 0.0)
         return wrap_angle(mean[:, 0] + offset), rho
 
-
     def modes(
         self, location: NDArray[np.int64], heading: NDArray, beta: float
     ) -> tuple[NDArray, NDArray]:
-        r"""(θ, ρ) of the component the walker follows: :math:`\arg\max_j \pi_j e^{-\beta\,\mathrm{wrap}(\mu_{\theta j} - \theta_c)^2}`."""
+        r"""(θ, ρ) of the component the walker follows (``draw="mode"`` of :func:`rollout`).
+
+        :math:`\arg\max_j \pi_j \exp(-\beta\,\mathrm{wrap}(\mu_{\theta j} - \theta_c)^2)`.
+        """
         if location.size == 0:
             return np.empty(0), np.empty(0)
         weights, means, _ = self.cliffmap.components_at(location)
@@ -543,9 +545,11 @@ def rollout(
         )
         _blend(drawn, found, heading, rho, beta, speed)
         motion[active, k] = np.column_stack([location, heading, rho])[active]
-        xy[active, k + 1] = xy[active, k] + (rho * time_step)[active, None] * np.column_stack(
-            [np.cos(heading), np.sin(heading)]
-        )[active]
+        xy[active, k + 1] = (
+            xy[active, k]
+            + (rho * time_step)[active, None]
+            * np.column_stack([np.cos(heading), np.sin(heading)])[active]
+        )
     shaped = xy.reshape(len(start), n_samples, n_steps + 1, 2)
     times = _times(start, np.arange(n_steps + 1), time_step)
     guided = (motion[..., 0] >= 0).sum(axis=1)  # NaN (not taken) compares False
@@ -566,7 +570,10 @@ def _blend(
     beta: float,
     speed: str,
 ) -> None:
-    r"""Eq. 6 in place: :math:`\lambda = e^{-\beta\Delta\theta^2}`, heading the λ-weighted circular mean."""
+    r"""Eq. 6 in place: :math:`\lambda = e^{-\beta\Delta\theta^2}`, the λ-weighted circular mean.
+
+    With ``speed="blend"`` also :math:`\rho \leftarrow \lambda\rho_s + (1 - \lambda)\rho`.
+    """
     theta_s, rho_s = sampled
     current = heading[found]
     lam = np.exp(-beta * angle_difference(theta_s, current) ** 2)
@@ -588,18 +595,17 @@ def _mean_log_likelihood(cliffmap: CliffMap, motion: NDArray) -> NDArray[np.floa
     )
     log_p[~taken] = 0.0
     count = taken.sum(axis=1)
-    return np.divide(
-        log_p.sum(axis=1), count, out=np.full(count.size, -np.inf), where=count > 0
-    )
+    return np.divide(log_p.sum(axis=1), count, out=np.full(count.size, -np.inf), where=count > 0)
 
 
 def _heading_log_density(
     cliffmap: CliffMap, location: NDArray[np.int64], theta: NDArray
 ) -> NDArray[np.float64]:
-    r""":math:`\log \sum_j \pi_j \sum_w \mathcal N(\theta + 2\pi w; \mu_{\theta j}, \Sigma_{\theta\theta j})`.
+    r"""Log-density of headings under the θ-marginal of each location's SWGMM.
 
-    The θ-marginal of each location's SWGMM (Kucner et al. 2017, eq. 3 with
-    ρ integrated out), windings by :func:`cliffmap.swgmm.windings`.
+    :math:`\log \sum_j \pi_j \sum_w
+    \mathcal N(\theta + 2\pi w; \mu_{\theta j}, \Sigma_{\theta\theta j})` (Kucner et al.
+    2017, eq. 3 with ρ integrated out), windings by :func:`cliffmap.swgmm.windings`.
     """
     weights, means, covs = cliffmap.components_at(location)
     real = weights > 0
