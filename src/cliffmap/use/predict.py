@@ -58,25 +58,26 @@ one alone; ``docs/prediction.md`` has the figures):
 
 1. **The start's own velocity counts** (``include_last=True``; published:
    ``False``, the history is the 8 samples before the start detection).
-   Constant velocity from this start is 0.04–0.09 m better in ADE at every
-   THÖR horizon, the rollouts 0.02–0.05 m.
+   The largest gain: constant velocity from this start is 0.04–0.17 m better
+   in ADE on THÖR3 and ATC at every horizon and on THÖR1 up to 8 s, the
+   rollouts 0.02–0.4 m (worse at 12 s on THÖR1, 5–7 persons).
 2. **The heading is the direction of the weighted mean velocity**
    (``heading="velocity"``; published: ``"angles"``, the circular mean of the
    angles, where a standing-still THÖR sample's angle 0 pulls towards +x).
-   Level within the seed noise on THÖR.
+   Level, within ±2 %.
 3. **The sampling radius is a distance** (published: the *squared* distance
-   is compared with it, so 0.5 m acts as √0.5 = 0.71 m).  Better by 1–5 %
-   at 4.8–8 s.
+   is compared with it, so 0.5 m acts as √0.5 = 0.71 m).  2–7 % better at
+   4.8–8 s on THÖR (no change on ATC's 1 m).
 4. **Ties in q̄ go to the nearest location** (``choose="best"``; published:
-   ``"first"``, the first in the map's order, which pulls towards the
-   map's first corner where q̄ is 1 everywhere).  Level with the shipped
-   maps, better with ours.
+   ``"first"``, the first in the file's order).  Level within ±2.5 %: better
+   with our maps, slightly worse with the shipped THÖR1 and ATC maps; kept
+   because a file's row order carries no information.
 
 Kept as published because it measured better: the rollout ends where the map
-does (``outside="stop"``; ``"constant"`` was the default here before and is
-worse by 0.15–0.6 m at 8 s).  The orientation and the speed of a component
-are drawn jointly (``speed="blend"`` uses the speed; the default keeps the
-start's, as published).
+does (``outside="stop"``; ``"constant"``, the earlier default here, is worse
+by 0.15–0.7 m at 8 s on THÖR and far worse at 50 s on ATC).  The published
+code draws (θ, ρ) jointly and uses θ only; so does the default here
+(``speed="history"``; ``"blend"`` also moves the speed to the drawn ρ).
 
 The constant-velocity baseline (:func:`constant_velocity`) moves on with the
 same current velocity.  :func:`displacement_errors` and :func:`evaluate`
