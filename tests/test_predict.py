@@ -485,7 +485,14 @@ def test_cli_predict_refuses_a_bad_truth_in_one_line(truth_case):
     assert unrelated.exit_code == 2
     assert unrelated.output.count("\n") == 1
     assert f"{others}: no track of the truth goes on" in unrelated.output
-    assert "Traceback" not in missing.output + unrelated.output
+    assert not (tmp_path / "out.csv").exists()  # nothing written for a truth that scores nothing
+    nowhere = tmp_path / "no-such-folder" / "p.png"
+    unplottable = _predict_cli(tmp_path, map_nc, "--plot", nowhere)
+    assert unplottable.exit_code == 2
+    assert unplottable.output.count("\n") == 1
+    assert "no-such-folder" in unplottable.output
+    assert not (tmp_path / "out.csv").exists()  # refused before any work
+    assert "Traceback" not in missing.output + unrelated.output + unplottable.output
 
 
 def test_cli_predict_with_the_progress_display_on(truth_case):

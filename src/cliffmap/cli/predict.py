@@ -148,10 +148,13 @@ def predict(
         )
     except ValueError as exc:  # a parameter the map or the tracks cannot serve
         raise InputError(str(exc)) from None
+    scores = None
+    if truth_tracks is not None:  # scored before anything is written: a bad truth leaves nothing
+        scores = _scores(rollouts, observations, truth_tracks, horizon, time_step, str(truth))
     with atomic_path(out) as tmp:
         rollouts.to_frame().to_csv(tmp, index=False)
-    if truth_tracks is not None:
-        _print_scores(rollouts, observations, truth_tracks, horizon, time_step, str(truth))
+    if scores is not None:
+        _print_scores(scores, rollouts.xy.shape[1])
     if figure_out is not None:
         _plot(cliffmap, observations, rollouts, truth_tracks, figure_out)
     n_tracks = len(rollouts.track_id)
@@ -173,18 +176,21 @@ def _truth_tracks(reading: Reading, truth: str) -> Any:
     return frame
 
 
-def _print_scores(rollouts: Any, observed: Any, truth: Any, horizon: float, step: float,
-                  truth_file: str) -> None:  # fmt: skip
-    """ADE/FDE per horizon to stdout (:func:`cliffmap.use.predict.against_truth`)."""
+def _scores(rollouts: Any, observed: Any, truth: Any, horizon: float, step: float,
+            truth_file: str) -> Any:  # fmt: skip
+    """ADE/FDE per horizon (:func:`cliffmap.use.predict.against_truth`); InputError on the truth."""
     from cliffmap.use.predict import against_truth, score_horizons
 
     try:
-        table = against_truth(rollouts, observed, truth, score_horizons(horizon, step), step)
+        return against_truth(rollouts, observed, truth, score_horizons(horizon, step), step)
     except ValueError as exc:
         raise InputError(str(exc), truth_file) from None
-    n = rollouts.xy.shape[1]
+
+
+def _print_scores(table: Any, n_samples: int) -> None:
+    """The --truth table to stdout, one row per horizon."""
     click.echo(
-        f"horizon [s]  tracks  ADE [m]  FDE [m]  best-of-{n} ADE  FDE  most likely ADE  FDE"
+        f"horizon [s]  tracks  ADE [m]  FDE [m]  best-of-{n_samples} ADE  FDE  most likely ADE  FDE"
         "  mean path ADE  FDE"
     )
     for row in table.itertuples(index=False):
