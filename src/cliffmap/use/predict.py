@@ -59,14 +59,15 @@ one alone; ``docs/prediction.md`` has the figures):
 1. **The start's own velocity counts** (``include_last=True``; published:
    ``False``, the history is the 8 samples before the start detection).
    The largest gain: constant velocity from this start is 0.04–0.17 m better
-   in ADE on THÖR3 and ATC at every horizon and on THÖR1 up to 8 s, the
-   rollouts 0.02–0.4 m (worse at 12 s on THÖR1, 5–7 persons).
+   in ADE on THÖR3 and ATC at every horizon and on THÖR1 up to 8 s; the
+   rollouts 0.03 m at 1.2 s on THÖR and 0.05–0.4 m on ATC (level at 8 s on
+   THÖR3, worse at 12 s on THÖR1, 5–7 persons).
 2. **The heading is the direction of the weighted mean velocity**
    (``heading="velocity"``; published: ``"angles"``, the circular mean of the
    angles, where a standing-still THÖR sample's angle 0 pulls towards +x).
-   Level, within ±2 %.
+   Level, within ±3 %.
 3. **The sampling radius is a distance** (published: the *squared* distance
-   is compared with it, so 0.5 m acts as √0.5 = 0.71 m).  2–7 % better at
+   is compared with it, so 0.5 m acts as √0.5 = 0.71 m).  2–8 % better at
    4.8–8 s on THÖR (no change on ATC's 1 m).
 4. **Ties in q̄ go to the nearest location** (``choose="best"``; published:
    ``"first"``, the first in the file's order).  Level within ±2.5 %: better
