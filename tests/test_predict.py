@@ -549,3 +549,18 @@ def test_speed_blend_moves_to_the_maps_speed_and_mode_follows_the_nearest_compon
     lam = np.exp(-(0.3**2))  # the component at 0.3 rad: π_j exp(-β Δθ²) beats the heavier one at π
     expected = np.arctan2(lam * np.sin(0.3), lam * np.cos(0.3) + 1 - lam)
     np.testing.assert_allclose(np.arctan2(step[:, 1], step[:, 0]), expected, atol=1e-9)
+
+
+def test_rollouts_draw_headings_from_the_flows_not_the_background():
+    """A location of one flow (π 0.7) and the background (0.3): every draw is the flow's."""
+    from cliffmap.swgmm import UNDIRECTED
+    from cliffmap.use.predict import _Sampler
+
+    flow_map = CliffMap.from_components(
+        [0.0], [0.0], [[0.7, 0.3]], [[[1.0, 1.0], [0.0, 1.0]]],
+        [[np.diag([0.05**2, 0.01]), np.diag([UNDIRECTED**2, 0.25])]], np.ones(1), np.ones(1),
+    )  # fmt: skip
+    theta, _ = _Sampler(flow_map, 0.5).velocities(
+        np.zeros(2000, dtype=np.int64), np.random.default_rng(0)
+    )
+    assert np.abs(angle_difference(theta, 1.0)).max() < 5 * 0.05

@@ -99,7 +99,7 @@ from scipy.special import logsumexp
 
 from cliffmap._compat import renamed_keywords
 from cliffmap.circular import TWO_PI, angle_difference, circular_mean, wrap_angle
-from cliffmap.swgmm import windings
+from cliffmap.swgmm import undirected, windings
 from cliffmap.use.cost import cell_size
 
 if TYPE_CHECKING:
@@ -401,7 +401,9 @@ class _Sampler:
     def velocities(
         self, location: NDArray[np.int64], rng: np.random.Generator
     ) -> tuple[NDArray, NDArray]:
-        r"""(θ, ρ) drawn from each location's SWGMM: a component by :math:`\pi_j`, then its normal.
+        r"""(θ, ρ) drawn from each location's SWGMM: a flow by :math:`\pi_j`, then its normal.
+
+        The undirected background component is not drawn (:func:`_flows_at`).
 
         :math:`\theta = \mu_\theta + \sqrt{\Sigma_{\theta\theta}}\,z_1` (wrapped to
         :math:`[0, 2\pi)`) and, given it, :math:`\rho = \mu_\rho +
@@ -411,7 +413,7 @@ class _Sampler:
         """
         if location.size == 0:
             return np.empty(0), np.empty(0)
-        weights, means, covs = self.cliffmap.components_at(location)
+        weights, means, covs = _flows_at(self.cliffmap, location)
         cumulative = np.cumsum(weights, axis=1)
         u = rng.random(location.size) * cumulative[:, -1]
         j = np.minimum((u[:, None] >= cumulative).sum(axis=1), weights.shape[1] - 1)
@@ -433,11 +435,24 @@ class _Sampler:
         """
         if location.size == 0:
             return np.empty(0), np.empty(0)
-        weights, means, _ = self.cliffmap.components_at(location)
+        weights, means, _ = _flows_at(self.cliffmap, location)
         off = angle_difference(np.nan_to_num(means[..., 0]), heading[:, None])
         j = np.argmax(weights * np.exp(-beta * off**2), axis=1)
         rows = np.arange(location.size)
         return wrap_angle(means[rows, j, 0]), np.maximum(means[rows, j, 1], 0.0)
+
+
+def _flows_at(
+    cliffmap: CliffMap, location: NDArray[np.int64]
+) -> tuple[NDArray, NDArray, NDArray]:
+    """:meth:`CliffMap.components_at` with the undirected background's weight set to 0.
+
+    A walker follows the flows: drawing a uniform heading one step in ten would
+    be noise, not the map's knowledge (the ranking, :func:`_heading_log_density`,
+    keeps the whole density).
+    """
+    weights, means, covs = cliffmap.components_at(location)
+    return np.where(undirected(np.nan_to_num(covs)), 0.0, weights), means, covs
 
 
 SPEEDS = ("history", "blend")
