@@ -15,8 +15,9 @@ log-likelihood of the data under the mixture truncated to ρ ≥ 0,
 :math:`\bar\ell = \sum_i w_i \log\sum_j \pi_j f_j(x_i)/\Phi_j \,/ \sum_i w_i`
 with :math:`\Phi_j = \Phi(\mu_{j\rho}/\sigma_{j\rho})`, is computed for each,
 and the best union is kept when :math:`n(\bar\ell - \bar\ell') <` the
-location's threshold (``n`` observations).  Each round costs the union's
-density at every observation, :math:`O(Cn)`, plus the sum of the other
+location's threshold (``n`` observations).  Each round costs the density of
+the unions not already evaluated in the round before (those whose members
+did not change are kept), :math:`O(n)` each, plus the sum of the other
 components', which are evaluated once and kept (scaled by each observation's
 largest term so that none underflows): the NumPy version
 (``tests/oracles.py``) re-evaluates the whole mixture for every candidate.
@@ -156,33 +157,47 @@ def _merge_one(
     for j in range(size):
         for i in range(n):
             peak[i] = max(peak[i], logs[j, i])
-    scaled = np.empty((w.size, n))
+    scaled = np.empty((n, w.size))  # observation-major: the sums over components are contiguous
     for j in range(size):
         for i in range(n):
-            scaled[j, i] = math.exp(logs[j, i] - peak[i])
+            scaled[i, j] = math.exp(logs[j, i] - peak[i])
     current = 0.0
     for i in range(n):
         point = 0.0
         for j in range(size):
-            point += scaled[j, i]
+            point += scaled[i, j]
         current += sw[i] * (peak[i] + math.log(point))
     current /= total_weight
-    union_log = np.empty(n)
+    # the unions of the last round's candidates, still valid where neither member merged
+    cached = np.full((candidates, 2), -1, dtype=np.int64)
+    cached_log = np.empty((candidates, n))
+    fresh = np.full((candidates, 2), -1, dtype=np.int64)
+    fresh_log = np.empty((candidates, n))
     best_log = np.empty(n)
     merged = False
     while size > 1:
         best, best_a, best_b = -np.inf, -1, -1
         best_w, best_mu, best_cov = 0.0, np.empty(2), np.empty((2, 2))
-        for pair in _closest_pairs(mu, cov, size, candidates):
+        fresh[:] = -1
+        for rank, pair in enumerate(_closest_pairs(mu, cov, size, candidates)):
             a, b = pair[0], pair[1]
             uw, umu, ucov = _union(w, mu, cov, a, b)
-            _log_terms(theta, rho, uw, umu, ucov, z, max_winding, union_log)
+            fresh[rank, 0], fresh[rank, 1] = a, b
+            union_log = fresh_log[rank]
+            hit = -1
+            for c in range(candidates):
+                if cached[c, 0] == a and cached[c, 1] == b:
+                    hit = c
+            if hit >= 0:
+                union_log[:] = cached_log[hit]
+            else:
+                _log_terms(theta, rho, uw, umu, ucov, z, max_winding, union_log)
             ll = 0.0
             for i in range(n):
                 point = math.exp(union_log[i] - peak[i])
                 for j in range(size):
                     if j != a and j != b:
-                        point += scaled[j, i]
+                        point += scaled[i, j]
                 ll += sw[i] * (peak[i] + math.log(point))
             ll /= total_weight
             if ll > best:
@@ -194,14 +209,23 @@ def _merge_one(
         last = size - 1
         w[best_a], mu[best_a], cov[best_a] = best_w, best_mu, best_cov
         for i in range(n):
-            scaled[best_a, i] = math.exp(best_log[i] - peak[i])
+            scaled[i, best_a] = math.exp(best_log[i] - peak[i])
         w[best_b], mu[best_b], cov[best_b] = w[last], mu[last], cov[last]
-        scaled[best_b] = scaled[last]
+        scaled[:, best_b] = scaled[:, last]
         w[last] = 0.0
         cov[last] = np.eye(2)
         size -= 1
         current = best
         merged = True
+        # keep this round's unions whose members are unchanged, ``last`` now at ``best_b``
+        cached[:] = -1
+        for c in range(candidates):
+            p, q = fresh[c, 0], fresh[c, 1]
+            if p < 0 or p in (best_a, best_b) or q in (best_a, best_b):
+                continue
+            p, q = (best_b if p == last else p), (best_b if q == last else q)
+            cached[c, 0], cached[c, 1] = min(p, q), max(p, q)
+            cached_log[c] = fresh_log[c]
     return size, merged
 
 
