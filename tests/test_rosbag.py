@@ -454,7 +454,9 @@ def test_cli_predict_reads_a_ros2_bag_folder(tmp_path, flows):
                                 "-o", str(map_path)])  # fmt: skip
     assert built.exit_code == 0, built.output
     args = ["predict", str(map_path), str(bag), "--horizon", "0.8", "--time-step", "0.4"]
-    predicted = runner.invoke(cli, [*args, "--samples", "2", "-o", str(out)])
+    # rollouts keep going off the map, so that every one has both steps
+    options = ["--samples", "2", "--outside", "constant", "-o", str(out)]
+    predicted = runner.invoke(cli, [*args, *options])
     assert predicted.exit_code == 0, predicted.output
     frame = pd.read_csv(out)
     assert frame["track_id"].nunique() == 60
