@@ -85,6 +85,7 @@ from cliffmap.build.driver import fit_locations
 from cliffmap.circular import angle_difference
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
+from cliffmap.fit.batch import BACKGROUND_SPREAD
 from cliffmap.fit.em import Mixtures, expectation_maximisation_many
 from cliffmap.fit.segments import Segments
 from cliffmap.grid import associate, motion_times
@@ -587,7 +588,8 @@ def _new_backgrounds(
     """A background for the touched locations that have flows and had none, from the batch.
 
     As the build's (:func:`cliffmap.fit.batch._with_background`): θ uniform,
-    ρ at the batch's mean speed there with twice its standard deviation.
+    ρ at the batch's mean speed there with :data:`~cliffmap.fit.batch.BACKGROUND_SPREAD`
+    times its standard deviation.
     """
     count = np.bincount(pair_loc, minlength=touched.size)
     mean = np.bincount(pair_loc, rho, touched.size) / np.maximum(count, 1)
@@ -600,7 +602,7 @@ def _new_backgrounds(
     background.mean[at] = np.column_stack([np.zeros(at.size), mean[new]])
     background.cov[at] = 0.0
     background.cov[at, 0, 0] = UNDIRECTED**2
-    background.cov[at, 1, 1] = np.maximum(2.0 * sd[new], 1e-3) ** 2
+    background.cov[at, 1, 1] = np.maximum(BACKGROUND_SPREAD * sd[new], 1e-3) ** 2
 
 
 def _with_background(
