@@ -45,7 +45,10 @@ THOR_STEP, ATC_STEP = 0.4, 1.0
 """Δt, s: CLiFF-LHMP ``main_thor1``/``main_thor3`` and ``main_atc``."""
 
 
-def _built(observations: pd.DataFrame, cache: Path, name: str, step: float) -> cliffmap.CliffMap:
+def cached_map(
+    observations: pd.DataFrame, cache: Path, name: str, step: float
+) -> cliffmap.CliffMap:
+    """The map ``cache/NAME.nc``, built if absent (grid step = radius = ``step``)."""
     path = cache / f"{name}.nc"
     if path.is_file():
         return cliffmap.load(path)
@@ -76,7 +79,7 @@ def thor(data: Path, cache: Path, run: str, trajectory: str) -> pd.DataFrame:
     train = tracks[tracks["track_id"].isin(train_ids)]
     test = tracks[~tracks["track_id"].isin(train_ids)]
     maps = {
-        "built": _built(train, cache, f"{run}_train", 0.5),
+        "built": cached_map(train, cache, f"{run}_train", 0.5),
         "reference": read_csv(root / "reference_cliffmaps" / f"{run}_cliff.csv", invalid="drop"),
     }
     return _score(maps, test, THOR_HORIZONS, THOR_STEP).assign(data=run.upper())
@@ -90,7 +93,7 @@ def atc(data: Path, cache: Path) -> pd.DataFrame:
     chosen = np.random.default_rng(SEED).choice(ids, size=ATC_TEST_TRACKS, replace=False)
     reference = data / "thor-cliff-lhmp" / "reference_cliffmaps" / "atc-20121024-cliff.csv"
     maps = {
-        "built": _built(train, cache, "atc_train", 1.0),
+        "built": cached_map(train, cache, "atc_train", 1.0),
         "reference": read_csv(reference, invalid="drop"),
     }
     chosen_tracks = test[test["track_id"].isin(chosen)]

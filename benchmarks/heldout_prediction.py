@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from eval_prediction import cached_map
 from parity_lhmp import (
     OURS,
     PUBLISHED,
@@ -68,22 +69,13 @@ VARIANTS = {
 """name: (configuration as in parity_lhmp, what is scored: all rollouts, most likely, mean path)."""
 
 
-def _build(tracks: pd.DataFrame, cache: Path, name: str, step: float) -> cliffmap.CliffMap:
-    path = cache / f"{name}.nc"
-    if path.is_file():
-        return cliffmap.load(path)
-    flow_map = cliffmap.build_map(tracks, step=step, radius=step, jobs=1, progress=False)
-    flow_map.save(path)
-    return flow_map
-
-
 def thor_parts(data: Path, cache: Path, run: str, trajectory: str):
     """(map, test tracks) per fold: each fold's persons with the map of the others."""
     tracks = cliffmap.read(data / "thor-cliff-lhmp" / "trajectories" / trajectory, format="thor")
     ids = np.random.default_rng(SEED).permutation(np.sort(tracks["track_id"].unique()))
     for fold, test_ids in enumerate(np.array_split(ids, FOLDS)):
         test = tracks["track_id"].isin(test_ids)
-        yield _build(tracks[~test], cache, f"{run}_fold{fold}", 0.5), tracks[test]
+        yield cached_map(tracks[~test], cache, f"{run}_fold{fold}", 0.5), tracks[test]
 
 
 def atc_parts(data: Path, cache: Path):
@@ -98,7 +90,7 @@ def atc_parts(data: Path, cache: Path):
         test = [p for p in sorted(split.glob("*_test.csv")) if hour(p) % 2 == parity]
         built = concatenate([cliffmap.read(p, format="atc") for p in train])
         yield (
-            _build(built, cache, f"atc_odd{1 - parity}", 1.0),
+            cached_map(built, cache, f"atc_odd{1 - parity}", 1.0),
             concatenate([cliffmap.read(p, format="atc") for p in test]),
         )
 

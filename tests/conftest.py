@@ -57,3 +57,13 @@ def flow(rng, n, theta, speed, sd_theta=0.15, sd_speed=0.1):
     return np.column_stack(
         [rng.normal(theta, sd_theta, n) % TWO_PI, rng.normal(speed, sd_speed, n)]
     )
+
+
+def one_line_error(result, *fragments):
+    """Exit 2, one ``cliffmap: error:`` line on stderr with each of ``fragments``, no traceback."""
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1, result.output
+    assert lines[0].startswith("cliffmap: error:"), result.output
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]

@@ -34,21 +34,12 @@ from cliffmap.io.ingest import ingest
 from cliffmap.io.observations import text
 from cliffmap.io.store import METADATA, ObservationStore
 from cliffmap.occupancy import OccupancyGrid
+from conftest import one_line_error
 
 
 @pytest.fixture
 def runner():
     return CliRunner()
-
-
-def one_line_error(result, *fragments):
-    """Exit 2, one ``cliffmap: error:`` line on stderr with each of ``fragments``, no traceback."""
-    assert result.exit_code == 2, result.output
-    lines = [line for line in result.output.splitlines() if line.strip()]
-    assert len(lines) == 1, result.output
-    assert lines[0].startswith("cliffmap: error:"), result.output
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
 
 
 # ------------------------------------------------ 1. size bombs, bounded memory

@@ -15,6 +15,7 @@ from cliffmap.cli.commands import cli
 from cliffmap.errors import MapFormatError
 from cliffmap.use import online
 from cliffmap.use.temporal import TimeOfDayMaps, time_of_day
+from conftest import one_line_error
 
 TWO_PI = 2 * np.pi
 MIDNIGHT = 1_351_004_400.0  # 2012-10-24 00:00 in Osaka (UTC+9), Unix epoch s
@@ -180,15 +181,6 @@ def test_cli_update_user_errors(morning_evening, tmp_path):
 def tod_file(morning_evening, tmp_path):
     """A time-of-day map file of two windows, 09:00-10:00 and 18:00-19:00."""
     return str(build(morning_evening).save(tmp_path / "tod.nc"))
-
-
-def one_line_error(result, *fragments):
-    assert result.exit_code == 2, result.output
-    lines = [line for line in result.output.splitlines() if line.strip()]
-    assert len(lines) == 1, result.output
-    assert lines[0].startswith("cliffmap: error:"), result.output
-    for fragment in fragments:
-        assert fragment in lines[0], result.output
 
 
 def test_window_labels_are_clock_spans():
