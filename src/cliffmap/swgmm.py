@@ -86,6 +86,22 @@ def undirected(covariances: ArrayLike) -> NDArray[np.bool_]:
     return np.asarray(covariances, dtype=float)[..., 0, 0] >= UNDIRECTED**2
 
 
+def flow_weights(weights: ArrayLike, covariances: ArrayLike) -> NDArray[np.float64]:
+    """``weights`` with those of the undirected components (:func:`undirected`) set to 0.
+
+    Parameters
+    ----------
+    weights : array_like, shape (...)
+    covariances : array_like, shape (..., 2, 2)
+        NaN (padding) counts as directed.
+
+    Returns
+    -------
+    numpy.ndarray, shape (...)
+    """
+    return np.where(undirected(covariances), 0.0, np.asarray(weights, dtype=float))
+
+
 def winding_range(sigma_theta: ArrayLike, tol: float = 1e-12) -> NDArray[np.int64]:
     r"""Smallest winding range :math:`W` that leaves less than ``tol`` of the mass out.
 

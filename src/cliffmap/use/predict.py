@@ -99,7 +99,7 @@ from scipy.special import logsumexp
 
 from cliffmap._compat import renamed_keywords
 from cliffmap.circular import TWO_PI, angle_difference, circular_mean, wrap_angle
-from cliffmap.swgmm import undirected, windings
+from cliffmap.swgmm import flow_weights, windings
 from cliffmap.use.cost import cell_size
 
 if TYPE_CHECKING:
@@ -452,7 +452,7 @@ def _flows_at(
     keeps the whole density).
     """
     weights, means, covs = cliffmap.components_at(location)
-    return np.where(undirected(np.nan_to_num(covs)), 0.0, weights), means, covs
+    return flow_weights(weights, covs), means, covs
 
 
 SPEEDS = ("history", "blend")

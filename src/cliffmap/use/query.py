@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 
 from cliffmap import swgmm
 from cliffmap._compat import renamed_keywords
-from cliffmap.swgmm import undirected
+from cliffmap.swgmm import flow_weights, undirected
 
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
@@ -251,7 +251,7 @@ def dominant_flow(
     """
     location = nearest_location(cliffmap, x, y)
     ds = cliffmap.dataset
-    weight = np.where(undirected(ds["covariance"].to_numpy()), 0.0, ds["weight"].to_numpy())
+    weight = flow_weights(ds["weight"].to_numpy(), ds["covariance"].to_numpy())
     if weight.shape[1] == 0:
         nan = np.full(location.shape, np.nan)
         return nan, nan.copy(), nan.copy()
