@@ -231,8 +231,9 @@ def test_the_prior_widens_flows_seen_by_few_people_and_leaves_busy_ones_precise(
     """Eighty people on two tight flows: a weak prior; six who each stray: a strong one."""
     tight = np.vstack([flow(rng, 200, 2.0, 1.2, 0.05, 0.03), flow(rng, 200, 5.0, 1.2, 0.05, 0.03)])
     model = SWGMM().fit(tight, groups=np.repeat(np.arange(80), 5))
-    # n = 400 effective observations (5 per track, under 3 per track × 80): ν = (15/400)^3
-    assert model.prior_strength_ == pytest.approx((15 / 400) ** 3)
+    # n = 400 effective observations (5 per track, under 3 per track × 80): (15/400)^3
+    # is below the floor of one pseudo-observation in all, ν = 1/400
+    assert model.prior_strength_ == pytest.approx(1 / 400)
     assert model.n_flows_ == 2
     assert np.sqrt(model.covariances_[:2, 0, 0]).max() < 0.1  # 0.05 each, 3 rad apart
     centres = rng.normal(2.0, 0.4, 6)

@@ -13,7 +13,7 @@ mixture depends neither on its batch nor on the number of threads.
 Two methods (``params["method"]``):
 
 ``"shrinkage"`` (the default)
-    Mean shift at a quarter of Silverman's window proposes the components
+    Mean shift at a third of Silverman's window proposes the components
     (more than the paper's window finds at a busy location), each started
     as a core and a wider tail (:func:`_cores_and_tails`: people stray from a
     flow more often than one Gaussian says).  EM is the MAP estimate under an
@@ -71,7 +71,7 @@ METHODS = ("shrinkage", "paper")
 COARSE_TOL = 1e-3
 
 #: Mean-shift window of the ``"shrinkage"`` method, as a fraction of Silverman's.
-WINDOW = 0.25
+WINDOW = 1.0 / 3.0
 
 #: The ``"shrinkage"`` fit takes about :data:`FIT_PER_TRACK` observations per
 #: track at a location, and at most :data:`MAX_FITTED` of a location
@@ -81,8 +81,9 @@ PER_TRACK = 3
 FIT_PER_TRACK = 10
 MAX_FITTED = 20000
 
-#: ``(n0, a, most)`` of ``prior_strength="auto"``: ν = min(most, (n0 / n) ** a).
-AUTO_PRIOR = (15.0, 3.0, 30.0)
+#: ``(n0, a, most, least)`` of ``prior_strength="auto"``:
+#: ν = min(most, max((n0 / n) ** a, least / n)).
+AUTO_PRIOR = (15.0, 3.0, 30.0, 1.0)
 
 #: ``(share, scale)`` of the tail component started beside each core (:func:`_cores_and_tails`).
 TAIL = (0.3, 4.0)
@@ -307,20 +308,22 @@ def _every_kth(data: Segments, stride: NDArray[np.int64]) -> Segments:
 
 
 def _prior_strength(given: float | str, n_eff: NDArray[np.float64]) -> NDArray[np.float64]:
-    r"""ν of each location: ``given``, or for ``"auto"`` :math:`\min(\nu_{max}, (n_0/n)^a)`.
+    r"""ν of each location: ``given``, or for ``"auto"`` :math:`\min(\nu_{max}, \max((n_0/n)^a, m/n))`.
 
     ``n`` is the location's effective sample size (:data:`PER_TRACK` per track, :func:`_strides`);
-    :math:`n_0`, :math:`a`, :math:`\nu_{max}` are :data:`AUTO_PRIOR`: of the
+    :math:`n_0`, :math:`a`, :math:`\nu_{max}`, :math:`m` are :data:`AUTO_PRIOR`: of the
     curves tried with the background component, the one with the best
     held-out log-likelihood over the five Edinburgh days, ATC, THÖR and
     THÖR-MAGNI together (``docs/estimator.md``): a location seen by a few
     people needs its components widened to everyone's spread, one seen by
     more than about 15 effective observations hardly at all (the background
-    takes the strays).
+    takes the strays), but never less than :math:`m` = 1 pseudo-observation in
+    all (:math:`\nu n \geq m`): a busy location's small components, fitted to
+    a few of its people, are still widened a little.
     """
     if given == "auto":
-        n0, power, most = AUTO_PRIOR
-        return np.minimum(most, (n0 / n_eff) ** power)
+        n0, power, most, least = AUTO_PRIOR
+        return np.minimum(most, np.maximum((n0 / n_eff) ** power, least / n_eff))
     return np.full(n_eff.shape, float(given))
 
 

@@ -145,7 +145,7 @@ class SWGMM:
     Parameters
     ----------
     method : {"shrinkage", "paper"}, default "shrinkage"
-        ``"shrinkage"``: mean shift at a quarter of Silverman's window, each
+        ``"shrinkage"``: mean shift at a third of Silverman's window, each
         cluster started as a core and a tail, MAP-EM with an inverse-Wishart
         prior on the covariances whose strength falls with the number of
         people seen, BIC merging, then an undirected background component
@@ -156,12 +156,12 @@ class SWGMM:
         accepted.
     bandwidth : tuple of float or None, default None
         Mean-shift window ``(h_theta, h_rho)``; None uses Silverman's rule with
-        the circular standard deviation for θ (paper Sec. III-A-2), a quarter
+        the circular standard deviation for θ (paper Sec. III-A-2), a third
         of it for ``"shrinkage"``.
     prior_strength : float or "auto", default "auto"
         ``"shrinkage"``: the covariance prior's ν, pseudo-observations per
-        effective observation (about 3 per track); ``"auto"``: ``min(30, (15
-        / n) ** 3)`` for a location of effective size ``n``.
+        effective observation (about 3 per track); ``"auto"``: ``min(30,
+        max((15 / n) ** 3, 1 / n))`` for a location of effective size ``n``.
     prior_scale : float, default 3.0
         ``"shrinkage"``: the prior covariance is ``diag((c σ̂θ)², (c σ̂ρ)²)``
         of the sample's own spread, ``c = prior_scale``.
