@@ -104,7 +104,7 @@ def test_a_dask_build_with_progress_prints_only_its_bar_and_summary(flows, tmp_p
     assert "Traceback" not in done.stderr
     last = done.stderr.strip().splitlines()[-1]
     assert last.endswith(
-        "d.nc: 20 locations, 20 with a distribution, 3.00 components per fitted location"
+        "d.nc: 20 locations, 20 with a distribution, 4.00 components per fitted location"
     )
 
 

@@ -29,11 +29,11 @@ def test_two_crossing_flows_give_two_modes_in_the_right_directions(rng):
     X = np.vstack([flow(rng, 400, np.pi / 4, 1.0), flow(rng, 400, 3 * np.pi / 4, 1.0)])
     model = SWGMM().fit(X)
     assert model.n_flows_ == 2
-    assert undirected(model.covariances_).tolist() == [False, False, True]  # and the background
+    assert undirected(model.covariances_).tolist() == [False, False, True, True]  # + background
     means = _sorted_means(model)
     np.testing.assert_allclose(means[:, 0], [np.pi / 4, 3 * np.pi / 4], atol=0.03)
     np.testing.assert_allclose(means[:, 1], [1.0, 1.0], atol=0.03)
-    np.testing.assert_allclose(model.weights_, [0.45, 0.45, 0.1], atol=0.05)
+    np.testing.assert_allclose(model.weights_, [0.43, 0.43, 0.07, 0.07], atol=0.05)
 
 
 def test_two_speeds_along_one_line_give_two_modes_at_the_right_speeds(rng):
@@ -261,8 +261,8 @@ def test_a_flow_with_stragglers_predicts_new_people_as_well_as_the_truth(rng):
     ours = SWGMM().fit(X, groups=groups).score(new)
     paper = SWGMM(method="paper").fit(X).score(new)
     assert truth - 0.02 < flows < truth + 0.02
-    # the background costs at most log(1 / (1 - 0.1)) where the flows are the truth
-    assert truth + np.log(0.9) - 0.02 < ours < flows
+    # the background costs at most log(1 / (1 - 0.14)) where the flows are the truth
+    assert truth + np.log(1 - SWGMM().background) - 0.02 < ours < flows
     assert flows > paper + 0.05
 
 
@@ -281,8 +281,7 @@ def test_sklearn_contract(rng):
     assert samples.shape == (50, 2)
     assert labels.shape == (50,)
     np.testing.assert_array_equal(samples, again)  # random_state makes sampling repeatable
-    # the truncated density is at least the untruncated one EM maximised
-    # the truncated density is above EM's, less the background's share log(1 / (1 - 0.1))
+    # the truncated density is above EM's, less the background's share log(1 / (1 - 0.14))
     assert model.score(X) >= model.lower_bound_ + np.log(1 - model.background) - 1e-3
     assert model.n_features_in_ == 2
     proba = model.predict_proba(X)

@@ -184,11 +184,12 @@ def test_batched_anchored_em_matches_the_numpy_anchored_em(rng):
     )
     mix, options = Mixtures.pad(starts), {"max_iter": 60, "tol": 1e-8, "min_weight": 0.01}
     mass, history = np.empty((4, 3)), np.full((4, 61), np.nan)
+    kept_anchors = mass_a.copy()  # overwritten with the fitted components' anchors
     objective, n_iter = expectation_maximisation_many(
         data,
         mix,
         np.arange(4),
-        anchor_mass=mass_a,
+        anchor_mass=kept_anchors,
         anchor_mean=mean_a,
         anchor_scatter=scatter_a,
         mass=mass,
@@ -219,6 +220,8 @@ def test_batched_anchored_em_matches_the_numpy_anchored_em(rng):
         np.testing.assert_allclose(cov, ref.mixtures.cov[i, live], atol=1e-10)
         np.testing.assert_allclose(mass[i, : len(w)], ref.mass[i, live], rtol=1e-10)
         assert np.all(mass[i, len(w) :] == 0)
+        np.testing.assert_array_equal(kept_anchors[i, : len(w)], mass_a[i, live])
+        assert np.all(kept_anchors[i, len(w) :] == 0)
         steps = slice(0, n_iter[i] + 1)
         np.testing.assert_allclose(history[i, steps], ref.history[i, steps], rtol=1e-10)
         assert np.isnan(history[i, n_iter[i] + 1 :]).all()

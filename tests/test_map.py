@@ -67,7 +67,7 @@ def test_two_speeds_along_one_line(rng):
     m = build_map(_observations(tracks), step=1.0, radius=0.5, bounds=(0, 10, 4, 6))
     middle = int(np.flatnonzero((m.x == 5) & (m.y == 5))[0])
     _, means, covariances = m.mixture(middle)
-    assert undirected(covariances).tolist() == [False, False, True]  # two flows, the background
+    assert undirected(covariances).tolist() == [False, False, True, True]  # two flows, background
     np.testing.assert_allclose(np.sort(means[:2, 1]), [0.6, 1.6], atol=0.05)
     np.testing.assert_allclose(angle_difference(means[:2, 0], 0.0), 0.0, atol=0.05)
 

@@ -29,8 +29,9 @@ Two methods (``params["method"]``):
     neighbouring velocities are nearly equal).  Finally pairs of components
     are merged while that lowers the BIC (:func:`_merge_down`), so that one
     flow is not left split into near-copies (the paper's toy examples keep
-    their components), and the flows share the density with an undirected
-    background component of weight ``background`` (:func:`_with_background`).
+    their components), and the flows share the density with two undirected
+    background components, one moving and one standing, of total weight
+    ``background`` (:func:`background_components`).
     Chosen by the log-likelihood of held-out people's velocities
     (``docs/estimator.md``).
 ``"paper"``
@@ -62,7 +63,14 @@ from cliffmap.fit.segments import Segments
 from cliffmap.fit.selection import merge_groups, ridgeline_unimodal_many
 from cliffmap.swgmm import MAX_WINDING, UNDIRECTED, undirected
 
-__all__ = ["COARSE_TOL", "METHODS", "Fit", "fit_many", "initial_parameters_many"]
+__all__ = [
+    "COARSE_TOL",
+    "METHODS",
+    "Fit",
+    "background_components",
+    "fit_many",
+    "initial_parameters_many",
+]
 
 #: The fitting procedures of :func:`fit_many`.
 METHODS = ("shrinkage", "paper")
@@ -103,9 +111,17 @@ _FIELDS = ("weights", "means", "covariances", "size")
 #: Mean-shift modes closer than this many windows are one (both methods).
 MERGE_RADIUS = 1.0
 
-#: Speed spread of the undirected background component, in the location's standard
-#: deviations of speed (:func:`_with_background`).
+#: Shares of ``background`` of the undirected components, moving and standing
+#: (:func:`background_components`).
+BACKGROUND = (0.5, 0.5)
+
+#: Speed spread of the moving undirected component, in the location's standard
+#: deviations of speed (:func:`background_components`).
 BACKGROUND_SPREAD = 2.0
+
+#: Speed scale of the standing undirected component (half-normal from 0), in the
+#: location's root-mean-square speeds (:func:`background_components`).
+STANDING_SPREAD = 0.6
 
 #: Windings of the merge's densities: those beyond hold under 1e-12 of a component's mass.
 WINDING_Z = float(-ndtri(0.5e-12))
@@ -354,33 +370,76 @@ def _cores_and_tails(start: Mixtures) -> Mixtures:
 def _with_background(
     data: Segments, mix: Mixtures, bandwidth: NDArray[np.float64], weight: float
 ) -> Mixtures:
-    r"""Each location's mixture scaled by :math:`1-\epsilon` and joined by an undirected component.
+    r"""Each location's mixture scaled by :math:`1-\epsilon` and joined by the undirected components.
 
-    The background component has weight :math:`\epsilon` = ``weight``, θ
-    uniform (:math:`\sigma_\theta = 2\pi`, :data:`cliffmap.swgmm.UNDIRECTED`)
-    and in ρ the location's mean speed and :data:`BACKGROUND_SPREAD` times its
-    standard deviation (never below the mean-shift window): the noise
-    component of model-based clustering (Banfield & Raftery, "Model-based
-    Gaussian and non-Gaussian clustering", Biometrics 49, 1993), on the
-    cylinder.  People a location's flows do not describe (stopping,
-    turning, crossing) are then not -∞-unlikely.
+    :func:`background_components` of the location's speeds (the mean-shift
+    window is the least speed spread), of total weight :math:`\epsilon` =
+    ``weight``: the noise component of model-based clustering (Banfield &
+    Raftery, "Model-based Gaussian and non-Gaussian clustering", Biometrics
+    49, 1993), on the cylinder.  People a location's flows do not describe
+    (stopping, standing, turning, crossing) are then not -∞-unlikely.
     """
     if weight == 0.0:
         return mix
     n_loc, j = mix.weights.shape
-    out = Mixtures.empty(n_loc, j + 1)
+    k = len(BACKGROUND)
+    out = Mixtures.empty(n_loc, j + k)
     out.weights[:, :j] = (1.0 - weight) * mix.weights
     out.means[:, :j], out.covariances[:, :j] = mix.means, mix.covariances
-    k = np.arange(n_loc)
-    out.weights[k, mix.size] = weight
-    mean_rho = data.sum(data.weight * data.rho) / data.sum(data.weight)
-    spread = np.maximum(BACKGROUND_SPREAD * spread_many(data)[:, 1], bandwidth[:, 1])
-    out.means[k, mix.size] = np.column_stack([np.zeros(n_loc), mean_rho])
-    out.covariances[k, mix.size] = 0.0
-    out.covariances[k, mix.size, 0, 0] = UNDIRECTED**2
-    out.covariances[k, mix.size, 1, 1] = spread**2
-    out.size[:] = mix.size + 1
+    total = data.sum(data.weight)
+    mean = data.sum(data.weight * data.rho) / total
+    square = data.sum(data.weight * data.rho**2) / total
+    w, mu, cov = background_components(mean, square, bandwidth[:, 1], weight)
+    rows = np.arange(n_loc)[:, None]
+    at = mix.size[:, None] + np.arange(k)
+    out.weights[rows, at], out.means[rows, at], out.covariances[rows, at] = w, mu, cov
+    out.size[:] = mix.size + k
     return out
+
+
+def background_components(
+    mean_speed: NDArray[np.float64],
+    mean_square_speed: NDArray[np.float64],
+    least_spread: NDArray[np.float64] | float,
+    weight: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    r"""The undirected components of locations with these speed moments: weights, means, covariances.
+
+    θ uniform in both (:math:`\sigma_\theta` = :data:`cliffmap.swgmm.UNDIRECTED`),
+    each of a share of ``weight`` (:data:`BACKGROUND`):
+
+    * *moving*: ρ Gaussian at the location's mean speed :math:`\bar\rho`, with
+      :data:`BACKGROUND_SPREAD` times its standard deviation :math:`s_\rho`;
+    * *standing*: ρ half-normal from 0 (a Gaussian at 0, truncated at 0 as
+      every component is), of scale :data:`STANDING_SPREAD` times the
+      location's root-mean-square speed :math:`\sqrt{\bar\rho^2 + s_\rho^2}`:
+      people who stop or stand and whose tracked position jitters, whose
+      velocities are slow and point anywhere.
+
+    Neither spread is below ``least_spread``.  Used by the build
+    (:func:`_with_background`) and the online update
+    (:mod:`cliffmap.use.online`), so that both add the same.
+
+    Returns
+    -------
+    weights : ndarray, shape (L, 2)
+    means : ndarray, shape (L, 2, 2)
+    covariances : ndarray, shape (L, 2, 2, 2)
+    """
+    mean = np.asarray(mean_speed, dtype=float)
+    square = np.asarray(mean_square_speed, dtype=float)
+    sd = np.sqrt(np.maximum(square - mean**2, 0.0))
+    spreads = (BACKGROUND_SPREAD * sd, STANDING_SPREAD * np.sqrt(square))
+    centres = (mean, np.zeros_like(mean))
+    n_loc, k = mean.size, len(BACKGROUND)
+    weights = np.broadcast_to(weight * np.asarray(BACKGROUND), (n_loc, k)).copy()
+    means = np.zeros((n_loc, k, 2))
+    covariances = np.zeros((n_loc, k, 2, 2))
+    covariances[:, :, 0, 0] = UNDIRECTED**2
+    for b in range(k):
+        means[:, b, 1] = centres[b]
+        covariances[:, b, 1, 1] = np.maximum(spreads[b], least_spread) ** 2
+    return weights, means, covariances
 
 
 def _prior_covariance(

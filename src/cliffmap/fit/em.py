@@ -193,7 +193,8 @@ def expectation_maximisation_many(
         with :math:`S_j` the scatter (anchors included) about the new mean.
     anchor_mass : ndarray, shape (len(locations), J), optional
         :math:`A_j` of each component (0 or absent: no anchor); J is the
-        padded number of components of ``mixtures``.
+        padded number of components of ``mixtures``.  Overwritten with the
+        anchors of the fitted components, in their order (0 on padding).
     anchor_mean, anchor_scatter : ndarray, shapes (len(locations), J, 2), (len(locations), J, 2, 2)
         :math:`a_j` (θ, ρ) and :math:`S_j`, read where :math:`A_j > 0`;
         required with ``anchor_mass``.
@@ -260,4 +261,6 @@ def expectation_maximisation_many(
         )
     mix.weights[locations], mix.means[locations], mix.covariances[locations] = w, mu, cov
     mix.size[locations] = size
+    if anchor_mass is not None:
+        anchor_mass[...] = np.where(np.arange(n_comp) < size[:, None], anchors[0], 0.0)
     return ll, n_iter

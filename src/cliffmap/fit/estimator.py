@@ -165,12 +165,15 @@ class SWGMM:
     prior_scale : float, default 3.0
         ``"shrinkage"``: the prior covariance is ``diag((c σ̂θ)², (c σ̂ρ)²)``
         of the sample's own spread, ``c = prior_scale``.
-    background : float, default 0.1
-        ``"shrinkage"``: weight of the undirected background component, θ
-        uniform and ρ Gaussian at the sample's mean speed with twice its
-        standard deviation (the noise component of model-based clustering),
-        which the fitted flows share the rest with; 0: none.  It is the last
-        component; :func:`cliffmap.swgmm.undirected` tells it apart.
+    background : float, default 0.14
+        ``"shrinkage"``: total weight of the two undirected background
+        components (the noise component of model-based clustering), which the
+        fitted flows share the rest with; 0: none.  Both have θ uniform and half
+        of the weight: *moving*, ρ Gaussian at the sample's mean speed with
+        twice its standard deviation, and *standing*, ρ half-normal from 0 of
+        scale 0.6 times the root-mean-square speed
+        (:func:`cliffmap.fit.batch.background_components`).  They are the last
+        components; :func:`cliffmap.swgmm.undirected` tells them apart.
     max_iter : int, default 200
         Largest number of EM iterations.
     tol : float, default 1e-3
@@ -194,14 +197,14 @@ class SWGMM:
     Attributes
     ----------
     weights_ : ndarray, shape (J,)
-        Decreasing, except the undirected background component, which is last.
+        Decreasing, except the undirected background components, which are last.
     means_ : ndarray, shape (J, 2)
         (θ in ``[0, 2π)``, ρ).
     covariances_ : ndarray, shape (J, 2, 2)
     n_components_ : int
         Every component, the background included.
     n_flows_ : int
-        The directed components (all but the background).
+        The directed components (all but the background's).
     n_features_in_ : int
         Always 2.
     bandwidth_ : ndarray, shape (2,)
@@ -220,11 +223,11 @@ class SWGMM:
     >>> rng = np.random.default_rng(0)
     >>> X = np.column_stack([rng.normal(0.0, 0.2, 500) % (2 * np.pi), rng.normal(1.2, 0.1, 500)])
     >>> model = SWGMM().fit(X)
-    >>> model.n_components_  # one flow and the background
-    2
+    >>> model.n_components_  # one flow and the background's two
+    3
     >>> from cliffmap.swgmm import undirected
     >>> undirected(model.covariances_).tolist()
-    [False, True]
+    [False, True, True]
     """
 
     def __init__(
@@ -233,7 +236,7 @@ class SWGMM:
         bandwidth: tuple[float, float] | None = None,
         prior_strength: float | str = "auto",
         prior_scale: float = 3.0,
-        background: float = 0.1,
+        background: float = 0.14,
         max_iter: int = 200,
         tol: float = 1e-3,
         reg_covar: float = 1e-6,

@@ -85,13 +85,13 @@ from cliffmap.build.driver import fit_locations
 from cliffmap.circular import angle_difference
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
-from cliffmap.fit.batch import BACKGROUND_SPREAD
+from cliffmap.fit.batch import background_components
 from cliffmap.fit.em import Mixtures, expectation_maximisation_many
 from cliffmap.fit.segments import Segments
 from cliffmap.grid import associate, motion_times
 from cliffmap.map import CliffMap
 from cliffmap.observations import validate
-from cliffmap.swgmm import UNDIRECTED, undirected
+from cliffmap.swgmm import undirected
 
 __all__ = ["MASS", "UpdateResult", "component_mass", "update", "update_details"]
 
@@ -305,14 +305,15 @@ def _em(
     reg_covar: float,
     min_weight: float,
     min_count: float,
-) -> tuple[_Mixtures, NDArray, list[float]]:
+) -> tuple[_Mixtures, NDArray, NDArray, list[float]]:
     """EM of the module docstring on locations that all have pairs (sorted by location).
 
     The map build's compiled EM with anchors
     (:func:`cliffmap.fit.em.expectation_maximisation_many`).  Returns the
-    mixtures (live components first), their masses :math:`N_j` and the
-    objective at every iteration, summed over the locations (one that has
-    converged keeps its last value) and divided by the pairs.
+    mixtures (live components first), their masses :math:`N_j`, their
+    anchors' masses :math:`A_j` and the objective at every iteration, summed
+    over the locations (one that has converged keeps its last value) and
+    divided by the pairs.
     """
     n_loc, n_comp = mix.w.shape
     # live components first, as the kernel wants them
@@ -329,11 +330,12 @@ def _em(
     data = Segments(theta, rho, np.ones(theta.size), starts)
     mass = np.empty((n_loc, n_comp))
     history = np.empty((n_loc, max_iter + 1))
+    before = mass_a * mix.active
     _, n_iter = expectation_maximisation_many(
         data,
         fit,
         np.arange(n_loc),
-        anchor_mass=mass_a * mix.active,
+        anchor_mass=before,
         anchor_mean=mean_a,
         anchor_scatter=scatter_a,
         mass=mass,
@@ -352,7 +354,7 @@ def _em(
         np.where(live[..., None], fit.means, np.nan),
         np.where(live[..., None, None], fit.covariances, np.nan),
     )
-    return fitted, mass, objective.tolist()
+    return fitted, mass, before, objective.tolist()
 
 
 def update_details(
@@ -486,13 +488,15 @@ def _update(
             progress=not bar.disable,
         )
     _stage(bar, "EM")
+    before = mass  # each flow's mass before the batch (decayed)
     if touched.size:
         new_mass = anchor[0] * mix.active
+        old_mass = new_mass.copy()
         alive = np.asarray(mix.active.any(axis=1))
         rows = np.flatnonzero(alive)
         if rows.size:
             sel = np.flatnonzero(alive[pair_loc])
-            sub, sub_mass, objective = _em(
+            sub, sub_mass, sub_before, objective = _em(
                 theta[sel],
                 rho[sel],
                 np.searchsorted(rows, pair_loc[sel]),
@@ -510,14 +514,17 @@ def _update(
                 sub.cov,
                 sub_mass,
             )
+            old_mass[rows] = sub_before
         k = max(mix.w.shape[1], w_all.shape[1])
         w_all, mass, mu_all, cov_all = (
             _pad_components(a, k, fill)
             for a, fill in ((w_all, 0), (mass, 0), (mu_all, np.nan), (cov_all, np.nan))
         )
-        w_all[touched], mass[touched] = (
+        before = mass.copy()
+        w_all[touched], mass[touched], before[touched] = (
             _pad_components(mix.w, k, 0),
             _pad_components(new_mass, k, 0),
+            _pad_components(old_mass, k, 0),
         )
         mu_all[touched] = _pad_components(mix.mu, k, np.nan)
         cov_all[touched] = _pad_components(mix.cov, k, np.nan)
@@ -531,7 +538,9 @@ def _update(
     if touched.size:
         _new_backgrounds(background, touched, pair_loc, rho, w_all, fit_background)
     n_removed = n_before + n_new - int((w_all > 0).sum())
-    w_all, mu_all, cov_all, mass = _with_background(background, w_all, mu_all, cov_all, mass)
+    w_all, mu_all, cov_all, mass = _with_background(
+        background, w_all, mu_all, cov_all, mass, before
+    )
     w_all, mu_all, cov_all, mass, n_comp = _compact(w_all, mu_all, cov_all, mass)
 
     times = _batch_times(ds, loc, obs["time"].to_numpy()[idx], moving, len(grid), obs)
@@ -543,7 +552,7 @@ def _update(
 
 @dataclass
 class _Background:
-    """Each location's undirected background component (weight 0: none) and its mass."""
+    """Each location's undirected background components, (L, K) (weight 0: none), and their masses."""
 
     weight: NDArray
     mean: NDArray
@@ -560,18 +569,7 @@ def _without_background(
     undirected component, and its θ ellipse would call nothing novel.
     """
     bg = (w > 0) & undirected(np.nan_to_num(cov, nan=0.0))
-    if w.shape[1] == 0:
-        bg = np.zeros((w.shape[0], 1), dtype=bool)
-        w, mu, cov, mass = (_pad_components(a, 1, 0.0) for a in (w, mu, cov, mass))
-    first = np.argmax(bg, axis=1)
-    rows = np.arange(w.shape[0])
-    has = bg[rows, first]
-    out = _Background(
-        np.where(has, w[rows, first], 0.0),
-        mu[rows, first].copy(),
-        cov[rows, first].copy(),
-        np.where(has, mass[rows, first], 0.0),
-    )
+    out = _Background(np.where(bg, w, 0.0), mu.copy(), cov.copy(), np.where(bg, mass, 0.0))
     flows = np.where(bg, 0.0, w)
     sums = flows.sum(axis=1, keepdims=True)
     return out, flows / np.where(sums > 0, sums, 1.0), np.where(bg, 0.0, mass)
@@ -587,38 +585,59 @@ def _new_backgrounds(
 ) -> None:
     """A background for the touched locations that have flows and had none, from the batch.
 
-    As the build's (:func:`cliffmap.fit.batch._with_background`): θ uniform,
-    ρ at the batch's mean speed there with :data:`~cliffmap.fit.batch.BACKGROUND_SPREAD`
-    times its standard deviation.
+    The build's (:func:`cliffmap.fit.batch.background_components`) of the
+    batch's speeds there.
     """
-    count = np.bincount(pair_loc, minlength=touched.size)
-    mean = np.bincount(pair_loc, rho, touched.size) / np.maximum(count, 1)
-    sd = np.sqrt(
-        np.bincount(pair_loc, (rho - mean[pair_loc]) ** 2, touched.size) / np.maximum(count, 1)
-    )
-    new = (background.weight[touched] == 0) & (w[touched].sum(axis=1) > 0) & (weight > 0)
+    count = np.maximum(np.bincount(pair_loc, minlength=touched.size), 1)
+    mean = np.bincount(pair_loc, rho, touched.size) / count
+    square = np.bincount(pair_loc, rho**2, touched.size) / count
+    new = (background.weight[touched].sum(axis=1) == 0) & (w[touched].sum(axis=1) > 0)
+    new &= weight > 0
     at = touched[new]
-    background.weight[at] = weight
-    background.mean[at] = np.column_stack([np.zeros(at.size), mean[new]])
-    background.cov[at] = 0.0
-    background.cov[at, 0, 0] = UNDIRECTED**2
-    background.cov[at, 1, 1] = np.maximum(BACKGROUND_SPREAD * sd[new], 1e-3) ** 2
+    weights, means, covs = background_components(mean[new], square[new], 1e-3, weight)
+    k = weights.shape[1]
+    if background.weight.shape[1] < k:
+        background.weight, background.mass = (
+            _pad_components(a, k, 0.0) for a in (background.weight, background.mass)
+        )
+        background.mean = _pad_components(background.mean, k, np.nan)
+        background.cov = _pad_components(background.cov, k, np.nan)
+    background.weight[at, :k], background.mean[at, :k], background.cov[at, :k] = (
+        weights,
+        means,
+        covs,
+    )
 
 
 def _with_background(
-    background: _Background, w: NDArray, mu: NDArray, cov: NDArray, mass: NDArray
+    background: _Background,
+    w: NDArray,
+    mu: NDArray,
+    cov: NDArray,
+    mass: NDArray,
+    before: NDArray,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """The flows scaled by ``1 - ε`` and each location's background appended.
+    r"""The flows scaled by ``1 - ε`` and each location's background components appended.
 
-    Every component's mass is then its weight times the location's total:
-    the flows' masses after EM plus the background's old (decayed) mass.
+    ε is their total weight.  The location's total mass is the flows' masses
+    after EM (:math:`N_j`, ``mass``) plus the background's before the batch;
+    of what the batch added to a flow, :math:`N_j - A_j` (:math:`A_j` its mass
+    before, ``before``), the share ε goes to the background, so that a flow
+    the batch did not see keeps its mass, and every component's mass is its
+    weight times the location's total.
     """
-    eps = np.where(w.sum(axis=1) > 0, background.weight, 0.0)
-    w = np.column_stack([w * (1.0 - eps)[:, None], eps])
-    mass = w * (mass.sum(axis=1) + background.mass)[:, None]
-    mu = np.concatenate([mu, background.mean[:, None]], axis=1)
-    cov = np.concatenate([cov, background.cov[:, None]], axis=1)
-    return w, mu, cov, mass
+    has_flows = w.sum(axis=1) > 0
+    bg = np.where(has_flows[:, None], background.weight, 0.0)
+    eps = bg.sum(axis=1)
+    flows = np.where(w > 0, mass - eps[:, None] * (mass - before), 0.0)
+    total = mass.sum(axis=1) + background.mass.sum(axis=1)
+    share = flows.sum(axis=1)
+    w = np.concatenate(
+        [flows * ((1.0 - eps) / np.where(share > 0, share, 1.0))[:, None], bg], axis=1
+    )
+    mu = np.concatenate([mu, background.mean], axis=1)
+    cov = np.concatenate([cov, background.cov], axis=1)
+    return w, mu, cov, w * total[:, None]
 
 
 def _batch_times(
