@@ -144,13 +144,13 @@ def _best_time(fn, repeats: int = 3) -> float:
 
 def compare(cells: list[np.ndarray]) -> None:
     """``SWGMM().fit`` (both methods, the compiled path users run) against the reference."""
-    print("| n | cv [s] | paper [s] | reference [s] | speed-up cv / paper "
-          "| components cv/paper/ref | max mean diff paper-ref (θ rad, ρ m/s) "
-          "| mean log-lik cv / paper / ref |")  # fmt: skip
+    print("| n | shrinkage [s] | paper [s] | reference [s] | speed-up shrinkage / paper "
+          "| components shrinkage/paper/ref | max mean diff paper-ref (θ rad, ρ m/s) "
+          "| mean log-lik shrinkage / paper / ref |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|")
     for X in cells:
-        cv, paper = cliffmap.SWGMM().fit(X), cliffmap.SWGMM(method="paper").fit(X)
-        t_cv = _best_time(lambda X=X: cliffmap.SWGMM().fit(X))
+        shrink, paper = cliffmap.SWGMM().fit(X), cliffmap.SWGMM(method="paper").fit(X)
+        t_shrink = _best_time(lambda X=X: cliffmap.SWGMM().fit(X))
         t_paper = _best_time(lambda X=X: cliffmap.SWGMM(method="paper").fit(X))
         start = time.perf_counter()
         ref = reference_fit(X)
@@ -163,10 +163,10 @@ def compare(cells: list[np.ndarray]) -> None:
             d = np.abs(np.column_stack([angle_difference(mine[:, 0], ref[1][order, 0]),
                                         mine[:, 1] - ref[1][order, 1]]))  # fmt: skip
             diff = f"{d[:, 0].max():.3f}, {d[:, 1].max():.3f}"
-        print(f"| {len(X)} | {t_cv:.4f} | {t_paper:.4f} | {reference:.2f} "
-              f"| {reference / t_cv:.0f}x / {reference / t_paper:.0f}x "
-              f"| {cv.n_components_}/{paper.n_components_}/{len(ref[0])} | {diff} "
-              f"| {cv.score(X):.4f} / {paper.score(X):.4f} / {ll_ref:.4f} |")  # fmt: skip
+        print(f"| {len(X)} | {t_shrink:.4f} | {t_paper:.4f} | {reference:.2f} "
+              f"| {reference / t_shrink:.0f}x / {reference / t_paper:.0f}x "
+              f"| {shrink.n_components_}/{paper.n_components_}/{len(ref[0])} | {diff} "
+              f"| {shrink.score(X):.4f} / {paper.score(X):.4f} / {ll_ref:.4f} |")  # fmt: skip
 
 
 def synthetic(n: int, seed: int = 0) -> pd.DataFrame:

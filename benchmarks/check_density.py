@@ -9,12 +9,12 @@ the default estimator, then at every fitted location:
 Integral
     ∫₀^∞ ∫₀^{2π} p(θ, ρ) dθ dρ of the location's density as the package
     evaluates it (``cliffmap.swgmm.pdf``: each semi-wrapped normal truncated at
-    ρ = 0 and renormalised), by a tensor rule on a grid fitted to the
-    location's narrowest component (:func:`integrate`): in θ the periodic
-    midpoint rule (spectrally accurate for a smooth periodic integrand) at a
-    quarter of the smallest conditional standard deviation σθ|ρ; in ρ composite
-    8-point Gauss-Legendre on panels one smallest σρ|θ wide, over
-    [0, max_j(μρ + 12 σρ)].  The same integral on a grid twice as fine in each
+    ρ = 0 and renormalised), as the weighted sum of its components' integrals,
+    each by a tensor rule on a grid fitted to the component (:func:`integrate`):
+    in θ the periodic midpoint rule (spectrally accurate for a smooth periodic
+    integrand) at a quarter of its conditional standard deviation σθ|ρ; in ρ
+    composite 8-point Gauss-Legendre on panels one σρ|θ wide, over
+    [0, μρ + 12 σρ].  The same integral on a grid twice as fine in each
     direction bounds the rule's own error.
 Samples
     ``CliffMap.sample`` at the location (``--samples`` draws): every ρ ≥ 0 and
@@ -85,6 +85,12 @@ def integrate(
 ) -> tuple[float, float, int]:
     """∫∫ p dθ dρ and ∫∫ ρ p dθ dρ of one location's truncated SWGMM.
 
+    The mixture's integrals are :math:`\sum_j \pi_j` times its components',
+    each on a tensor grid fitted to that component (:func:`grid`): one grid
+    for all, at the narrowest component's spacing over the widest one's
+    range, would evaluate the broad undirected components on a needlessly
+    fine grid (hundreds of millions of points for a day).
+
     Returns
     -------
     mass : float
@@ -92,18 +98,22 @@ def integrate(
     n_points : int
         Grid points evaluated.
     """
-    theta, w_theta, rho, w_rho = grid(means, covariances, refine)
     mass = first = 0.0
-    # a block of whole ρ rows at a time: each evaluation is one vectorised pdf call
-    rows = max(1, chunk // theta.size)
-    for start in range(0, rho.size, rows):
-        r, wr = rho[start : start + rows], w_rho[start : start + rows]
-        points = np.column_stack([np.tile(theta, r.size), np.repeat(r, theta.size)])
-        p = swgmm.pdf(points, weights, means, covariances).reshape(r.size, theta.size)
-        along = p @ w_theta
-        mass += float(along @ wr)
-        first += float(along @ (wr * r))
-    return mass, first, theta.size * rho.size
+    n_points = 0
+    for j in range(weights.size):
+        mean, cov = means[j : j + 1], covariances[j : j + 1]
+        theta, w_theta, rho, w_rho = grid(mean, cov, refine)
+        # a block of whole ρ rows at a time: each evaluation is one vectorised pdf call
+        rows = max(1, chunk // theta.size)
+        for start in range(0, rho.size, rows):
+            r, wr = rho[start : start + rows], w_rho[start : start + rows]
+            points = np.column_stack([np.tile(theta, r.size), np.repeat(r, theta.size)])
+            p = swgmm.pdf(points, np.ones(1), mean, cov).reshape(r.size, theta.size)
+            along = p @ w_theta
+            mass += weights[j] * float(along @ wr)
+            first += weights[j] * float(along @ (wr * r))
+        n_points += theta.size * rho.size
+    return mass, first, n_points
 
 
 def fitted(flow_map: cliffmap.CliffMap) -> np.ndarray:
