@@ -108,6 +108,35 @@ def test_a_dask_build_with_progress_prints_only_its_bar_and_summary(flows, tmp_p
     )
 
 
+@pytest.mark.slow
+def test_ctrl_c_while_the_command_line_starts_is_one_line(flows, tmp_path):
+    """SIGINT in the first tenths of a second (modules still loading): no traceback.
+
+    Only the interpreter's own start, before the console script's first line
+    of ours, may still end in a traceback; none may come from the package.
+    """
+    import signal
+    import time
+
+    script = os.path.join(os.path.dirname(sys.executable), "cliffmap")
+    for delay in (0.03, 0.06, 0.1, 0.2, 0.4):
+        started = subprocess.Popen(
+            [script, "build", str(flows), *CSV, "--step", "1", "--radius", "1", "-o", "m.nc"],
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=tmp_path,
+        )
+        time.sleep(delay)
+        started.send_signal(signal.SIGINT)
+        err = started.communicate(timeout=60)[1]
+        ours = [line for line in err.splitlines() if "/cliffmap/" in line and ".py" in line]
+        assert not ours, f"at {delay} s: {err}"
+        if "Traceback" not in err:
+            assert started.returncode == 130, f"at {delay} s: {err}"
+            assert err.strip().splitlines()[-1] == "cliffmap: interrupted; no output written"
+        assert not (tmp_path / "m.nc").exists()
+
+
 @pytest.mark.parametrize("interrupt_at", [1, 3])
 def test_ctrl_c_during_a_build_says_what_resume_will_pick_up(
     flows, tmp_path, monkeypatch, interrupt_at

@@ -31,6 +31,7 @@ from cliffmap.cli.commands import cli
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.io import read
 from cliffmap.io.ingest import ingest
+from cliffmap.io.maps.dispatch import read_map
 from cliffmap.io.observations import text
 from cliffmap.io.store import METADATA, ObservationStore
 from cliffmap.occupancy import OccupancyGrid
@@ -75,6 +76,17 @@ def test_a_map_declaring_2e8_locations_is_refused_before_reading_arrays(tmp_path
     with pytest.raises(MapFormatError, match=r"bomb.nc: its arrays would take 6,104 MiB"):
         load(bomb)
     one_line_error(runner.invoke(cli, ["info", str(bomb)]), "bomb.nc", "more than a map")
+
+
+@pytest.mark.parametrize("suffix", [".xml", ".csv"])
+def test_a_text_map_over_the_cap_is_refused_before_it_is_read(tmp_path, runner, monkeypatch, suffix):
+    """XML and CSV maps take ~14x their size once parsed: the size is checked first."""
+    monkeypatch.setattr(limits, "MAX_MAP_TEXT_BYTES", 2**20)
+    big = tmp_path / f"big{suffix}"
+    big.write_bytes(b" " * (2**20 + 1))
+    with pytest.raises(MapFormatError, match=rf"big\{suffix}: 1,048,577 bytes, more than the 1 MiB a text"):
+        read_map(big)
+    one_line_error(runner.invoke(cli, ["info", str(big)]), f"big{suffix}", "a text map may have")
 
 
 def _occupancy(folder, image, header):

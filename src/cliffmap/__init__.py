@@ -14,9 +14,12 @@ loads neither Numba nor xarray, and sets nothing in the process.
 from __future__ import annotations
 
 import importlib
-from typing import Any
 
 from cliffmap._version import __version__
+
+TYPE_CHECKING = False  # typing is not imported at run time: Ctrl-C while starting is ours to catch
+if TYPE_CHECKING:
+    from typing import Any
 
 #: Public name → the module that defines it.
 _EXPORTS = {

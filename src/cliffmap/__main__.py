@@ -1,5 +1,5 @@
 """``python -m cliffmap``: the command line."""
 
-from cliffmap.cli.commands import main
+from cliffmap.cli import main
 
 main()

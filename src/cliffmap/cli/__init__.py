@@ -1,5 +1,34 @@
-"""The ``cliffmap`` command line (:mod:`~cliffmap.cli.commands`)."""
+"""The ``cliffmap`` command line (:mod:`~cliffmap.cli.commands`).
 
-from cliffmap.cli.commands import cli, main
+This module imports nothing itself, so that the console script's entry point
+(:func:`main`) is running before the command line's modules load: a Ctrl-C
+while they do is the one-line interruption, not a traceback.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+TYPE_CHECKING = False
+if TYPE_CHECKING:
+    from typing import Any
 
 __all__ = ["cli", "main"]
+
+
+def main() -> None:
+    """Entry point of the ``cliffmap`` console script (:func:`cliffmap.cli.commands.main`)."""
+    try:
+        from cliffmap.cli.commands import main as run
+    except KeyboardInterrupt:
+        sys.stderr.write("cliffmap: interrupted; no output written\n")
+        sys.exit(130)
+    run()
+
+
+def __getattr__(name: str) -> Any:
+    """``cli``, the click group, from :mod:`cliffmap.cli.commands` on first use (PEP 562)."""
+    if name == "cli":
+        return importlib.import_module("cliffmap.cli.commands").cli
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

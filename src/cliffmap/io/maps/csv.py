@@ -104,6 +104,7 @@ from numpy.typing import NDArray
 from cliffmap.circular import wrap_angle
 from cliffmap.errors import InputError, MapFormatError
 from cliffmap.fileutil import atomic_path
+from cliffmap.io.maps.dispatch import read_map_bytes
 from cliffmap.map import CliffMap
 
 if TYPE_CHECKING:
@@ -531,11 +532,7 @@ class _Table:
 def _read_lines(path: Path) -> tuple[list[str], NDArray[np.int64]]:
     """Non-blank lines of a text file and their 1-based line numbers."""
     try:
-        text = path.read_bytes().decode("utf-8-sig")
-    except FileNotFoundError:
-        raise MapFormatError("no such file", path) from None
-    except OSError as exc:
-        raise MapFormatError(f"cannot read the file ({exc.strerror})", path) from None
+        text = read_map_bytes(path).decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise MapFormatError(f"not a UTF-8 text file (byte {exc.start})", path) from None
     numbered = [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip()]

@@ -7,15 +7,38 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from cliffmap.errors import InputError
+from cliffmap import limits
+from cliffmap.errors import InputError, MapFormatError
 
 if TYPE_CHECKING:
     from cliffmap.map import CliffMap
 
-__all__ = ["FOREIGN_SUFFIXES", "read_map"]
+__all__ = ["FOREIGN_SUFFIXES", "read_map", "read_map_bytes"]
 
 #: Suffixes of the other tools' map files (read by :func:`read_map`, never netCDF).
 FOREIGN_SUFFIXES = (".csv", ".xml")
+
+
+def read_map_bytes(path: Path) -> bytes:
+    """The bytes of an XML or CSV map file, refused above :data:`~cliffmap.limits.MAX_MAP_TEXT_BYTES`.
+
+    The size is checked before reading (a parsed text map takes about 14 times
+    its size in memory); a missing or unreadable file is a one-line
+    :class:`~cliffmap.errors.MapFormatError` naming it.
+    """
+    try:
+        size = path.stat().st_size
+        if size > limits.MAX_MAP_TEXT_BYTES:
+            raise MapFormatError(
+                f"{size:,} bytes, more than the {limits.mebibytes(limits.MAX_MAP_TEXT_BYTES)} a"
+                " text map may have (CLIFFMAP_MAX_MAP_TEXT_MB raises it)",
+                path,
+            )
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise MapFormatError("no such file", path) from None
+    except OSError as exc:
+        raise MapFormatError(f"cannot read the file ({exc.strerror})", path) from None
 
 
 def read_map(path: str | os.PathLike[str], window: str | None = None) -> CliffMap:

@@ -108,6 +108,7 @@ from cliffmap import __version__, limits
 from cliffmap.errors import MapFormatError
 from cliffmap.fileutil import atomic_path
 from cliffmap.grid import median_spacing
+from cliffmap.io.maps.dispatch import read_map_bytes
 from cliffmap.io.maps.csv import (
     PQ_PAPER,
     PQ_RANGE_MESSAGE,
@@ -444,12 +445,7 @@ class _Document:
 
 def _parse(path: Path) -> _Document:
     """Parse with expat, refusing DOCTYPE and ENTITY declarations, recording lines."""
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise MapFormatError("no such file", path) from None
-    except OSError as exc:
-        raise MapFormatError(f"cannot read the file ({exc.strerror})", path) from None
+    data = read_map_bytes(path)
     builder = ET.TreeBuilder()
     lines: dict[ET.Element, int] = {}
     parser = expat.ParserCreate()
