@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cliffmap.errors import InputError
+
 TWO_PI = 2 * np.pi
 
 
@@ -67,3 +69,37 @@ def one_line_error(result, *fragments):
     assert lines[0].startswith("cliffmap: error:"), result.output
     for fragment in fragments:
         assert fragment in lines[0], lines[0]
+
+
+# ------------------------------------------------ fuzzing (tests/test_hostile.py, test_rosbag.py)
+_TOKENS = [b"nan", b"inf", b"-1e308", b"1e19", b"\x00", b"\xff\xfe", b",", b"\n", b"\r", b"<", b"-"]
+
+
+def mutants(data, seed, count):
+    """``count`` seeded mutations of ``data``: flipped bytes, tokens, cuts, repeats."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        out = bytearray(data)
+        for _ in range(int(rng.integers(1, 4))):
+            at = int(rng.integers(0, max(len(out), 1)))
+            kind = int(rng.integers(0, 5))
+            if kind == 0:
+                out[at : at + 1] = bytes([int(rng.integers(0, 256))])
+            elif kind == 1:
+                out[at:at] = _TOKENS[int(rng.integers(0, len(_TOKENS)))]
+            elif kind == 2:
+                del out[at:]
+            elif kind == 3:
+                del out[at : at + int(rng.integers(1, 40))]
+            else:
+                out[at:at] = out[at : at + int(rng.integers(1, 200))] * 3
+        yield bytes(out)
+
+
+def succeeds_or_names(call, path):
+    """``call()`` succeeds or raises an InputError whose one line names ``path``."""
+    try:
+        call()
+    except InputError as exc:
+        assert str(exc).startswith(str(path)), str(exc)
+        assert "\n" not in str(exc), str(exc)

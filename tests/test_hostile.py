@@ -35,7 +35,7 @@ from cliffmap.io.maps.dispatch import read_map
 from cliffmap.io.observations import text
 from cliffmap.io.store import METADATA, ObservationStore
 from cliffmap.occupancy import OccupancyGrid
-from conftest import one_line_error
+from conftest import mutants, one_line_error, succeeds_or_names
 
 
 @pytest.fixture
@@ -335,31 +335,27 @@ def test_a_scheduler_answering_garbage_is_one_line(tmp_path, runner):
     server.close()
 
 
+def test_a_scheduler_that_never_answers_is_one_line_after_the_timeout(tmp_path, runner, monkeypatch):
+    """It accepts the connection and stays silent: Client's own timeout would wait for ever."""
+    pytest.importorskip("distributed")
+    from cliffmap.build import distributed
+
+    monkeypatch.setattr(distributed, "CONNECT_TIMEOUT", 1)
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    held = []
+    threading.Thread(target=lambda: held.append(server.accept()), daemon=True).start()
+    atc = _atc(tmp_path / "a.csv", [(1351038020 + k, 1, k * 0.1, 1.0) for k in range(20)])
+    args = ["build", str(atc), "--format", "atc", "-q", "--scheduler", f"127.0.0.1:{port}"]
+    done = runner.invoke(cli, [*args, "-o", str(tmp_path / "m.nc")])
+    one_line_error(done, "cannot reach", "no answer within 1 s")
+    assert not (tmp_path / "m.nc").exists()
+    for connection, _ in held:
+        connection.close()
+    server.close()
+
+
 # ------------------------------------------------ the contract, fuzzed
-_TOKENS = [b"nan", b"inf", b"-1e308", b"1e19", b"\x00", b"\xff\xfe", b",", b"\n", b"\r", b"<", b"-"]
-
-
-def _mutants(data, seed, count):
-    """``count`` seeded mutations of ``data``: flipped bytes, tokens, cuts, repeats."""
-    rng = np.random.default_rng(seed)
-    for _ in range(count):
-        out = bytearray(data)
-        for _ in range(int(rng.integers(1, 4))):
-            at = int(rng.integers(0, max(len(out), 1)))
-            kind = int(rng.integers(0, 5))
-            if kind == 0:
-                out[at : at + 1] = bytes([int(rng.integers(0, 256))])
-            elif kind == 1:
-                out[at:at] = _TOKENS[int(rng.integers(0, len(_TOKENS)))]
-            elif kind == 2:
-                del out[at:]
-            elif kind == 3:
-                del out[at : at + int(rng.integers(1, 40))]
-            else:
-                out[at:at] = out[at : at + int(rng.integers(1, 200))] * 3
-        yield bytes(out)
-
-
 def _head(path, lines=60):
     with open(path, "rb") as f:
         return b"".join(f.readline() for _ in range(lines))
@@ -375,15 +371,6 @@ _SAMPLES = {  # format: (folder file, lines kept)
 }
 
 
-def _contract(call, path):
-    """``call()`` succeeds or raises an InputError whose one line names ``path``."""
-    try:
-        call()
-    except InputError as exc:
-        assert str(exc).startswith(str(path)), str(exc)
-        assert "\n" not in str(exc), str(exc)
-
-
 @pytest.mark.parametrize("fmt", sorted(_SAMPLES))
 def test_fuzzed_observation_files_succeed_or_name_the_file(tmp_path, fmt):
     from conftest import data_path
@@ -391,11 +378,11 @@ def test_fuzzed_observation_files_succeed_or_name_the_file(tmp_path, fmt):
     folder_file, lines = _SAMPLES[fmt]
     sample = _head(data_path(*folder_file.split("/")), lines)
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    for k, mutant in enumerate(_mutants(sample, seed=sum(fmt.encode()), count=25)):
+    for k, mutant in enumerate(mutants(sample, seed=sum(fmt.encode()), count=25)):
         path = tmp_path / f"mutant{k}.txt"
         path.write_bytes(mutant)
-        _contract(lambda: read(path, format=fmt), path)
-        _contract(lambda: read(path), path)
+        succeeds_or_names(lambda: read(path, format=fmt), path)
+        succeeds_or_names(lambda: read(path), path)
     grown_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
     assert grown_kib < 512 * 1024
 
@@ -414,10 +401,10 @@ def test_fuzzed_map_files_succeed_or_name_the_file(tmp_path, reference):
         sample, suffix = write_xml(built, tmp_path / "map.xml").read_bytes(), ".xml"
     else:
         sample, suffix = _head(data_path(*reference.split("/")), 80), ".csv"
-    for k, mutant in enumerate(_mutants(sample, seed=7, count=25)):
+    for k, mutant in enumerate(mutants(sample, seed=7, count=25)):
         path = tmp_path / f"mutant{k}{suffix}"
         path.write_bytes(mutant)
-        _contract(lambda: read_map(path), path)
+        succeeds_or_names(lambda: read_map(path), path)
 
 
 @pytest.mark.slow
@@ -426,7 +413,7 @@ def test_fuzzed_netcdf_maps_through_the_command_line(tmp_path):
     built = build_map(read(datasets.example_path()).iloc[:3000], step=2.0, radius=2.0)
     built.save(tmp_path / "map.nc")
     sample = (tmp_path / "map.nc").read_bytes()
-    for k, mutant in enumerate(_mutants(sample, seed=3, count=8)):
+    for k, mutant in enumerate(mutants(sample, seed=3, count=8)):
         path = tmp_path / f"mutant{k}.nc"
         path.write_bytes(mutant)
         done = subprocess.run(

@@ -461,3 +461,17 @@ def test_cli_predict_reads_a_ros2_bag_folder(tmp_path, flows):
     frame = pd.read_csv(out)
     assert frame["track_id"].nunique() == 60
     assert len(frame) == 60 * 2 * 2
+
+
+# -------------------------------------------------------------------- fuzzed
+@pytest.mark.parametrize("kind", ["ros1", "mcap"])
+def test_fuzzed_bags_succeed_or_name_the_file(tmp_path, flows, kind):
+    """Flipped bytes, cuts and repeats in a bag: a map or one line naming it, never a traceback."""
+    from conftest import mutants, succeeds_or_names
+
+    bag = people_bag(tmp_path, kind, flows[:40])
+    storage = bag if kind == "ros1" else next(bag.glob("*.mcap"))
+    sample = storage.read_bytes()
+    for k, mutant in enumerate(mutants(sample, seed=len(kind), count=25)):
+        storage.write_bytes(mutant)
+        succeeds_or_names(lambda: read(bag), bag)

@@ -120,6 +120,7 @@ def client_for(scheduler: str | None = None, workers: int = 1) -> Iterator[Any]:
     if scheduler is not None:
         address = scheduler_address(scheduler)
         try:
+            _handshake(address, CONNECT_TIMEOUT)
             client = Client(address, timeout=f"{CONNECT_TIMEOUT}s")
         except Exception as exc:  # refused, timed out, or an answer that is not Dask's
             raise InputError(
@@ -134,6 +135,27 @@ def client_for(scheduler: str | None = None, workers: int = 1) -> Iterator[Any]:
         with Client(cluster) as client:
             yield client
         _stop_workers(cluster)
+
+
+def _handshake(address: str, timeout: float) -> None:
+    """Open a Dask comm to ``address`` and close it, all within ``timeout`` s.
+
+    ``Client(timeout=...)`` bounds the connection but not the first read: a
+    server that accepts and never answers would hang it.  Raises
+    ``TimeoutError`` then, or what the comm raised (refused, not Dask's protocol).
+    """
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def probe() -> None:
+        comm = await asyncio.wait_for(connect(address, timeout=timeout), timeout)
+        await comm.close()
+
+    try:
+        asyncio.run(probe())
+    except asyncio.TimeoutError:
+        raise TimeoutError(f"no answer within {timeout:g} s") from None
 
 
 #: Seconds each local worker process is given to exit once a build is done.
