@@ -46,10 +46,11 @@ MAX_MAP_BYTES = _setting("CLIFFMAP_MAX_MAP_MB", 2048) * MiB
 """Most bytes of arrays a map file may declare, 2 GiB (``CLIFFMAP_MAX_MAP_MB``):
 about 3.5 million locations of 8 components."""
 
-MAX_MAP_TEXT_BYTES = _setting("CLIFFMAP_MAX_MAP_TEXT_MB", 64) * MiB
-"""Largest XML or CSV map file, 64 MiB (``CLIFFMAP_MAX_MAP_TEXT_MB``): reading one takes
-about 14 times its size in memory (measured on 24 Aug's map), so under 1 GB; that is
-about 30 000 fitted locations in XML, 75 000 in CSV."""
+MAX_MAP_TEXT_BYTES = _setting("CLIFFMAP_MAX_MAP_TEXT_MB", 32) * MiB
+"""Largest XML or CSV map file, 32 MiB (``CLIFFMAP_MAX_MAP_TEXT_MB``): reading one takes
+about 14 times its size in memory (measured on 24 Aug's map; ``cliffmap info`` of a
+60 MiB XML map peaked at 1.1 GB), so under 1 GB; that is about 15 000 fitted locations
+in XML, 37 000 in CSV."""
 
 MAX_IMAGE_PIXELS = _setting("CLIFFMAP_MAX_IMAGE_PIXELS", 10**8)
 """Most pixels of an occupancy image, 10⁸ (``CLIFFMAP_MAX_IMAGE_PIXELS``): 10 000
