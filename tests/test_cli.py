@@ -158,6 +158,7 @@ def test_bad_rows_give_one_line_exit_2_and_no_output(runner, csv_input, tmp_path
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 
+@pytest.mark.slow
 def test_a_failed_build_keeps_the_previous_map(runner, csv_input, tmp_path):
     out = tmp_path / "map.nc"
     assert _build(runner, csv_input, out).exit_code == 0
@@ -410,6 +411,7 @@ def test_a_missing_map_file_is_a_quick_one_line_error(args, tmp_path):
 READ = ("--format", "csv", "--option", "vx=vx", "--option", "vy=vy", "--step", "1", "--radius", "1")
 
 
+@pytest.mark.slow
 def test_an_output_that_is_an_input_is_refused_and_the_input_kept(tmp_path):
     """`-o` naming the input file (#13.6): a one-line error, the file untouched."""
     data = two_flows_csv(tmp_path / "obs.csv")
@@ -441,6 +443,7 @@ def test_an_output_that_is_an_input_is_refused_and_the_input_kept(tmp_path):
     assert built.read_bytes() == kept
 
 
+@pytest.mark.slow
 def test_jobs_above_the_cpu_count_are_capped_with_a_note(tmp_path):
     """Issue 13 point 7: `--jobs 999` starts no more processes than there are CPUs."""
     data = two_flows_csv(tmp_path / "obs.csv")
@@ -465,6 +468,7 @@ def test_jobs_above_the_cpu_count_are_capped_with_a_note(tmp_path):
     assert f"--jobs 999 is more than the {os.cpu_count()} CPUs here" in result.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("step", ["0", "inf", "nan"])
 def test_an_impossible_step_is_one_line_without_warnings(tmp_path, step):
     """Issue 13 point 8: `--step 0` printed numpy warnings before the error."""
@@ -479,6 +483,7 @@ def test_an_impossible_step_is_one_line_without_warnings(tmp_path, step):
     ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("source", ["/dev/zero", "secret"])
 def test_no_command_reads_the_file_a_map_names_as_its_source(runner, csv_input, tmp_path, source):
     """Issue 13 point 3: a map's ``source`` is informational; no command opens it."""
@@ -509,6 +514,7 @@ def test_no_command_reads_the_file_a_map_names_as_its_source(runner, csv_input, 
         assert result.returncode == 0, (command, result.stderr)
 
 
+@pytest.mark.slow
 def test_info_plot_and_export_read_the_csv_and_xml_maps_predict_reads(runner, csv_input, tmp_path):
     """Issue 12 point 8: the other tools' map files are maps to every command."""
     out = tmp_path / "map.nc"

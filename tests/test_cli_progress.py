@@ -36,6 +36,7 @@ def _cliffmap(*args, cwd):
     )
 
 
+@pytest.mark.slow
 def test_update_shows_its_stages(flows, tmp_path):
     old = tmp_path / "m.nc"
     built = _cliffmap("build", flows, *CSV, "--step", "1", "--radius", "1", "-q", "-o", old,
@@ -54,6 +55,7 @@ def test_update_shows_its_stages(flows, tmp_path):
     assert quiet.stderr.strip().splitlines()[-1].startswith("q.nc: ")
 
 
+@pytest.mark.slow
 def test_each_window_bar_is_labelled_with_its_window(flows, tmp_path):
     done = _cliffmap("build", flows, *CSV, "--step", "1", "--radius", "1", "--window", "60",
                      "-o", "tod.nc", cwd=tmp_path)  # fmt: skip
@@ -84,6 +86,7 @@ print("done")
 """
 
 
+@pytest.mark.slow
 def test_a_dask_build_closes_its_workers_without_killing_them():
     """Dask's own close gives a worker 4 s, then logs "Worker process still alive ... killing"."""
     pytest.importorskip("distributed")
@@ -94,6 +97,7 @@ def test_a_dask_build_closes_its_workers_without_killing_them():
     assert "WARNING" not in done.stderr
 
 
+@pytest.mark.slow
 def test_a_dask_build_with_progress_prints_only_its_bar_and_summary(flows, tmp_path):
     pytest.importorskip("distributed")
     done = _cliffmap("build", flows, *CSV, "--step", "1", "--radius", "1", "--dask", "-j", "1",

@@ -335,6 +335,7 @@ def test_a_scheduler_answering_garbage_is_one_line(tmp_path, runner):
     server.close()
 
 
+@pytest.mark.slow
 def test_a_scheduler_that_never_answers_is_one_line_after_the_timeout(tmp_path, runner, monkeypatch):
     """It accepts the connection and stays silent: Client's own timeout would wait for ever."""
     pytest.importorskip("distributed")

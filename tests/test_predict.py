@@ -495,6 +495,7 @@ def test_cli_predict_refuses_a_bad_truth_in_one_line(truth_case):
     assert "Traceback" not in missing.output + unrelated.output + unplottable.output
 
 
+@pytest.mark.slow
 def test_cli_predict_with_the_progress_display_on(truth_case):
     """As a user runs it (no -q, bars redrawn at every update): the table, the figure, no noise."""
     import os
