@@ -370,6 +370,24 @@ def test_kernels_are_looked_for_where_numba_caches_them(tmp_path):
     assert out.stdout.strip() == "False"
 
 
+@pytest.mark.slow
+def test_a_first_build_with_an_empty_cache_compiles_in_two_processes(csv_input, tmp_path):
+    """Cold: the helper process and this one fill one cache, and the build uses it."""
+    cache = tmp_path / "numba-cache"
+    args = ["build", str(csv_input), "--format", "csv", "--option", "vx=vx", "--option", "vy=vy",
+            "--step", "1", "--radius", "1", "-o", str(tmp_path / "m.nc")]  # fmt: skip
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    done = subprocess.run([sys.executable, "-m", "cliffmap", *args], capture_output=True,
+                          text=True, env=env)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "compiling the fitting kernels" in done.stderr
+    cached = {p.name.split("-")[0] for p in cache.rglob("*.nbi")}
+    assert {"merge_kernel.merge_segments", "em_kernel.em_segments"} <= cached
+    again = subprocess.run([sys.executable, "-m", "cliffmap", *args], capture_output=True,
+                           text=True, env=env)  # fmt: skip
+    assert again.returncode == 0 and "compiling" not in again.stderr, again.stderr
+
+
 def test_a_first_build_says_it_is_compiling(runner, csv_input, tmp_path, monkeypatch):
     """A fresh install compiles the kernels in the first fit: the user is told, not left waiting."""
     from cliffmap.build import driver

@@ -243,6 +243,8 @@ def component_logpdf(
 
     and :math:`-\infty` for ρ < 0: a density on the observation space
     :math:`[0, 2\pi) \times [0, \infty)` (:ref:`def-truncation`, ``docs/definitions.md``).
+    Each component sums the windings of its own :func:`winding_range`, so
+    that none leaves out more than ``tol`` of its mass.
 
     Parameters
     ----------
@@ -256,8 +258,16 @@ def component_logpdf(
     X = np.asarray(X, dtype=float).reshape(-1, 2)
     mu = np.asarray(means, dtype=float).reshape(-1, 2)
     cov = np.asarray(covariances, dtype=float).reshape(-1, 2, 2)
-    log_density, _, _ = component_log_density(X[:, 0], X[:, 1], mu, cov, windings(cov, tol))
-    out = logsumexp(log_density, axis=(2,)) - log_speed_mass(mu, cov)[None, :]
+    # each component over its own winding range: a broad (undirected) one does not
+    # make the narrow ones sum fifteen windings
+    reach = winding_range(np.sqrt(np.maximum(cov[:, 0, 0], 0.0)), tol)
+    out = np.empty((X.shape[0], mu.shape[0]))
+    for w in np.unique(reach):
+        group = reach == w
+        offsets = TWO_PI * np.arange(-w, w + 1, dtype=float)
+        log_density, _, _ = component_log_density(X[:, 0], X[:, 1], mu[group], cov[group], offsets)
+        out[:, group] = logsumexp(log_density, axis=(2,))
+    out -= log_speed_mass(mu, cov)[None, :]
     out[X[:, 1] < 0] = -np.inf
     return out
 

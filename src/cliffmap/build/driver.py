@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import subprocess
 import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -46,7 +47,7 @@ from cliffmap.build.tiles import (
 )
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
-from cliffmap.fit.batch import fit_many
+from cliffmap.fit.batch import compile_merging, fit_many
 from cliffmap.grid import Grid
 from cliffmap.io.store import ObservationStore
 from cliffmap.map import CliffMap
@@ -131,8 +132,41 @@ def _kernels_cached() -> bool:
     return Path(index).exists()
 
 
+#: What the helper process of :func:`_compile` runs: the small fit, with the default parameters.
+_COMPILE_HELPER = (
+    "from cliffmap.build.driver import _fit_one_location; from cliffmap.fit import SWGMM; "
+    "_fit_one_location(SWGMM().validated_params())"
+)
+
+
 def _compile(params: dict[str, Any]) -> None:
-    """Fit one small synthetic location: Numba compiles (and caches) the kernels ``params`` use."""
+    """Compile (and cache) the kernels a fit with ``params`` uses, two processes at once.
+
+    For the default method a helper process fits one small location (mean
+    shift and EM; the merging it then finds cached) while this one compiles
+    the merging (:func:`cliffmap.fit.batch.compile_merging`), the slowest
+    kernel: about 21 s instead of 41 s on 2 cores.  Then the same small fit
+    here loads them all from the cache (or compiles what the helper did not).
+    """
+    if params["method"] == "shrinkage":
+        helper = subprocess.Popen(
+            [sys.executable, "-c", _COMPILE_HELPER],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        try:
+            compile_merging()
+            helper.wait()
+        finally:
+            if helper.poll() is None:
+                helper.kill()
+                helper.wait()
+    _fit_one_location(params)
+
+
+def _fit_one_location(params: dict[str, Any]) -> None:
+    """Fit one small synthetic location: Numba compiles (or loads) the kernels ``params`` use."""
     rng = np.random.default_rng(0)
     X = np.column_stack([rng.normal(1.0, 0.3, 60) % (2 * np.pi), np.abs(rng.normal(1.0, 0.2, 60))])
     fit_many([X], params, [np.repeat(np.arange(6), 10)])
@@ -191,7 +225,8 @@ def fit_locations(
     if todo and not _kernels_cached():
         if progress:
             tqdm.write(
-                "cliffmap: compiling the fitting kernels, once per install (up to a minute)...",
+                "cliffmap: compiling the fitting kernels, once per install "
+                "(half a minute or so)...",
                 file=sys.stderr,
             )
         _compile(params)  # before the bar, so that its rate and time left are the fit's

@@ -68,6 +68,7 @@ __all__ = [
     "METHODS",
     "Fit",
     "background_components",
+    "compile_merging",
     "fit_many",
     "initial_parameters_many",
 ]
@@ -558,6 +559,22 @@ def _merge_down(data: Segments, mix: Mixtures, threshold: NDArray[np.float64]) -
             MAX_WINDING,
         )
     return np.flatnonzero(merged)
+
+
+def compile_merging() -> None:
+    """Run the BIC merging (:func:`_merge_down`) once on two components: Numba compiles and caches it.
+
+    The merging's kernel is the slowest to compile (about 20 s on 2 cores);
+    the first build compiles it in one process while another compiles the
+    rest (:func:`cliffmap.build.driver.fit_locations`).
+    """
+    data = Segments.concatenate([np.array([1.0, 1.1, 2.0, 2.1])], [np.ones(4)], [np.ones(4)])
+    mix = Mixtures.empty(1, 2)
+    mix.weights[0] = 0.5
+    mix.means[0] = [[1.05, 1.0], [2.05, 1.0]]
+    mix.covariances[0] = 0.01 * np.eye(2)
+    mix.size[0] = 2
+    _merge_down(data, mix, np.zeros(1))
 
 
 def _pairs_by_distance(

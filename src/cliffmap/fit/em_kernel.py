@@ -153,7 +153,9 @@ def _em_one(
             b[j] = -cov[j, 0, 1] / det
             c[j] = cov[j, 0, 0] / det
             norm[j] = math.log(w[j]) - math.log(_TWO_PI) - 0.5 * math.log(det)
-        moments[:size] = 0.0
+        for j in range(size):
+            for k in range(6):
+                moments[j, k] = 0.0
         ll = 0.0
         for i in range(n):
             peak = -np.inf

@@ -245,7 +245,10 @@ def merge_windows(
             candidate[i] = n_cand
             best[n_cand] = max(best[n_cand], density[a + i])
         n_cand += 1
-        order = np.argsort(-best[:n_cand], kind="mergesort")
+        descending = np.empty(n_cand)
+        for c in range(n_cand):
+            descending[c] = -best[c]
+        order = np.argsort(descending, kind="mergesort")
         candidate_mode = np.empty(n_cand, dtype=np.int64)
         centres = np.empty(n_cand, dtype=np.int64)
         n_modes = 0

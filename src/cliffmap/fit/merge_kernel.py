@@ -178,7 +178,8 @@ def _merge_one(
     while size > 1:
         best, best_a, best_b = -np.inf, -1, -1
         best_w, best_mu, best_cov = 0.0, np.empty(2), np.empty((2, 2))
-        fresh[:] = -1
+        for c in range(candidates):
+            fresh[c, 0], fresh[c, 1] = -1, -1
         for rank, pair in enumerate(_closest_pairs(mu, cov, size, candidates)):
             a, b = pair[0], pair[1]
             uw, umu, ucov = _union(w, mu, cov, a, b)
@@ -189,7 +190,8 @@ def _merge_one(
                 if cached[c, 0] == a and cached[c, 1] == b:
                     hit = c
             if hit >= 0:
-                union_log[:] = cached_log[hit]
+                for i in range(n):
+                    union_log[i] = cached_log[hit, i]
             else:
                 _log_terms(theta, rho, uw, umu, ucov, z, max_winding, union_log)
             ll = 0.0
@@ -203,29 +205,38 @@ def _merge_one(
             if ll > best:
                 best, best_a, best_b = ll, a, b
                 best_w, best_mu, best_cov = uw, umu, ucov
-                best_log[:] = union_log
+                for i in range(n):
+                    best_log[i] = union_log[i]
         if not n * (current - best) < threshold:
             break
         last = size - 1
-        w[best_a], mu[best_a], cov[best_a] = best_w, best_mu, best_cov
+        w[best_a] = best_w
+        w[best_b] = w[last]
+        w[last] = 0.0
+        for r in range(2):
+            mu[best_a, r] = best_mu[r]
+            mu[best_b, r] = mu[last, r]
+            for q in range(2):
+                cov[best_a, r, q] = best_cov[r, q]
+                cov[best_b, r, q] = cov[last, r, q]
+                cov[last, r, q] = 1.0 if r == q else 0.0
         for i in range(n):
             scaled[i, best_a] = math.exp(best_log[i] - peak[i])
-        w[best_b], mu[best_b], cov[best_b] = w[last], mu[last], cov[last]
-        scaled[:, best_b] = scaled[:, last]
-        w[last] = 0.0
-        cov[last] = np.eye(2)
+            scaled[i, best_b] = scaled[i, last]
         size -= 1
         current = best
         merged = True
         # keep this round's unions whose members are unchanged, ``last`` now at ``best_b``
-        cached[:] = -1
+        for c in range(candidates):
+            cached[c, 0], cached[c, 1] = -1, -1
         for c in range(candidates):
             p, q = fresh[c, 0], fresh[c, 1]
             if p < 0 or p in (best_a, best_b) or q in (best_a, best_b):
                 continue
             p, q = (best_b if p == last else p), (best_b if q == last else q)
             cached[c, 0], cached[c, 1] = min(p, q), max(p, q)
-            cached_log[c] = fresh_log[c]
+            for i in range(n):
+                cached_log[c, i] = fresh_log[c, i]
     return size, merged
 
 
