@@ -144,9 +144,10 @@ def _compile(params: dict[str, Any]) -> None:
 
     For the default method a helper process fits one small location (mean
     shift and EM; the merging it then finds cached) while this one compiles
-    the merging (:func:`cliffmap.fit.batch.compile_merging`), the slowest
-    kernel: about 21 s instead of 41 s on 2 cores.  Then the same small fit
-    here loads them all from the cache (or compiles what the helper did not).
+    the merging (:func:`cliffmap.fit.batch.compile_merging`, 7.5 s of the 27 s
+    all kernels take on 2 cores): the first ``cliffmap demo`` took 25.6 s
+    instead of 31.5 s in one process.  Then the same small fit here loads them
+    all from the cache (or compiles what the helper did not).
     """
     if params["method"] == "shrinkage":
         helper = subprocess.Popen(

@@ -14,7 +14,10 @@ TYPE_CHECKING = False
 if TYPE_CHECKING:
     from typing import Any
 
-__all__ = ["cli", "main"]
+__all__ = ["INTERRUPTED", "cli", "main"]
+
+#: The line a Ctrl-C leaves on stderr (then exit 130), here or in a command.
+INTERRUPTED = "cliffmap: interrupted; no output written"
 
 
 def main() -> None:
@@ -22,7 +25,7 @@ def main() -> None:
     try:
         from cliffmap.cli.commands import main as run
     except KeyboardInterrupt:
-        sys.stderr.write("cliffmap: interrupted; no output written\n")
+        sys.stderr.write(INTERRUPTED + "\n")
         sys.exit(130)
     run()
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import click
 
+from cliffmap.cli import INTERRUPTED
 from cliffmap.errors import InputError
 
 FIGURE_TYPES = ("png", "pdf", "svg", "jpg", "jpeg", "eps", "tif", "tiff", "webp")
@@ -41,7 +42,7 @@ def fail(message: str) -> None:
 
 def interrupted() -> None:
     """Leave after Ctrl-C: nothing was written; a hint the command left (:func:`on_interrupt`)."""
-    click.echo("cliffmap: interrupted; no output written", err=True)
+    click.echo(INTERRUPTED, err=True)
     ctx = click.get_current_context(silent=True)
     hint = ctx.meta.get(_ON_INTERRUPT) if ctx is not None else None
     said = hint() if hint is not None else None

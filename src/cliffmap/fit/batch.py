@@ -564,9 +564,8 @@ def _merge_down(data: Segments, mix: Mixtures, threshold: NDArray[np.float64]) -
 def compile_merging() -> None:
     """Run the BIC merging (:func:`_merge_down`) once on two components: Numba compiles and caches it.
 
-    The merging's kernel is the slowest to compile (about 20 s on 2 cores);
-    the first build compiles it in one process while another compiles the
-    rest (:func:`cliffmap.build.driver.fit_locations`).
+    The first build compiles it in one process while a helper process
+    compiles the mean shift and EM (:func:`cliffmap.build.driver._compile`).
     """
     data = Segments.concatenate([np.array([1.0, 1.1, 2.0, 2.1])], [np.ones(4)], [np.ones(4)])
     mix = Mixtures.empty(1, 2)

@@ -148,7 +148,7 @@ class SWGMM:
         ``"shrinkage"``: mean shift at a third of Silverman's window, each
         cluster started as a core and a tail, MAP-EM with an inverse-Wishart
         prior on the covariances whose strength falls with the number of
-        people seen, BIC merging, then an undirected background component
+        people seen, BIC merging, then two undirected background components
         (``background``); ``"paper"``: Silverman's window,
         maximum-likelihood EM and ridgeline merging, as Sec. III-A and the
         reference code (:mod:`cliffmap.fit.batch`; why "shrinkage" is the
