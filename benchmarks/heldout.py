@@ -55,8 +55,12 @@ Models
     training observation.  Built in (:func:`models`):
 
     ``shrinkage``
-        ``cliffmap.SWGMM()``, the package's default (``method="shrinkage"``); its
+        ``cliffmap.SWGMM()``, the package's default (``method="shrinkage"``), as
+        ``cliffmap build`` fits it: on the training half's observations within
+        the radius and, at half weight, out to 1.5 radii (:class:`Pooled`); its
         ``fit`` takes ``groups``, by which it counts the training half's people.
+    ``unpooled``
+        The same on the cell's training observations alone.
     ``paper``
         ``cliffmap.SWGMM(method="paper")``, the paper's Sec. III-A.
     ``swgmm:KEY=VALUE:...``
@@ -129,7 +133,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import partial
+from functools import cached_property, partial
 from pathlib import Path
 
 import numpy as np
@@ -138,6 +142,7 @@ from scipy.spatial import cKDTree
 from scipy.special import logsumexp
 
 import cliffmap
+from cliffmap.grid import POOL_REACH, POOL_WEIGHT
 
 MIN_TRAIN = 10
 """Fewest training observations of a scored location."""
@@ -213,6 +218,11 @@ class Data:
     groups: np.ndarray
     half: np.ndarray
     sites: np.ndarray | None = None
+
+    @cached_property
+    def tree(self) -> cKDTree:
+        """A k-d tree of :attr:`xy` (the pooled models' neighbours)."""
+        return cKDTree(self.xy)
 
 
 @dataclass(frozen=True)
@@ -393,7 +403,71 @@ def cells(
     return Cells(centres[occupied], members, scored)
 
 
-def fit(make: Callable[[], object], X: np.ndarray, groups: np.ndarray) -> object:
+@dataclass(frozen=True)
+class Pooled:
+    """A model factory whose fits also take the neighbours' observations, as ``build`` does.
+
+    At a location, the training half's observations within ``reach`` × the
+    radius, those beyond the radius at weight
+    :data:`cliffmap.grid.POOL_WEIGHT` (:func:`cliffmap.grid.associate_pooled`);
+    the held-out observations are the cell's, within the radius, as for
+    every model.
+
+    Parameters
+    ----------
+    make : callable
+        The factory; its models' ``fit`` must take ``sample_weight``.
+    reach : float
+        Pooling radius over the association radius.
+    """
+
+    make: Callable[[], object]
+    reach: float
+
+    def __call__(self) -> object:
+        return self.make()
+
+
+def training(
+    make: Callable[[], object], data: Data, centre: np.ndarray, idx: np.ndarray
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The training observations of a model at a location, and their weights.
+
+    ``idx`` are the training half's observations within the radius; a
+    :class:`Pooled` model also gets the half's observations out to its reach.
+
+    Parameters
+    ----------
+    make : callable
+        Model factory.
+    data : Data
+    centre : ndarray, shape (2,)
+        The location.
+    idx : ndarray of int
+        The training half's members of the cell.
+
+    Returns
+    -------
+    idx : ndarray of int
+        Observations to fit on.
+    weight : ndarray or None
+        Their weights (None: all 1, not pooled).
+    """
+    if not isinstance(make, Pooled) or make.reach <= 1.0:
+        return idx, None
+    radius = data.dataset.radius
+    near = np.asarray(data.tree.query_ball_point(centre, radius * make.reach), dtype=np.int64)
+    near = np.sort(near[data.half[near] == data.half[idx[0]]])
+    d2 = ((data.xy[near] - centre) ** 2).sum(axis=1)
+    return near, np.where(d2 <= radius * radius * (1 + 1e-12), 1.0, POOL_WEIGHT)
+
+
+def fit(
+    make: Callable[[], object],
+    X: np.ndarray,
+    groups: np.ndarray,
+    weight: np.ndarray | None = None,
+) -> object:
     """A new model from ``make()`` fitted to X, given ``groups`` if its ``fit`` takes them.
 
     Parameters
@@ -404,6 +478,8 @@ def fit(make: Callable[[], object], X: np.ndarray, groups: np.ndarray) -> object
         Training velocities (θ, ρ).
     groups : ndarray, shape (n,)
         Track (or block) id of each row of X.
+    weight : ndarray, shape (n,), optional
+        Sample weights (pooled observations, :func:`training`).
 
     Returns
     -------
@@ -411,10 +487,10 @@ def fit(make: Callable[[], object], X: np.ndarray, groups: np.ndarray) -> object
         The fitted model.
     """
     model = make()
+    kwargs: dict[str, np.ndarray] = {} if weight is None else {"sample_weight": weight}
     if "groups" in inspect.signature(model.fit).parameters:
-        model.fit(X, groups=groups)
-    else:
-        model.fit(X)
+        kwargs["groups"] = groups
+    model.fit(X, **kwargs)
     return model
 
 
@@ -463,7 +539,8 @@ def evaluate(
         error, fit_seconds, score_seconds = "", 0.0, 0.0
         t0 = time.perf_counter()
         try:
-            fitted = fit(make, data.X[train], data.groups[train])
+            train, weight = training(make, data, cells.centres[location], train)
+            fitted = fit(make, data.X[train], data.groups[train], weight)
             t1 = time.perf_counter()
             fit_seconds = t1 - t0
             logp = np.asarray(fitted.score_samples(data.X[test]), dtype=float)
@@ -612,7 +689,11 @@ def stability(
         halves = (members[~in_b], members[in_b])
         row = {"location": location, "n_a": halves[0].size, "n_b": halves[1].size}
         try:
-            fits = [fit(make, data.X[idx], data.groups[idx]) for idx in halves]
+            centre = cells.centres[location]
+            fits = []
+            for half in halves:
+                idx, weight = training(make, data, centre, half)
+                fits.append(fit(make, data.X[idx], data.groups[idx], weight))
             draws = []
             for f in fits:
                 X = np.array(f.sample(n_samples)[0], dtype=float)
@@ -968,7 +1049,11 @@ class Histogram:
         return X, np.where(broad, -1, cells)
 
 
-ALIASES = {"shrinkage": "swgmm", "paper": "swgmm:method=paper"}
+ALIASES = {
+    "shrinkage": f"swgmm:pool={POOL_REACH}",
+    "unpooled": "swgmm",
+    "paper": "swgmm:method=paper",
+}
 """Short names of ``cliffmap.SWGMM`` specifications (:func:`models`)."""
 
 
@@ -995,8 +1080,11 @@ def models(names: Sequence[str], *, speed_scale: float = 1.0, seed: int = 0) -> 
     names : sequence of str
         ``kde``, ``hist``, ``hist-raw``, or ``swgmm[:KEY=VALUE[:KEY=VALUE...]]``:
         ``cliffmap.SWGMM`` with these constructor arguments (e.g.
-        ``swgmm:prior_scale=3``); ``shrinkage`` means ``swgmm`` (the package's
-        default) and ``paper`` means ``swgmm:method=paper`` (:data:`ALIASES`).
+        ``swgmm:prior_scale=3``), and ``pool=R``: fitted as a :class:`Pooled`
+        model of reach R.  ``shrinkage`` is the package's default as ``build``
+        fits it (``swgmm:pool=1.5``), ``unpooled`` the same fitted on the
+        cell alone (``swgmm``) and ``paper`` is ``swgmm:method=paper``
+        (:data:`ALIASES`).
     speed_scale : float
         Multiplies the KDE's speed bandwidths and the histogram's speed bin.
     seed : int
@@ -1032,7 +1120,9 @@ def models(names: Sequence[str], *, speed_scale: float = 1.0, seed: int = 0) -> 
             if any(len(pair) != 2 for pair in pairs):
                 raise ValueError(f"model {name!r}: options are KEY=VALUE")
             kwargs = {"random_state": seed} | {key: _value(value) for key, value in pairs}
-            out[name] = partial(cliffmap.SWGMM, **kwargs)
+            reach = float(kwargs.pop("pool", 1.0))
+            make = partial(cliffmap.SWGMM, **kwargs)
+            out[name] = Pooled(make, reach) if reach > 1.0 else make
         elif kind in builtin and not options:
             out[name] = builtin[kind]
         else:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cliffmap.errors import InputError
-from cliffmap.grid import Grid, associate, motion_times
+from cliffmap.grid import Grid, associate, associate_pooled, motion_times
 
 
 def test_regular_grid_layout():
@@ -43,6 +43,23 @@ def test_association_matches_brute_force(rng, radius):
     p_loc, p_obs = associate(points, x, y, radius)
     np.testing.assert_array_equal(p_loc, b_loc)
     np.testing.assert_array_equal(p_obs, b_obs)
+
+
+@pytest.mark.parametrize("grid", [Grid.regular((0, 5, 0, 4), 0.5), Grid.points([0.3, 2.2], [1, 3])])
+def test_pooled_association_holds_the_plain_one_as_its_own_pairs(rng, grid):
+    x, y = rng.uniform(-1, 6, 3000), rng.uniform(-1, 5, 3000)
+    loc, obs, own = associate_pooled(grid, x, y, 0.5, 0.75)
+    np.testing.assert_array_equal(
+        np.column_stack([loc, obs]), np.column_stack(_brute_force(grid, x, y, 0.75))
+    )
+    near = associate(grid, x, y, 0.5)
+    np.testing.assert_array_equal(loc[own], near[0])
+    np.testing.assert_array_equal(obs[own], near[1])
+    # no pooling: every pair is its own
+    loc, obs, own = associate_pooled(grid, x, y, 0.5, 0.5)
+    assert own.all() and np.array_equal(loc, near[0])
+    with pytest.raises(InputError, match="pool radius"):
+        associate_pooled(grid, x, y, 0.5, float("nan"))
 
 
 def test_an_observation_belongs_to_every_location_within_the_radius():

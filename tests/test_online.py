@@ -53,7 +53,8 @@ def test_objective_never_decreases(rng):
 
 
 def test_same_distribution_keeps_the_mixture(rng):
-    start = build(observations(rng, 3000, 6.1, 1.2))
+    # no pooling: each observation is one location's, so the masses are counts
+    start = build(observations(rng, 3000, 6.1, 1.2), pool_radius=1.0)
     updated = online.update(start, observations(rng, 3000, 6.1, 1.2, t0=200))
     assert np.array_equal(updated.dataset["n_components"], start.dataset["n_components"])
     for location in range(start.n_locations):
@@ -65,6 +66,23 @@ def test_same_distribution_keeps_the_mixture(rng):
     # decay 1 counts every observation once: the masses add up to the moving counts
     mass = online.component_mass(updated).sum(axis=1)
     np.testing.assert_allclose(mass, updated.dataset["n_moving"], rtol=1e-9)
+
+
+def test_a_pooled_map_adds_its_batch_at_the_pooling_weights(rng):
+    start = build(observations(rng, 3000, 6.1, 1.2))
+    assert start.dataset.attrs["pool_radius"] == 1.5
+    batch = observations(rng, 2000, 6.1, 1.2, t0=200)
+    updated = online.update(start, batch)
+    added = online.component_mass(updated).sum(axis=1) - online.component_mass(start).sum(axis=1)
+    grid = start.grid
+    d = np.hypot(batch["x"].to_numpy()[:, None] - grid.x, batch["y"].to_numpy()[:, None] - grid.y)
+    expected = np.where(d <= 1.0, 1.0, np.where(d <= 1.5, 0.5, 0.0)).sum(axis=0)
+    np.testing.assert_allclose(added, expected, rtol=1e-9)
+    # the counts are of the radius alone
+    n_own = (d <= 1.0).sum(axis=0)
+    np.testing.assert_array_equal(
+        updated.dataset["n_moving"] - start.dataset["n_moving"], n_own
+    )
 
 
 @pytest.mark.slow

@@ -40,9 +40,13 @@ from cliffmap import limits
 from cliffmap.errors import InputError
 
 __all__ = [
+    "POOL_REACH",
+    "POOL_WEIGHT",
     "Grid",
     "MotionTimes",
     "associate",
+    "associate_pooled",
+    "default_pool_radius",
     "median_spacing",
     "motion_times",
 ]
@@ -250,6 +254,75 @@ def associate(
     # one sort of a combined key: a third of the time of lexsort over the two arrays
     key = np.sort(loc.astype(np.int64) * max(x.size, 1) + obs)
     return key // max(x.size, 1), key % max(x.size, 1)
+
+
+#: Default pooling reach of the ``"shrinkage"`` method, a multiple of the radius.
+POOL_REACH = 1.5
+#: Weight of a pooled observation (beyond the radius, within the pooling radius).
+POOL_WEIGHT = 0.5
+
+
+def default_pool_radius(method: str, radius: float) -> float:
+    """The pooling radius a build uses unless told: :data:`POOL_REACH` × ``radius``.
+
+    Only the default ``"shrinkage"`` method (validated parameters: ``"cv"``
+    is its old name) pools; the paper's procedure fits each location on its
+    own observations (pooling radius = ``radius``), as published.  Why
+    pooling: ``docs/estimator.md``, "Pooling neighbours".
+
+    Parameters
+    ----------
+    method : str
+        The :class:`~cliffmap.fit.SWGMM` method.
+    radius : float
+        Association radius, m.
+    """
+    return POOL_REACH * radius if method == "shrinkage" else radius
+
+
+def associate_pooled(
+    grid: Grid,
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    radius: float,
+    pool_radius: float,
+    visible: Callable[[NDArray, NDArray], NDArray[np.bool_]] | None = None,
+    only: NDArray[np.int64] | None = None,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+    """:func:`associate` within ``pool_radius``, and which pairs are within ``radius``.
+
+    A location's own observations (within ``radius``) give its counts, T_o
+    and T_m (paper Sec. III-B) and weigh 1 in its fit; the observations
+    beyond ``radius`` but within ``pool_radius`` weigh :data:`POOL_WEIGHT`
+    in its fit and nothing else.  With ``pool_radius <= radius`` this is
+    :func:`associate` with every pair its own.
+
+    Parameters
+    ----------
+    grid, x, y, radius, visible, only
+        As in :func:`associate`.
+    pool_radius : float
+        Pooling radius, m.
+
+    Returns
+    -------
+    location, observation : ndarray of int
+        As in :func:`associate`, within ``max(radius, pool_radius)``.
+    own : ndarray of bool
+        Whether each pair is within ``radius`` (the distance test of
+        :func:`associate`).
+    """
+    if not (np.isfinite(pool_radius) and pool_radius > 0):
+        raise InputError(
+            f"pool radius must be positive and finite, got {pool_radius}", column="pool_radius"
+        )
+    reach = max(radius, pool_radius)
+    loc, obs = associate(grid, x, y, reach, visible=visible, only=only)
+    if reach == radius:
+        return loc, obs, np.ones(loc.size, dtype=bool)
+    dx = np.asarray(x, dtype=float)[obs] - grid.x[loc]
+    dy = np.asarray(y, dtype=float)[obs] - grid.y[loc]
+    return loc, obs, dx * dx + dy * dy <= radius * radius * (1 + 1e-12)
 
 
 def _associate_regular(

@@ -53,10 +53,11 @@ def checkpoint_dir(output: str | Path) -> Path:
 def fingerprint(
     samples: Sequence[NDArray[np.float64]],
     groups: Sequence[NDArray[Any] | None],
+    weights: Sequence[NDArray[np.float64]],
     params: dict[str, Any],
     tile: int,
 ) -> str:
-    """SHA-256 of the samples and track ids of every location, the fit parameters, tile size.
+    """SHA-256 of every location's samples, track ids and weights, the fit parameters, tile size.
 
     Parameters
     ----------
@@ -64,6 +65,8 @@ def fingerprint(
         Each location's (θ, ρ) samples.
     groups : sequence of ndarray or None
         Each location's track ids.
+    weights : sequence of ndarray
+        Each location's sample weights.
     params : dict
         The fit parameters.
     tile : int
@@ -72,10 +75,11 @@ def fingerprint(
     digest = hashlib.sha256()
     digest.update(json.dumps(params, sort_keys=True, default=str).encode())
     digest.update(f"tile={tile};locations={len(samples)}".encode())
-    for X, g in zip(samples, groups, strict=True):
+    for X, g, w in zip(samples, groups, weights, strict=True):
         block = np.ascontiguousarray(X, dtype=np.float64)
         digest.update(np.int64(block.shape[0]).tobytes())
         digest.update(block.tobytes())
+        digest.update(np.ascontiguousarray(w, dtype=np.float64).tobytes())
         digest.update(b"-" if g is None else "\x1f".join(map(str, g)).encode())
     return digest.hexdigest()
 

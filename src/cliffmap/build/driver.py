@@ -48,7 +48,7 @@ from cliffmap.build.tiles import (
 from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
 from cliffmap.fit.batch import compile_merging, fit_many
-from cliffmap.grid import Grid
+from cliffmap.grid import POOL_WEIGHT, Grid, default_pool_radius
 from cliffmap.io.store import ObservationStore
 from cliffmap.map import CliffMap
 from cliffmap.observations import estimate_period, validate
@@ -83,14 +83,16 @@ BATCH_OBSERVATIONS = 100_000
 MIN_BATCHES = 4
 
 
-#: One location's samples (θ, ρ) and the track id of each (or None).
-_Samples = tuple[NDArray[np.float64], NDArray[Any] | None]
+#: One location's samples (θ, ρ), the track id of each (or None) and the weight of each.
+_Samples = tuple[NDArray[np.float64], NDArray[Any] | None, NDArray[np.float64]]
 
 
 def _fit_tiles(tiles: list[list[_Samples]], params: dict[str, Any]) -> list[list[_Mixture]]:
     """Fit consecutive tiles in one batch (:func:`cliffmap.fit.batch.fit_many`), per tile."""
     pairs = [pair for tile in tiles for pair in tile]
-    fits = fit_many([X for X, _ in pairs], params, [g for _, g in pairs])
+    fits = fit_many(
+        [X for X, _, _ in pairs], params, [g for _, g, _ in pairs], [w for *_, w in pairs]
+    )
     fitted = iter((f.weights, f.means, f.covariances) for f in fits)
     return [[next(fitted) for _ in tile] for tile in tiles]
 
@@ -106,7 +108,7 @@ def _batches(tiles: list[list[_Samples]], todo: list[int]) -> list[list[int]]:
     batches: list[list[int]] = []
     size = 0
     for t in todo:
-        n = sum(len(X) for X, _ in tiles[t])
+        n = sum(len(X) for X, *_ in tiles[t])
         if not batches or len(batches[-1]) == most or size + n > BATCH_OBSERVATIONS:
             batches.append([])
             size = 0
@@ -178,6 +180,7 @@ def fit_locations(
     params: dict[str, Any],
     *,
     groups: list[NDArray[Any] | None] | None = None,
+    weights: list[NDArray[np.float64]] | None = None,
     jobs: int = 1,
     progress: bool = False,
     checkpoint: Checkpoint | None = None,
@@ -204,6 +207,9 @@ def fit_locations(
         :class:`~cliffmap.fit.SWGMM` parameters.
     groups : list of ndarray or None, optional
         Each location's track ids, aligned with its samples.
+    weights : list of ndarray, optional
+        Each location's sample weights (default 1; pooled observations weigh
+        less, :func:`~cliffmap.grid.associate_pooled`).
     jobs : int
         Parallel processes (``-1``: all cores).
     progress : bool
@@ -214,7 +220,14 @@ def fit_locations(
         Name of the progress bar.
     """
     params = SWGMM(**params).validated_params()
-    pairs = list(zip(samples, groups or [None] * len(samples), strict=True))
+    pairs = list(
+        zip(
+            samples,
+            groups or [None] * len(samples),
+            weights or [np.ones(len(X)) for X in samples],
+            strict=True,
+        )
+    )
     tiles = [pairs[i : i + TILE] for i in range(0, len(pairs), TILE)]
     done: dict[int, list[_Mixture]] = {}
     if checkpoint is not None:
@@ -267,6 +280,7 @@ def build_map(
     occupancy: OccupancyGrid | None = None,
     label: str = "fitting",
     max_locations: int | None = None,
+    pool_radius: float | None = None,
     **fit_params: Any,
 ) -> CliffMap:
     """Build a CLiFF-map from velocity observations.
@@ -315,6 +329,13 @@ def build_map(
         Most grid locations to allocate (default
         :data:`cliffmap.limits.MAX_LOCATIONS`): a larger grid is refused
         before any work.
+    pool_radius : float, optional
+        A location's fit also takes the observations beyond ``radius`` and
+        within ``pool_radius`` (m), at weight
+        :data:`~cliffmap.grid.POOL_WEIGHT` (counts, p̄ and q̄ are of the
+        radius alone); default
+        :func:`~cliffmap.grid.default_pool_radius`: 1.5 × ``radius`` for the
+        default method, ``radius`` (no pooling) for ``method="paper"``.
     **fit_params
         Passed to :class:`~cliffmap.fit.SWGMM` (e.g. ``method="paper"``).
 
@@ -337,17 +358,21 @@ def build_map(
         fit_params=fit_params,
         occupancy=occupancy,
         max_locations=max_locations,
+        pool_radius=pool_radius,
     )
     tile = discretise(plan, obs)
     saved = None
     if checkpoint is not None:
-        key = fingerprint(tile.samples, tile.groups, SWGMM(**fit_params).get_params(), TILE)
+        key = fingerprint(
+            tile.samples, tile.groups, tile.weights, SWGMM(**fit_params).get_params(), TILE
+        )
         saved = Checkpoint(Path(checkpoint), key, resume=resume)
     with build_threads():
         tile.mixtures = fit_locations(
             tile.samples,
             fit_params,
             groups=tile.groups,
+            weights=tile.weights,
             jobs=jobs,
             progress=progress,
             checkpoint=saved,
@@ -439,6 +464,7 @@ def plan_for(
     fit_params: dict[str, Any] | None = None,
     occupancy: OccupancyGrid | None = None,
     max_locations: int | None = None,
+    pool_radius: float | None = None,
 ) -> Plan:
     """The :class:`~cliffmap.build.tiles.Plan` of a build of a validated table or a store.
 
@@ -460,6 +486,8 @@ def plan_for(
         A validated observations table, or an opened store.
     step, radius, bounds, locations, min_observations, sensor, period, occupancy, max_locations
         As in :func:`build_map`; ``locations="stations"`` needs a table.
+    pool_radius : float, optional
+        As in :func:`build_map`.
     fit_params : dict, optional
         :class:`~cliffmap.fit.SWGMM` parameters.
     """
@@ -491,6 +519,13 @@ def plan_for(
     if min_observations < 0:
         raise InputError(f"min_observations must be >= 0, not {min_observations}")
     params = SWGMM(**fit_params).validated_params()  # bad parameters fail here, before any work
+    if pool_radius is None:
+        pool_radius = default_pool_radius(params["method"], radius)
+    if not (np.isfinite(pool_radius) and pool_radius >= radius):
+        raise InputError(
+            f"pool_radius must be at least the radius ({radius} m), got {pool_radius}",
+            column="pool_radius",
+        )
     if locations is not None:
         locs = np.asarray(locations, dtype=float).reshape(-1, 2)
         grid = Grid.points(locs[:, 0], locs[:, 1])
@@ -501,6 +536,8 @@ def plan_for(
     attrs: dict[str, Any] = {
         "step": float(step) if locations is None else float("nan"),
         "radius": float(radius),
+        "pool_radius": float(pool_radius),
+        "pool_weight": POOL_WEIGHT,
         "total_time": float("nan"),  # set by assemble
         "sensor": sensor,
         "period": float(period),
@@ -524,6 +561,7 @@ def plan_for(
         dict(fit_params),
         attrs,
         occupancy,
+        float(pool_radius),
     )
 
 
@@ -544,8 +582,10 @@ def fit_tile(plan: Plan, source: Source, locations: NDArray[np.int64]) -> Tile:
     tracks = ("track_id",) if "track_id" in source.id_columns else ()
     tile = discretise(plan, source.read(plan.halo(locations), COLUMNS + tracks), locations)
     with build_threads():
-        tile.mixtures = fit_locations(tile.samples, plan.fit_params, groups=tile.groups)
-    tile.samples, tile.groups = [], []
+        tile.mixtures = fit_locations(
+            tile.samples, plan.fit_params, groups=tile.groups, weights=tile.weights
+        )
+    tile.samples, tile.groups, tile.weights = [], [], []
     return tile
 
 

@@ -34,7 +34,7 @@ import pandas as pd
 from numpy.typing import NDArray
 
 from cliffmap.errors import InputError
-from cliffmap.grid import Grid, MotionTimes, associate, motion_times
+from cliffmap.grid import POOL_WEIGHT, Grid, MotionTimes, associate_pooled, motion_times
 from cliffmap.map import CliffMap
 from cliffmap.observations import OPTIONAL_COLUMNS
 from cliffmap.occupancy import OccupancyGrid, mask_occupied
@@ -87,6 +87,9 @@ class Plan:
     occupancy : OccupancyGrid, optional
         Walls: observations belong only to locations that see them, and
         locations in walls are masked (:func:`~cliffmap.occupancy.mask_occupied`).
+    pool_radius : float, optional
+        Pooling radius, m (:func:`~cliffmap.grid.associate_pooled`); default
+        ``radius``, no pooling.
     """
 
     grid: Grid
@@ -98,16 +101,22 @@ class Plan:
     fit_params: dict[str, Any] = field(default_factory=dict)
     attrs: dict[str, Any] = field(default_factory=dict)
     occupancy: OccupancyGrid | None = None
+    pool_radius: float | None = None
+
+    @property
+    def reach(self) -> float:
+        """How far from a location its fit's observations lie, m: the larger radius."""
+        return max(self.radius, self.pool_radius or self.radius)
 
     def halo(self, locations: NDArray[np.int64]) -> Box:
-        """Bounding box of ``locations`` grown by the radius (and a rounding margin).
+        """Bounding box of ``locations`` grown by :attr:`reach` (and a rounding margin).
 
         Parameters
         ----------
         locations : ndarray of int
             Location indices.
         """
-        reach = self.radius * (1 + 1e-9)
+        reach = self.reach * (1 + 1e-9)
         x, y = self.grid.x[locations], self.grid.y[locations]
         return (x.min() - reach, x.max() + reach, y.min() - reach, y.max() + reach)
 
@@ -212,6 +221,9 @@ class Tile:
         The (θ, ρ) samples of each fitted location, in observation order.
     groups : list of (ndarray, shape (n,), or None)
         The track id of each sample (None without tracks).
+    weights : list of ndarray, shape (n,)
+        The weight of each sample in its location's fit: 1 within the radius,
+        :data:`~cliffmap.grid.POOL_WEIGHT` beyond it (pooled).
     mixtures : list of (weights, means, covariances)
         One per fitted location, after fitting.
     """
@@ -225,6 +237,7 @@ class Tile:
     fitted: NDArray[np.int64]
     samples: list[NDArray[np.float64]]
     groups: list[NDArray[Any] | None]
+    weights: list[NDArray[np.float64]]
     mixtures: list[Mixture] = field(default_factory=list)
 
 
@@ -233,10 +246,12 @@ def discretise(
 ) -> Tile:
     """Associate ``observations`` with ``locations`` (default all) and count T_o, T_m.
 
-    ``observations`` must hold every observation within the radius of the
-    locations (more do no harm), in their global order: a location's samples
-    are in that order, which makes its fit identical however the table was
-    cut.
+    ``observations`` must hold every observation within the plan's
+    :attr:`~Plan.reach` of the locations (more do no harm), in their global
+    order: a location's samples are in that order, which makes its fit
+    identical however the table was cut.  The counts, T_o and T_m are those
+    of the observations within the radius; the samples also hold the pooled
+    ones (:func:`~cliffmap.grid.associate_pooled`).
 
     Parameters
     ----------
@@ -252,39 +267,44 @@ def discretise(
     locations = np.arange(len(grid)) if every else np.asarray(locations, dtype=np.int64)
     x, y = observations["x"].to_numpy(), observations["y"].to_numpy()
     visible = None if plan.occupancy is None else plan.occupancy.line_of_sight
-    loc, idx = associate(
-        grid, x, y, plan.radius, visible=visible, only=None if every else locations
+    loc, idx, own = associate_pooled(
+        grid,
+        x,
+        y,
+        plan.radius,
+        plan.pool_radius or plan.radius,
+        visible=visible,
+        only=None if every else locations,
     )
     local = loc if every else np.searchsorted(locations, loc)
     n = locations.size
     speed = observations["speed"].to_numpy()[idx]
     moving = speed > 0
     times = motion_times(
-        local,
-        observations["time"].to_numpy()[idx],
-        moving,
+        local[own],
+        observations["time"].to_numpy()[idx[own]],
+        moving[own],
         n,
         period=plan.period,
         sensor=plan.sensor,
         span=plan.span,
     )
-    n_moving = np.bincount(local[moving], minlength=n)
+    n_moving = np.bincount(local[own & moving], minlength=n)
     theta = observations["theta"].to_numpy()[idx[moving]]
     rho = speed[moving]
+    weight = np.where(own[moving], 1.0, POOL_WEIGHT)
     starts = np.searchsorted(local[moving], np.arange(n + 1))
     fitted = np.flatnonzero(n_moving >= max(2, plan.min_observations))
-    samples = [
-        np.column_stack([theta[starts[i] : starts[i + 1]], rho[starts[i] : starts[i + 1]]])
-        for i in fitted
-    ]
+    parts = [slice(starts[i], starts[i + 1]) for i in fitted]
+    samples = [np.column_stack([theta[part], rho[part]]) for part in parts]
     if "track_id" in observations:
         track = observations["track_id"].to_numpy()[idx[moving]]
-        groups: list[NDArray[Any] | None] = [track[starts[i] : starts[i + 1]] for i in fitted]
+        groups: list[NDArray[Any] | None] = [track[part] for part in parts]
     else:
         groups = [None] * fitted.size
     return Tile(
         locations,
-        np.bincount(local, minlength=n),
+        np.bincount(local[own], minlength=n),
         n_moving,
         times.observed,
         times.moving,
@@ -292,6 +312,7 @@ def discretise(
         locations[fitted],
         samples,
         groups,
+        [weight[part] for part in parts],
     )
 
 

@@ -42,6 +42,13 @@ __all__ = ["build", "ingest", "update"]
     show_default=True,
     help="Observations within this distance [m] belong to a location.",
 )
+@click.option(
+    "--pool-radius",
+    type=float,
+    default=None,
+    help="A location's fit also takes, at half weight, the observations out to this "
+    "distance [m] (default 1.5 x --radius; --radius with --method paper: no pooling).",
+)
 @click.option("--bounds", default=None, help="Grid extent x_min,x_max,y_min,y_max [m].")
 @click.option(
     "--max-locations",
@@ -111,6 +118,7 @@ def build(
     reading: Reading,
     step: float,
     radius: float,
+    pool_radius: float | None,
     bounds: str | None,
     max_locations: int | None,
     at_stations: bool,
@@ -171,6 +179,7 @@ def build(
         note=note,
         step=step,
         radius=radius,
+        pool_radius=pool_radius,
         bounds=parse_bounds(bounds),
         max_locations=max_locations,
         locations="stations" if at_stations else None,

@@ -88,7 +88,7 @@ from cliffmap.fit import SWGMM
 from cliffmap.fit.batch import background_components
 from cliffmap.fit.em import Mixtures, expectation_maximisation_many
 from cliffmap.fit.segments import Segments
-from cliffmap.grid import associate, motion_times
+from cliffmap.grid import POOL_WEIGHT, associate_pooled, motion_times
 from cliffmap.map import CliffMap
 from cliffmap.observations import validate
 from cliffmap.swgmm import undirected
@@ -106,7 +106,11 @@ def component_mass(cliffmap: CliffMap) -> NDArray[np.float64]:
 
     The stored ``component_mass`` if the map has it, else
     :math:`\pi_j n_\text{moving}` (or :math:`\pi_j n_\text{observations}`
-    where the moving count is unknown, as in foreign maps).
+    where the moving count is unknown, as in foreign maps).  A pooled build
+    (:func:`~cliffmap.grid.associate_pooled`) also fitted each location on
+    its neighbours' observations at half weight; these are not in
+    :math:`n_\text{moving}`, so the first update of a built map weighs its
+    batch a little more against the map than the build did.
 
     Parameters
     ----------
@@ -231,6 +235,7 @@ def _add_novel_components(
     theta: NDArray,
     rho: NDArray,
     pair_loc: NDArray,
+    pair_weight: NDArray,
     mix: _Mixtures,
     anchor: tuple[NDArray, NDArray, NDArray],
     novelty: float,
@@ -243,12 +248,12 @@ def _add_novel_components(
 
     Start weights are proportional to the expected masses: a component's
     anchor plus its share of the explained pairs, a new one's share of the
-    unexplained pairs.
+    unexplained pairs.  Pairs count by their weight (pooled ones less).
     """
     novel = _nearest_mahalanobis(theta, rho, pair_loc, mix) > chi2.ppf(novelty, 2)
     n_loc = mix.w.shape[0]
-    n_novel = np.bincount(pair_loc[novel], minlength=n_loc)
-    n_pairs = np.bincount(pair_loc, minlength=n_loc)
+    n_novel = np.bincount(pair_loc[novel], pair_weight[novel], minlength=n_loc)
+    n_pairs = np.bincount(pair_loc, pair_weight, minlength=n_loc)
     # a fitted mixture leaves (1 - novelty) of its own observations outside: only the excess counts
     excess = n_novel - np.where(mix.active.any(axis=1), (1.0 - novelty) * n_pairs, 0.0)
     rows = np.flatnonzero(excess >= min_observations)
@@ -257,9 +262,11 @@ def _add_novel_components(
     novel_loc = pair_loc[novel]
     first, last = np.searchsorted(novel_loc, rows), np.searchsorted(novel_loc, rows, "right")
     points = np.column_stack([theta[novel], rho[novel]])
+    weights = pair_weight[novel]
     fitted = fit_locations(
         [points[i:j] for i, j in zip(first, last, strict=True)],
         params,
+        weights=[weights[i:j] for i, j in zip(first, last, strict=True)],
         jobs=jobs,
         progress=progress,
         label="new components",
@@ -296,6 +303,7 @@ def _compact(
 def _em(
     theta: NDArray,
     rho: NDArray,
+    pair_weight: NDArray,
     pair_loc: NDArray,
     mix: _Mixtures,
     anchor: tuple[NDArray, NDArray, NDArray],
@@ -327,7 +335,7 @@ def _em(
     mu, cov = mix.safe()
     fit = Mixtures(mix.w, mu, cov, mix.active.sum(axis=1).astype(np.int64))
     starts = np.searchsorted(pair_loc, np.arange(n_loc + 1))
-    data = Segments(theta, rho, np.ones(theta.size), starts)
+    data = Segments(theta, rho, pair_weight, starts)
     mass = np.empty((n_loc, n_comp))
     history = np.empty((n_loc, max_iter + 1))
     before = mass_a * mix.active
@@ -347,7 +355,7 @@ def _em(
         min_count=min_count,
     )
     steps = np.minimum(np.arange(n_iter.max() + 1), n_iter[:, None])
-    objective = np.take_along_axis(history, steps, 1).sum(axis=0) / theta.size
+    objective = np.take_along_axis(history, steps, 1).sum(axis=0) / pair_weight.sum()
     live = fit.weights > 0
     fitted = _Mixtures(
         fit.weights,
@@ -464,10 +472,15 @@ def _update(
     params = {**params, "background": 0.0}  # new flows join the flows; the background is kept
 
     grid = cliffmap.grid
-    loc, idx = associate(grid, obs["x"].to_numpy(), obs["y"].to_numpy(), float(radius))
+    # the build's pooling (maps of 0.4 and earlier pooled nothing)
+    pool = float(ds.attrs.get("pool_radius", radius))
+    pool_weight = float(ds.attrs.get("pool_weight", POOL_WEIGHT))
+    x, y = obs["x"].to_numpy(), obs["y"].to_numpy()
+    loc, idx, own = associate_pooled(grid, x, y, float(radius), pool)
     speed = obs["speed"].to_numpy()
     moving = speed[idx] > 0
     theta, rho = obs["theta"].to_numpy()[idx[moving]], speed[idx[moving]]
+    pair_weight = np.where(own[moving], 1.0, pool_weight)
     touched, pair_loc = np.unique(loc[moving], return_inverse=True)  # pairs stay sorted
     objective: list[float] = []
     n_new = 0
@@ -479,6 +492,7 @@ def _update(
             theta,
             rho,
             pair_loc,
+            pair_weight,
             mix,
             anchor,
             novelty,
@@ -499,6 +513,7 @@ def _update(
             sub, sub_mass, sub_before, objective = _em(
                 theta[sel],
                 rho[sel],
+                pair_weight[sel],
                 np.searchsorted(rows, pair_loc[sel]),
                 _Mixtures(mix.w[rows], mix.mu[rows], mix.cov[rows]),
                 (anchor[0][rows], anchor[1][rows], anchor[2][rows]),
@@ -536,13 +551,15 @@ def _update(
     sums = w_all.sum(axis=1, keepdims=True)
     w_all = w_all / np.where(sums > 0, sums, 1.0)
     if touched.size:
-        _new_backgrounds(background, touched, pair_loc, rho, w_all, fit_background)
+        _new_backgrounds(background, touched, pair_loc, rho, pair_weight, w_all, fit_background)
     n_removed = n_before + n_new - int((w_all > 0).sum())
     w_all, mu_all, cov_all, mass = _with_background(
         background, w_all, mu_all, cov_all, mass, before
     )
     w_all, mu_all, cov_all, mass, n_comp = _compact(w_all, mu_all, cov_all, mass)
 
+    # counts and times are of the observations within the radius (tiles.discretise)
+    loc, idx, moving = loc[own], idx[own], moving[own]
     times = _batch_times(ds, loc, obs["time"].to_numpy()[idx], moving, len(grid), obs)
     new_ds = _updated_dataset(ds, (w_all, mu_all, cov_all, mass, n_comp), times, decay, loc, moving)
     new_ds.attrs["radius"] = float(radius)
@@ -580,17 +597,19 @@ def _new_backgrounds(
     touched: NDArray,
     pair_loc: NDArray,
     rho: NDArray,
+    pair_weight: NDArray,
     w: NDArray,
     weight: float,
 ) -> None:
     """A background for the touched locations that have flows and had none, from the batch.
 
     The build's (:func:`cliffmap.fit.batch.background_components`) of the
-    batch's speeds there.
+    batch's speeds there, each weighted as in the fit.
     """
-    count = np.maximum(np.bincount(pair_loc, minlength=touched.size), 1)
-    mean = np.bincount(pair_loc, rho, touched.size) / count
-    square = np.bincount(pair_loc, rho**2, touched.size) / count
+    count = np.bincount(pair_loc, pair_weight, touched.size)
+    count = np.where(count > 0, count, 1.0)
+    mean = np.bincount(pair_loc, pair_weight * rho, touched.size) / count
+    square = np.bincount(pair_loc, pair_weight * rho**2, touched.size) / count
     new = (background.weight[touched].sum(axis=1) == 0) & (w[touched].sum(axis=1) > 0)
     new &= weight > 0
     at = touched[new]

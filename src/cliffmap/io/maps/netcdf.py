@@ -190,7 +190,13 @@ _ORDERED = ("mean_theta", "mean_speed", "covariance")
 LAYOUT_ATTRIBUTES = ("vector_order", "covariance_flattening", "location_order")
 
 #: Units of global attributes (CF has no units for attributes: ``<name>_units``).
-ATTRIBUTE_UNITS = {"step": "m", "radius": "m", "total_time": "s", "period": "s"}
+ATTRIBUTE_UNITS = {
+    "step": "m",
+    "radius": "m",
+    "pool_radius": "m",
+    "total_time": "s",
+    "period": "s",
+}
 
 
 def _file_names(value: object) -> str:
@@ -469,7 +475,7 @@ def check_layout(ds: xr.Dataset, path: Path) -> None:
             f"{totals.max() if totals.max() != 1 else totals.min():.6g}, not 1",
             path,
         )
-    for name in ("step", "radius"):
+    for name in ("step", "radius", "pool_radius"):
         if name in ds.attrs:
             try:
                 float(ds.attrs[name])
