@@ -73,7 +73,7 @@ def cpu_s() -> float:
 
 timed(batch, "mean_shift_many", "mean shift")
 timed(batch, "expectation_maximisation_many", "EM")
-timed(tiles_module, "associate", "discretise")
+timed(tiles_module, "associate_pooled", "discretise")
 timed(tiles_module, "motion_times", "discretise")
 timed(tiles_module.CliffMap, "from_mixtures", "assembly")
 for _reader in (edinburgh, generic, readers):
@@ -81,6 +81,8 @@ for _reader in (edinburgh, generic, readers):
         if hasattr(_reader, _name):
             timed(_reader, _name, "velocities")
 SAMPLES: list[np.ndarray] = []
+#: ``--pool-radius`` of the builds (None: the default, 1.5 radii)
+POOL_RADIUS: list[float | None] = [None]
 _fit_locations = build_module.fit_locations
 
 
@@ -104,7 +106,9 @@ def build_table(
         with stage("read"):
             observations = read()
         with stage("build"):
-            flow_map = cliffmap.build_map(observations, step=step, radius=radius)
+            flow_map = cliffmap.build_map(
+                observations, step=step, radius=radius, pool_radius=POOL_RADIUS[0]
+            )
         with tempfile.TemporaryDirectory() as tmp, stage("save"):
             flow_map.save(Path(tmp) / "map.nc")
         TIMES.setdefault("velocities", 0.0)
@@ -228,10 +232,12 @@ def main() -> None:
     parser.add_argument("--synthetic", default="1e4,1e5,1e6,1e7")
     parser.add_argument("--sizes", default="100,1000,2000,10000,100000")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--pool-radius", type=float, help="of the builds (default 1.5 radii)")
     parser.add_argument("--reference-cells", type=int, default=4)
     parser.add_argument("--reference-max", type=int, default=2000)
     parser.add_argument("--only", help="one part: a, b, c<n> (e.g. c1e6) or d")
     args = parser.parse_args()
+    POOL_RADIUS[0] = args.pool_radius
     if args.only:
         run_part(args.only, args)
         return
