@@ -409,6 +409,29 @@ def test_a_first_build_says_it_is_compiling(runner, csv_input, tmp_path, monkeyp
     assert len(compiled) == 2
 
 
+def test_a_first_tiled_build_says_it_is_compiling(runner, csv_input, tmp_path, monkeypatch):
+    """Tile by tile (a store, --tile, -j, --dask) too: said and compiled before the tiles' bar.
+
+    Issue 12 point 4: a first `cliffmap build atc.store` sat at "tiles: 0/4823" for 25 s
+    with no word (the first tile compiled under the bar), then showed 1:34 left.
+    """
+    from cliffmap.build import driver
+
+    cached = iter([False])  # not cached until the first compile
+    monkeypatch.setattr(driver, "_kernels_cached", lambda: next(cached, True))
+    compiled = []
+    warm_up = driver._compile
+    monkeypatch.setattr(driver, "_compile", lambda params: compiled.append(warm_up(params)))
+    args = ["build", str(csv_input), "--format", "csv", "--option", "vx=vx", "--option", "vy=vy",
+            "--step", "1", "--radius", "1", "--tile", "2",
+            "-o", str(tmp_path / "m.nc")]  # fmt: skip
+    result = runner.invoke(cli, args)
+    assert result.exit_code == 0, result.output
+    assert len(compiled) == 1
+    assert "compiling the fitting kernels" in result.output
+    assert result.output.index("compiling") < result.output.index("tiles")
+
+
 @pytest.mark.parametrize(
     "args",
     [["info", "nothere.nc"], ["plot", "nothere.nc", "-o", "x.png"], ["export", "nothere.nc",

@@ -134,6 +134,30 @@ def _kernels_cached() -> bool:
     return Path(index).exists()
 
 
+def _compile_first(params: dict[str, Any], progress: bool) -> None:
+    """Compile the kernels of a fit with ``params`` unless Numba has them cached.
+
+    Called before a progress bar starts (in-memory and tiled builds), so that
+    the bar's rate and time left are the fit's, with a line on stderr saying
+    what the wait is when ``progress`` is on.
+
+    Parameters
+    ----------
+    params : dict
+        Validated :class:`~cliffmap.fit.SWGMM` parameters.
+    progress : bool
+        Whether the build shows progress (then the compilation is announced).
+    """
+    if _kernels_cached():
+        return
+    if progress:
+        tqdm.write(
+            "cliffmap: compiling the fitting kernels, once per install (half a minute or so)...",
+            file=sys.stderr,
+        )
+    _compile(params)
+
+
 #: What the helper process of :func:`_compile` runs: the small fit, with the default parameters.
 _COMPILE_HELPER = (
     "from cliffmap.build.driver import _fit_one_location; from cliffmap.fit import SWGMM; "
@@ -236,14 +260,8 @@ def fit_locations(
             if loaded is not None:
                 done[t] = loaded
     todo = [t for t in range(len(tiles)) if t not in done]
-    if todo and not _kernels_cached():
-        if progress:
-            tqdm.write(
-                "cliffmap: compiling the fitting kernels, once per install "
-                "(half a minute or so)...",
-                file=sys.stderr,
-            )
-        _compile(params)  # before the bar, so that its rate and time left are the fit's
+    if todo:
+        _compile_first(params, progress)
     bar = tqdm(total=len(samples), desc=label, unit="loc", disable=not progress, leave=False)
     with bar:
         bar.update(sum(len(tiles[t]) for t in done))
@@ -624,6 +642,10 @@ def build_tiled(
     if jobs == 0 or jobs < -1:
         raise InputError(f"jobs must be a positive number of processes or -1 (all), not {jobs}")
     tiles = split_tiles(plan.grid, tile)
+    if client is None or getattr(client, "cluster", None) is not None:
+        # here, or on a local cluster sharing this machine's kernel cache: compile before
+        # the bar (a first tiled build sat at 0 % with no word, then showed 1:34 left)
+        _compile_first(SWGMM(**plan.fit_params).validated_params(), progress)
     if client is not None:
         from cliffmap.build.distributed import run_tiles
 
