@@ -332,6 +332,23 @@ def test_info_prints_short_numbers_and_says_what_it_counts(runner, csv_input, tm
     assert all(len(v.replace(".", "").lstrip("-0")) <= 6 for v in numbers), numbers
 
 
+def test_info_of_a_csv_map_leaves_out_the_counts_it_does_not_have(runner, csv_input, tmp_path):
+    """A CLiFF-LHMP CSV has no counts (read as -1): no "observations at locations: 0"."""
+    out = tmp_path / "m.nc"
+    assert _build(runner, csv_input, out).exit_code == 0
+    built = runner.invoke(cli, ["info", str(out)]).output
+    assert re.search(r"^observations at locations: [1-9]\d*$", built, re.M), built
+    foreign = tmp_path / "m.csv"
+    exported = runner.invoke(cli, ["export", str(out), "--to", "csv", "-o", str(foreign)])
+    assert exported.exit_code == 0, exported.output
+    text = runner.invoke(cli, ["info", str(foreign)])
+    assert text.exit_code == 0, text.output
+    assert "fitted locations: 20" in text.output
+    assert "observations at locations" not in text.output
+    facts = json.loads(runner.invoke(cli, ["info", "--json", str(foreign)]).output)
+    assert facts["observations_at_locations"] is None
+
+
 def test_import_and_help_load_neither_numba_nor_xarray():
     """`import cliffmap` and `cliffmap --help` are light (PEP 562 lazy names): no pandas either."""
     code = (

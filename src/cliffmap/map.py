@@ -326,6 +326,13 @@ class CliffMap:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """``(weights (J,), means (J, 2), covariances (J, 2, 2))`` of one location.
 
+        A location without a distribution (fewer than ``min_observations``
+        moving observations within the radius; ``n_components`` 0) gives
+        empty arrays, J = 0.  To pick a location by position:
+        ``mixture(map.nearest(x, y))``; on the command line, ``cliffmap plot
+        --layer location --at X,Y`` (an empty location is refused, naming the
+        nearest one that has a distribution).
+
         Parameters
         ----------
         location : int

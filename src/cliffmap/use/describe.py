@@ -29,7 +29,8 @@ def describe(cliffmap: CliffMap) -> dict[str, Any]:
     """The facts `cliffmap info` prints of a map, as a dictionary (floats, ints, str).
 
     An observation within the radius of several locations counts at each
-    (``observations_at_locations``).
+    (``observations_at_locations``); a map read from CSV or XML has no counts
+    (-1), and then no total (None), as q̄'s range of a CSV map.
     """
     ds = cliffmap.dataset
     n = ds["n_components"].to_numpy()
@@ -51,8 +52,7 @@ def describe(cliffmap: CliffMap) -> dict[str, Any]:
         "mean_components_per_fitted_location": float(n[n > 0].mean()) if (n > 0).any() else 0.0,
         "motion_probability_range": _known_range(p),
         "observation_ratio_range": _known_range(q),
-        # an observation within the radius of several locations counts at each
-        "observations_at_locations": int(ds["n_observations"].to_numpy().clip(0).sum()),
+        "observations_at_locations": _known_total(ds["n_observations"].to_numpy()),
         "sensor": ds.attrs.get("sensor"),
         "total_time_s": ds.attrs.get("total_time"),
         "dequantized": bool(ds.attrs.get("dequantized", 0)),
@@ -84,7 +84,7 @@ def describe_windows(maps: TimeOfDayMaps) -> dict[str, Any]:
         "utc_offset_s": float(maps.dataset.attrs["utc_offset"]),
         "time_base": maps.dataset.attrs.get("time_base"),
         **{key: per_window[0][key] for key in shared},
-        "observations_at_locations": sum(f["observations_at_locations"] for f in per_window),
+        "observations_at_locations": sum(f["observations_at_locations"] or 0 for f in per_window),
         "total_time_s": float(sum(facts["total_time_s"] for facts in per_window)),
         "windows": [
             {
@@ -117,3 +117,9 @@ def _known_range(values: np.ndarray) -> list[float] | None:
     """``[min, max]`` of the known (not NaN) values; None if none is (q̄ of a CSV map)."""
     known = values[~np.isnan(values)]
     return [float(known.min()), float(known.max())] if known.size else None
+
+
+def _known_total(counts: np.ndarray) -> int | None:
+    """The sum of the known (>= 0) counts; None if none is (a CSV or XML map has -1)."""
+    known = counts[counts >= 0]
+    return int(known.sum()) if known.size else None
