@@ -48,7 +48,7 @@ def test_association_matches_brute_force(rng, radius):
 @pytest.mark.parametrize("grid", [Grid.regular((0, 5, 0, 4), 0.5), Grid.points([0.3, 2.2], [1, 3])])
 def test_pooled_association_holds_the_plain_one_as_its_own_pairs(rng, grid):
     x, y = rng.uniform(-1, 6, 3000), rng.uniform(-1, 5, 3000)
-    loc, obs, own = associate_pooled(grid, x, y, 0.5, 0.75)
+    loc, obs, own = associate_pooled(grid, x, y, 0.5, pool_radius=0.75)
     np.testing.assert_array_equal(
         np.column_stack([loc, obs]), np.column_stack(_brute_force(grid, x, y, 0.75))
     )
@@ -56,10 +56,10 @@ def test_pooled_association_holds_the_plain_one_as_its_own_pairs(rng, grid):
     np.testing.assert_array_equal(loc[own], near[0])
     np.testing.assert_array_equal(obs[own], near[1])
     # no pooling: every pair is its own
-    loc, obs, own = associate_pooled(grid, x, y, 0.5, 0.5)
+    loc, obs, own = associate_pooled(grid, x, y, 0.5, pool_radius=0.5)
     assert own.all() and np.array_equal(loc, near[0])
     with pytest.raises(InputError, match="pool radius"):
-        associate_pooled(grid, x, y, 0.5, float("nan"))
+        associate_pooled(grid, x, y, 0.5, pool_radius=float("nan"))
 
 
 def test_an_observation_belongs_to_every_location_within_the_radius():

@@ -282,9 +282,10 @@ def default_pool_radius(method: str, radius: float) -> float:
 
 def associate_pooled(
     grid: Grid,
-    x: NDArray[np.float64],
-    y: NDArray[np.float64],
+    x: NDArray,
+    y: NDArray,
     radius: float,
+    *,
     pool_radius: float,
     visible: Callable[[NDArray, NDArray], NDArray[np.bool_]] | None = None,
     only: NDArray[np.int64] | None = None,

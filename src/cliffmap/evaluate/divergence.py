@@ -425,18 +425,9 @@ def knn_divergence_details(
             "close together to separate in double precision"
         )
     value = (d * np.mean(np.log(nu / rho)) + math.log(m / (n - 1))) / math.log(b)
-    return DivergenceResult(
-        value=float(value),
-        n=n,
-        m=m,
-        k=k,
-        d=d,
-        n_ties=n_ties,
-        n_dropped=n_dropped,
-        ties=ties,
-        base=b,
-        scale=tuple(float(v) for v in s),
-    )
+    sizes = {"n": n, "m": m, "k": k, "d": d, "n_ties": n_ties, "n_dropped": n_dropped}
+    scale = tuple(float(v) for v in s)
+    return DivergenceResult(value=float(value), **sizes, ties=ties, base=b, scale=scale)
 
 
 @same_parameters_as(knn_divergence_details)

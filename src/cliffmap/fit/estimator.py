@@ -245,18 +245,12 @@ class SWGMM:
         max_points: int = 50_000,
         random_state: int | np.random.Generator | None = None,
     ) -> None:
-        self.method = method
-        self.bandwidth = bandwidth
-        self.prior_strength = prior_strength
-        self.prior_scale = prior_scale
-        self.background = background
-        self.max_iter = max_iter
-        self.tol = tol
-        self.reg_covar = reg_covar
-        self.min_weight = min_weight
-        self.min_cluster_size = min_cluster_size
-        self.max_points = max_points
-        self.random_state = random_state
+        # scikit-learn's rule: store every parameter as given, no logic
+        self.method, self.bandwidth, self.background = method, bandwidth, background
+        self.prior_strength, self.prior_scale = prior_strength, prior_scale
+        self.max_iter, self.tol, self.reg_covar = max_iter, tol, reg_covar
+        self.min_weight, self.min_cluster_size = min_weight, min_cluster_size
+        self.max_points, self.random_state = max_points, random_state
 
     _estimator_type = "density_estimator"
 
@@ -504,12 +498,14 @@ class SWGMM:
 
         Parameters
         ----------
-        X
-            As in :meth:`predict_proba`.
+        X : array_like, shape (n, 2)
+            (θ, ρ) rows, as in :meth:`predict_proba`.
 
         Returns
         -------
-        ndarray, shape (n,)
+        ndarray of int, shape (n,)
+            Indices into ``weights_``; the undirected background components
+            count like the flows.
         """
         return np.argmax(self.predict_proba(X), axis=1)
 

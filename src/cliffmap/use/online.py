@@ -476,7 +476,7 @@ def _update(
     pool = float(ds.attrs.get("pool_radius", radius))
     pool_weight = float(ds.attrs.get("pool_weight", POOL_WEIGHT))
     x, y = obs["x"].to_numpy(), obs["y"].to_numpy()
-    loc, idx, own = associate_pooled(grid, x, y, float(radius), pool)
+    loc, idx, own = associate_pooled(grid, x, y, float(radius), pool_radius=pool)
     speed = obs["speed"].to_numpy()
     moving = speed[idx] > 0
     theta, rho = obs["theta"].to_numpy()[idx[moving]], speed[idx[moving]]
