@@ -57,9 +57,8 @@ from scipy.special import ndtri
 
 from cliffmap.circular import angle_difference, wrap_angle
 from cliffmap.fit.em import Mixtures, expectation_maximisation_many
-from cliffmap.fit.em_kernel import Padded, Sample
 from cliffmap.fit.mean_shift import circular_mean_by, mean_shift_many, spread_many, summarise
-from cliffmap.fit.merge_kernel import Merging, merge_segments
+from cliffmap.fit.merge_kernel import merge_segments
 from cliffmap.fit.segments import Segments
 from cliffmap.fit.selection import merge_groups, ridgeline_unimodal_many
 from cliffmap.swgmm import MAX_WINDING, UNDIRECTED, undirected
@@ -546,10 +545,18 @@ def _merge_down(data: Segments, mix: Mixtures, threshold: NDArray[np.float64]) -
     """
     with numba.parallel_chunksize(1):
         merged = merge_segments(
-            Sample(data.theta, data.rho, data.weight, data.starts),
-            Padded(mix.weights, mix.means, mix.covariances, mix.size),
+            data.theta,
+            data.rho,
+            data.weight,
+            data.starts,
+            mix.weights,
+            mix.means,
+            mix.covariances,
+            mix.size,
             np.ascontiguousarray(threshold, dtype=float),
-            Merging(MERGE_CANDIDATES, WINDING_Z, MAX_WINDING),
+            MERGE_CANDIDATES,
+            WINDING_Z,
+            MAX_WINDING,
         )
     return np.flatnonzero(merged)
 

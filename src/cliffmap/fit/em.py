@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.special import ndtri
 
-from cliffmap.fit.em_kernel import EMArgs, Padded, Sample, em_segments
+from cliffmap.fit.em_kernel import em_segments
 from cliffmap.fit.segments import Segments
 from cliffmap.swgmm import (
     MAX_WINDING,
@@ -238,22 +238,26 @@ def expectation_maximisation_many(
     mass[...] = 0.0
     with numba.parallel_chunksize(1):
         ll, n_iter = em_segments(
-            Sample(part.theta, part.rho, part.weight, part.starts),
-            Padded(w, mu, cov, size),
-            EMArgs(
-                int(max_iter),
-                float(tol),
-                float(reg_covar),
-                float(min_weight),
-                float(min_count),
-                float(-ndtri(0.5 * tol_wind)),
-                MAX_WINDING,
-                np.zeros(n_loc) if prior_dof is None else np.ascontiguousarray(prior_dof, float),
-                np.zeros((n_loc, 2, 2)) if prior_cov is None else np.ascontiguousarray(prior_cov),
-                *anchors,
-                mass,
-                np.empty((n_loc, 0)) if history is None else history,
-            ),
+            part.theta,
+            part.rho,
+            part.weight,
+            part.starts,
+            w,
+            mu,
+            cov,
+            size,
+            max_iter,
+            tol,
+            reg_covar,
+            min_weight,
+            min_count,
+            np.zeros(n_loc) if prior_dof is None else np.ascontiguousarray(prior_dof, dtype=float),
+            np.zeros((n_loc, 2, 2)) if prior_cov is None else np.ascontiguousarray(prior_cov),
+            *anchors,
+            float(-ndtri(0.5 * tol_wind)),
+            MAX_WINDING,
+            mass,
+            np.empty((n_loc, 0)) if history is None else history,
         )
     mix.weights[locations], mix.means[locations], mix.covariances[locations] = w, mu, cov
     mix.size[locations] = size

@@ -57,7 +57,6 @@ order whatever the number of threads, so the results are bit-identical.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -65,73 +64,13 @@ from numpy.typing import NDArray
 
 from cliffmap.fit._jit import njit
 
-__all__ = ["EMArgs", "Padded", "Sample", "em_segments", "location", "winding_count"]
+__all__ = ["em_segments", "winding_count"]
 
 _TWO_PI = 2.0 * math.pi
 
 #: Terms below exp(-40) ≈ 4e-18 of the largest of an observation are set to 0
 #: without calling ``exp``: added to a sum ≥ 1 they would not change it.
 _NEGLIGIBLE = -40.0
-
-
-class Sample(NamedTuple):
-    """Every location's observations: location ``l`` is ``starts[l]:starts[l+1]`` of each array."""
-
-    theta: NDArray
-    rho: NDArray
-    weight: NDArray
-    starts: NDArray
-
-
-class Padded(NamedTuple):
-    """Padded mixtures of L locations, (L, J), (L, J, 2), (L, J, 2, 2), and each one's live count."""
-
-    weights: NDArray
-    means: NDArray
-    covariances: NDArray
-    size: NDArray
-
-
-class EMArgs(NamedTuple):
-    """The settings of :func:`em_segments` and what it reads and writes per location besides the mixture.
-
-    ``prior_dof`` (L,) and ``prior_cov`` (L, 2, 2): the inverse-Wishart prior
-    (ν = 0: none); ``anchor_mass`` (L, J), ``anchor_mean`` (L, J, 2) and
-    ``anchor_scatter`` (L, J, 2, 2): the anchors, compacted with their
-    components; ``mass`` (L, J) receives :math:`N_j`, ``history`` (L, H) the
-    objective at the first H E-steps; ``z`` and ``max_winding`` bound the
-    windings (:func:`winding_count`).
-    """
-
-    max_iter: int
-    tol: float
-    reg_covar: float
-    min_weight: float
-    min_count: float
-    z: float
-    max_winding: int
-    prior_dof: NDArray
-    prior_cov: NDArray
-    anchor_mass: NDArray
-    anchor_mean: NDArray
-    anchor_scatter: NDArray
-    mass: NDArray
-    history: NDArray
-
-
-@njit()
-def location(data: Sample, mix: Padded, loc: int) -> tuple:
-    """Location ``loc``'s observations (θ, ρ, weights) and its mixture (views) and live count."""
-    s, e = data.starts[loc], data.starts[loc + 1]
-    return (
-        data.theta[s:e],
-        data.rho[s:e],
-        data.weight[s:e],
-        mix.weights[loc],
-        mix.means[loc],
-        mix.covariances[loc],
-        mix.size[loc],
-    )
 
 
 @njit()
@@ -144,8 +83,30 @@ def winding_count(variance: float, z: float, max_winding: int) -> int:
 
 
 @njit(fastmath={"contract", "nsz", "arcp"})
-def _em_one(data: Sample, mix: Padded, em: EMArgs, loc: int) -> tuple[float, int]:
-    r"""EM at location ``loc``, in place on its mixture and anchors (live components first).
+def _em_one(
+    theta: NDArray,
+    rho: NDArray,
+    sw: NDArray,
+    w: NDArray,
+    mu: NDArray,
+    cov: NDArray,
+    size: int,
+    max_iter: int,
+    tol: float,
+    reg_covar: float,
+    min_weight: float,
+    min_count: float,
+    prior_dof: float,
+    prior_cov: NDArray,
+    anchor_mass: NDArray,
+    anchor_mean: NDArray,
+    anchor_scatter: NDArray,
+    z: float,
+    max_winding: int,
+    mass: NDArray,
+    history: NDArray,
+) -> tuple[float, int, int]:
+    r"""EM at one location, in place on ``w, mu, cov`` and the anchors (live components first).
 
     One pass over the observations per iteration: the E-step's terms of an
     observation are turned into responsibilities at once and added to the
@@ -157,25 +118,8 @@ def _em_one(data: Sample, mix: Padded, em: EMArgs, loc: int) -> tuple[float, int
     The anchors are compacted with the components they belong to; ``mass``
     receives :math:`N_j` of the last M-step (:math:`\pi_j` times the total
     mass before any), ``history`` the objective at each E-step, as far as
-    it is long.  Returns the objective and the number of M-steps; the
-    surviving components' count is written to ``mix.size[loc]``.
+    it is long.
     """
-    theta, rho, sw, w, mu, cov, size = location(data, mix, loc)
-    max_iter, tol, reg_covar, z, max_winding = (
-        em.max_iter,
-        em.tol,
-        em.reg_covar,
-        em.z,
-        em.max_winding,
-    )
-    min_weight, min_count = em.min_weight, em.min_count
-    prior_dof, prior_cov = em.prior_dof[loc], em.prior_cov[loc]
-    anchor_mass, anchor_mean, anchor_scatter = (
-        em.anchor_mass[loc],
-        em.anchor_mean[loc],
-        em.anchor_scatter[loc],
-    )
-    mass, history = em.mass[loc], em.history[loc]
     n = theta.size
     n_comp = w.shape[0]
     batch = 0.0
@@ -341,25 +285,70 @@ def _em_one(data: Sample, mix: Padded, em: EMArgs, loc: int) -> tuple[float, int
                 cov[j, 1, 1] = 1.0
             size = kept
             previous = -np.inf
-    mix.size[loc] = size
-    return ll, iteration
+    return ll, size, iteration
 
 
 @njit(parallel=True)
-def em_segments(data: Sample, mix: Padded, em: EMArgs) -> tuple[NDArray, NDArray]:
-    """EM at every location of ``data``, in place on the padded mixtures (:class:`EMArgs`).
+def em_segments(
+    theta: NDArray,
+    rho: NDArray,
+    sw: NDArray,
+    starts: NDArray,
+    weights: NDArray,
+    means: NDArray,
+    covariances: NDArray,
+    size: NDArray,
+    max_iter: int,
+    tol: float,
+    reg_covar: float,
+    min_weight: float,
+    min_count: float,
+    prior_dof: NDArray,
+    prior_cov: NDArray,
+    anchor_mass: NDArray,
+    anchor_mean: NDArray,
+    anchor_scatter: NDArray,
+    z: float,
+    max_winding: int,
+    mass: NDArray,
+    history: NDArray,
+) -> tuple[NDArray, NDArray]:
+    """EM at every segment ``starts[l]:starts[l+1]``, in place on the padded mixtures.
 
     Returns the objective per unit of sample weight of each location at its
     fitted parameters (without anchors, the mean log-likelihood) and the
-    number of EM iterations (M-steps) it ran; ``mix.size`` is updated to the
-    surviving components, the anchors are compacted with them, ``em.mass``
-    (L, J) receives their masses :math:`N_j` and ``em.history`` (L, H) the
+    number of EM iterations (M-steps) it ran; ``size`` is updated to the
+    surviving components, the anchors are compacted with them, ``mass``
+    (L, J) receives their masses :math:`N_j` and ``history`` (L, H) the
     objective :math:`F` itself at the first H E-steps.  With ``max_iter=0``
     nothing is fitted: the objective under the given mixtures is returned.
     """
-    n_loc = data.starts.size - 1
+    n_loc = starts.size - 1
     ll = np.empty(n_loc)
     n_iter = np.empty(n_loc, dtype=np.int64)
     for loc in numba.prange(n_loc):
-        ll[loc], n_iter[loc] = _em_one(data, mix, em, loc)
+        s, e = starts[loc], starts[loc + 1]
+        ll[loc], size[loc], n_iter[loc] = _em_one(
+            theta[s:e],
+            rho[s:e],
+            sw[s:e],
+            weights[loc],
+            means[loc],
+            covariances[loc],
+            size[loc],
+            max_iter,
+            tol,
+            reg_covar,
+            min_weight,
+            min_count,
+            prior_dof[loc],
+            prior_cov[loc],
+            anchor_mass[loc],
+            anchor_mean[loc],
+            anchor_scatter[loc],
+            z,
+            max_winding,
+            mass[loc],
+            history[loc],
+        )
     return ll, n_iter

@@ -29,25 +29,15 @@ merge rule is this package's (``docs/estimator.md``).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from cliffmap.fit._jit import njit
-from cliffmap.fit.em_kernel import Padded, Sample, location, winding_count
+from cliffmap.fit.em_kernel import winding_count
 
-__all__ = ["Merging", "merge_segments"]
-
-
-class Merging(NamedTuple):
-    """How :func:`merge_segments` merges: pairs tried per round, and the windings' bound."""
-
-    candidates: int
-    z: float
-    max_winding: int
-
+__all__ = ["merge_segments"]
 
 _TWO_PI = 2.0 * math.pi
 _LOG_TWO_PI = math.log(_TWO_PI)
@@ -141,10 +131,20 @@ def _closest_pairs(mu: NDArray, cov: NDArray, size: int, count: int) -> NDArray:
 
 
 @njit(fastmath={"contract", "nsz", "arcp"})
-def _merge_one(data: Sample, mix: Padded, threshold: float, how: Merging, loc: int) -> bool:
-    """Merge location ``loc``'s components in place while a merge is cheap; whether it merged."""
-    theta, rho, sw, w, mu, cov, size = location(data, mix, loc)
-    candidates, z, max_winding = how
+def _merge_one(
+    theta: NDArray,
+    rho: NDArray,
+    sw: NDArray,
+    w: NDArray,
+    mu: NDArray,
+    cov: NDArray,
+    size: int,
+    threshold: float,
+    candidates: int,
+    z: float,
+    max_winding: int,
+) -> tuple[int, bool]:
+    """Merge one location's components in place while a merge is cheap; (new size, merged?)."""
     n = theta.size
     total_weight = 0.0
     for i in range(n):
@@ -237,14 +237,40 @@ def _merge_one(data: Sample, mix: Padded, threshold: float, how: Merging, loc: i
             cached[c, 0], cached[c, 1] = min(p, q), max(p, q)
             for i in range(n):
                 cached_log[c, i] = fresh_log[c, i]
-    mix.size[loc] = size
-    return merged
+    return size, merged
 
 
 @njit(parallel=True)
-def merge_segments(data: Sample, mix: Padded, threshold: NDArray, how: Merging) -> NDArray:
-    """:func:`_merge_one` at every location of ``data``, in place; which merged."""
-    merged = np.zeros(data.starts.size - 1, dtype=np.bool_)
-    for loc in numba.prange(merged.size):
-        merged[loc] = _merge_one(data, mix, threshold[loc], how, loc)
+def merge_segments(
+    theta: NDArray,
+    rho: NDArray,
+    sw: NDArray,
+    starts: NDArray,
+    weights: NDArray,
+    means: NDArray,
+    covariances: NDArray,
+    size: NDArray,
+    threshold: NDArray,
+    candidates: int,
+    z: float,
+    max_winding: int,
+) -> NDArray:
+    """:func:`_merge_one` at every segment ``starts[l]:starts[l+1]``, in place; which merged."""
+    n_loc = starts.size - 1
+    merged = np.zeros(n_loc, dtype=np.bool_)
+    for loc in numba.prange(n_loc):
+        s, e = starts[loc], starts[loc + 1]
+        size[loc], merged[loc] = _merge_one(
+            theta[s:e],
+            rho[s:e],
+            sw[s:e],
+            weights[loc],
+            means[loc],
+            covariances[loc],
+            size[loc],
+            threshold[loc],
+            candidates,
+            z,
+            max_winding,
+        )
     return merged
