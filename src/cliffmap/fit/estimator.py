@@ -2,7 +2,11 @@
 
 Mean Shift proposes the components and their starting point, EM refines them
 (paper Sec. III-A); :func:`cliffmap.fit.batch.fit_many` does both, the same
-compiled code that builds a map.  The estimator follows scikit-learn's
+compiled code that builds a map.  A map build also pools: it fits a location
+on its neighbours' observations at half weight besides its own
+(:func:`cliffmap.grid.associate_pooled`); ``SWGMM.fit`` sees one sample, and
+gives the build's fit when passed that sample and its ``sample_weight``.
+The estimator follows scikit-learn's
 conventions: ``__init__`` only stores parameters, which ``fit`` validates
 before any work; ``fit`` returns ``self``; learned attributes end in ``_``;
 ``score_samples`` is the log-density.  It does not inherit from scikit-learn
