@@ -8,8 +8,12 @@ import pytest
 import xarray as xr
 
 import cliffmap
+from cliffmap.build.driver import plan_for
+from cliffmap.build.tiles import discretise
 from cliffmap.errors import InputError
+from cliffmap.fit import SWGMM
 from cliffmap.grid import POOL_REACH, POOL_WEIGHT
+from cliffmap.observations import validate
 from cliffmap.swgmm import undirected
 
 
@@ -73,3 +77,16 @@ def test_the_map_file_records_the_pooling(rng, tmp_path):
     assert cliffmap.load(tmp_path / "m.nc").dataset.attrs["pool_radius"] == 1.5
     with xr.open_dataset(tmp_path / "m.nc") as raw:  # as a netCDF reader sees it
         assert raw.attrs["pool_radius_units"] == "m"
+
+
+def test_swgmm_fit_on_a_locations_pooled_sample_is_the_builds_fit(rng):
+    frame = pd.concat([ring(rng, 400, 0.0, 1.0, 0.0), ring(rng, 400, 1.0, 1.5, 2.0, 100)])
+    frame["track_id"] = np.arange(len(frame)) // 20
+    built = one_location(frame)
+    plan = plan_for(validate(frame), step=1.0, radius=1.0, locations=np.zeros((1, 2)), period=0.1)
+    tile = discretise(plan, validate(frame))
+    model = SWGMM().fit(tile.samples[0], groups=tile.groups[0], sample_weight=tile.weights[0])
+    w, mu, cov = built.mixture(0)
+    np.testing.assert_array_equal(model.weights_, w)
+    np.testing.assert_array_equal(model.means_, mu)
+    np.testing.assert_array_equal(model.covariances_, cov)
