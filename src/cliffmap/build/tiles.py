@@ -267,10 +267,9 @@ def discretise(
     locations = np.arange(len(grid)) if every else np.asarray(locations, dtype=np.int64)
     x, y = observations["x"].to_numpy(), observations["y"].to_numpy()
     visible = None if plan.occupancy is None else plan.occupancy.line_of_sight
-    pool = plan.pool_radius or plan.radius
     only = None if every else locations
     loc, idx, own = associate_pooled(
-        grid, x, y, plan.radius, pool_radius=pool, visible=visible, only=only
+        grid, x, y, plan.radius, pool_radius=plan.reach, visible=visible, only=only
     )
     local = loc if every else np.searchsorted(locations, loc)
     n = locations.size
