@@ -14,6 +14,7 @@ from cliffmap.errors import InputError
 from cliffmap.fit import SWGMM
 from cliffmap.grid import POOL_REACH, POOL_WEIGHT
 from cliffmap.observations import validate
+from cliffmap.use import online
 from cliffmap.swgmm import undirected
 
 
@@ -90,3 +91,15 @@ def test_swgmm_fit_on_a_locations_pooled_sample_is_the_builds_fit(rng):
     np.testing.assert_array_equal(model.weights_, w)
     np.testing.assert_array_equal(model.means_, mu)
     np.testing.assert_array_equal(model.covariances_, cov)
+
+
+def test_an_update_gives_no_empty_location_components_from_pooled_observations_alone(rng):
+    frame = ring(rng, 400, 0.0, 1.0, 0.0)
+    two = np.array([[0.0, 0.0], [10.0, 0.0]])
+    start = cliffmap.build_map(frame, radius=1.0, locations=two, period=0.1)
+    assert start.dataset["n_components"].to_numpy()[1] == 0
+    far = ring(rng, 400, 1.0, 1.5, 2.0, 100).assign(x=lambda f: f["x"] + 10.0)
+    pooled_only = online.update(start, far)
+    assert pooled_only.dataset["n_components"].to_numpy()[1] == 0  # as the build: no own data
+    near = ring(rng, 400, 0.0, 1.0, 2.0, 100).assign(x=lambda f: f["x"] + 10.0)
+    assert online.update(start, near).dataset["n_components"].to_numpy()[1] > 0

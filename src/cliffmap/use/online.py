@@ -236,6 +236,7 @@ def _add_novel_components(
     rho: NDArray,
     pair_loc: NDArray,
     pair_weight: NDArray,
+    pair_own: NDArray,
     mix: _Mixtures,
     anchor: tuple[NDArray, NDArray, NDArray],
     novelty: float,
@@ -248,14 +249,19 @@ def _add_novel_components(
 
     Start weights are proportional to the expected masses: a component's
     anchor plus its share of the explained pairs, a new one's share of the
-    unexplained pairs.  Pairs count by their weight (pooled ones less).
+    unexplained pairs, each pair by its weight (pooled ones less).  Whether a
+    location gets new components is decided, as in the build, by its own
+    pairs (``pair_own``, within the radius): pooled observations alone never
+    give one.
     """
     novel = _nearest_mahalanobis(theta, rho, pair_loc, mix) > chi2.ppf(novelty, 2)
     n_loc = mix.w.shape[0]
     n_novel = np.bincount(pair_loc[novel], pair_weight[novel], minlength=n_loc)
     n_pairs = np.bincount(pair_loc, pair_weight, minlength=n_loc)
+    own_novel = np.bincount(pair_loc[novel & pair_own], minlength=n_loc)
+    own_pairs = np.bincount(pair_loc[pair_own], minlength=n_loc)
     # a fitted mixture leaves (1 - novelty) of its own observations outside: only the excess counts
-    excess = n_novel - np.where(mix.active.any(axis=1), (1.0 - novelty) * n_pairs, 0.0)
+    excess = own_novel - np.where(mix.active.any(axis=1), (1.0 - novelty) * own_pairs, 0.0)
     rows = np.flatnonzero(excess >= min_observations)
     if rows.size == 0:
         return mix, anchor, 0
@@ -472,7 +478,7 @@ def _update(
     params = {**params, "background": 0.0}  # new flows join the flows; the background is kept
 
     grid = cliffmap.grid
-    # the build's pooling (maps of 0.4 and earlier pooled nothing)
+    # the build's pooling (a map built before pooling records none: no pooling)
     pool = float(ds.attrs.get("pool_radius", radius))
     pool_weight = float(ds.attrs.get("pool_weight", POOL_WEIGHT))
     x, y = obs["x"].to_numpy(), obs["y"].to_numpy()
@@ -493,6 +499,7 @@ def _update(
             rho,
             pair_loc,
             pair_weight,
+            own[moving],
             mix,
             anchor,
             novelty,
