@@ -142,7 +142,7 @@ from scipy.spatial import cKDTree
 from scipy.special import logsumexp
 
 import cliffmap
-from cliffmap.grid import POOL_REACH, POOL_WEIGHT
+from cliffmap.grid import POOL_REACH, POOL_WEIGHT, Grid, associate_pooled
 
 MIN_TRAIN = 10
 """Fewest training observations of a scored location."""
@@ -455,11 +455,15 @@ def training(
     """
     if not isinstance(make, Pooled) or make.reach <= 1.0:
         return idx, None
-    radius = data.dataset.radius
-    near = np.asarray(data.tree.query_ball_point(centre, radius * make.reach), dtype=np.int64)
+    radius, reach = data.dataset.radius, data.dataset.radius * make.reach
+    near = np.asarray(data.tree.query_ball_point(centre, reach * (1 + 1e-9)), dtype=np.int64)
     near = np.sort(near[data.half[near] == data.half[idx[0]]])
-    d2 = ((data.xy[near] - centre) ** 2).sum(axis=1)
-    return near, np.where(d2 <= radius * radius * (1 + 1e-12), 1.0, POOL_WEIGHT)
+    # the build's rule, on these candidates: which are the location's own
+    x, y = data.xy[near].T
+    _, pairs, own = associate_pooled(
+        Grid.points([centre[0]], [centre[1]]), x, y, radius, pool_radius=reach
+    )
+    return near[pairs], np.where(own, 1.0, POOL_WEIGHT)
 
 
 def fit(
