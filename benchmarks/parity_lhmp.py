@@ -87,6 +87,7 @@ PUBLISHED = {
     "choose": "first",
     "outside": "stop",
     "squared_radius": True,
+    "draw": "all",
 }
 """The published code's behaviour, in our keywords."""
 DIFFERENCES = {
@@ -94,10 +95,11 @@ DIFFERENCES = {
     "+ heading from the mean velocity": {"heading": "velocity"},
     "+ radius a distance": {"squared_radius": False},
     "+ ties to the nearest location": {"choose": "best"},
+    "+ flows only (the background not drawn)": {"draw": "sample"},
 }
 """Our deliberate differences, each on its own (``cliffmap.use.predict`` docstring)."""
 OURS = {key: value for change in DIFFERENCES.values() for key, value in change.items()}
-"""Our default: the four differences; off the map the rollout stops, as published."""
+"""Our default: the five differences; off the map the rollout stops, as published."""
 NOT_DEFAULT = {"+ off the map: keep the heading (not the default)": {"outside": "constant"}}
 """Measured and rejected: the earlier default."""
 
@@ -258,7 +260,7 @@ def run_setting(data, cache, name, seeds, published: Path | None) -> pd.DataFram
         )
     configs = {"published": PUBLISHED}
     configs |= {label: PUBLISHED | change for label, change in (DIFFERENCES | NOT_DEFAULT).items()}
-    configs["ours (default: the four)"] = PUBLISHED | OURS
+    configs["ours (default: the five)"] = PUBLISHED | OURS
     for map_name, flow_map in maps.items():
         if published is not None:
             add(map_name, "CLiFF-LHMP code",

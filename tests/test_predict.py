@@ -565,3 +565,46 @@ def test_rollouts_draw_headings_from_the_flows_not_the_background():
         np.zeros(2000, dtype=np.int64), np.random.default_rng(0)
     )
     assert np.abs(angle_difference(theta, 1.0)).max() < 5 * 0.05
+
+
+def test_draw_all_also_draws_the_background_as_the_published_code_would():
+    """``draw="all"``: of 4000 draws about 0.3 come from the background, spread over the circle."""
+    from cliffmap.swgmm import UNDIRECTED
+    from cliffmap.use.predict import _Sampler
+
+    flow_map = CliffMap.from_components(
+        [0.0], [0.0], [[0.7, 0.3]], [[[1.0, 1.0], [0.0, 1.0]]],
+        [[np.diag([0.05**2, 0.01]), np.diag([UNDIRECTED**2, 0.25])]], np.ones(1), np.ones(1),
+    )  # fmt: skip
+    theta, _ = _Sampler(flow_map, 0.5).velocities(
+        np.zeros(4000, dtype=np.int64), np.random.default_rng(0), flows_only=False
+    )
+    away = np.abs(angle_difference(theta, 1.0)) > 5 * 0.05
+    # a uniform draw lands outside the arc of 0.5 rad about the flow with probability 1 - 0.5/2π
+    assert away.mean() == pytest.approx(0.3 * (1 - 0.5 / (2 * np.pi)), abs=0.02)
+    quarters = np.histogram(angle_difference(theta[away], 1.0), bins=4, range=(-np.pi, np.pi))[0]
+    assert quarters.min() > 200  # about 300, 255, 255, 300: the whole circle
+    with pytest.raises(ValueError, match="draw must be one of"):
+        rollout(flow_map, start_state(0.0), 0.4, draw="everything")
+
+
+def test_a_location_with_no_directed_component_is_drawn_from_as_it_is():
+    """Every component undirected (a flow widened past σθ = 2π): headings anywhere, never NaN."""
+    from cliffmap.swgmm import UNDIRECTED
+    from cliffmap.use.predict import _Sampler
+
+    wide, flat = np.diag([1.2 * UNDIRECTED**2, 0.01]), np.diag([UNDIRECTED**2, 0.25])
+    narrow = np.diag([0.01, 0.01])
+    flow_map = CliffMap.from_components(
+        [0.0, 5.0], [0.0, 0.0], [[0.86, 0.14, 0.0], [0.5, 0.36, 0.14]],
+        [[[1.0, 1.0], [0.0, 1.0], [0.0, 0.0]], [[1.0, 1.0], [2.0, 1.0], [0.0, 1.0]]],
+        [[wide, flat, np.full((2, 2), np.nan)], [narrow, narrow, flat]], np.ones(2), np.ones(2),
+    )  # fmt: skip  the second location pads the first to three components
+    theta, rho = _Sampler(flow_map, 0.5).velocities(
+        np.zeros(2000, dtype=np.int64), np.random.default_rng(0)
+    )
+    assert np.isfinite(theta).all()
+    assert np.isfinite(rho).all()
+    assert np.histogram(theta, bins=4, range=(0, 2 * np.pi))[0].min() > 400
+    paths = rollout(flow_map, start_state(0.0, speed=0.1), 2.0, radius=0.5, random_state=0)
+    assert np.isfinite(paths.xy).all()

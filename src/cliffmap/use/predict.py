@@ -399,11 +399,12 @@ class _Sampler:
         return out
 
     def velocities(
-        self, location: NDArray[np.int64], rng: np.random.Generator
+        self, location: NDArray[np.int64], rng: np.random.Generator, flows_only: bool = True
     ) -> tuple[NDArray, NDArray]:
         r"""(θ, ρ) drawn from each location's SWGMM: a flow by :math:`\pi_j`, then its normal.
 
-        The undirected background component is not drawn (:func:`_flows_at`).
+        The undirected background components are not drawn (:func:`_flows_at`)
+        unless ``flows_only`` is False.
 
         :math:`\theta = \mu_\theta + \sqrt{\Sigma_{\theta\theta}}\,z_1` (wrapped to
         :math:`[0, 2\pi)`) and, given it, :math:`\rho = \mu_\rho +
@@ -413,7 +414,10 @@ class _Sampler:
         """
         if location.size == 0:
             return np.empty(0), np.empty(0)
-        weights, means, covs = _flows_at(self.cliffmap, location)
+        if flows_only:
+            weights, means, covs = _flows_at(self.cliffmap, location)
+        else:
+            weights, means, covs = self.cliffmap.components_at(location)
         cumulative = np.cumsum(weights, axis=1)
         u = rng.random(location.size) * cumulative[:, -1]
         j = np.minimum((u[:, None] >= cumulative).sum(axis=1), weights.shape[1] - 1)
@@ -449,14 +453,21 @@ def _flows_at(
 
     A walker follows the flows: drawing a uniform heading one step in ten would
     be noise, not the map's knowledge (the ranking, :func:`_heading_log_density`,
-    keeps the whole density).
+    keeps the whole density).  A location whose components are all undirected
+    (a sparse location whose one flow the prior widened past σθ = 2π) keeps
+    its weights: any heading is as likely there.
     """
     weights, means, covs = cliffmap.components_at(location)
-    return flow_weights(weights, covs), means, covs
+    flows = flow_weights(weights, covs)
+    none = flows.sum(axis=1) <= 0
+    flows[none] = weights[none]
+    return flows, means, covs
 
 
 SPEEDS = ("history", "blend")
 """How :func:`rollout` sets the speed (its ``speed``)."""
+DRAWS = ("sample", "all", "mode")
+"""What :func:`rollout` draws from the map (its ``draw``)."""
 
 
 @renamed_keywords(step="time_step")
@@ -507,9 +518,13 @@ def rollout(
         ``"history"``: the start's speed throughout (CLiFF-LHMP);
         ``"blend"``: also the speed moves to the sampled one,
         :math:`\rho \leftarrow \lambda\rho_s + (1 - \lambda)\rho`.
-    draw : {"sample", "mode"}
-        ``"sample"``: (θ, ρ) drawn from the SWGMM (CLiFF-LHMP); ``"mode"``:
-        the mean of the component nearest the current heading,
+    draw : {"sample", "all", "mode"}
+        ``"sample"``: (θ, ρ) drawn from the SWGMM's flows (CLiFF-LHMP; the
+        undirected background components are left out, :func:`_flows_at`);
+        ``"all"``: drawn from every component, the background included (what
+        the published code does with a map file that holds it: it does not
+        tell the components apart); ``"mode"``: the mean of the component
+        nearest the current heading,
         :math:`\arg\max_j \pi_j \exp(-\beta\,\Delta\theta_j^2)` — every
         rollout of a track is then the same.
     outside : {"stop", "constant"}
@@ -527,8 +542,8 @@ def rollout(
         raise ValueError(f"outside must be 'constant' or 'stop', not {outside!r}")
     if speed not in SPEEDS:
         raise ValueError(f"speed must be 'history' or 'blend', not {speed!r}")
-    if draw not in ("sample", "mode"):
-        raise ValueError(f"draw must be 'sample' or 'mode', not {draw!r}")
+    if draw not in DRAWS:
+        raise ValueError(f"draw must be one of {', '.join(DRAWS)}, not {draw!r}")
     if n_samples < 1:
         raise ValueError(f"n_samples must be at least 1, not {n_samples}")
     r_s = float(radius if radius is not None else cell_size(cliffmap))
@@ -556,9 +571,9 @@ def rollout(
         if k == n_steps:
             break
         drawn = (
-            sampler.velocities(location[found], rng)
-            if draw == "sample"
-            else sampler.modes(location[found], heading[found], beta)
+            sampler.modes(location[found], heading[found], beta)
+            if draw == "mode"
+            else sampler.velocities(location[found], rng, flows_only=draw == "sample")
         )
         _blend(drawn, found, heading, rho, beta, speed)
         motion[active, k] = np.column_stack([location, heading, rho])[active]
