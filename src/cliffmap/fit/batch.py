@@ -26,12 +26,13 @@ Two methods (``params["method"]``):
     components fitted to a few people are widened towards everyone's spread,
     a busy location's are left as its data say.  EM runs on every k-th
     observation (about :data:`FIT_PER_TRACK` per track: a track's
-    neighbouring velocities are nearly equal).  Finally pairs of components
-    are merged while that lowers the BIC (:func:`_merge_down`), so that one
-    flow is not left split into near-copies (the paper's toy examples keep
-    their components), and the flows share the density with two undirected
-    background components, one moving and one standing, of total weight
-    ``background`` (:func:`background_components`).
+    neighbouring velocities are nearly equal), to the tolerance
+    :data:`START_TOL`.  Then pairs of components are merged while that lowers
+    the BIC (:func:`_merge_down`), so that one flow is not left split into
+    near-copies (the paper's toy examples keep their components), EM runs on
+    to ``tol`` at every location, and the flows share the density with two
+    undirected background components, one moving and one standing, of total
+    weight ``background`` (:func:`background_components`).
     Chosen by the log-likelihood of held-out people's velocities
     (``docs/estimator.md``).
 ``"paper"``
@@ -66,6 +67,7 @@ from cliffmap.swgmm import MAX_WINDING, UNDIRECTED, undirected
 __all__ = [
     "COARSE_TOL",
     "METHODS",
+    "START_TOL",
     "Fit",
     "background_components",
     "compile_merging",
@@ -78,6 +80,10 @@ METHODS = ("shrinkage", "paper")
 
 #: EM tolerance of the paper's merging rounds; the merged mixture is then refined to ``tol``.
 COARSE_TOL = 1e-3
+
+#: EM tolerance of the ``"shrinkage"`` fit before its BIC merging; the merged
+#: mixtures are then refined to ``tol`` (``docs/estimator.md``, § Speed).
+START_TOL = 1e-2
 
 #: Mean-shift window of the ``"shrinkage"`` method, as a fraction of Silverman's.
 WINDOW = 1.0 / 3.0
@@ -216,15 +222,14 @@ def fit_many(
         nu = _prior_strength(params["prior_strength"], n_eff) * thinned.counts / n_eff
         mix = _cores_and_tails(start)
         prior_cov = _prior_covariance(data, h, params["prior_scale"])
-        ll, n_iter = em(thinned, mix, every, params["tol"], nu, prior_cov)
+        em(thinned, mix, every, max(params["tol"], START_TOL), nu, prior_cov)
         # BIC = -2 log L + (6J - 1) log n: a merge lowers it when it costs under 3 log n nats;
         # merges are judged on at most MERGE_POINTS of them: a moment merge is not
         # refitted, so on a large sample its cost would block the merge of two
         # fragments of one Gaussian flow
         judged = _every_kth(thinned, -(-thinned.counts // MERGE_POINTS))
-        merged = _merge_down(judged, mix, 3.0 * np.log(judged.counts))
-        if merged.size:
-            ll[merged], n_iter[merged] = em(thinned, mix, merged, params["tol"], nu, prior_cov)
+        _merge_down(judged, mix, 3.0 * np.log(judged.counts))
+        ll, n_iter = em(thinned, mix, every, params["tol"], nu, prior_cov)
         mix = _with_background(data, mix, h, float(params["background"]))
     else:
         nu = np.zeros(n_loc)
