@@ -95,18 +95,6 @@ def atc_parts(data: Path, cache: Path):
         )
 
 
-def then_cv(path: Rollouts, cv: Rollouts) -> Rollouts:
-    """``path`` up to its last position, then on with constant velocity's steps (all CV if none)."""
-    xy = path.xy[:, 0].copy()
-    line = cv.xy[:, 0]
-    finite = np.isfinite(xy[..., 0])
-    from_end = np.argmax(finite[:, ::-1], axis=1)
-    last = np.where(finite.any(axis=1), finite.shape[1] - 1 - from_end, -1)
-    for i, m in enumerate(last):
-        xy[i, m + 1 :] = line[i, m + 1 :] if m < 0 else xy[i, m] + line[i, m + 1 :] - line[i, m]
-    return Rollouts(path.track_id, path.time, xy[:, None])
-
-
 def _scored(rollouts: Rollouts, scored: str, cv: Rollouts) -> Rollouts:
     """What a variant is scored on: every rollout, the most likely, the mean path (then CV)."""
     if scored == "most likely":
@@ -114,7 +102,7 @@ def _scored(rollouts: Rollouts, scored: str, cv: Rollouts) -> Rollouts:
     if scored == "mean":
         return rollouts.mean_path()
     if scored == "mean, then CV":
-        return then_cv(rollouts.mean_path(), cv)
+        return rollouts.mean_path().continued(cv)
     return rollouts
 
 

@@ -291,6 +291,37 @@ def markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+PAIRS = {
+    "constant velocity": ("-", "CLiFF-LHMP code, constant velocity",
+                          "constant velocity (published start)"),
+    "shipped": ("reference", "CLiFF-LHMP code", "published"),
+    "ours": ("ours", "CLiFF-LHMP code", "published"),
+}  # fmt: skip
+"""Parity rows: map shown, (map, the published code's row, ours set to the published behaviour)."""
+
+
+def parity_markdown(table: pd.DataFrame) -> str:
+    """Per data set, map and horizon: the published code's figures, ours, and their ratios."""
+    lines = [
+        "| data | map | horizon | CLiFF-LHMP code | ours, published behaviour | ratio ADE / FDE |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, part in table.groupby("data", sort=False):
+        for shown, (map_name, theirs, ours) in PAIRS.items():
+            rows = part[part["map"] == map_name].set_index(["variant", "horizon"])
+            if theirs not in rows.index.get_level_values(0):
+                continue
+            for h in sorted(rows.loc[theirs].index):
+                a, b = rows.loc[(theirs, h)], rows.loc[(ours, h)]
+                lines.append(
+                    f"| {name} | {shown} | {h:g} s "
+                    f"| {a['ADE']:.3f} / {a['FDE']:.3f} ({a['tracks']:.0f}) "
+                    f"| {b['ADE']:.3f} / {b['FDE']:.3f} ({b['tracks']:.0f}) "
+                    f"| {b['ADE'] / a['ADE']:.3f} / {b['FDE'] / a['FDE']:.3f} |"
+                )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     default = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -307,7 +338,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--only", choices=sorted(SETTINGS), action="append")
     parser.add_argument("--csv", type=Path, default=None)  # fmt: skip
+    parser.add_argument("--tables", type=Path, nargs="+", default=None,
+                        help="Print the tables of --csv files instead of running.")  # fmt: skip
     args = parser.parse_args(argv)
+    if args.tables:
+        files = [pd.read_csv(p, keep_default_na=False, na_values=[""]) for p in args.tables]
+        table = pd.concat(files, ignore_index=True)
+        print(parity_markdown(table), markdown(table), sep="\n")
+        return 0
     started = time.perf_counter()
     args.cache.mkdir(parents=True, exist_ok=True)
     names = args.only or list(SETTINGS)
@@ -315,7 +353,7 @@ def main(argv: list[str] | None = None) -> int:
                        for n in names], ignore_index=True)  # fmt: skip
     if args.csv:
         table.to_csv(args.csv, index=False)
-    print(markdown(table))
+    print(parity_markdown(table), markdown(table), sep="\n")
     print(f"\n{time.perf_counter() - started:.0f} s", file=sys.stderr)
     return 0
 

@@ -596,9 +596,13 @@ def test_a_location_with_no_directed_component_is_drawn_from_as_it_is():
     wide, flat = np.diag([1.2 * UNDIRECTED**2, 0.01]), np.diag([UNDIRECTED**2, 0.25])
     narrow = np.diag([0.01, 0.01])
     flow_map = CliffMap.from_components(
-        [0.0, 5.0], [0.0, 0.0], [[0.86, 0.14, 0.0], [0.5, 0.36, 0.14]],
+        [0.0, 5.0],
+        [0.0, 0.0],
+        [[0.86, 0.14, 0.0], [0.5, 0.36, 0.14]],
         [[[1.0, 1.0], [0.0, 1.0], [0.0, 0.0]], [[1.0, 1.0], [2.0, 1.0], [0.0, 1.0]]],
-        [[wide, flat, np.full((2, 2), np.nan)], [narrow, narrow, flat]], np.ones(2), np.ones(2),
+        [[wide, flat, np.full((2, 2), np.nan)], [narrow, narrow, flat]],
+        np.ones(2),
+        np.ones(2),
     )  # fmt: skip  the second location pads the first to three components
     theta, rho = _Sampler(flow_map, 0.5).velocities(
         np.zeros(2000, dtype=np.int64), np.random.default_rng(0)
@@ -608,3 +612,24 @@ def test_a_location_with_no_directed_component_is_drawn_from_as_it_is():
     assert np.histogram(theta, bins=4, range=(0, 2 * np.pi))[0].min() > 400
     paths = rollout(flow_map, start_state(0.0, speed=0.1), 2.0, radius=0.5, random_state=0)
     assert np.isfinite(paths.xy).all()
+
+
+def test_continued_goes_on_from_where_the_rollout_stopped_with_the_other_steps():
+    """A path stopped after step 1 goes on by the baseline's later steps; one never moved is it."""
+    from cliffmap.use.predict import Rollouts
+
+    times = np.array([[0.0, 1.0, 2.0, 3.0]] * 2)
+    path = np.array(
+        [
+            [[0, 0], [1, 1], [np.nan, np.nan], [np.nan, np.nan]],
+            [[5, 5], [np.nan, np.nan], [np.nan, np.nan], [np.nan, np.nan]],
+        ],
+        float,
+    )
+    path[1, 0] = np.nan  # never moved at all
+    line = np.array([[[0, 0], [1, 0], [2, 0], [3, 0]], [[5, 5], [5, 6], [5, 7], [5, 8]]], float)
+    out = Rollouts(np.array([1, 2]), times, path[:, None]).continued(
+        Rollouts(np.array([1, 2]), times, line[:, None])
+    )
+    np.testing.assert_allclose(out.xy[0, 0], [[0, 0], [1, 1], [2, 1], [3, 1]])
+    np.testing.assert_allclose(out.xy[1, 0], line[1])

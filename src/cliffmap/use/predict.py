@@ -288,6 +288,34 @@ class Rollouts:
         mean = np.where(count > 0, total / np.maximum(count, 1), np.nan)
         return Rollouts(self.track_id, self.time, mean[:, None])
 
+    def continued(self, by: Rollouts) -> Rollouts:
+        r"""Each track's first sample up to its last position, then on with ``by``'s steps.
+
+        Where the sample stopped (off the map) after step :math:`m`, step
+        :math:`k > m` is :math:`\hat x_m + (y_k - y_m)`, ``y`` the first sample
+        of ``by`` (constant velocity: :func:`constant_velocity`); a sample that
+        never moved is ``by`` throughout.  ``self.mean_path().continued(cv)``
+        predicts every track to the horizon (``docs/prediction.md``).
+
+        Parameters
+        ----------
+        by : Rollouts
+            Of the same tracks and times.
+
+        Returns
+        -------
+        Rollouts
+            One sample per track.
+        """
+        xy = self.xy[:, 0].copy()
+        line = by.xy[:, 0]
+        finite = np.isfinite(xy[..., 0])
+        from_end = np.argmax(finite[:, ::-1], axis=1)
+        last = np.where(finite.any(axis=1), finite.shape[1] - 1 - from_end, -1)
+        for i, m in enumerate(last):
+            xy[i, m + 1 :] = line[i, m + 1 :] if m < 0 else xy[i, m] + line[i, m + 1 :] - line[i, m]
+        return Rollouts(self.track_id, self.time, xy[:, None])
+
     def to_frame(self) -> pd.DataFrame:
         """A long table: ``track_id, sample, rank, step, time, x, y`` (steps ≥ 1, finite only).
 
