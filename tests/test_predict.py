@@ -467,6 +467,9 @@ def test_cli_predict_scores_against_the_truth_and_plots(truth_case):
     assert (rows[:, 2:] < 0.1).all()  # walkers in their own flow (σθ = 0.05 rad)
     assert (rows[:, 4] <= rows[:, 2]).all()
     assert (rows[:, 5] <= rows[:, 3]).all()
+    assert " ".join(lines[0][-6:]) == "mean path, then CV ADE FDE"
+    assert rows.shape[1] == 12
+    np.testing.assert_allclose(rows[:, 10:], rows[:, 8:10])  # no rollout left the map
     assert (tmp_path / "p.png").stat().st_size > 10_000
     out = pd.read_csv(tmp_path / "out.csv")
     assert list(out.columns) == ["track_id", "sample", "rank", "step", "time", "x", "y"]

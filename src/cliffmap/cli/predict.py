@@ -119,9 +119,10 @@ def predict(
     time-of-day map file with --window.  The seed (--seed) also seeds the
     rollouts.  Rank 1 in the output is each track's most likely rollout under
     the map (MoD-LHMP's ranking).  With --truth, the ADE and FDE of the
-    rollouts (mean and best of --samples, of the most likely one and of their
-    mean path) at a quarter, half, three quarters and all of the horizon go to
-    stdout.
+    rollouts (mean and best of --samples, of the most likely one, of their
+    mean path, and of the mean path continued at constant velocity where every
+    rollout stopped) at a quarter, half, three quarters and all of the horizon
+    go to stdout.
     """
     from cliffmap.fileutil import atomic_path
     from cliffmap.io.maps.dispatch import read_map
@@ -150,7 +151,11 @@ def predict(
         raise InputError(str(exc)) from None
     scores = None
     if truth_tracks is not None:  # scored before anything is written: a bad truth leaves nothing
-        scores = _scores(rollouts, observations, truth_tracks, horizon, time_step, str(truth))
+        cv = None
+        if predictor == "cliff":
+            cv = predict_tracks(cliffmap, observations, horizon, predictor="cv",
+                                history=history, time_step=time_step)  # fmt: skip
+        scores = _scores(rollouts, cv, observations, truth_tracks, horizon, time_step, str(truth))
     with atomic_path(out) as tmp:
         rollouts.to_frame().to_csv(tmp, index=False)
     if scores is not None:
@@ -176,27 +181,39 @@ def _truth_tracks(reading: Reading, truth: str) -> Any:
     return frame
 
 
-def _scores(rollouts: Any, observed: Any, truth: Any, horizon: float, step: float,
+def _scores(rollouts: Any, cv: Any, observed: Any, truth: Any, horizon: float, step: float,
             truth_file: str) -> Any:  # fmt: skip
-    """ADE/FDE per horizon (:func:`cliffmap.use.predict.against_truth`); InputError on the truth."""
+    """ADE/FDE per horizon (:func:`cliffmap.use.predict.against_truth`); InputError on the truth.
+
+    ``cv``: constant velocity from the same starts, which continues the mean
+    path where every rollout stopped (None for the cv predictor).
+    """
     from cliffmap.use.predict import against_truth, score_horizons
 
     try:
-        return against_truth(rollouts, observed, truth, score_horizons(horizon, step), step)
+        return against_truth(rollouts, observed, truth, score_horizons(horizon, step), step, cv)
     except ValueError as exc:
         raise InputError(str(exc), truth_file) from None
 
 
+_SINGLES = {"most likely": "most likely", "mean path": "mean path",
+            "mean path, then baseline": "mean path, then CV"}  # fmt: skip
+"""The single predictions of the --truth table: ``against_truth``'s name, the header's."""
+
+
 def _print_scores(table: Any, n_samples: int) -> None:
     """The --truth table to stdout, one row per horizon."""
+    singles = [name for name in _SINGLES if f"ADE ({name})" in table.columns]
     click.echo(
-        f"horizon [s]  tracks  ADE [m]  FDE [m]  best-of-{n_samples} ADE  FDE  most likely ADE  FDE"
-        "  mean path ADE  FDE"
+        f"horizon [s]  tracks  ADE [m]  FDE [m]  best-of-{n_samples} ADE  FDE"
+        + "".join(f"  {_SINGLES[name]} ADE  FDE" for name in singles)
     )
-    for row in table.itertuples(index=False):
-        values = (row.ADE, row.FDE, row.minADE, row.minFDE, *row[-4:])
+    columns = ["ADE", "FDE", "minADE", "minFDE"]
+    columns += [f"{m} ({name})" for name in singles for m in ("ADE", "FDE")]
+    for horizon, tracks, values in zip(table["horizon"], table["tracks"],
+                                       table[columns].to_numpy(), strict=True):  # fmt: skip
         cells = "  ".join(f"{v:7.3f}" for v in values)
-        click.echo(f"{row.horizon:11.1f}  {row.tracks:6d}  {cells}")
+        click.echo(f"{horizon:11.1f}  {tracks:6d}  {cells}")
 
 
 def _plot(cliffmap: Any, observed: Any, rollouts: Any, truth: Any, path: Any) -> None:

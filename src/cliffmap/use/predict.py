@@ -931,14 +931,17 @@ def against_truth(
     truth: pd.DataFrame,
     horizons: NDArray[np.float64],
     time_step: float,
+    baseline: Rollouts | None = None,
 ) -> pd.DataFrame:
     """ADE/FDE of rollouts predicted from the end of ``observed`` against ``truth``.
 
     Each predicted track is continued by the detections of the same
     ``track_id`` in ``truth`` after its last observed one (linear in time,
     :func:`truth_at`); :func:`displacement_errors` scores the samples, the
-    most likely rollout (:meth:`Rollouts.most_likely`) and the mean path
-    (:meth:`Rollouts.mean_path`).
+    most likely rollout (:meth:`Rollouts.most_likely`), the mean path
+    (:meth:`Rollouts.mean_path`) and, given a ``baseline``, the mean path
+    continued by it where every rollout stopped (:meth:`Rollouts.continued`:
+    a prediction of every track to the horizon).
 
     Parameters
     ----------
@@ -950,12 +953,16 @@ def against_truth(
     horizons : ndarray
         s, multiples of ``time_step``.
     time_step : float
+    baseline : Rollouts, optional
+        Of the same tracks and times, e.g. :func:`constant_velocity` from the
+        same start.
 
     Returns
     -------
     pandas.DataFrame
         :func:`displacement_errors` columns and ``ADE (most likely)``,
-        ``FDE (most likely)``, ``ADE (mean path)``, ``FDE (mean path)``.
+        ``FDE (most likely)``, ``ADE (mean path)``, ``FDE (mean path)`` (and
+        ``ADE (mean path, then baseline)``, ``FDE (...)``).
 
     Raises
     ------
@@ -971,6 +978,8 @@ def against_truth(
     true_xy = truth_at(later, last, predicted.time)
     table = displacement_errors(predicted, true_xy, horizons, time_step)
     singles = {"most likely": predicted.most_likely(), "mean path": predicted.mean_path()}
+    if baseline is not None:
+        singles["mean path, then baseline"] = singles["mean path"].continued(baseline)
     for name, single in singles.items():
         scored = displacement_errors(single, true_xy, horizons, time_step)
         table[f"ADE ({name})"], table[f"FDE ({name})"] = scored["ADE"], scored["FDE"]
