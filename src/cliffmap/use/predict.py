@@ -32,7 +32,10 @@ NaN after); ``outside="constant"`` keeps the heading instead.
 Each rollout's likelihood under the map ranks the rollouts of a track
 (:func:`rollout`, :meth:`Rollouts.rank`; MoD-LHMP, Zhu et al., RA-L 2025):
 rank 1 is the most likely trajectory.  :meth:`Rollouts.mean_path` is their
-mean position at each step.
+mean position at each step; ``mean_path().continued(constant_velocity(...))``
+goes on at constant velocity where every rollout stopped, the single
+prediction that held out by person is below constant velocity from 8 s on,
+on THÖR and ATC (``docs/prediction.md``).
 
 Parameters and their sources (the published code is
 ``github.com/test-bai-cpu/CLiFF-LHMP``, ``main.py`` and
@@ -67,16 +70,22 @@ one alone; ``docs/prediction.md`` has the figures):
    angles, where a standing-still THÖR sample's angle 0 pulls towards +x).
    Level, within ±3 %.
 3. **The sampling radius is a distance** (published: the *squared* distance
-   is compared with it, so 0.5 m acts as √0.5 = 0.71 m).  2–8 % better at
+   is compared with it, so 0.5 m acts as √0.5 = 0.71 m).  2–6 % better at
    4.8–8 s on THÖR (no change on ATC's 1 m).
 4. **Ties in q̄ go to the nearest location** (``choose="best"``; published:
    ``"first"``, the first in the file's order).  Level within ±2.5 %: better
    with our maps, slightly worse with the shipped THÖR1 and ATC maps; kept
    because a file's row order carries no information.
+5. **Only the flows are drawn** (``draw="sample"``; published: ``"all"``,
+   every row of the location, which on our maps includes the undirected
+   background components, a uniform heading one step in seven).  Better with
+   our maps at every horizon on THÖR and up to 20 s on ATC (12 s on THÖR3:
+   0.80 against 0.86 m), level at 50 s on ATC; no change with maps that have
+   no background.
 
 Kept as published because it measured better: the rollout ends where the map
 does (``outside="stop"``; ``"constant"``, the earlier default here, is worse
-by 0.15–0.7 m at 8 s on THÖR and far worse at 50 s on ATC).  The published
+by 0.15–0.4 m at 8 s on THÖR and 8 m at 50 s on ATC).  The published
 code draws (θ, ρ) jointly and uses θ only; so does the default here
 (``speed="history"``; ``"blend"`` also moves the speed to the drawn ρ).
 
