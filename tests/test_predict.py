@@ -555,8 +555,10 @@ def test_speed_blend_moves_to_the_maps_speed_and_mode_follows_the_nearest_compon
     np.testing.assert_allclose(np.arctan2(step[:, 1], step[:, 0]), expected, atol=1e-9)
 
 
-def test_rollouts_draw_headings_from_the_flows_not_the_background():
-    """A location of one flow (π 0.7) and the background (0.3): every draw is the flow's."""
+def test_rollouts_draw_headings_from_the_flows_not_the_background_unless_asked():
+    """One flow (π 0.7) and the background (0.3): every draw is the flow's; ``draw="all"``
+    (the published code's sampling) also draws the background, about 0.3 of 4000 draws,
+    spread over the circle."""
     from cliffmap.swgmm import UNDIRECTED
     from cliffmap.use.predict import _Sampler
 
@@ -564,24 +566,10 @@ def test_rollouts_draw_headings_from_the_flows_not_the_background():
         [0.0], [0.0], [[0.7, 0.3]], [[[1.0, 1.0], [0.0, 1.0]]],
         [[np.diag([0.05**2, 0.01]), np.diag([UNDIRECTED**2, 0.25])]], np.ones(1), np.ones(1),
     )  # fmt: skip
-    theta, _ = _Sampler(flow_map, 0.5).velocities(
-        np.zeros(2000, dtype=np.int64), np.random.default_rng(0)
-    )
+    sampler, where = _Sampler(flow_map, 0.5), np.zeros(4000, dtype=np.int64)
+    theta, _ = sampler.velocities(where, np.random.default_rng(0))
     assert np.abs(angle_difference(theta, 1.0)).max() < 5 * 0.05
-
-
-def test_draw_all_also_draws_the_background_as_the_published_code_would():
-    """``draw="all"``: of 4000 draws about 0.3 come from the background, spread over the circle."""
-    from cliffmap.swgmm import UNDIRECTED
-    from cliffmap.use.predict import _Sampler
-
-    flow_map = CliffMap.from_components(
-        [0.0], [0.0], [[0.7, 0.3]], [[[1.0, 1.0], [0.0, 1.0]]],
-        [[np.diag([0.05**2, 0.01]), np.diag([UNDIRECTED**2, 0.25])]], np.ones(1), np.ones(1),
-    )  # fmt: skip
-    theta, _ = _Sampler(flow_map, 0.5).velocities(
-        np.zeros(4000, dtype=np.int64), np.random.default_rng(0), flows_only=False
-    )
+    theta, _ = sampler.velocities(where, np.random.default_rng(0), flows_only=False)
     away = np.abs(angle_difference(theta, 1.0)) > 5 * 0.05
     # a uniform draw lands outside the arc of 0.5 rad about the flow with probability 1 - 0.5/2π
     assert away.mean() == pytest.approx(0.3 * (1 - 0.5 / (2 * np.pi)), abs=0.02)
