@@ -182,3 +182,16 @@ def test_no_code_runs_from_data():
         and not line.lstrip().startswith("#")
     ]
     assert offenders == []
+
+
+@pytest.mark.parametrize("ids", [np.arange(6), np.array(list("abcdef"), dtype=object)])
+def test_the_build_fingerprint_follows_every_track_id(ids):
+    from cliffmap.build.checkpoint import fingerprint
+
+    X, w = np.ones((6, 2)), np.ones(6)
+    key = fingerprint([X], [ids], [w], {"method": "shrinkage"}, 4)
+    assert fingerprint([X], [ids.copy()], [w], {"method": "shrinkage"}, 4) == key
+    other = ids.copy()
+    other[3] = ids[4]
+    assert fingerprint([X], [other], [w], {"method": "shrinkage"}, 4) != key
+    assert fingerprint([X], [None], [w], {"method": "shrinkage"}, 4) != key
