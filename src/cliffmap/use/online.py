@@ -15,8 +15,10 @@ the frame of :math:`\mu_j` (paper eqs. 9–11 are ratios of these sums).  The
 map's ``weight``, ``mean_*`` and ``covariance`` already hold :math:`\mu_j,
 \Sigma_j`, so the only stored statistic is :math:`N_j`, the variable
 ``component_mass`` (location, component).  A map without it (any map from
-:func:`cliffmap.build_map`) has :math:`N_j = \pi_j n_\text{moving}` exactly,
-the masses of its final EM.
+:func:`cliffmap.build_map`) is taken to have :math:`N_j = \pi_j
+n_\text{moving}`, the masses of its final EM on the location's own
+observations (a pooled build's neighbours, at half weight, are left out:
+:func:`component_mass`).
 
 Update with decay :math:`\lambda \in [0, 1]`.  The old statistics are scaled by
 :math:`\lambda` (the anchor :math:`A_j = \lambda N_j`, mean :math:`a_j`,
