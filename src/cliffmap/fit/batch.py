@@ -82,7 +82,7 @@ METHODS = ("shrinkage", "paper")
 COARSE_TOL = 1e-3
 
 #: EM tolerance of the ``"shrinkage"`` fit before its BIC merging; the merged
-#: mixtures are then refined to ``tol`` (``docs/estimator.md``, § Speed).
+#: mixtures are then refined to ``tol`` (``docs/estimator.md``, "Where it falls short").
 START_TOL = 1e-2
 
 #: Mean-shift window of the ``"shrinkage"`` method, as a fraction of Silverman's.
