@@ -316,14 +316,15 @@ class Rollouts:
         Rollouts
             One sample per track.
         """
-        xy = self.xy[:, 0].copy()
-        line = by.xy[:, 0]
+        xy, line = self.xy[:, 0], by.xy[:, 0]
         finite = np.isfinite(xy[..., 0])
         from_end = np.argmax(finite[:, ::-1], axis=1)
         last = np.where(finite.any(axis=1), finite.shape[1] - 1 - from_end, -1)
-        for i, m in enumerate(last):
-            xy[i, m + 1 :] = line[i, m + 1 :] if m < 0 else xy[i, m] + line[i, m + 1 :] - line[i, m]
-        return Rollouts(self.track_id, self.time, xy[:, None])
+        rows, at = np.arange(last.size), np.maximum(last, 0)
+        offset = np.where((last >= 0)[:, None], xy[rows, at] - line[rows, at], 0.0)
+        after = np.arange(finite.shape[1])[None, :] > last[:, None]
+        out = np.where(after[..., None], line + offset[:, None, :], xy)
+        return Rollouts(self.track_id, self.time, out[:, None])
 
     def to_frame(self) -> pd.DataFrame:
         """A long table: ``track_id, sample, rank, step, time, x, y`` (steps ≥ 1, finite only).
