@@ -42,12 +42,32 @@ __all__ = ["merge_segments"]
 _TWO_PI = 2.0 * math.pi
 _LOG_TWO_PI = math.log(_TWO_PI)
 
+#: Union terms below exp(-40) of an observation's peak are left out (as in EM's E-step).
+_NEGLIGIBLE = -40.0
+
 
 @njit()
 def _wrapped(d: float) -> float:
     """``d`` wrapped to ``[-π, π)``."""
     d += math.pi
     return d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
+
+
+@njit()
+def _coefficients(w: float, mu: NDArray, cov: NDArray, z: float, max_winding: int) -> tuple:
+    r"""``(norm, a, b, c, W)`` of one weighted component truncated to ρ ≥ 0.
+
+    Its log at a residual :math:`(u, v)` is ``norm - (a u² + 2 b u v + c v²) / 2``
+    (:math:`[[a, b], [b, c]] = \Sigma^{-1}`, ``norm`` :math:`= \log\pi -
+    \log 2\pi - \tfrac12\log|\Sigma| - \log\Phi(\mu_\rho/\sigma_\rho)`),
+    summed over the windings :math:`u = \delta + 2\pi k`, :math:`|k| \le W`.
+    """
+    det = cov[0, 0] * cov[1, 1] - cov[0, 1] * cov[0, 1]
+    sigma_rho = math.sqrt(cov[1, 1])
+    log_mass = math.log(0.5 * math.erfc(-mu[1] / (sigma_rho * math.sqrt(2.0))))
+    norm = math.log(w) - _LOG_TWO_PI - 0.5 * math.log(det) - log_mass
+    n_wind = winding_count(cov[0, 0], z, max_winding)
+    return norm, cov[1, 1] / det, -cov[0, 1] / det, cov[0, 0] / det, n_wind
 
 
 @njit(fastmath={"contract", "nsz", "arcp"})
@@ -61,16 +81,8 @@ def _log_terms(
     max_winding: int,
     out: NDArray,
 ) -> None:
-    r"""Log of one weighted, truncated component at each point:
-
-    ``out[i]`` = :math:`\log\pi + \log f(x_i) - \log\Phi(\mu_\rho/\sigma_\rho)`.
-    """
-    det = cov[0, 0] * cov[1, 1] - cov[0, 1] * cov[0, 1]
-    a, b, c = cov[1, 1] / det, -cov[0, 1] / det, cov[0, 0] / det
-    sigma_rho = math.sqrt(cov[1, 1])
-    log_mass = math.log(0.5 * math.erfc(-mu[1] / (sigma_rho * math.sqrt(2.0))))
-    norm = math.log(w) - _LOG_TWO_PI - 0.5 * math.log(det) - log_mass
-    n_wind = winding_count(cov[0, 0], z, max_winding)
+    r"""Log of one weighted, truncated component at each point (:func:`_coefficients`)."""
+    norm, a, b, c, n_wind = _coefficients(w, mu, cov, z, max_winding)
     for i in range(theta.size):
         d = _wrapped(theta[i] - mu[0])
         v = rho[i] - mu[1]
@@ -83,6 +95,37 @@ def _log_terms(
             u = d + _TWO_PI * k
             total += math.exp(-0.5 * (a * u * u + 2.0 * b * u * v + c * v * v) - peak)
         out[i] = norm + peak + math.log(total)
+
+
+@njit(fastmath={"contract", "nsz", "arcp"})
+def _scaled_terms(
+    theta: NDArray,
+    rho: NDArray,
+    w: float,
+    mu: NDArray,
+    cov: NDArray,
+    z: float,
+    max_winding: int,
+    peak: NDArray,
+    out: NDArray,
+) -> None:
+    r"""One weighted, truncated component at each point over the point's ``peak``.
+
+    ``out[i]`` = :math:`\exp(\log(\pi f(x_i)/\Phi) - \mathrm{peak}_i)`
+    (:func:`_coefficients`), without the log of :func:`_log_terms`; windings
+    more than :data:`_NEGLIGIBLE` below the peak are left out.
+    """
+    norm, a, b, c, n_wind = _coefficients(w, mu, cov, z, max_winding)
+    for i in range(theta.size):
+        d = _wrapped(theta[i] - mu[0])
+        v = rho[i] - mu[1]
+        total = 0.0
+        for k in range(-n_wind, n_wind + 1):
+            u = d + _TWO_PI * k
+            x = norm - 0.5 * (a * u * u + 2.0 * b * u * v + c * v * v) - peak[i]
+            if x > _NEGLIGIBLE:
+                total += math.exp(x)
+        out[i] = total
 
 
 @njit()
@@ -170,13 +213,12 @@ def _merge_one(
     current /= total_weight
     # the unions of the last round's candidates, still valid where neither member merged
     cached = np.full((candidates, 2), -1, dtype=np.int64)
-    cached_log = np.empty((candidates, n))
+    cached_terms = np.empty((candidates, n))
     fresh = np.full((candidates, 2), -1, dtype=np.int64)
-    fresh_log = np.empty((candidates, n))
-    best_log = np.empty(n)
+    fresh_terms = np.empty((candidates, n))
     merged = False
     while size > 1:
-        best, best_a, best_b = -np.inf, -1, -1
+        best, best_a, best_b, best_rank = -np.inf, -1, -1, -1
         best_w, best_mu, best_cov = 0.0, np.empty(2), np.empty((2, 2))
         for c in range(candidates):
             fresh[c, 0], fresh[c, 1] = -1, -1
@@ -184,29 +226,27 @@ def _merge_one(
             a, b = pair[0], pair[1]
             uw, umu, ucov = _union(w, mu, cov, a, b)
             fresh[rank, 0], fresh[rank, 1] = a, b
-            union_log = fresh_log[rank]
+            union = fresh_terms[rank]
             hit = -1
             for c in range(candidates):
                 if cached[c, 0] == a and cached[c, 1] == b:
                     hit = c
             if hit >= 0:
                 for i in range(n):
-                    union_log[i] = cached_log[hit, i]
+                    union[i] = cached_terms[hit, i]
             else:
-                _log_terms(theta, rho, uw, umu, ucov, z, max_winding, union_log)
+                _scaled_terms(theta, rho, uw, umu, ucov, z, max_winding, peak, union)
             ll = 0.0
             for i in range(n):
-                point = math.exp(union_log[i] - peak[i])
+                point = union[i]
                 for j in range(size):
                     if j != a and j != b:
                         point += scaled[i, j]
                 ll += sw[i] * (peak[i] + math.log(point))
             ll /= total_weight
             if ll > best:
-                best, best_a, best_b = ll, a, b
+                best, best_a, best_b, best_rank = ll, a, b, rank
                 best_w, best_mu, best_cov = uw, umu, ucov
-                for i in range(n):
-                    best_log[i] = union_log[i]
         if not n * (current - best) < threshold:
             break
         last = size - 1
@@ -221,7 +261,7 @@ def _merge_one(
                 cov[best_b, r, q] = cov[last, r, q]
                 cov[last, r, q] = 1.0 if r == q else 0.0
         for i in range(n):
-            scaled[i, best_a] = math.exp(best_log[i] - peak[i])
+            scaled[i, best_a] = fresh_terms[best_rank, i]
             scaled[i, best_b] = scaled[i, last]
         size -= 1
         current = best
@@ -236,7 +276,7 @@ def _merge_one(
             p, q = (best_b if p == last else p), (best_b if q == last else q)
             cached[c, 0], cached[c, 1] = min(p, q), max(p, q)
             for i in range(n):
-                cached_log[c, i] = fresh_log[c, i]
+                cached_terms[c, i] = fresh_terms[c, i]
     return size, merged
 
 
