@@ -19,8 +19,10 @@ location's threshold (``n`` observations).  Each round costs the density of
 the unions not already evaluated in the round before (those whose members
 did not change are kept), :math:`O(n)` each, plus the sum of the other
 components', which are evaluated once and kept (scaled by each observation's
-largest term so that none underflows): the NumPy version
-(``tests/oracles.py``) re-evaluates the whole mixture for every candidate.
+largest winding term so that none underflows, and terms more than
+:math:`e^{-40}` below it left out): the NumPy version (``tests/oracles.py``)
+re-evaluates the whole mixture for every candidate.  A union's terms are
+computed on that scale directly, one ``exp`` per winding and no ``log``.
 
 Written by hand because no library merges semi-wrapped components: the
 merge rule is this package's (``docs/estimator.md``).
@@ -71,7 +73,7 @@ def _coefficients(w: float, mu: NDArray, cov: NDArray, z: float, max_winding: in
 
 
 @njit(fastmath={"contract", "nsz", "arcp"})
-def _log_terms(
+def _peak_terms(
     theta: NDArray,
     rho: NDArray,
     w: float,
@@ -79,22 +81,16 @@ def _log_terms(
     cov: NDArray,
     z: float,
     max_winding: int,
-    out: NDArray,
+    peak: NDArray,
 ) -> None:
-    r"""Log of one weighted, truncated component at each point (:func:`_coefficients`)."""
+    """``peak[i]`` raised to the log of one weighted, truncated component's largest winding term."""
     norm, a, b, c, n_wind = _coefficients(w, mu, cov, z, max_winding)
     for i in range(theta.size):
         d = _wrapped(theta[i] - mu[0])
         v = rho[i] - mu[1]
-        peak = -np.inf
         for k in range(-n_wind, n_wind + 1):
             u = d + _TWO_PI * k
-            peak = max(peak, -0.5 * (a * u * u + 2.0 * b * u * v + c * v * v))
-        total = 0.0
-        for k in range(-n_wind, n_wind + 1):
-            u = d + _TWO_PI * k
-            total += math.exp(-0.5 * (a * u * u + 2.0 * b * u * v + c * v * v) - peak)
-        out[i] = norm + peak + math.log(total)
+            peak[i] = max(peak[i], norm - 0.5 * (a * u * u + 2.0 * b * u * v + c * v * v))
 
 
 @njit(fastmath={"contract", "nsz", "arcp"})
@@ -192,18 +188,16 @@ def _merge_one(
     total_weight = 0.0
     for i in range(n):
         total_weight += sw[i]
-    logs = np.empty((w.size, n))
-    for j in range(size):
-        _log_terms(theta, rho, w[j], mu[j], cov[j], z, max_winding, logs[j])
     # each observation's terms scaled by its largest, kept between rounds
     peak = np.full(n, -np.inf)
     for j in range(size):
-        for i in range(n):
-            peak[i] = max(peak[i], logs[j, i])
+        _peak_terms(theta, rho, w[j], mu[j], cov[j], z, max_winding, peak)
     scaled = np.empty((n, w.size))  # observation-major: the sums over components are contiguous
+    terms = np.empty(n)
     for j in range(size):
+        _scaled_terms(theta, rho, w[j], mu[j], cov[j], z, max_winding, peak, terms)
         for i in range(n):
-            scaled[i, j] = math.exp(logs[j, i] - peak[i])
+            scaled[i, j] = terms[i]
     current = 0.0
     for i in range(n):
         point = 0.0
