@@ -112,8 +112,6 @@ MERGE_POINTS = 2000
 #: Largest correlation of a starting component (:func:`initial_parameters_many`).
 MAX_CORRELATION = 0.99
 
-#: The arrays of a :class:`~cliffmap.fit.em.Mixtures`, in its constructor's order.
-_FIELDS = ("weights", "means", "covariances", "size")
 
 #: Mean-shift modes closer than this many windows are one (both methods).
 MERGE_RADIUS = 1.0
@@ -550,14 +548,8 @@ def _merge_down(data: Segments, mix: Mixtures, threshold: NDArray[np.float64]) -
     """
     with numba.parallel_chunksize(1):
         merged = merge_segments(
-            data.theta,
-            data.rho,
-            data.weight,
-            data.starts,
-            mix.weights,
-            mix.means,
-            mix.covariances,
-            mix.size,
+            data.arrays(),
+            mix.arrays(),
             np.ascontiguousarray(threshold, dtype=float),
             MERGE_CANDIDATES,
             WINDING_Z,

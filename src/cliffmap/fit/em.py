@@ -87,6 +87,11 @@ class Mixtures:
             np.zeros(n_locations, dtype=np.int64),
         )
 
+    def arrays(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """``(weights, means, covariances, size)`` themselves, as the compiled kernels take them
+        (:func:`~cliffmap.fit.em_kernel.segment_at`)."""
+        return self.weights, self.means, self.covariances, self.size
+
     def set(self, i: int, weights: NDArray, means: NDArray, covariances: NDArray) -> None:
         """Replace location ``i``'s mixture."""
         j = len(weights)
@@ -238,22 +243,18 @@ def expectation_maximisation_many(
     mass[...] = 0.0
     with numba.parallel_chunksize(1):
         ll, n_iter = em_segments(
-            part.theta,
-            part.rho,
-            part.weight,
-            part.starts,
-            w,
-            mu,
-            cov,
-            size,
+            part.arrays(),
+            (w, mu, cov, size),
             max_iter,
             tol,
             reg_covar,
             min_weight,
             min_count,
-            np.zeros(n_loc) if prior_dof is None else np.ascontiguousarray(prior_dof, dtype=float),
-            np.zeros((n_loc, 2, 2)) if prior_cov is None else np.ascontiguousarray(prior_cov),
-            *anchors,
+            (
+                np.zeros(n_loc) if prior_dof is None else np.ascontiguousarray(prior_dof, float),
+                np.zeros((n_loc, 2, 2)) if prior_cov is None else np.ascontiguousarray(prior_cov),
+            ),
+            anchors,
             float(-ndtri(0.5 * tol_wind)),
             MAX_WINDING,
             mass,

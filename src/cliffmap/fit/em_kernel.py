@@ -64,7 +64,7 @@ from numpy.typing import NDArray
 
 from cliffmap.fit._jit import njit
 
-__all__ = ["em_segments", "winding_count"]
+__all__ = ["em_segments", "segment_at", "winding_count"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -84,12 +84,7 @@ def winding_count(variance: float, z: float, max_winding: int) -> int:
 
 @njit(fastmath={"contract", "nsz", "arcp"})
 def _em_one(
-    theta: NDArray,
-    rho: NDArray,
-    sw: NDArray,
-    w: NDArray,
-    mu: NDArray,
-    cov: NDArray,
+    location: tuple,
     size: int,
     max_iter: int,
     tol: float,
@@ -106,7 +101,9 @@ def _em_one(
     mass: NDArray,
     history: NDArray,
 ) -> tuple[float, int, int]:
-    r"""EM at one location, in place on ``w, mu, cov`` and the anchors (live components first).
+    r"""EM at one location, in place on its mixture and the anchors (live components first).
+
+    ``location`` is its ``(θ, ρ, weight, π, μ, Σ)`` (:func:`segment_at`).
 
     One pass over the observations per iteration: the E-step's terms of an
     observation are turned into responsibilities at once and added to the
@@ -120,6 +117,7 @@ def _em_one(
     mass before any), ``history`` the objective at each E-step, as far as
     it is long.
     """
+    theta, rho, sw, w, mu, cov = location
     n = theta.size
     n_comp = w.shape[0]
     batch = 0.0
@@ -288,53 +286,55 @@ def _em_one(
     return ll, size, iteration
 
 
+@njit()
+def segment_at(data: tuple, mixtures: tuple, loc: int) -> tuple:
+    """Location ``loc``'s observations ``(θ, ρ, weight)`` and padded mixture ``(π, μ, Σ)`` (views).
+
+    ``data`` is ``(theta, rho, sw, starts)``: every location's observations,
+    location ``l``'s at ``starts[l]:starts[l+1]``; ``mixtures`` is ``(weights,
+    means, covariances, size)`` of shapes (L, J), (L, J, 2), (L, J, 2, 2), (L,).
+    """
+    theta, rho, sw, starts = data
+    s, e = starts[loc], starts[loc + 1]
+    return theta[s:e], rho[s:e], sw[s:e], mixtures[0][loc], mixtures[1][loc], mixtures[2][loc]
+
+
 @njit(parallel=True)
 def em_segments(
-    theta: NDArray,
-    rho: NDArray,
-    sw: NDArray,
-    starts: NDArray,
-    weights: NDArray,
-    means: NDArray,
-    covariances: NDArray,
-    size: NDArray,
+    data: tuple,
+    mixtures: tuple,
     max_iter: int,
     tol: float,
     reg_covar: float,
     min_weight: float,
     min_count: float,
-    prior_dof: NDArray,
-    prior_cov: NDArray,
-    anchor_mass: NDArray,
-    anchor_mean: NDArray,
-    anchor_scatter: NDArray,
+    prior: tuple,
+    anchors: tuple,
     z: float,
     max_winding: int,
     mass: NDArray,
     history: NDArray,
 ) -> tuple[NDArray, NDArray]:
-    """EM at every segment ``starts[l]:starts[l+1]``, in place on the padded mixtures.
+    """:func:`_em_one` at every location, in place on the padded ``mixtures`` (:func:`segment_at`).
 
-    Returns the objective per unit of sample weight of each location at its
-    fitted parameters (without anchors, the mean log-likelihood) and the
-    number of EM iterations (M-steps) it ran; ``size`` is updated to the
+    ``prior`` is ``(prior_dof, prior_cov)``, ``anchors`` ``(anchor_mass,
+    anchor_mean, anchor_scatter)``, each per location.  Returns the objective
+    per unit of sample weight of each location at its fitted parameters
+    (without anchors, the mean log-likelihood) and the number of EM
+    iterations (M-steps) it ran; the mixtures' ``size`` is updated to the
     surviving components, the anchors are compacted with them, ``mass``
     (L, J) receives their masses :math:`N_j` and ``history`` (L, H) the
     objective :math:`F` itself at the first H E-steps.  With ``max_iter=0``
     nothing is fitted: the objective under the given mixtures is returned.
     """
-    n_loc = starts.size - 1
-    ll = np.empty(n_loc)
-    n_iter = np.empty(n_loc, dtype=np.int64)
-    for loc in numba.prange(n_loc):
-        s, e = starts[loc], starts[loc + 1]
+    prior_dof, prior_cov = prior
+    anchor_mass, anchor_mean, anchor_scatter = anchors
+    size = mixtures[3]
+    ll = np.empty(size.size)
+    n_iter = np.empty(size.size, dtype=np.int64)
+    for loc in numba.prange(size.size):
         ll[loc], size[loc], n_iter[loc] = _em_one(
-            theta[s:e],
-            rho[s:e],
-            sw[s:e],
-            weights[loc],
-            means[loc],
-            covariances[loc],
+            segment_at(data, mixtures, loc),
             size[loc],
             max_iter,
             tol,

@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cliffmap.fit._jit import njit
-from cliffmap.fit.em_kernel import winding_count
+from cliffmap.fit.em_kernel import segment_at, winding_count
 
 __all__ = ["merge_segments"]
 
@@ -56,10 +56,10 @@ def _wrapped(d: float) -> float:
 
 
 @njit()
-def _coefficients(w: float, mu: NDArray, cov: NDArray, z: float, max_winding: int) -> tuple:
-    r"""``(norm, a, b, c, W)`` of one weighted component truncated to ρ ≥ 0.
+def _component(w: float, mu: NDArray, cov: NDArray, z: float, max_winding: int) -> tuple:
+    r"""``(μθ, μρ, norm, a, b, c, W)`` of one weighted component truncated to ρ ≥ 0.
 
-    Its log at a residual :math:`(u, v)` is ``norm - (a u² + 2 b u v + c v²) / 2``
+    Its log at a residual :math:`(u, v)` from the mean is ``norm - (a u² + 2 b u v + c v²) / 2``
     (:math:`[[a, b], [b, c]] = \Sigma^{-1}`, ``norm`` :math:`= \log\pi -
     \log 2\pi - \tfrac12\log|\Sigma| - \log\Phi(\mu_\rho/\sigma_\rho)`),
     summed over the windings :math:`u = \delta + 2\pi k`, :math:`|k| \le W`.
@@ -69,25 +69,16 @@ def _coefficients(w: float, mu: NDArray, cov: NDArray, z: float, max_winding: in
     log_mass = math.log(0.5 * math.erfc(-mu[1] / (sigma_rho * math.sqrt(2.0))))
     norm = math.log(w) - _LOG_TWO_PI - 0.5 * math.log(det) - log_mass
     n_wind = winding_count(cov[0, 0], z, max_winding)
-    return norm, cov[1, 1] / det, -cov[0, 1] / det, cov[0, 0] / det, n_wind
+    return mu[0], mu[1], norm, cov[1, 1] / det, -cov[0, 1] / det, cov[0, 0] / det, n_wind
 
 
 @njit(fastmath={"contract", "nsz", "arcp"})
-def _peak_terms(
-    theta: NDArray,
-    rho: NDArray,
-    w: float,
-    mu: NDArray,
-    cov: NDArray,
-    z: float,
-    max_winding: int,
-    peak: NDArray,
-) -> None:
-    """``peak[i]`` raised to the log of one weighted, truncated component's largest winding term."""
-    norm, a, b, c, n_wind = _coefficients(w, mu, cov, z, max_winding)
+def _peak_terms(theta: NDArray, rho: NDArray, component: tuple, peak: NDArray) -> None:
+    """``peak[i]`` raised to the log of a :func:`_component`'s largest winding term at point i."""
+    mu_theta, mu_rho, norm, a, b, c, n_wind = component
     for i in range(theta.size):
-        d = _wrapped(theta[i] - mu[0])
-        v = rho[i] - mu[1]
+        d = _wrapped(theta[i] - mu_theta)
+        v = rho[i] - mu_rho
         for k in range(-n_wind, n_wind + 1):
             u = d + _TWO_PI * k
             peak[i] = max(peak[i], norm - 0.5 * (a * u * u + 2.0 * b * u * v + c * v * v))
@@ -95,26 +86,18 @@ def _peak_terms(
 
 @njit(fastmath={"contract", "nsz", "arcp"})
 def _scaled_terms(
-    theta: NDArray,
-    rho: NDArray,
-    w: float,
-    mu: NDArray,
-    cov: NDArray,
-    z: float,
-    max_winding: int,
-    peak: NDArray,
-    out: NDArray,
+    theta: NDArray, rho: NDArray, component: tuple, peak: NDArray, out: NDArray
 ) -> None:
-    r"""One weighted, truncated component at each point over the point's ``peak``.
+    r"""A :func:`_component` at each point over the point's ``peak``.
 
-    ``out[i]`` = :math:`\exp(\log(\pi f(x_i)/\Phi) - \mathrm{peak}_i)`
-    (:func:`_coefficients`), without the log of :func:`_log_terms`; windings
-    more than :data:`_NEGLIGIBLE` below the peak are left out.
+    ``out[i]`` = :math:`\exp(\log(\pi f(x_i)/\Phi) - \mathrm{peak}_i)`, one
+    ``exp`` per winding and no ``log``; windings more than :data:`_NEGLIGIBLE`
+    below the peak are left out.
     """
-    norm, a, b, c, n_wind = _coefficients(w, mu, cov, z, max_winding)
+    mu_theta, mu_rho, norm, a, b, c, n_wind = component
     for i in range(theta.size):
-        d = _wrapped(theta[i] - mu[0])
-        v = rho[i] - mu[1]
+        d = _wrapped(theta[i] - mu_theta)
+        v = rho[i] - mu_rho
         total = 0.0
         for k in range(-n_wind, n_wind + 1):
             u = d + _TWO_PI * k
@@ -171,19 +154,18 @@ def _closest_pairs(mu: NDArray, cov: NDArray, size: int, count: int) -> NDArray:
 
 @njit(fastmath={"contract", "nsz", "arcp"})
 def _merge_one(
-    theta: NDArray,
-    rho: NDArray,
-    sw: NDArray,
-    w: NDArray,
-    mu: NDArray,
-    cov: NDArray,
+    location: tuple,
     size: int,
     threshold: float,
     candidates: int,
     z: float,
     max_winding: int,
 ) -> tuple[int, bool]:
-    """Merge one location's components in place while a merge is cheap; (new size, merged?)."""
+    """Merge one location's components in place while a merge is cheap; (new size, merged?).
+
+    ``location`` is its ``(θ, ρ, weight, π, μ, Σ)`` (:func:`~cliffmap.fit.em_kernel.segment_at`).
+    """
+    theta, rho, sw, w, mu, cov = location
     n = theta.size
     total_weight = 0.0
     for i in range(n):
@@ -191,11 +173,11 @@ def _merge_one(
     # each observation's terms scaled by its largest, kept between rounds
     peak = np.full(n, -np.inf)
     for j in range(size):
-        _peak_terms(theta, rho, w[j], mu[j], cov[j], z, max_winding, peak)
+        _peak_terms(theta, rho, _component(w[j], mu[j], cov[j], z, max_winding), peak)
     scaled = np.empty((n, w.size))  # observation-major: the sums over components are contiguous
     terms = np.empty(n)
     for j in range(size):
-        _scaled_terms(theta, rho, w[j], mu[j], cov[j], z, max_winding, peak, terms)
+        _scaled_terms(theta, rho, _component(w[j], mu[j], cov[j], z, max_winding), peak, terms)
         for i in range(n):
             scaled[i, j] = terms[i]
     current = 0.0
@@ -229,7 +211,7 @@ def _merge_one(
                 for i in range(n):
                     union[i] = cached_terms[hit, i]
             else:
-                _scaled_terms(theta, rho, uw, umu, ucov, z, max_winding, peak, union)
+                _scaled_terms(theta, rho, _component(uw, umu, ucov, z, max_winding), peak, union)
             ll = 0.0
             for i in range(n):
                 point = union[i]
@@ -276,35 +258,16 @@ def _merge_one(
 
 @njit(parallel=True)
 def merge_segments(
-    theta: NDArray,
-    rho: NDArray,
-    sw: NDArray,
-    starts: NDArray,
-    weights: NDArray,
-    means: NDArray,
-    covariances: NDArray,
-    size: NDArray,
-    threshold: NDArray,
-    candidates: int,
-    z: float,
-    max_winding: int,
+    data: tuple, mixtures: tuple, threshold: NDArray, candidates: int, z: float, max_winding: int
 ) -> NDArray:
-    """:func:`_merge_one` at every segment ``starts[l]:starts[l+1]``, in place; which merged."""
-    n_loc = starts.size - 1
-    merged = np.zeros(n_loc, dtype=np.bool_)
-    for loc in numba.prange(n_loc):
-        s, e = starts[loc], starts[loc + 1]
+    """:func:`_merge_one` at every location, in place; which merged.
+
+    ``data`` and ``mixtures`` are as :func:`~cliffmap.fit.em_kernel.segment_at` takes them.
+    """
+    size = mixtures[3]
+    merged = np.zeros(size.size, dtype=np.bool_)
+    for loc in numba.prange(size.size):
         size[loc], merged[loc] = _merge_one(
-            theta[s:e],
-            rho[s:e],
-            sw[s:e],
-            weights[loc],
-            means[loc],
-            covariances[loc],
-            size[loc],
-            threshold[loc],
-            candidates,
-            z,
-            max_winding,
+            segment_at(data, mixtures, loc), size[loc], threshold[loc], candidates, z, max_winding
         )
     return merged

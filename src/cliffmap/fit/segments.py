@@ -43,6 +43,11 @@ class Segments:
         starts = np.concatenate([[0], np.cumsum(counts)])
         return cls(np.concatenate(theta), np.concatenate(rho), np.concatenate(weight), starts)
 
+    def arrays(self) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """``(theta, rho, weight, starts)``, as the compiled kernels take them
+        (:func:`~cliffmap.fit.em_kernel.segment_at`)."""
+        return self.theta, self.rho, self.weight, self.starts
+
     @property
     def counts(self) -> NDArray[np.int64]:
         return np.diff(self.starts)

@@ -42,24 +42,17 @@ METADATA = "cliffmap-observations.json"
 STORE_FORMAT = "cliffmap-observations-1"
 CELLS = "cells"
 
-_NUMBER = (int, float)
-_KEYS: dict[str, tuple[type | tuple[type, ...], str]] = {
-    "rows": (int, "an integer"),
-    "sensor": (str, "a string"),
-    "period": (_NUMBER, "a number"),
-    "dequantized": (bool, "true or false"),
-    "source": (str, "a string"),
-    "input_format": (str, "a string"),
-    "extent": (list, "a list of 4 numbers"),
-    "span": (list, "a list of 2 numbers"),
-    "shifts": (list, "a list"),
-    "id_columns": (list, "a list"),
-    "cell": (_NUMBER, "a number"),
-    "cells": (list, "a list"),
-    "sessions": (list, "a list"),
-}
-"""The metadata a store must have: each key's type, and what it is in words."""
+_KINDS: tuple[tuple[str, type | tuple[type, ...], tuple[str, ...]], ...] = (
+    ("an integer", int, ("rows",)),
+    ("a number", (int, float), ("period", "cell")),
+    ("a string", str, ("sensor", "source", "input_format")),
+    ("true or false", bool, ("dequantized",)),
+    ("a list", list, ("extent", "span", "shifts", "id_columns", "cells", "sessions")),
+)
+"""The metadata a store must have: what each kind is in words, its type, the keys of that kind."""
+
 _LENGTHS = {"extent": 4, "span": 2}
+"""The lists of numbers of a fixed length."""
 
 
 def is_store(path: str | Path) -> bool:
@@ -109,11 +102,14 @@ class ObservationStore:
         if not isinstance(metadata, dict) or metadata.get("format") != STORE_FORMAT:
             found = metadata.get("format") if isinstance(metadata, dict) else None
             raise InputError(f"unknown store format {found!r}", path)
-        for key, (kind, what) in _KEYS.items():
-            if not isinstance(metadata.get(key), kind) or (
-                key in _LENGTHS and len(metadata[key]) != _LENGTHS[key]
-            ):
-                raise InputError(f"{METADATA}: key {key!r} missing or not {what}", path)
+        for what, kind, keys in _KINDS:
+            for key in keys:
+                length = _LENGTHS.get(key)
+                if not isinstance(metadata.get(key), kind) or (
+                    length is not None and len(metadata[key]) != length
+                ):
+                    what = what if length is None else f"a list of {length} numbers"
+                    raise InputError(f"{METADATA}: key {key!r} missing or not {what}", path)
         return cls(path.resolve(), metadata)
 
     @property
