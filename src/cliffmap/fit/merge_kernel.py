@@ -22,7 +22,11 @@ components', which are evaluated once and kept (scaled by each observation's
 largest winding term so that none underflows, and terms more than
 :math:`e^{-40}` below it left out): the NumPy version (``tests/oracles.py``)
 re-evaluates the whole mixture for every candidate.  A union's terms are
-computed on that scale directly, one ``exp`` per winding and no ``log``.
+computed on that scale directly, one ``exp`` per winding and no ``log``, and
+a candidate rescores only the observations where the pair or its union holds
+more than 1e-17 of the density: there the new density is the kept one less
+the pair's terms plus the union's (summed anew where that leaves under 1e-6
+of it, so that rounding does not decide).
 
 Written by hand because no library merges semi-wrapped components: the
 merge rule is this package's (``docs/estimator.md``).
@@ -46,6 +50,15 @@ _LOG_TWO_PI = math.log(_TWO_PI)
 
 #: Union terms below exp(-40) of an observation's peak are left out (as in EM's E-step).
 _NEGLIGIBLE = -40.0
+
+#: A candidate changes an observation's density by less than this fraction of
+#: it: the observation is not rescored (its log would not move in double precision).
+_UNTOUCHED = 1e-17
+
+#: A candidate's density at an observation, found by taking the pair's terms
+#: from the kept density, is summed anew when below this fraction of it (the
+#: subtraction's rounding error would then matter).
+_CANCELLED = 1e-6
 
 
 @njit()
@@ -105,6 +118,22 @@ def _scaled_terms(
             if x > _NEGLIGIBLE:
                 total += math.exp(x)
         out[i] = total
+
+
+@njit()
+def _mixture_density(
+    scaled: NDArray, size: int, sw: NDArray, peak: NDArray, density: NDArray, log_density: NDArray
+) -> float:
+    """Each observation's summed ``scaled`` terms into ``density`` (and log); Σ w log-density."""
+    total = 0.0
+    for i in range(sw.size):
+        point = 0.0
+        for j in range(size):
+            point += scaled[i, j]
+        density[i] = point
+        log_density[i] = math.log(point)
+        total += sw[i] * (peak[i] + log_density[i])
+    return total
 
 
 @njit()
@@ -180,13 +209,9 @@ def _merge_one(
         _scaled_terms(theta, rho, _component(w[j], mu[j], cov[j], z, max_winding), peak, terms)
         for i in range(n):
             scaled[i, j] = terms[i]
-    current = 0.0
-    for i in range(n):
-        point = 0.0
-        for j in range(size):
-            point += scaled[i, j]
-        current += sw[i] * (peak[i] + math.log(point))
-    current /= total_weight
+    # each observation's scaled density and its log
+    density, log_density = np.empty(n), np.empty(n)
+    current = _mixture_density(scaled, size, sw, peak, density, log_density) / total_weight
     # the unions of the last round's candidates, still valid where neither member merged
     cached = np.full((candidates, 2), -1, dtype=np.int64)
     cached_terms = np.empty((candidates, n))
@@ -212,14 +237,20 @@ def _merge_one(
                     union[i] = cached_terms[hit, i]
             else:
                 _scaled_terms(theta, rho, _component(uw, umu, ucov, z, max_winding), peak, union)
-            ll = 0.0
+            # only observations the pair or its union reaches change their density
+            change = 0.0
             for i in range(n):
-                point = union[i]
-                for j in range(size):
-                    if j != a and j != b:
-                        point += scaled[i, j]
-                ll += sw[i] * (peak[i] + math.log(point))
-            ll /= total_weight
+                pair = scaled[i, a] + scaled[i, b]
+                if pair + union[i] <= _UNTOUCHED * density[i]:
+                    continue
+                point = density[i] - pair + union[i]
+                if point < _CANCELLED * density[i]:
+                    point = union[i]
+                    for j in range(size):
+                        if j != a and j != b:
+                            point += scaled[i, j]
+                change += sw[i] * (math.log(point) - log_density[i])
+            ll = current + change / total_weight
             if ll > best:
                 best, best_a, best_b, best_rank = ll, a, b, rank
                 best_w, best_mu, best_cov = uw, umu, ucov
@@ -240,7 +271,7 @@ def _merge_one(
             scaled[i, best_a] = fresh_terms[best_rank, i]
             scaled[i, best_b] = scaled[i, last]
         size -= 1
-        current = best
+        current = _mixture_density(scaled, size, sw, peak, density, log_density) / total_weight
         merged = True
         # keep this round's unions whose members are unchanged, ``last`` now at ``best_b``
         for c in range(candidates):
