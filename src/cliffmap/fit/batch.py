@@ -25,12 +25,13 @@ Two methods (``params["method"]``):
     :data:`PER_TRACK` observations per track, :func:`_prior_strength`):
     components fitted to a few people are widened towards everyone's spread,
     a busy location's are left as its data say.  EM runs on every k-th
-    observation (about :data:`FIT_PER_TRACK` per track: a track's
-    neighbouring velocities are nearly equal), to the tolerance
+    observation (a track's neighbouring velocities are nearly equal): first
+    on about :data:`COARSE_PER_TRACK` per track, to the tolerance
     :data:`START_TOL`.  Then pairs of components are merged while that lowers
     the BIC (:func:`_merge_down`), so that one flow is not left split into
     near-copies (the paper's toy examples keep their components), EM runs on
-    to ``tol`` at every location, and the flows share the density with two
+    to ``tol`` at every location on about :data:`FIT_PER_TRACK` observations
+    per track, and the flows share the density with two
     undirected background components, one moving and one standing, of total
     weight ``background`` (:func:`background_components`).
     Chosen by the log-likelihood of held-out people's velocities
@@ -90,10 +91,12 @@ WINDOW = 1.0 / 3.0
 
 #: The ``"shrinkage"`` fit takes about :data:`FIT_PER_TRACK` observations per
 #: track at a location, and at most :data:`MAX_FITTED` of a location
-#: (:func:`_strides`); the location's effective sample size, which sets the
-#: prior's strength and the BIC, counts :data:`PER_TRACK` per track.
+#: (:func:`_strides`); its first, coarse EM (before the BIC merging) every other
+#: of those, :data:`COARSE_PER_TRACK` per track; the location's effective sample
+#: size, which sets the prior's strength, counts :data:`PER_TRACK` per track.
 PER_TRACK = 3
 FIT_PER_TRACK = 10
+COARSE_PER_TRACK = 5
 MAX_FITTED = 20000
 
 #: ``(n0, a, most, least)`` of ``prior_strength="auto"``:
@@ -215,12 +218,15 @@ def fit_many(
         g = [None] * n_loc if groups is None else groups
         tracks = np.array([_track_count(g[i]) for i in range(n_loc)])
         thinned = _every_kth(data, _strides(data.counts, tracks, FIT_PER_TRACK))
+        coarse = _every_kth(data, _strides(data.counts, tracks, COARSE_PER_TRACK))
         n_eff = data.counts / _strides(data.counts, tracks, PER_TRACK)
-        # ν per effective observation, as pseudo-observations of the thinned sample
-        nu = _prior_strength(params["prior_strength"], n_eff) * thinned.counts / n_eff
+        # ν per effective observation, as pseudo-observations of the sample EM sees
+        strength = _prior_strength(params["prior_strength"], n_eff)
+        nu = strength * thinned.counts / n_eff
         mix = _cores_and_tails(start)
         prior_cov = _prior_covariance(data, h, params["prior_scale"])
-        em(thinned, mix, every, max(params["tol"], START_TOL), nu, prior_cov)
+        coarse_nu = strength * coarse.counts / n_eff
+        em(coarse, mix, every, max(params["tol"], START_TOL), coarse_nu, prior_cov)
         # BIC = -2 log L + (6J - 1) log n: a merge lowers it when it costs under 3 log n nats;
         # merges are judged on at most MERGE_POINTS of them: a moment merge is not
         # refitted, so on a large sample its cost would block the merge of two
