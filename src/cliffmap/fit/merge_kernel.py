@@ -19,8 +19,7 @@ location's threshold (``n`` observations).  Each round costs the density of
 the unions not already evaluated in the round before (those whose members
 did not change are kept), :math:`O(n)` each, plus the sum of the other
 components', which are evaluated once and kept (scaled by each observation's
-largest winding term so that none underflows, and terms more than
-:math:`e^{-40}` below it left out): the NumPy version (``tests/oracles.py``)
+largest winding term so that none underflows): the NumPy version (``tests/oracles.py``)
 re-evaluates the whole mixture for every candidate.  A union's terms are
 computed on that scale directly, one ``exp`` per winding and no ``log``, and
 a candidate rescores only the observations where the pair or its union holds
@@ -47,9 +46,6 @@ __all__ = ["merge_segments"]
 
 _TWO_PI = 2.0 * math.pi
 _LOG_TWO_PI = math.log(_TWO_PI)
-
-#: Union terms below exp(-40) of an observation's peak are left out (as in EM's E-step).
-_NEGLIGIBLE = -40.0
 
 #: A candidate changes an observation's density by less than this fraction of
 #: it: the observation is not rescored (its log would not move in double precision).
@@ -104,8 +100,7 @@ def _scaled_terms(
     r"""A :func:`_component` at each point over the point's ``peak``.
 
     ``out[i]`` = :math:`\exp(\log(\pi f(x_i)/\Phi) - \mathrm{peak}_i)`, one
-    ``exp`` per winding and no ``log``; windings more than :data:`_NEGLIGIBLE`
-    below the peak are left out.
+    ``exp`` per winding and no ``log``.
     """
     mu_theta, mu_rho, norm, a, b, c, n_wind = component
     for i in range(theta.size):
@@ -114,9 +109,7 @@ def _scaled_terms(
         total = 0.0
         for k in range(-n_wind, n_wind + 1):
             u = d + _TWO_PI * k
-            x = norm - 0.5 * (a * u * u + 2.0 * b * u * v + c * v * v) - peak[i]
-            if x > _NEGLIGIBLE:
-                total += math.exp(x)
+            total += math.exp(norm - 0.5 * (a * u * u + 2.0 * b * u * v + c * v * v) - peak[i])
         out[i] = total
 
 
