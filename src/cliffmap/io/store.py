@@ -108,8 +108,8 @@ class ObservationStore:
                 if not isinstance(metadata.get(key), kind) or (
                     length is not None and len(metadata[key]) != length
                 ):
-                    what = what if length is None else f"a list of {length} numbers"
-                    raise InputError(f"{METADATA}: key {key!r} missing or not {what}", path)
+                    expected = what if length is None else f"a list of {length} numbers"
+                    raise InputError(f"{METADATA}: key {key!r} missing or not {expected}", path)
         return cls(path.resolve(), metadata)
 
     @property
