@@ -23,7 +23,6 @@ import h5py
 import numpy as np
 import pandas as pd
 import pytest
-import xarray as xr
 from click.testing import CliRunner
 
 from cliffmap import build_map, datasets, limits, load
@@ -255,6 +254,8 @@ def test_a_tampered_checkpoint_tile_is_refused_by_resume(rng, tmp_path):
 def test_a_full_disk_during_save_is_one_line_and_keeps_the_earlier_map(
     tmp_path, runner, monkeypatch
 ):
+    import h5netcdf
+
     from cliffmap.io.maps import netcdf
 
     small = tmp_path / "obs.csv"
@@ -265,7 +266,7 @@ def test_a_full_disk_during_save_is_one_line_and_keeps_the_earlier_map(
     def full(*args, **kwargs):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    monkeypatch.setattr(xr.Dataset, "dump_to_store", full)
+    monkeypatch.setattr(h5netcdf.Group, "create_variable", full)
     args = ["build", str(small), "--format", "atc", "-q", "-o", str(out)]
     one_line_error(runner.invoke(cli, args), "map.nc: cannot write the file (No space left")
     assert out.read_bytes() == b"the earlier map"

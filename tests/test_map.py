@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import h5netcdf
 import numpy as np
 import pandas as pd
 import pytest
@@ -111,10 +112,16 @@ def test_save_replaces_atomically_and_leaves_no_temporary(rng, tmp_path, monkeyp
     target = tmp_path / "map.nc"
     target.write_bytes(b"previous map")
 
-    def broken(*args, **kwargs):
-        raise RuntimeError("disk full")
+    create = h5netcdf.Group.create_variable
+    written = []
 
-    monkeypatch.setattr(type(m.dataset), "dump_to_store", broken)
+    def broken(self, *args, **kwargs):  # HDF5 fails after the first variable is written
+        if written:
+            raise RuntimeError("disk full")
+        written.append(create(self, *args, **kwargs))
+        return written[-1]
+
+    monkeypatch.setattr(h5netcdf.Group, "create_variable", broken)
     with pytest.raises(InputError, match="map.nc: cannot write the file .*disk full"):
         m.save(target)
     assert target.read_bytes() == b"previous map"

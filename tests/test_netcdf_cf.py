@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import sys
 
 import h5netcdf
 import numpy as np
@@ -103,3 +104,80 @@ def test_compliance_checker_cf_1_11_passes(grid_map, tmp_path):
         ["compliance-checker", "--test", "cf:1.11", str(path)], capture_output=True, text=True
     )
     assert "All tests passed!" in done.stdout, done.stdout
+
+
+def _layout(path):
+    """Each variable's dimensions, dtype, deflation, fill value and attributes, as h5netcdf sees them."""
+    with h5netcdf.File(path, "r") as f:
+        return {
+            name: (
+                v.dimensions,
+                v.dtype,
+                v.compression,
+                v.compression_opts,
+                repr(v._h5ds.fillvalue),
+                sorted((k, repr(a)) for k, a in v.attrs.items()),
+            )
+            for name, v in f.variables.items()
+        }, sorted((k, repr(a)) for k, a in f.attrs.items() if k != "_NCProperties")
+
+
+@pytest.mark.parametrize("extra", ["none", "text and a loose coordinate"])
+def test_file_is_laid_out_as_xarray_writes_it(grid_map, tmp_path, extra):
+    """The direct h5netcdf writer gives the file ``to_netcdf`` gives, and it reads back identical."""
+    import xarray as xr
+
+    from cliffmap.io.maps.netcdf import cf_attributes
+
+    ds = grid_map.dataset
+    if extra != "none":
+        ds = ds.assign(label=("location", np.array(["a", "bé", "", "dd"])))
+        ds = ds.assign_coords(site=("component", np.arange(ds.sizes["component"], dtype=float)))
+    ours = write_netcdf(ds, tmp_path / "ours.nc")
+    theirs = tmp_path / "xarray.nc"
+    encoding = {
+        name: {"zlib": True, "complevel": 4}
+        for name, var in ds.data_vars.items()
+        if var.dtype.kind == "f" and "component" in var.dims
+    }
+    cf_attributes(ds).to_netcdf(theirs, engine="h5netcdf", encoding=encoding)
+    assert _layout(ours) == _layout(theirs)
+    with (
+        xr.open_dataset(ours, engine="h5netcdf") as a,
+        xr.open_dataset(theirs, engine="h5netcdf") as b,
+    ):
+        xr.testing.assert_identical(a.load(), b.load())
+
+
+def test_a_variable_that_is_neither_numbers_nor_text_is_refused(grid_map, tmp_path):
+    from cliffmap.errors import InputError
+
+    for values, kind in (
+        (np.zeros(4, dtype="datetime64[ns]"), "datetime64"),
+        ([1, "a"] * 2, "object"),
+    ):
+        ds = grid_map.dataset.assign(when=("location", np.array(values, dtype=kind)))
+        with pytest.raises(InputError, match=rf"m.nc: cannot write variable when of type {kind}"):
+            write_netcdf(ds, tmp_path / "m.nc")
+        assert not list(tmp_path.iterdir())
+
+
+def test_text_saves_and_reads_back(grid_map, tmp_path):
+    labels = ["a", "bé", "", "dd"]
+    for kind in ("U", "O"):  # fixed width, or Python strings (as text may come back)
+        ds = grid_map.dataset.assign(label=("location", np.array(labels, dtype=kind)))
+        back = load(write_netcdf(ds, tmp_path / f"{kind}.nc"))
+        assert list(back.dataset["label"].values) == labels
+
+
+def test_saving_a_map_does_not_import_dask(tmp_path):
+    """xarray's encoders would import dask.array (0.2-0.4 s of a build) wherever it is installed."""
+    code = (
+        "import sys; from cliffmap.map import CliffMap; "
+        "m = CliffMap.from_components([0.0], [0.0], [[1.0]], [[[0.1, 1.0]]], [[[[0.1, 0], [0, 0.1]]]], "
+        f"[0.5], [1.0]); m.save({str(tmp_path / 'm.nc')!r}); "
+        "print(sorted(k for k in sys.modules if k.startswith('dask.array')))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]"
+    assert load(tmp_path / "m.nc").n_locations == 1

@@ -22,14 +22,12 @@ from __future__ import annotations
 
 import os
 import shutil
-import threading
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import xarray as xr
-from xarray.backends import H5NetCDFStore
 
 from cliffmap import limits
 from cliffmap.errors import InputError, MapFormatError, reason
@@ -299,6 +297,12 @@ def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
     """Write ``dataset`` as netCDF-4 atomically, its per-component float arrays compressed.
 
     With the CF attributes of :func:`cf_attributes` (the module docstring).
+    The file is written with h5netcdf directly (:func:`_write_variables`), not
+    through xarray's encoders: those ask of every array whether it is a Dask
+    array, which imports ``dask.array`` wherever Dask is installed (0.2-0.4 s,
+    a tenth of a day's ``cliffmap build``), and a map holds only numbers and
+    text, which need no encoding.  ``xarray.open_dataset`` reads the file back
+    identical (``tests/test_netcdf_cf.py``).
 
     Parameters
     ----------
@@ -306,16 +310,22 @@ def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
         A map's dataset.
     target : pathlib.Path
         The file to write (replaced only once complete).
+
+    Raises
+    ------
+    InputError
+        A variable holds neither numbers nor text, or the file cannot be written.
     """
+    import h5netcdf
+
     dataset = cf_attributes(dataset)
-    encoding = {
-        name: {"zlib": True, "complevel": 4}
-        for name, var in dataset.data_vars.items()
-        if var.dtype.kind == "f" and "component" in var.dims
-    }
-    # through the store rather than ``to_netcdf``, which imports dask.distributed
-    # (~0.4 s) only to look for a scheduler's lock; the values are computed first
-    dataset = dataset.compute()
+    for name, var in dataset.variables.items():
+        if not _writable(var.dtype, var.values):
+            raise InputError(
+                f"cannot write variable {name} of type {var.dtype}: a map file holds "
+                "numbers and text",
+                target,
+            )
     # HDF5 may crash the process when a write fails (ENOSPC): room is checked first
     directory = target.parent if str(target.parent) else Path(".")
     needed = int(dataset.nbytes * 1.1) + 2**20  # arrays uncompressed, headers, attributes
@@ -327,14 +337,58 @@ def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
             target,
         )
     with atomic_path(target) as tmp:
-        store = H5NetCDFStore.open(tmp, mode="w", lock=threading.Lock())
         try:
-            dataset.dump_to_store(store, encoding=encoding)
+            with h5netcdf.File(tmp, "w") as file:
+                _write_variables(file, dataset)
         except RuntimeError as exc:  # h5py's failed write
             raise InputError(f"cannot write the file ({reason(exc)})", target) from None
-        finally:
-            store.close()
     return target
+
+
+def _writable(dtype: np.dtype, values: np.ndarray) -> bool:
+    """Whether a map file can hold these values: floats, integers or text (text read back is object)."""
+    if dtype.kind == "O":
+        return all(isinstance(v, str) for v in values.ravel())
+    return dtype.kind in "fiuU"
+
+
+def _write_variables(file: Any, ds: xr.Dataset) -> None:
+    """Dimensions, variables and attributes of ``ds`` into an open ``h5netcdf.File``.
+
+    As ``xarray.Dataset.to_netcdf`` lays them out (CF): floats have
+    ``_FillValue`` NaN; a variable names in its ``coordinates`` attribute the
+    non-dimension coordinates whose dimensions it has (sorted), and those of
+    no variable are named in the global ``coordinates``; per-component float
+    data variables are deflated (level 4).  Text is variable-length UTF-8.
+    """
+    import h5py
+
+    file.dimensions = dict(ds.sizes)
+    coordinates = [str(name) for name in ds.coords if name not in ds.dims]
+    used: set[str] = set()
+    for name, var in ds.variables.items():
+        attrs = dict(var.attrs)
+        data = name not in ds.coords
+        if data:
+            mine = sorted(c for c in coordinates if set(ds[c].dims) <= set(var.dims))
+            if mine:
+                attrs["coordinates"] = " ".join(mine)
+                used.update(mine)
+        options: dict[str, Any] = {}
+        if var.dtype.kind == "f":
+            options["fillvalue"] = np.nan
+            if data and "component" in var.dims:
+                options.update(compression="gzip", compression_opts=4)
+        values = var.to_numpy()
+        dtype: Any = values.dtype
+        if dtype.kind in "UO":
+            values, dtype = values.astype(object), h5py.string_dtype()
+        created = file.create_variable(name, var.dims, dtype, data=values, **options)
+        created.attrs.update(attrs)
+    file.attrs.update(ds.attrs)
+    unused = [c for c in coordinates if c not in used]
+    if unused:
+        file.attrs["coordinates"] = " ".join(unused)
 
 
 def read_netcdf(path: Path) -> xr.Dataset:
