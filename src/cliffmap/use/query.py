@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import cKDTree
 
 from cliffmap import swgmm
 from cliffmap._compat import renamed_keywords
@@ -56,6 +55,7 @@ def nearest_location(cliffmap: CliffMap, x: ArrayLike, y: ArrayLike) -> NDArray[
     px, py = px.ravel(), py.ravel()
     finite = np.isfinite(px) & np.isfinite(py)
     index = np.full(px.size, -1, dtype=np.int64)
+    from scipy.spatial import cKDTree  # on use: 0.1 s a grid build need not import
     tree = cKDTree(np.column_stack([cliffmap.x, cliffmap.y]))
     index[finite] = tree.query(np.column_stack([px[finite], py[finite]]))[1]
     return index.reshape(np.broadcast_shapes(np.shape(x), np.shape(y)))
@@ -135,6 +135,7 @@ def logpdf(
     finite = np.isfinite(px) & np.isfinite(py)
     px, py = np.where(finite, px, np.inf), np.where(finite, py, np.inf)
     fitted = np.flatnonzero(cliffmap.dataset["n_components"].to_numpy() > 0)
+    from scipy.spatial import cKDTree  # on use: 0.1 s a grid build need not import
     tree = cKDTree(np.column_stack([cliffmap.x[fitted], cliffmap.y[fitted]]))
     hits = [
         tree.query_ball_point(point, 3.0 * sigma) if ok else []
