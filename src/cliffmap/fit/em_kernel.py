@@ -63,6 +63,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cliffmap.fit._jit import njit
+from cliffmap.fit.exp_kernel import table_exp
 
 __all__ = ["em_segments", "segment_at", "winding_count"]
 
@@ -176,7 +177,7 @@ def _em_one(
                 for k in range(2 * n_wind[j] + 1):
                     x = terms[j, k] - peak
                     if x > _NEGLIGIBLE:
-                        e = math.exp(x)
+                        e = table_exp(x)
                         u = delta[j] + _TWO_PI * (k - n_wind[j])
                         e_sum += e
                         eu += e * u

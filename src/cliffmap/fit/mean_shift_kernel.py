@@ -104,9 +104,9 @@ def climb(
             r_new = sums[3] / sums[0]
             d = t_new - s_theta[win] + math.pi
             d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
-            step = math.hypot(d / bandwidth[loc, 0], (r_new - s_rho[win]) / bandwidth[loc, 1])
+            u, v = d / bandwidth[loc, 0], (r_new - s_rho[win]) / bandwidth[loc, 1]
             s_theta[win], s_rho[win] = t_new, r_new
-            if step < tol:
+            if u * u + v * v < tol * tol:  # a step under tol windows (no hypot: ~4 % of a build)
                 break
         _read(fields, offset[loc], g, s_theta[win], s_rho[win], sums[:1])
         density[win] = sums[0]

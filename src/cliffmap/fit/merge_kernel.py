@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from cliffmap.fit._jit import njit
 from cliffmap.fit.em_kernel import segment_at, winding_count
+from cliffmap.fit.exp_kernel import table_exp
 
 __all__ = ["merge_segments"]
 
@@ -109,7 +110,7 @@ def _scaled_terms(
         total = 0.0
         for k in range(-n_wind, n_wind + 1):
             u = d + _TWO_PI * k
-            total += math.exp(norm - 0.5 * (a * u * u + 2.0 * b * u * v + c * v * v) - peak[i])
+            total += table_exp(norm - 0.5 * (a * u * u + 2.0 * b * u * v + c * v * v) - peak[i])
         out[i] = total
 
 
