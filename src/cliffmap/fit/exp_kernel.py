@@ -23,7 +23,7 @@ import numpy as np
 
 from cliffmap.fit._jit import njit
 
-__all__ = ["LOWEST", "HIGHEST", "table_exp"]
+__all__ = ["HIGHEST", "LOWEST", "table_exp"]
 
 #: The range of :func:`table_exp` (0 below, ∞ above).
 LOWEST, HIGHEST = -708.0, 709.0
