@@ -552,15 +552,15 @@ def _merge_down(data: Segments, mix: Mixtures, threshold: NDArray[np.float64]) -
     closest and may be worth keeping apart while two fragments of one flow
     are not.  Returns the locations that merged.
     """
-    with numba.parallel_chunksize(1):
-        merged = merge_segments(
-            data.arrays(),
-            mix.arrays(),
-            np.ascontiguousarray(threshold, dtype=float),
-            MERGE_CANDIDATES,
-            WINDING_Z,
-            MAX_WINDING,
-        )
+    merged = merge_segments(
+        data.arrays(),
+        mix.arrays(),
+        np.ascontiguousarray(threshold, dtype=float),
+        MERGE_CANDIDATES,
+        WINDING_Z,
+        MAX_WINDING,
+        numba.get_num_threads(),
+    )
     return np.flatnonzero(merged)
 
 

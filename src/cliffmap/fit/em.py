@@ -241,25 +241,25 @@ def expectation_maximisation_many(
     if mass is None:
         mass = np.empty((n_loc, n_comp))
     mass[...] = 0.0
-    with numba.parallel_chunksize(1):
-        ll, n_iter = em_segments(
-            part.arrays(),
-            (w, mu, cov, size),
-            max_iter,
-            tol,
-            reg_covar,
-            min_weight,
-            min_count,
-            (
-                np.zeros(n_loc) if prior_dof is None else np.ascontiguousarray(prior_dof, float),
-                np.zeros((n_loc, 2, 2)) if prior_cov is None else np.ascontiguousarray(prior_cov),
-            ),
-            anchors,
-            float(-ndtri(0.5 * tol_wind)),
-            MAX_WINDING,
-            mass,
-            np.empty((n_loc, 0)) if history is None else history,
-        )
+    ll, n_iter = em_segments(
+        part.arrays(),
+        (w, mu, cov, size),
+        max_iter,
+        tol,
+        reg_covar,
+        min_weight,
+        min_count,
+        (
+            np.zeros(n_loc) if prior_dof is None else np.ascontiguousarray(prior_dof, float),
+            np.zeros((n_loc, 2, 2)) if prior_cov is None else np.ascontiguousarray(prior_cov),
+        ),
+        anchors,
+        float(-ndtri(0.5 * tol_wind)),
+        MAX_WINDING,
+        mass,
+        np.empty((n_loc, 0)) if history is None else history,
+        numba.get_num_threads(),
+    )
     mix.weights[locations], mix.means[locations], mix.covariances[locations] = w, mu, cov
     mix.size[locations] = size
     if anchor_mass is not None:

@@ -49,9 +49,10 @@ Compiled with the floating-point liberties ``contract`` (fused multiply-add),
 ``arcp`` (division by a reciprocal) and ``nsz``, not reassociation: ~15 % faster,
 and still within 2e-12 of the NumPy version on every location of 24 Aug.
 
-Locations are independent and run in parallel (``prange``, Numba's threads,
-:func:`numba.set_num_threads`); each is computed by one thread in the same
-order whatever the number of threads, so the results are bit-identical.
+Locations are independent and run in parallel on Numba's threads
+(:func:`numba.set_num_threads`), dealt round-robin (:func:`em_segments`);
+each is computed by one thread in the same order whatever the number of
+threads, so the results are bit-identical.
 """
 
 from __future__ import annotations
@@ -315,6 +316,7 @@ def em_segments(
     max_winding: int,
     mass: NDArray,
     history: NDArray,
+    threads: int,
 ) -> tuple[NDArray, NDArray]:
     """:func:`_em_one` at every location, in place on the padded ``mixtures`` (:func:`segment_at`).
 
@@ -327,29 +329,37 @@ def em_segments(
     (L, J) receives their masses :math:`N_j` and ``history`` (L, H) the
     objective :math:`F` itself at the first H E-steps.  With ``max_iter=0``
     nothing is fitted: the objective under the given mixtures is returned.
+
+    Location ``l`` goes to worker ``l mod threads`` (``threads``:
+    :func:`numba.get_num_threads`, which a cached kernel cannot call):
+    ``prange`` gives each thread one contiguous block of its range whatever
+    :func:`numba.parallel_chunksize` says, and busy locations lie side by side
+    on a grid, so blocks of locations left one thread with most of the work
+    (captured 24 Aug EM: 0.77 s against 0.69 s dealt round-robin).
     """
     prior_dof, prior_cov = prior
     anchor_mass, anchor_mean, anchor_scatter = anchors
     size = mixtures[3]
     ll = np.empty(size.size)
     n_iter = np.empty(size.size, dtype=np.int64)
-    for loc in numba.prange(size.size):
-        ll[loc], size[loc], n_iter[loc] = _em_one(
-            segment_at(data, mixtures, loc),
-            size[loc],
-            max_iter,
-            tol,
-            reg_covar,
-            min_weight,
-            min_count,
-            prior_dof[loc],
-            prior_cov[loc],
-            anchor_mass[loc],
-            anchor_mean[loc],
-            anchor_scatter[loc],
-            z,
-            max_winding,
-            mass[loc],
-            history[loc],
-        )
+    for thread in numba.prange(threads):
+        for loc in range(thread, size.size, threads):
+            ll[loc], size[loc], n_iter[loc] = _em_one(
+                segment_at(data, mixtures, loc),
+                size[loc],
+                max_iter,
+                tol,
+                reg_covar,
+                min_weight,
+                min_count,
+                prior_dof[loc],
+                prior_cov[loc],
+                anchor_mass[loc],
+                anchor_mean[loc],
+                anchor_scatter[loc],
+                z,
+                max_winding,
+                mass[loc],
+                history[loc],
+            )
     return ll, n_iter

@@ -283,16 +283,30 @@ def _merge_one(
 
 @njit(parallel=True)
 def merge_segments(
-    data: tuple, mixtures: tuple, threshold: NDArray, candidates: int, z: float, max_winding: int
+    data: tuple,
+    mixtures: tuple,
+    threshold: NDArray,
+    candidates: int,
+    z: float,
+    max_winding: int,
+    threads: int,
 ) -> NDArray:
     """:func:`_merge_one` at every location, in place; which merged.
 
-    ``data`` and ``mixtures`` are as :func:`~cliffmap.fit.em_kernel.segment_at` takes them.
+    ``data`` and ``mixtures`` are as :func:`~cliffmap.fit.em_kernel.segment_at` takes them;
+    locations are dealt round-robin to ``threads`` workers, as in
+    :func:`~cliffmap.fit.em_kernel.em_segments`.
     """
     size = mixtures[3]
     merged = np.zeros(size.size, dtype=np.bool_)
-    for loc in numba.prange(size.size):
-        size[loc], merged[loc] = _merge_one(
-            segment_at(data, mixtures, loc), size[loc], threshold[loc], candidates, z, max_winding
-        )
+    for thread in numba.prange(threads):
+        for loc in range(thread, size.size, threads):
+            size[loc], merged[loc] = _merge_one(
+                segment_at(data, mixtures, loc),
+                size[loc],
+                threshold[loc],
+                candidates,
+                z,
+                max_winding,
+            )
     return merged
