@@ -596,3 +596,21 @@ def test_info_plot_and_export_read_the_csv_and_xml_maps_predict_reads(runner, cs
         moved = runner.invoke(cli, ["export", str(foreign), "--to", other, "-o", str(again)])
         assert moved.exit_code == 0, moved.output
         assert again.stat().st_size > 0
+
+
+def test_the_console_script_freezes_the_heap_on_its_way_out(monkeypatch):
+    """Its exit skips the collector's last walk over every imported module (cli.commands.main)."""
+    import gc
+
+    from cliffmap.cli import commands
+
+    frozen = []
+    monkeypatch.setattr(gc, "freeze", lambda: frozen.append(True))
+    monkeypatch.setattr(sys, "argv", ["cliffmap", "--version"])
+    commands.main()
+    assert frozen == [True]
+    monkeypatch.setattr(sys, "argv", ["cliffmap", "no-such-command"])
+    with pytest.raises(SystemExit) as exited:
+        commands.main()
+    assert exited.value.code == 2
+    assert frozen == [True, True]  # on failure too

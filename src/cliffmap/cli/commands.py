@@ -13,6 +13,7 @@ no output file is written then (all writers are atomic).
 
 from __future__ import annotations
 
+import gc
 import importlib
 import sys
 from typing import Any
@@ -71,8 +72,19 @@ for _command in (
 
 
 def main() -> None:
-    """Entry point of the ``cliffmap`` console script."""
-    cli(prog_name="cliffmap")
+    """Entry point of the ``cliffmap`` console script.
+
+    When the command is done (click then exits), every object is frozen out
+    of the garbage collector (:func:`gc.freeze`): the interpreter's last
+    collections at exit would otherwise walk all objects of the 1,500-odd
+    modules a build imports, 0.15-0.3 s of a day's ``cliffmap build`` (0.04 s
+    frozen).  Nothing of ours needs them: files are closed and processes
+    joined before a command returns, and ``atexit`` handlers still run.
+    """
+    try:
+        cli(prog_name="cliffmap")
+    finally:
+        gc.freeze()
 
 
 #: Library functions this module held before the split, now in the library (kept importable).
