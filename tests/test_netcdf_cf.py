@@ -170,14 +170,19 @@ def test_text_saves_and_reads_back(grid_map, tmp_path):
         assert list(back.dataset["label"].values) == labels
 
 
-def test_saving_a_map_does_not_import_dask(tmp_path):
-    """xarray's encoders would import dask.array (0.2-0.4 s of a build) wherever it is installed."""
+def test_a_build_and_its_save_import_no_dask(tmp_path):
+    """xarray asks of arrays whether they are Dask's, importing dask wherever it is installed.
+
+    Its encoders did on saving (dask.array, 0.2-0.4 s of a day's build) and
+    ``DataArray.to_numpy`` does (dask.base, 0.06 s): the save path reads
+    ``.values``.
+    """
     code = (
-        "import sys; from cliffmap.map import CliffMap; "
-        "m = CliffMap.from_components([0.0], [0.0], [[1.0]], [[[0.1, 1.0]]], [[[[0.1, 0], [0, 0.1]]]], "
-        f"[0.5], [1.0]); m.save({str(tmp_path / 'm.nc')!r}); "
-        "print(sorted(k for k in sys.modules if k.startswith('dask.array')))"
+        "import sys; from cliffmap.cli.commands import main; from cliffmap.datasets import "
+        f"example_path; sys.argv = ['cliffmap', 'build', str(example_path()), '-q', '-o', "
+        f"{str(tmp_path / 'm.nc')!r}]; main(); "
+        "print(sorted(k for k in sys.modules if k.split('.')[0] == 'dask'))"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert done.stdout.strip() == "[]"
-    assert load(tmp_path / "m.nc").n_locations == 1
+    assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout
+    assert load(tmp_path / "m.nc").n_locations > 100

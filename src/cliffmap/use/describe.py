@@ -16,7 +16,7 @@ __all__ = ["describe", "describe_windows", "occupancy_note", "summary_line"]
 
 def summary_line(cliffmap: CliffMap) -> str:
     """One line: locations, fitted locations, components."""
-    n = cliffmap.dataset["n_components"].to_numpy()
+    n = cliffmap.dataset["n_components"].values
     fitted = n[n > 0]
     mean = float(fitted.mean()) if fitted.size else 0.0
     return (

@@ -402,14 +402,14 @@ def component_table(ds: xr.Dataset) -> tuple[Components, NDArray[np.int64]]:
     ds : xarray.Dataset
         A map's dataset (its ``n_components`` and mixture variables).
     """
-    n_comp = ds["n_components"].to_numpy()
+    n_comp = ds["n_components"].values
     mask = np.arange(ds.sizes["component"])[None, :] < n_comp[:, None]
     owner, index = np.nonzero(mask)
     comps = Components(
         owner,
-        ds["weight"].to_numpy()[mask],
-        np.column_stack([ds["mean_theta"].to_numpy()[mask], ds["mean_speed"].to_numpy()[mask]]),
-        ds["covariance"].to_numpy()[mask].reshape(-1, 2, 2),
+        ds["weight"].values[mask],
+        np.column_stack([ds["mean_theta"].values[mask], ds["mean_speed"].values[mask]]),
+        ds["covariance"].values[mask].reshape(-1, 2, 2),
     )
     return comps, index
 

@@ -16,6 +16,11 @@ they are flattened (``covariance_flattening``, ``location_order``), also on
 the variables; ``source`` (global, and on any variable) holds file names only,
 never a directory.  The in-memory map is not changed, and files written before
 these attributes load as before (nothing here is required on reading).
+
+Saving imports no Dask: the file is written with h5netcdf directly
+(:func:`write_netcdf`), and arrays are read with ``.values``, not
+``.to_numpy()``, which asks whether the array is a Dask one and so imports
+``dask`` wherever it is installed (``tests/test_netcdf_cf.py``).
 """
 
 from __future__ import annotations
@@ -379,7 +384,7 @@ def _write_variables(file: Any, ds: xr.Dataset) -> None:
             options["fillvalue"] = np.nan
             if data and "component" in var.dims:
                 options.update(compression="gzip", compression_opts=4)
-        values = var.to_numpy()
+        values = var.values
         dtype: Any = values.dtype
         if dtype.kind in "UO":
             values, dtype = values.astype(object), h5py.string_dtype()
@@ -501,15 +506,15 @@ def check_layout(ds: xr.Dataset, path: Path) -> None:
         raise MapFormatError("map has no locations", path)
     if ds.sizes["i"] != 2 or ds.sizes["j"] != 2:
         raise MapFormatError("covariances are not 2 x 2", path)
-    n = ds["n_components"].to_numpy()
+    n = ds["n_components"].values
     if n.min() < 0 or n.max() > ds.sizes["component"]:
         raise MapFormatError("n_components is outside 0..number of components", path)
     used = np.arange(ds.sizes["component"])[None, :] < n[:, None]
     for name in ("weight", "mean_theta", "mean_speed"):
-        values = ds[name].to_numpy()[used]
+        values = ds[name].values[used]
         if not np.all(np.isfinite(values)):
             raise MapFormatError(f"variable {name} has non-finite values in used components", path)
-    if np.any(ds["weight"].to_numpy()[used] < 0):
+    if np.any(ds["weight"].values[used] < 0):
         raise MapFormatError("negative mixing factors", path)
     bad = invalid_components(ds)
     if bad.any():
@@ -521,7 +526,7 @@ def check_layout(ds: xr.Dataset, path: Path) -> None:
             path,
         )
     fitted = n > 0
-    totals = np.where(used, ds["weight"].to_numpy(), 0.0).sum(axis=1)[fitted]
+    totals = np.where(used, ds["weight"].values, 0.0).sum(axis=1)[fitted]
     if fitted.any() and np.max(np.abs(totals - 1.0)) > WEIGHT_TOLERANCE:
         first = int(np.flatnonzero(fitted)[np.argmax(np.abs(totals - 1.0))])
         raise MapFormatError(
@@ -547,7 +552,7 @@ def check_layout(ds: xr.Dataset, path: Path) -> None:
         step = float(ds.attrs.get("step", np.nan))
         if not (np.isfinite(step) and step > 0):
             raise MapFormatError("a regular grid (grid_nx, grid_ny) needs a positive step", path)
-        if not _is_regular(ds["x"].to_numpy(), ds["y"].to_numpy(), step, (ny, nx)):
+        if not _is_regular(ds["x"].values, ds["y"].values, step, (ny, nx)):
             raise MapFormatError(
                 f"the locations are not the {nx} x {ny} grid of step {step:g} m that "
                 "grid_nx, grid_ny and step say, row by row from the lower left",
