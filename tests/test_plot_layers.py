@@ -107,12 +107,16 @@ def test_new_figure_follows_the_map_aspect():
     assert wide[1] == pytest.approx(7.5 * 56 / 92 + 1, abs=0.01)
 
 
-def test_motion_colours_are_fixed_to_0_1():
-    cmap = _grid_map()  # p̄ in 0.90-1.00: an auto range would make 0.90 black
+def test_motion_colours_run_from_0_to_the_largest_p():
+    for p, top in ((np.linspace(0.9, 1.0, 18), 1.0), (np.linspace(0.0, 0.02, 18), 0.02)):
+        fig, ax = plt.subplots()  # windy (0.90 not black) and a forum (0.02 not all black)
+        layers.plot_motion(_grid_map(p=p), ax)
+        mesh = ax.collections[0]
+        assert (mesh.norm.vmin, mesh.norm.vmax) == (0.0, pytest.approx(top))
+        plt.close(fig)
     fig, ax = plt.subplots()
-    layers.plot_motion(cmap, ax)
-    mesh = ax.collections[0]
-    assert (mesh.norm.vmin, mesh.norm.vmax) == (0.0, 1.0)
+    layers.plot_motion(_grid_map(p=np.full(18, np.nan)), ax)  # nothing measured: 0-1
+    assert (ax.collections[0].norm.vmin, ax.collections[0].norm.vmax) == (0.0, 1.0)
     plt.close(fig)
 
 

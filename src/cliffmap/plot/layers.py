@@ -6,7 +6,7 @@
   above a threshold, coloured by orientation, length proportional to speed
   (Fig. 10b);
 * :func:`plot_motion` — motion probability p̄ as a heat map (Fig. 10c), colours
-  fixed to 0–1 (black is 0, as on the forum maps);
+  from 0 (black: no motion seen) to the map's largest p̄;
 * :func:`plot_location` — one location's SWGMM on the cylinder, with its data
   (Fig. 1);
 * :func:`plot_occupancy` — an occupancy grid as the background of a map;
@@ -384,6 +384,10 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
     """Motion probability p̄ as a heat map (paper Fig. 10c).
 
     A regular grid is drawn cell by cell; arbitrary locations as coloured dots.
+    Colours run from 0 (black: no motion seen) to the map's largest p̄ (1 if
+    it has none above 0): a place people cross 2 % of the time, as the
+    Edinburgh forum, still shows its flows (on a 0–1 scale it was all black),
+    and an auto range would draw the least p̄ of a windy map (0.90) black.
 
     Parameters
     ----------
@@ -391,9 +395,10 @@ def plot_motion(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "infe
         As in :func:`plot_values`.
     """
     p = cliffmap.dataset["motion_probability"].to_numpy()
+    top = float(np.nanmax(p, initial=0.0))
     return plot_values(cliffmap, p, ax, cmap=cmap, label="motion probability p̄ = T_m / T_o",
                        title=f"motion probability, {map_label(cliffmap)}",
-                       vmin=0.0, vmax=1.0)  # fmt: skip
+                       vmin=0.0, vmax=min(top, 1.0) if top > 0 else 1.0)  # fmt: skip
 
 
 def plot_trust(cliffmap: CliffMap, ax: Axes | None = None, *, cmap: str = "viridis") -> Axes:
