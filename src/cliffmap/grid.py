@@ -184,6 +184,7 @@ def median_spacing(x: NDArray[np.float64], y: NDArray[np.float64]) -> float:
         return float("nan")
     xy = np.column_stack([x, y])
     from scipy.spatial import cKDTree  # on use: 0.1 s a grid build need not import
+
     return float(np.median(cKDTree(xy).query(xy, k=2)[0][:, 1]))
 
 
@@ -241,6 +242,7 @@ def associate(
     else:
         where = np.arange(len(grid)) if only is None else np.asarray(only, dtype=np.int64)
         from scipy.spatial import cKDTree  # on use: 0.1 s a grid build need not import
+
         tree = cKDTree(np.column_stack([x, y]))
         hits = tree.query_ball_point(
             np.column_stack([grid.x[where], grid.y[where]]), radius * (1 + 1e-12)

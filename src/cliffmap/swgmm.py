@@ -42,11 +42,11 @@ Observable Environments", IEEE RA-L 2(2), 2017, eqs. 2–3.
 from __future__ import annotations
 
 import math
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.special import log_ndtr, ndtri
 
 from cliffmap._signature import same_parameters_as
 from cliffmap.circular import TWO_PI, angle_difference, wrap_angle
@@ -60,6 +60,7 @@ __all__ = [
     "pdf",
     "sample",
     "winding_range",
+    "winding_z",
     "windings",
 ]
 
@@ -129,11 +130,21 @@ def winding_range(sigma_theta: ArrayLike, tol: float = 1e-12) -> NDArray[np.int6
     return np.asarray(counts, dtype=np.int64).reshape(sigma.shape)
 
 
+def winding_z(tol: float) -> float:
+    r""":math:`z = \Phi^{-1}(1 - \mathrm{tol}/2)` of :func:`winding_range`.
+
+    By the standard library's ``NormalDist`` (Wichura's AS 241, within an ulp
+    of ``scipy.special.ndtri``): the kernels need it at every call, and
+    importing ``scipy.special`` costs 0.14 s, a twentieth of a day's build.
+    """
+    return -NormalDist().inv_cdf(0.5 * tol)
+
+
 def _winding_count(sigma: float, tol: float) -> int:
     """:func:`winding_range` of one σθ, in scalar arithmetic (EM asks every iteration)."""
     if not math.isfinite(sigma):
         return MAX_WINDING
-    z = float(-ndtri(0.5 * tol))
+    z = winding_z(tol)
     return min(max(math.ceil((z * sigma / math.pi - 1.0) / 2.0), 0), MAX_WINDING)
 
 
@@ -228,6 +239,8 @@ def log_speed_mass(means: ArrayLike, covariances: ArrayLike) -> NDArray[np.float
     covariances : array_like, shape (J, 2, 2)
         Component covariances.
     """
+    from scipy.special import log_ndtr  # on use: see winding_z
+
     mu = np.asarray(means, dtype=float)
     cov = np.asarray(covariances, dtype=float)
     return log_ndtr(mu[..., 1] / np.sqrt(cov[..., 1, 1]))
@@ -380,6 +393,8 @@ def sample(
     labels : ndarray, shape (n,)
         Index of the component each sample came from.
     """
+    from scipy.special import ndtri  # on use: see winding_z
+
     rng = np.random.default_rng(random_state)
     w, mu, cov = _as_params(weights, means, covariances)
     labels = rng.choice(w.size, size=n, p=w / w.sum())

@@ -55,7 +55,6 @@ from typing import Any
 import numba
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ndtri
 
 from cliffmap.circular import angle_difference, wrap_angle
 from cliffmap.fit.em import Mixtures, expectation_maximisation_many
@@ -63,7 +62,7 @@ from cliffmap.fit.mean_shift import circular_mean_by, mean_shift_many, spread_ma
 from cliffmap.fit.merge_kernel import merge_segments
 from cliffmap.fit.segments import Segments
 from cliffmap.fit.selection import merge_groups, ridgeline_unimodal_many
-from cliffmap.swgmm import MAX_WINDING, UNDIRECTED, undirected
+from cliffmap.swgmm import MAX_WINDING, UNDIRECTED, undirected, winding_z
 
 __all__ = [
     "COARSE_TOL",
@@ -132,7 +131,7 @@ BACKGROUND_SPREAD = 2.0
 STANDING_SPREAD = 0.6
 
 #: Windings of the merge's densities: those beyond hold under 1e-12 of a component's mass.
-WINDING_Z = float(-ndtri(0.5e-12))
+WINDING_Z = winding_z(1e-12)
 
 
 @dataclass(frozen=True)

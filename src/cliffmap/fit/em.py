@@ -35,13 +35,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ndtri
 
 from cliffmap.fit.em_kernel import em_segments
 from cliffmap.fit.segments import Segments
-from cliffmap.swgmm import (
-    MAX_WINDING,
-)
+from cliffmap.swgmm import MAX_WINDING, winding_z
 
 __all__ = [
     "Mixtures",
@@ -254,7 +251,7 @@ def expectation_maximisation_many(
             np.zeros((n_loc, 2, 2)) if prior_cov is None else np.ascontiguousarray(prior_cov),
         ),
         anchors,
-        float(-ndtri(0.5 * tol_wind)),
+        winding_z(tol_wind),
         MAX_WINDING,
         mass,
         np.empty((n_loc, 0)) if history is None else history,

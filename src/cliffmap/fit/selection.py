@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ndtri
 
 from cliffmap import swgmm
 from cliffmap.circular import angle_difference, wrap_angle
@@ -85,6 +84,6 @@ def ridgeline_unimodal_many(
         np.ascontiguousarray(means, dtype=float),
         np.ascontiguousarray(covariances, dtype=float),
         n_alpha,
-        float(-ndtri(0.5e-12)),
+        swgmm.winding_z(1e-12),
         swgmm.MAX_WINDING,
     )

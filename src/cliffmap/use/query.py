@@ -56,6 +56,7 @@ def nearest_location(cliffmap: CliffMap, x: ArrayLike, y: ArrayLike) -> NDArray[
     finite = np.isfinite(px) & np.isfinite(py)
     index = np.full(px.size, -1, dtype=np.int64)
     from scipy.spatial import cKDTree  # on use: 0.1 s a grid build need not import
+
     tree = cKDTree(np.column_stack([cliffmap.x, cliffmap.y]))
     index[finite] = tree.query(np.column_stack([px[finite], py[finite]]))[1]
     return index.reshape(np.broadcast_shapes(np.shape(x), np.shape(y)))
@@ -136,6 +137,7 @@ def logpdf(
     px, py = np.where(finite, px, np.inf), np.where(finite, py, np.inf)
     fitted = np.flatnonzero(cliffmap.dataset["n_components"].to_numpy() > 0)
     from scipy.spatial import cKDTree  # on use: 0.1 s a grid build need not import
+
     tree = cKDTree(np.column_stack([cliffmap.x[fitted], cliffmap.y[fitted]]))
     hits = [
         tree.query_ball_point(point, 3.0 * sigma) if ok else []
