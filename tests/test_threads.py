@@ -32,7 +32,7 @@ driver.fit_many = recording
 observations = cliffmap.read(cliffmap.example_path(), format="edinburgh")
 cliffmap.build_map(observations, step=2.0, radius=1.0, bounds=(4, 8, 4, 8))
 assert seen and set(seen) == {EXPECTED}, seen
-# (joblib, which the build imports, sets KMP_* variables of Intel's OpenMP: not ours)
+# (joblib, which builds in processes import, sets KMP_* variables of Intel's OpenMP: not ours)
 assert os.environ.get("OMP_WAIT_POLICY") == before
 print("ok")
 """

@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from joblib import Parallel, delayed, parallel_config
 from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
@@ -267,11 +266,11 @@ def fit_locations(
         bar.update(sum(len(tiles[t]) for t in done))
         batches = _batches(tiles, todo)
         work = ([tiles[t] for t in batch] for batch in batches)
+        fitted: Iterator[list[list[_Mixture]]]
         if jobs == 1:
             fitted = (_fit_tiles(batch, params) for batch in work)
         else:
-            parallel = Parallel(n_jobs=jobs, return_as="generator")
-            fitted = parallel(delayed(_fit_tiles)(batch, params) for batch in work)
+            fitted = _in_processes(_fit_tiles, ((batch, params) for batch in work), jobs)
         for batch, results in zip(batches, fitted, strict=True):
             for t, result in zip(batch, results, strict=True):
                 done[t] = result
@@ -442,9 +441,28 @@ def passive_openmp_wait() -> Iterator[None]:
         os.environ.pop("OMP_WAIT_POLICY", None)
 
 
+def _in_processes(
+    function: Any, calls: Iterable[tuple[Any, ...]], jobs: int, *, ordered: bool = True
+) -> Iterator[Any]:
+    """``function(*args)`` for each of ``calls`` in ``jobs`` joblib (loky) processes, in order.
+
+    Each worker process gets one BLAS thread (:func:`one_blas_thread`); with
+    ``ordered=False`` the results come as they are done.
+    joblib is imported here, by the builds that use processes: with asyncio,
+    psutil and multiprocessing it is 0.04 s of every build's start otherwise.
+    """
+    from joblib import Parallel, delayed, parallel_config
+
+    with parallel_config(backend="loky", inner_max_num_threads=1):  # read when Parallel is made
+        parallel = Parallel(
+            n_jobs=jobs, return_as="generator" if ordered else "generator_unordered"
+        )
+    return iter(parallel(delayed(function)(*args) for args in calls))
+
+
 @contextlib.contextmanager
 def one_blas_thread() -> Iterator[None]:
-    """Run fits with one BLAS thread, here and in joblib's worker processes.
+    """Run fits with one BLAS thread, here and in joblib's worker processes (:func:`_in_processes`).
 
     A multi-threaded BLAS sums in another order, so the fit of a busy location
     (measured on the ATC day: above about 10^4 observations) would change in
@@ -453,10 +471,7 @@ def one_blas_thread() -> Iterator[None]:
     the map the same for every path, job and worker count; it is also faster,
     as the parallelism is over locations (3x on a busy ATC location).
     """
-    with (
-        threadpool_limits(limits=1, user_api="blas"),
-        parallel_config(backend="loky", inner_max_num_threads=1),
-    ):
+    with threadpool_limits(limits=1, user_api="blas"):
         yield
 
 
@@ -653,8 +668,7 @@ def build_tiled(
     elif jobs == 1:
         done = (fit_tile(plan, source, t) for t in tiles)
     else:
-        parallel = Parallel(n_jobs=jobs, return_as="generator_unordered")
-        done = parallel(delayed(fit_tile)(plan, source, t) for t in tiles)
+        done = _in_processes(fit_tile, ((plan, source, t) for t in tiles), jobs, ordered=False)
     bar = tqdm(total=len(plan.grid), desc="tiles", unit="loc", disable=not progress, leave=False)
     with bar:
         return assemble(plan, _counted(done, bar))
