@@ -136,6 +136,11 @@ def winding_z(tol: float) -> float:
     By the standard library's ``NormalDist`` (Wichura's AS 241, within an ulp
     of ``scipy.special.ndtri``): the kernels need it at every call, and
     importing ``scipy.special`` costs 0.14 s, a twentieth of a day's build.
+
+    Parameters
+    ----------
+    tol : float
+        Largest neglected probability mass, in (0, 1).
     """
     return -NormalDist().inv_cdf(0.5 * tol)
 
