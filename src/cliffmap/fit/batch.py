@@ -26,9 +26,9 @@ Two methods (``params["method"]``):
     components fitted to a few people are widened towards everyone's spread,
     a busy location's are left as its data say.  EM runs on every k-th
     observation (a track's neighbouring velocities are nearly equal): first
-    on about :data:`COARSE_PER_TRACK` per track (at most :data:`MERGE_POINTS`),
-    to the tolerance :data:`START_TOL`.  Then pairs of components are merged while that lowers
-    the BIC (:func:`_merge_down`), so that one flow is not left split into
+    on about :data:`COARSE_PER_TRACK` per track, to the tolerance
+    :data:`START_TOL`.  Then pairs of components are merged
+    while that lowers the BIC (:func:`_merge_down`), so that one flow is not left split into
     near-copies (the paper's toy examples keep their components), EM runs on
     to ``tol`` at every location on about :data:`FIT_PER_TRACK` observations
     per track, and the flows share the density with two
@@ -108,8 +108,7 @@ TAIL = (0.3, 4.0)
 #: Pairs of a location's components that each merge tries, closest first (:func:`_merge_down`).
 MERGE_CANDIDATES = 5
 
-#: The BIC merging judges a location on at most about this many of its fitted
-#: observations, and the first, coarse EM fits it on at most as many.
+#: The BIC merging judges a location on at most about this many of its fitted observations.
 MERGE_POINTS = 2000
 
 #: Largest correlation of a starting component (:func:`initial_parameters_many`).
@@ -218,13 +217,7 @@ def fit_many(
         g = [None] * n_loc if groups is None else groups
         tracks = np.array([_track_count(g[i]) for i in range(n_loc)])
         thinned = _every_kth(data, _strides(data.counts, tracks, FIT_PER_TRACK))
-        # the first EM only seeds the merging: on at most MERGE_POINTS, as the merging
-        coarse = _every_kth(
-            data,
-            np.maximum(
-                _strides(data.counts, tracks, COARSE_PER_TRACK), -(-data.counts // MERGE_POINTS)
-            ),
-        )
+        coarse = _every_kth(data, _strides(data.counts, tracks, COARSE_PER_TRACK))
         n_eff = data.counts / _strides(data.counts, tracks, PER_TRACK)
         # ν per effective observation, as pseudo-observations of the sample EM sees
         strength = _prior_strength(params["prior_strength"], n_eff)

@@ -41,7 +41,7 @@ _LN2_LO = 1.90821492927058770002e-10 / _STEPS
 
 @njit(fastmath={"contract"})
 def table_exp(x: float) -> float:
-    """:math:`e^x` within one ulp on ``[LOWEST, HIGHEST]``; 0 below, ∞ above (and for NaN, NaN)."""
+    """:math:`e^x` within one ulp on ``[LOWEST, HIGHEST]``; 0 below, ∞ above, NaN for NaN."""
     if not x >= LOWEST:
         return 0.0 if x < LOWEST else x
     if x > HIGHEST:

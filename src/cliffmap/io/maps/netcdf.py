@@ -351,7 +351,7 @@ def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
 
 
 def _writable(dtype: np.dtype, values: np.ndarray) -> bool:
-    """Whether a map file can hold these values: floats, integers or text (text read back is object)."""
+    """Whether a map file can hold these values: floats, integers or text (``str`` objects too)."""
     if dtype.kind == "O":
         return all(isinstance(v, str) for v in values.ravel())
     return dtype.kind in "fiuU"
