@@ -126,7 +126,8 @@ def winding_range(sigma_theta: ArrayLike, tol: float = 1e-12) -> NDArray[np.int6
         ``W >= 0`` for each σθ (at most :data:`MAX_WINDING`).
     """
     sigma = np.asarray(sigma_theta, dtype=float)
-    counts = [_winding_count(float(v), tol) for v in sigma.ravel()]
+    z = winding_z(tol)
+    counts = [_winding_count(float(v), z) for v in sigma.ravel()]
     return np.asarray(counts, dtype=np.int64).reshape(sigma.shape)
 
 
@@ -145,11 +146,10 @@ def winding_z(tol: float) -> float:
     return -NormalDist().inv_cdf(0.5 * tol)
 
 
-def _winding_count(sigma: float, tol: float) -> int:
-    """:func:`winding_range` of one σθ, in scalar arithmetic (EM asks every iteration)."""
+def _winding_count(sigma: float, z: float) -> int:
+    """:func:`winding_range` of one σθ, in scalar arithmetic, given ``z`` (:func:`winding_z`)."""
     if not math.isfinite(sigma):
         return MAX_WINDING
-    z = winding_z(tol)
     return min(max(math.ceil((z * sigma / math.pi - 1.0) / 2.0), 0), MAX_WINDING)
 
 
@@ -166,7 +166,7 @@ def windings(covariances: ArrayLike, tol: float = 1e-12) -> NDArray[np.float64]:
     covs = np.asarray(covariances, dtype=float)
     if covs.size == 0:
         return np.zeros(1)
-    w = _winding_count(math.sqrt(max(float(covs[..., 0, 0].max()), 0.0)), tol)
+    w = _winding_count(math.sqrt(max(float(covs[..., 0, 0].max()), 0.0)), winding_z(tol))
     return TWO_PI * np.arange(-w, w + 1, dtype=float)
 
 

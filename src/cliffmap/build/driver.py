@@ -446,8 +446,9 @@ def _in_processes(
 ) -> Iterator[Any]:
     """``function(*args)`` for each of ``calls`` in ``jobs`` joblib (loky) processes, in order.
 
-    Each worker process gets one BLAS thread (:func:`one_blas_thread`); with
-    ``ordered=False`` the results come as they are done.
+    Each worker process gets one BLAS thread (loky's ``inner_max_num_threads``),
+    as :func:`one_blas_thread` gives this one; with ``ordered=False`` the
+    results come as they are done.
     joblib is imported here, by the builds that use processes: with asyncio,
     psutil and multiprocessing it is 0.04 s of every build's start otherwise.
     """

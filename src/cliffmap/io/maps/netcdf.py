@@ -325,7 +325,7 @@ def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
 
     dataset = cf_attributes(dataset)
     for name, var in dataset.variables.items():
-        if not _writable(var.dtype, var.values):
+        if not _writable(var):
             raise InputError(
                 f"cannot write variable {name} of type {var.dtype}: a map file holds "
                 "numbers and text",
@@ -350,11 +350,14 @@ def write_netcdf(dataset: xr.Dataset, target: Path) -> Path:
     return target
 
 
-def _writable(dtype: np.dtype, values: np.ndarray) -> bool:
-    """Whether a map file can hold these values: floats, integers or text (``str`` objects too)."""
-    if dtype.kind == "O":
-        return all(isinstance(v, str) for v in values.ravel())
-    return dtype.kind in "fiuU"
+def _writable(var: xr.Variable) -> bool:
+    """Whether a map file can hold a variable: floats, integers or text (``str`` objects too).
+
+    Only an object array's values are read here; the others are read once, when written.
+    """
+    if var.dtype.kind == "O":
+        return all(isinstance(v, str) for v in var.values.ravel())
+    return var.dtype.kind in "fiuU"
 
 
 def _write_variables(file: Any, ds: xr.Dataset) -> None:
