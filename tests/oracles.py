@@ -25,6 +25,7 @@ from cliffmap.fit.mean_shift import (
     _grids,
     summarise,
 )
+from cliffmap.fit.mean_shift_kernel import MAX_JUMP
 from cliffmap.fit.selection import merge_groups
 from cliffmap.swgmm import _precision, component_log_density, logsumexp, winding_range, windings
 
@@ -210,17 +211,7 @@ def mean_shift(
     # one window per occupied window cell, started at its members' mean
     cell, s_theta, s_rho, _ = summarise(theta, rho, w, WINDOW_CELL * h)
 
-    active = np.arange(s_theta.size)
-    n_iter = 0
-    while active.size and n_iter < max_iter:
-        n_iter += 1
-        d, c, s, r = _interpolate(fields, s_theta[active], s_rho[active], grid)
-        t_new, r_new = wrap_angle(np.arctan2(s, c)), r / d
-        step = np.hypot(
-            angle_difference(t_new, s_theta[active]) / h[0], (r_new - s_rho[active]) / h[1]
-        )
-        s_theta[active], s_rho[active] = t_new, r_new
-        active = active[step >= tol]
+    n_iter = _climb(fields, grid, h, s_theta, s_rho, tol, max_iter)
     density = _interpolate(fields[:1], s_theta, s_rho, grid)[0]
     modes, window_mode = _merge(s_theta, s_rho, density, h, merge_radius)
     mode_density = _interpolate(fields[:1], modes[:, 0], modes[:, 1], grid)[0]
@@ -231,6 +222,71 @@ def mean_shift(
         bandwidth=h,
         n_iter=n_iter,
     )
+
+
+def _climb(
+    fields: NDArray[np.float64],
+    grid: tuple,
+    h: NDArray[np.float64],
+    theta: NDArray[np.float64],
+    rho: NDArray[np.float64],
+    tol: float,
+    max_iter: int,
+) -> int:
+    """The accelerated climb of ``mean_shift_kernel.climb``, every window in step, in place.
+
+    Two mean-shift steps from x0, then the SQUAREM move x0 - 2αr + α²v
+    (at most ``MAX_JUMP`` bandwidths) where α < -1 and the density there is
+    at least that at the first step's end; else x2.  Returns the largest
+    number of evaluations of the mean-shift map that a window made.
+    """
+
+    def step(sums: NDArray[np.float64], t: NDArray[np.float64], r: NDArray[np.float64]) -> tuple:
+        t_new, r_new = wrap_angle(np.arctan2(sums[2], sums[1])), sums[3] / sums[0]
+        return t_new, r_new, angle_difference(t_new, t) / h[0], (r_new - r) / h[1]
+
+    evaluations = np.ones(theta.size, dtype=np.int64)
+    active = np.arange(theta.size)
+    sums = _interpolate(fields, theta, rho, grid)
+    while active.size:
+        t1, r1, a_t, a_r = step(sums, theta[active], rho[active])
+        done = (a_t * a_t + a_r * a_r < tol * tol) | (evaluations[active] >= max_iter)
+        theta[active[done]], rho[active[done]] = t1[done], r1[done]
+        go = ~done
+        active, t1, r1, a_t, a_r = active[go], t1[go], r1[go], a_t[go], a_r[go]
+        sums = _interpolate(fields, t1, r1, grid)
+        evaluations[active] += 1
+        at_x1 = sums[0]
+        t2, r2, b_t, b_r = step(sums, t1, r1)
+        done = (b_t * b_t + b_r * b_r < tol * tol) | (evaluations[active] >= max_iter)
+        theta[active[done]], rho[active[done]] = t2[done], r2[done]
+        go = ~done
+        active, a_t, a_r, b_t, b_r = active[go], a_t[go], a_r[go], b_t[go], b_r[go]
+        t2, r2, at_x1 = t2[go], r2[go], at_x1[go]
+        v_t, v_r = b_t - a_t, b_r - a_r
+        spread = v_t * v_t + v_r * v_r
+        alpha = -np.sqrt((a_t * a_t + a_r * a_r) / np.where(spread > 0.0, spread, 1.0))
+        jump = (spread > 0.0) & (alpha < -1.0)
+        alpha = np.where(jump, alpha, -1.0)
+        j_t = -2.0 * alpha * a_t + alpha * alpha * v_t
+        j_r = -2.0 * alpha * a_r + alpha * alpha * v_r
+        length = np.sqrt(j_t * j_t + j_r * j_r)
+        long = length > MAX_JUMP
+        j_t = np.where(long, j_t * (MAX_JUMP / np.where(long, length, 1.0)), j_t)
+        j_r = np.where(long, j_r * (MAX_JUMP / np.where(long, length, 1.0)), j_r)
+        t_x = wrap_angle(theta[active] + h[0] * j_t)
+        r_x = rho[active] + h[1] * j_r
+        at_x = np.full(active.size, -np.inf)
+        x_sums = np.zeros((4, active.size))
+        x_sums[:, jump] = _interpolate(fields, t_x[jump], r_x[jump], grid)
+        evaluations[active[jump]] += 1
+        at_x[jump] = x_sums[0, jump]
+        kept = jump & (at_x >= at_x1)
+        theta[active], rho[active] = np.where(kept, t_x, t2), np.where(kept, r_x, r2)
+        sums = x_sums
+        sums[:, ~kept] = _interpolate(fields, t2[~kept], r2[~kept], grid)
+        evaluations[active[~kept]] += 1
+    return int(evaluations.max())
 
 
 def _merge(

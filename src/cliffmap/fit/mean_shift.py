@@ -9,7 +9,9 @@ covariance; we do not.
 
 Each window centre moves to the kernel-weighted mean of the data under it:
 the weighted *circular* mean for θ, the weighted arithmetic mean for ρ.  The
-kernel is wrapped in θ (a sum over windings, as the SWND of eq. 2).
+kernel is wrapped in θ (a sum over windings, as the SWND of eq. 2).  The
+climb to the mode is accelerated by extrapolating pairs of steps where the
+density rises (:func:`~cliffmap.fit.mean_shift_kernel.climb`): half the steps.
 
 Why it is fast: the kernel sums are those of *binned* mean shift.  The
 (weighted) observations are spread by linear binning onto a regular grid on
