@@ -38,16 +38,23 @@ file): for observation :math:`i`, component :math:`j` and winding :math:`k`,
   less than ``tol``.
 
 Per observation and component this is a few dozen flops and one ``exp`` per
-winding in a single pass, with no temporaries: the NumPy version spends ~40
-array passes on the same term.  Each component sums its own winding range
-:math:`k = -W_j..W_j` (:func:`cliffmap.swgmm.winding_range` of its own
-:math:`\sigma_{j\theta}`, rather than the widest component's): a third fewer
-``exp`` on a day of pedestrians, and a term left out is below ``tol_wind`` of
-its component's mass, as in the NumPy version.
+winding, with no temporaries but a block's: the NumPy version spends ~40
+array passes on the same term.  The E-step takes :data:`_BLOCK` observations
+at a time (:func:`_block_e_step`), each of its steps a loop over the block
+for one component and winding, with no branch and with
+:func:`~cliffmap.fit.exp_kernel.squared_exp`, so that it compiles to vector
+instructions (captured EM of 24 Aug: 0.39 → 0.28 s before the merging,
+0.30 → 0.20 s after it, against one observation at a time with
+:func:`~cliffmap.fit.exp_kernel.table_exp`).  Each component sums its own
+winding range :math:`k = -W_j..W_j` (:func:`cliffmap.swgmm.winding_range` of
+its own :math:`\sigma_{j\theta}`, rather than the widest component's): a
+third fewer ``exp`` on a day of pedestrians, and a term left out is below
+``tol_wind`` of its component's mass, as in the NumPy version.
 
 Compiled with the floating-point liberties ``contract`` (fused multiply-add),
-``arcp`` (division by a reciprocal) and ``nsz``, not reassociation: ~15 % faster,
-and still within 2e-12 of the NumPy version on every location of 24 Aug.
+``arcp`` (division by a reciprocal) and ``nsz``, not reassociation (the
+moments are summed lane by lane, so their order does not depend on the
+vector width): within 2e-12 of the NumPy version on every location of 24 Aug.
 
 Locations are independent and run in parallel on Numba's threads
 (:func:`numba.set_num_threads`), dealt round-robin (:func:`em_segments`);
@@ -64,15 +71,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cliffmap.fit._jit import njit
-from cliffmap.fit.exp_kernel import table_exp
+from cliffmap.fit.exp_kernel import squared_exp
 
 __all__ = ["em_segments", "segment_at", "winding_count"]
 
 _TWO_PI = 2.0 * math.pi
 
-#: Terms below exp(-40) ≈ 4e-18 of the largest of an observation are set to 0
-#: without calling ``exp``: added to a sum ≥ 1 they would not change it.
+#: Terms below exp(-40) ≈ 4e-18 of the largest of an observation are set to 0:
+#: added to a sum ≥ 1 they would not change it.
 _NEGLIGIBLE = -40.0
+
+#: Observations whose E-step is computed together (:func:`_block_e_step`).
+_BLOCK = 64
 
 
 @njit()
@@ -82,6 +92,83 @@ def winding_count(variance: float, z: float, max_winding: int) -> int:
     if not math.isfinite(sigma):
         return max_winding
     return min(max(math.ceil((z * sigma / math.pi - 1.0) / 2.0), 0), max_winding)
+
+
+@njit(fastmath={"contract", "nsz", "arcp"})
+def _block_e_step(
+    observations: tuple,
+    start: int,
+    count: int,
+    components: tuple,
+    work: tuple,
+    lanes: NDArray,
+) -> float:
+    r"""E-step of observations ``start .. start + count``: their summed weighted log-likelihood.
+
+    ``observations`` is ``(θ, ρ, weight)``, ``components`` ``(size, μ, a, b,
+    c, norm, W)`` (:math:`\Sigma^{-1} = [[a, b], [b, c]]`, ``norm`` the log
+    of the weight over the normaliser, ``W`` the windings); ``work`` holds the
+    block's residuals, terms and sums.  Each step is a loop over the block's
+    observations with no branch, for one component and winding at a time,
+    which compiles to vector instructions (with :func:`squared_exp`): the
+    terms :math:`\ell_{ijk}` and each observation's largest, then
+    :math:`e^{\ell_{ijk} - \max}` and the per-component sums, then the
+    responsibilities' weighted moments, added lane by lane to ``lanes``
+    (J, 6, block): they are summed over the lanes after the last block, so
+    that the order of the additions does not depend on the vector width.
+    """
+    theta, rho, sw = observations
+    size, mu, a, b, c, norm, n_wind = components
+    delta, v, terms, sums, peak, point = work
+    for i in range(count):
+        peak[i] = -np.inf
+    t = 0
+    for j in range(size):
+        for i in range(count):
+            d = theta[start + i] - mu[j, 0] + math.pi
+            delta[j, i] = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
+            v[j, i] = rho[start + i] - mu[j, 1]
+        for k in range(2 * n_wind[j] + 1):
+            shift = _TWO_PI * (k - n_wind[j])
+            for i in range(count):
+                u = delta[j, i] + shift
+                constant = norm[j] - 0.5 * c[j] * v[j, i] * v[j, i]
+                term = constant - 0.5 * (a[j] * u + 2.0 * b[j] * v[j, i]) * u
+                terms[t, i] = term
+                peak[i] = max(peak[i], term)
+            t += 1
+    for i in range(count):
+        point[i] = 0.0
+    t = 0
+    for j in range(size):
+        for i in range(count):
+            sums[j, 0, i], sums[j, 1, i], sums[j, 2, i] = 0.0, 0.0, 0.0
+        for k in range(2 * n_wind[j] + 1):
+            shift = _TWO_PI * (k - n_wind[j])
+            for i in range(count):
+                x = terms[t, i] - peak[i]
+                e = squared_exp(x) if x > _NEGLIGIBLE else 0.0
+                u = delta[j, i] + shift
+                sums[j, 0, i] += e
+                sums[j, 1, i] += e * u
+                sums[j, 2, i] += e * u * u
+            t += 1
+        for i in range(count):
+            point[i] += sums[j, 0, i]
+    ll = 0.0
+    for i in range(count):
+        ll += sw[start + i] * (math.log(point[i]) + peak[i])
+        point[i] = sw[start + i] / point[i]  # now each observation's scale
+    for j in range(size):
+        for i in range(count):
+            e_sum, eu, vv = sums[j, 0, i] * point[i], sums[j, 1, i] * point[i], v[j, i]
+            lanes[j, 0, i] += e_sum
+            lanes[j, 1, i] += eu
+            lanes[j, 2, i] += e_sum * vv
+            lanes[j, 3, i] += sums[j, 2, i] * point[i]
+            lanes[j, 4, i] += eu * vv
+            lanes[j, 5, i] += e_sum * vv * vv
+    return ll
 
 
 @njit(fastmath={"contract", "nsz", "arcp"})
@@ -137,12 +224,14 @@ def _em_one(
         mass[j] = w[j] * total
     a, b, c, norm = np.empty(n_comp), np.empty(n_comp), np.empty(n_comp), np.empty(n_comp)
     n_wind = np.empty(n_comp, dtype=np.int64)
-    # residuals of the current observation: wrapped δ_j and v_j
-    delta, v = np.empty(n_comp), np.empty(n_comp)
-    # moments per component: N, Σηu, Σηv, Σηu², Σηuv, Σηv²
+    # moments per component: N, Σηu, Σηv, Σηu², Σηuv, Σηv²; per lane of a block
     moments = np.empty((n_comp, 6))
-    parts = np.empty((n_comp, 3))
-    terms = np.empty((n_comp, 2 * max_winding + 1))
+    lanes = np.empty((n_comp, 6, _BLOCK))
+    # a block's residuals δ and v, terms, sums Ση, Σηu, Σηu² per component, peaks and densities
+    delta, v = np.empty((n_comp, _BLOCK)), np.empty((n_comp, _BLOCK))
+    terms = np.empty((n_comp, _BLOCK))
+    sums = np.empty((n_comp, 3, _BLOCK))
+    peak, point = np.empty(_BLOCK), np.empty(_BLOCK)
     previous = -np.inf
     ll = -np.inf
     for iteration in range(max_iter + 1):
@@ -153,48 +242,28 @@ def _em_one(
             b[j] = -cov[j, 0, 1] / det
             c[j] = cov[j, 0, 0] / det
             norm[j] = math.log(w[j]) - math.log(_TWO_PI) - 0.5 * math.log(det)
+        n_terms = 0
+        for j in range(size):
+            n_terms += 2 * n_wind[j] + 1
+        if n_terms > terms.shape[0]:
+            terms = np.empty((n_terms, _BLOCK))
         for j in range(size):
             for k in range(6):
-                moments[j, k] = 0.0
+                for i in range(_BLOCK):
+                    lanes[j, k, i] = 0.0
+        components = (size, mu, a, b, c, norm, n_wind)
+        work = (delta, v, terms, sums, peak, point)
         ll = 0.0
-        for i in range(n):
-            peak = -np.inf
-            for j in range(size):
-                d = theta[i] - mu[j, 0] + math.pi
-                d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
-                delta[j] = d
-                v[j] = rho[i] - mu[j, 1]
-                linear = 2.0 * b[j] * v[j]
-                constant = norm[j] - 0.5 * c[j] * v[j] * v[j]
-                for k in range(2 * n_wind[j] + 1):
-                    u = d + _TWO_PI * (k - n_wind[j])
-                    term = constant - 0.5 * (a[j] * u + linear) * u
-                    terms[j, k] = term
-                    peak = max(peak, term)
-            # unnormalised Ση, Σηu, Ση u² of each component, and their total
-            point = 0.0
-            for j in range(size):
-                e_sum, eu, euu = 0.0, 0.0, 0.0
-                for k in range(2 * n_wind[j] + 1):
-                    x = terms[j, k] - peak
-                    if x > _NEGLIGIBLE:
-                        e = table_exp(x)
-                        u = delta[j] + _TWO_PI * (k - n_wind[j])
-                        e_sum += e
-                        eu += e * u
-                        euu += e * u * u
-                parts[j, 0], parts[j, 1], parts[j, 2] = e_sum, eu, euu
-                point += e_sum
-            ll += sw[i] * (math.log(point) + peak)
-            scale = sw[i] / point
-            for j in range(size):
-                e_sum, eu = parts[j, 0] * scale, parts[j, 1] * scale
-                moments[j, 0] += e_sum
-                moments[j, 1] += eu
-                moments[j, 2] += e_sum * v[j]
-                moments[j, 3] += parts[j, 2] * scale
-                moments[j, 4] += eu * v[j]
-                moments[j, 5] += e_sum * v[j] * v[j]
+        for start in range(0, n, _BLOCK):
+            ll += _block_e_step(
+                (theta, rho, sw), start, min(_BLOCK, n - start), components, work, lanes
+            )
+        for j in range(size):
+            for k in range(6):
+                summed = 0.0
+                for i in range(_BLOCK):
+                    summed += lanes[j, k, i]
+                moments[j, k] = summed
         # the anchors: their complete-data log-likelihood and moments about the current means
         for j in range(size):
             mass_j = anchor_mass[j]

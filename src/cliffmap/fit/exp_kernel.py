@@ -1,4 +1,4 @@
-r""":math:`e^x`, compiled inline into the kernels (:func:`table_exp`).
+r""":math:`e^x`, compiled inline into the kernels (:func:`table_exp`, :func:`squared_exp`).
 
 Hand-written because the kernels' inner loops spend a fifth of a build in
 glibc's ``exp`` and its error-checking wrapper (``perf record`` of 24 Aug
@@ -23,7 +23,7 @@ import numpy as np
 
 from cliffmap.fit._jit import njit
 
-__all__ = ["HIGHEST", "LOWEST", "table_exp"]
+__all__ = ["HIGHEST", "LOWEST", "SQUARED_LOWEST", "squared_exp", "table_exp"]
 
 #: The range of :func:`table_exp` (0 below, ∞ above).
 LOWEST, HIGHEST = -708.0, 709.0
@@ -51,3 +51,32 @@ def table_exp(x: float) -> float:
     n = int(k)
     t = _TABLE[n & (_STEPS - 1)] * _POWERS[(n >> 6) + 1022]
     return t + t * (r + r * r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0)))))
+
+
+#: The lower end of :func:`squared_exp`'s range (its arguments are clamped to it).
+SQUARED_LOWEST = -40.0
+#: :math:`1/k!`, :math:`k = 11 .. 0`, in Horner's order.
+_TAYLOR = tuple(1.0 / math.factorial(k) for k in range(11, -1, -1))
+
+
+@njit(fastmath={"contract"}, inline="always")
+def squared_exp(x: float) -> float:
+    r""":math:`e^x` for :math:`-40 \le x \le 0` within :math:`5\cdot10^{-14}` relative.
+
+    As :math:`(e^{x/256})^{256}`: :math:`e^y`, :math:`|y| \le 0.16`, by its
+    Taylor polynomial of degree 11 (truncation below :math:`10^{-18}`), then
+    eight squarings, which multiply its rounding error by 256
+    (``tests/test_exp_kernel.py``).  No table and no branch: unlike
+    :func:`table_exp` (or a call to glibc), a loop of it, compiled inline,
+    becomes vector instructions, four terms at a time.  That is what EM's
+    E-step needs for a block of observations (:mod:`cliffmap.fit.em_kernel`),
+    whose terms are all at most 0 (each is taken over its observation's
+    largest).  Arguments below :data:`SQUARED_LOWEST` are clamped to it.
+    """
+    y = max(x, SQUARED_LOWEST) * (1.0 / 256.0)
+    p = 0.0
+    for coefficient in _TAYLOR:
+        p = p * y + coefficient
+    for _ in range(8):
+        p *= p
+    return p
