@@ -4,8 +4,17 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+import pytest
 
-from cliffmap.fit.exp_kernel import HIGHEST, LOWEST, SQUARED_LOWEST, squared_exp, table_exp
+from cliffmap.fit.exp_kernel import (
+    HIGHEST,
+    LOWEST,
+    SQUARED_HIGHEST,
+    SQUARED_LOWEST,
+    squared_exp,
+    table_exp,
+)
+from cliffmap.fit.merge_kernel import _scaled_terms
 
 
 @numba.njit
@@ -50,17 +59,35 @@ def _each_squared(x):
     return out
 
 
-def test_squared_exp_within_5e_14_over_the_e_steps_range(rng):
-    """EM's terms over their observation's largest: [-40, 0]; clamped below."""
+def test_squared_exp_within_6e_14_over_its_range(rng):
+    """EM's terms over their observation's largest lie in [-40, 0], the merge's unions up to 40."""
     x = np.concatenate(
         [
-            rng.uniform(SQUARED_LOWEST, 0.0, 400_000),
+            rng.uniform(SQUARED_LOWEST, SQUARED_HIGHEST, 400_000),
             -np.ldexp(1.0, -np.arange(1, 60)),
-            [0.0, -0.0, SQUARED_LOWEST],
+            np.ldexp(1.0, -np.arange(1, 60)),
+            [0.0, -0.0, SQUARED_LOWEST, SQUARED_HIGHEST],
         ]
     )
     ours, theirs = _each_squared(x), np.exp(x)
-    assert np.all(np.abs(ours - theirs) <= 5e-14 * theirs)
+    assert np.all(np.abs(ours - theirs) <= 6e-14 * theirs)
     assert _each_squared(np.array([0.0]))[0] == 1.0
     below = _each_squared(np.array([SQUARED_LOWEST - 1.0, -1e4, SQUARED_LOWEST]))
-    assert below[0] == below[1] == below[2]  # clamped to the lower end
+    assert below[0] == below[1] == below[2]  # clamped to the ends
+    above = _each_squared(np.array([SQUARED_HIGHEST + 1.0, SQUARED_HIGHEST]))
+    assert above[0] == above[1]
+
+
+@pytest.mark.parametrize("peak", [0.0, -30.0, -100.0, -300.0])
+def test_merge_terms_beyond_the_squared_range_are_summed_exactly(rng, peak):
+    """A union far above the kept peak (terms beyond e^40) falls back to table_exp."""
+    theta, rho = rng.uniform(0, 2 * np.pi, 300), rng.uniform(0, 2, 300)
+    mu_theta, mu_rho, norm, a, b, c, n_wind = 1.0, 1.0, 0.5, 4.0, 0.3, 10.0, 1
+    out = np.empty(300)
+    _scaled_terms(theta, rho, (mu_theta, mu_rho, norm, a, b, c, n_wind), np.full(300, peak), out)
+    d = (theta - mu_theta + np.pi) % (2 * np.pi) - np.pi
+    v = rho - mu_rho
+    u = d[:, None] + 2 * np.pi * np.arange(-n_wind, n_wind + 1)
+    x = norm - 0.5 * (a * u * u + 2 * b * u * v[:, None] + c * v[:, None] ** 2) - peak
+    expected = np.where(x > -40.0, np.exp(x), 0.0).sum(axis=1)
+    np.testing.assert_allclose(out, expected, rtol=1e-12)

@@ -23,7 +23,7 @@ import numpy as np
 
 from cliffmap.fit._jit import njit
 
-__all__ = ["HIGHEST", "LOWEST", "SQUARED_LOWEST", "squared_exp", "table_exp"]
+__all__ = ["HIGHEST", "LOWEST", "SQUARED_HIGHEST", "SQUARED_LOWEST", "squared_exp", "table_exp"]
 
 #: The range of :func:`table_exp` (0 below, ∞ above).
 LOWEST, HIGHEST = -708.0, 709.0
@@ -53,15 +53,15 @@ def table_exp(x: float) -> float:
     return t + t * (r + r * r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0)))))
 
 
-#: The lower end of :func:`squared_exp`'s range (its arguments are clamped to it).
-SQUARED_LOWEST = -40.0
+#: The range of :func:`squared_exp` (its arguments are clamped to it).
+SQUARED_LOWEST, SQUARED_HIGHEST = -40.0, 40.0
 #: :math:`1/k!`, :math:`k = 11 .. 0`, in Horner's order.
 _TAYLOR = tuple(1.0 / math.factorial(k) for k in range(11, -1, -1))
 
 
 @njit(fastmath={"contract"}, inline="always")
 def squared_exp(x: float) -> float:
-    r""":math:`e^x` for :math:`-40 \le x \le 0` within :math:`5\cdot10^{-14}` relative.
+    r""":math:`e^x` for :math:`-40 \le x \le 40` within :math:`6\cdot10^{-14}` relative.
 
     As :math:`(e^{x/256})^{256}`: :math:`e^y`, :math:`|y| \le 0.16`, by its
     Taylor polynomial of degree 11 (truncation below :math:`10^{-18}`), then
@@ -71,9 +71,11 @@ def squared_exp(x: float) -> float:
     becomes vector instructions, four terms at a time.  That is what EM's
     E-step needs for a block of observations (:mod:`cliffmap.fit.em_kernel`),
     whose terms are all at most 0 (each is taken over its observation's
-    largest).  Arguments below :data:`SQUARED_LOWEST` are clamped to it.
+    largest), and the merge for a component's terms at every observation
+    (:mod:`cliffmap.fit.merge_kernel`).  Arguments outside
+    [:data:`SQUARED_LOWEST`, :data:`SQUARED_HIGHEST`] are clamped to it.
     """
-    y = max(x, SQUARED_LOWEST) * (1.0 / 256.0)
+    y = min(max(x, SQUARED_LOWEST), SQUARED_HIGHEST) * (1.0 / 256.0)
     p = 0.0
     for coefficient in _TAYLOR:
         p = p * y + coefficient

@@ -21,7 +21,9 @@ did not change are kept), :math:`O(n)` each, plus the sum of the other
 components', which are evaluated once and kept (scaled by each observation's
 largest winding term so that none underflows): the NumPy version (``tests/oracles.py``)
 re-evaluates the whole mixture for every candidate.  A union's terms are
-computed on that scale directly, one ``exp`` per winding and no ``log``, and
+computed on that scale directly, one ``exp`` per winding and no ``log``, in
+loops that compile to vector instructions (:func:`_scaled_terms`; captured
+merges of 24 Aug 0.45 → 0.32 s, the same merges), and
 a candidate rescores only the observations where the pair or its union holds
 more than 1e-17 of the density: there the new density is the kept one less
 the pair's terms plus the union's (summed anew where that leaves under 1e-6
@@ -41,7 +43,7 @@ from numpy.typing import NDArray
 
 from cliffmap.fit._jit import njit
 from cliffmap.fit.em_kernel import segment_at, winding_count
-from cliffmap.fit.exp_kernel import table_exp
+from cliffmap.fit.exp_kernel import SQUARED_HIGHEST, squared_exp, table_exp
 
 __all__ = ["merge_segments"]
 
@@ -51,6 +53,13 @@ _LOG_TWO_PI = math.log(_TWO_PI)
 #: A candidate changes an observation's density by less than this fraction of
 #: it: the observation is not rescored (its log would not move in double precision).
 _UNTOUCHED = 1e-17
+
+#: A union's terms below e^-40 of an observation's peak are 0 (:func:`_scaled_terms`).
+_NEGLIGIBLE = -40.0
+
+#: A sum of :func:`_scaled_terms` this large may hold a term beyond
+#: :func:`~cliffmap.fit.exp_kernel.squared_exp`'s range, clamped: it is summed again.
+_CLAMPED = 0.5 * math.exp(SQUARED_HIGHEST)
 
 #: A candidate's density at an observation, found by taking the pair's terms
 #: from the kept density, is summed anew when below this fraction of it (the
@@ -83,15 +92,27 @@ def _component(w: float, mu: NDArray, cov: NDArray, z: float, max_winding: int) 
 
 
 @njit(fastmath={"contract", "nsz", "arcp"})
+def _residuals(theta: NDArray, rho: NDArray, component: tuple) -> tuple[NDArray, NDArray]:
+    """The points' residuals from a :func:`_component`'s mean: wrapped δ and v."""
+    mu_theta, mu_rho = component[0], component[1]
+    delta, v = np.empty(theta.size), np.empty(theta.size)
+    for i in range(theta.size):
+        d = theta[i] - mu_theta + math.pi
+        delta[i] = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
+        v[i] = rho[i] - mu_rho
+    return delta, v
+
+
+@njit(fastmath={"contract", "nsz", "arcp"})
 def _peak_terms(theta: NDArray, rho: NDArray, component: tuple, peak: NDArray) -> None:
     """``peak[i]`` raised to the log of a :func:`_component`'s largest winding term at point i."""
-    mu_theta, mu_rho, norm, a, b, c, n_wind = component
-    for i in range(theta.size):
-        d = _wrapped(theta[i] - mu_theta)
-        v = rho[i] - mu_rho
-        for k in range(-n_wind, n_wind + 1):
-            u = d + _TWO_PI * k
-            peak[i] = max(peak[i], norm - 0.5 * (a * u * u + 2.0 * b * u * v + c * v * v))
+    norm, a, b, c, n_wind = component[2:]
+    delta, v = _residuals(theta, rho, component)
+    for k in range(-n_wind, n_wind + 1):
+        shift = _TWO_PI * k
+        for i in range(theta.size):
+            u = delta[i] + shift
+            peak[i] = max(peak[i], norm - 0.5 * (a * u * u + 2.0 * b * u * v[i] + c * v[i] * v[i]))
 
 
 @njit(fastmath={"contract", "nsz", "arcp"})
@@ -101,17 +122,32 @@ def _scaled_terms(
     r"""A :func:`_component` at each point over the point's ``peak``.
 
     ``out[i]`` = :math:`\exp(\log(\pi f(x_i)/\Phi) - \mathrm{peak}_i)`, one
-    ``exp`` per winding and no ``log``.
+    ``exp`` per winding and no ``log``; terms below :math:`e^{-40}` of the
+    peak are 0.  A loop over the points for each winding, with no branch, so
+    that it compiles to vector instructions
+    (:func:`~cliffmap.fit.exp_kernel.squared_exp`); a point where a term
+    may exceed that function's range (a union far above the mixture's
+    largest term) is summed again with :func:`~cliffmap.fit.exp_kernel.table_exp`.
     """
-    mu_theta, mu_rho, norm, a, b, c, n_wind = component
+    norm, a, b, c, n_wind = component[2:]
+    delta, v = _residuals(theta, rho, component)
     for i in range(theta.size):
-        d = _wrapped(theta[i] - mu_theta)
-        v = rho[i] - mu_rho
-        total = 0.0
-        for k in range(-n_wind, n_wind + 1):
-            u = d + _TWO_PI * k
-            total += table_exp(norm - 0.5 * (a * u * u + 2.0 * b * u * v + c * v * v) - peak[i])
-        out[i] = total
+        out[i] = 0.0
+    for k in range(-n_wind, n_wind + 1):
+        shift = _TWO_PI * k
+        for i in range(theta.size):
+            u = delta[i] + shift
+            x = norm - 0.5 * (a * u * u + 2.0 * b * u * v[i] + c * v[i] * v[i]) - peak[i]
+            out[i] += squared_exp(x) * (x > _NEGLIGIBLE)  # a product, not a branch: vectorised
+    for i in range(theta.size):
+        if out[i] >= _CLAMPED:
+            total = 0.0
+            for k in range(-n_wind, n_wind + 1):
+                u = delta[i] + _TWO_PI * k
+                total += table_exp(
+                    norm - 0.5 * (a * u * u + 2.0 * b * u * v[i] + c * v[i] * v[i]) - peak[i]
+                )
+            out[i] = total
 
 
 @njit()
