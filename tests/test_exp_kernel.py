@@ -17,12 +17,20 @@ from cliffmap.fit.exp_kernel import (
 from cliffmap.fit.merge_kernel import _scaled_terms
 
 
-@numba.njit
-def _each(x):
-    out = np.empty_like(x)
-    for i in range(x.size):
-        out[i] = table_exp(x[i])
-    return out
+def _elementwise(function):
+    """A compiled loop of ``function`` over an array, as the kernels call it."""
+
+    @numba.njit
+    def each(x):
+        out = np.empty_like(x)
+        for i in range(x.size):
+            out[i] = function(x[i])
+        return out
+
+    return each
+
+
+_each, _each_squared = _elementwise(table_exp), _elementwise(squared_exp)
 
 
 def test_within_one_ulp_of_numpy_over_the_range(rng):
@@ -49,14 +57,6 @@ def test_outside_the_range_zero_or_infinity_and_nan_stays():
     assert out[:3].tolist() == [0.0, 0.0, 0.0]
     assert out[3:6].tolist() == [np.inf] * 3
     assert np.isnan(out[6])
-
-
-@numba.njit
-def _each_squared(x):
-    out = np.empty_like(x)
-    for i in range(x.size):
-        out[i] = squared_exp(x[i])
-    return out
 
 
 def test_squared_exp_within_6e_14_over_its_range(rng):

@@ -97,8 +97,7 @@ def _residuals(theta: NDArray, rho: NDArray, component: tuple) -> tuple[NDArray,
     mu_theta, mu_rho = component[0], component[1]
     delta, v = np.empty(theta.size), np.empty(theta.size)
     for i in range(theta.size):
-        d = theta[i] - mu_theta + math.pi
-        delta[i] = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
+        delta[i] = _wrapped(theta[i] - mu_theta)
         v[i] = rho[i] - mu_rho
     return delta, v
 
