@@ -22,12 +22,16 @@ components', which are evaluated once and kept (scaled by each observation's
 largest winding term so that none underflows): the NumPy version (``tests/oracles.py``)
 re-evaluates the whole mixture for every candidate.  A union's terms are
 computed on that scale directly, one ``exp`` per winding and no ``log``, in
-loops that compile to vector instructions (:func:`_scaled_terms`; captured
-merges of 24 Aug 0.45 → 0.32 s, the same merges), and
-a candidate rescores only the observations where the pair or its union holds
+loops that compile to vector instructions (:func:`_scaled_terms`), and a
+candidate rescores only the observations where the pair or its union holds
 more than 1e-17 of the density: there the new density is the kept one less
 the pair's terms plus the union's (summed anew where that leaves under 1e-6
-of it, so that rounding does not decide).
+of it, so that rounding does not decide), again in a vectorised loop
+(:func:`_candidate_change`, with :func:`~cliffmap.fit.log_kernel.vector_log`)
+over the kept terms stored component by component, so that a pair's rows
+are read whole.  Captured merges of 24 Aug: 0.45 → 0.32 s with the union's
+terms vectorised, → 0.23 s with the rescoring too (0.28 s of it with glibc's
+``log``); the same merges.
 
 Written by hand because no library merges semi-wrapped components: the
 merge rule is this package's (``docs/estimator.md``).
@@ -44,6 +48,7 @@ from numpy.typing import NDArray
 from cliffmap.fit._jit import njit
 from cliffmap.fit.em_kernel import segment_at, winding_count
 from cliffmap.fit.exp_kernel import SQUARED_HIGHEST, squared_exp, table_exp
+from cliffmap.fit.log_kernel import vector_log
 
 __all__ = ["merge_segments"]
 
@@ -153,14 +158,15 @@ def _scaled_terms(
 def _mixture_density(
     scaled: NDArray, size: int, sw: NDArray, peak: NDArray, density: NDArray, log_density: NDArray
 ) -> float:
-    """Each observation's summed ``scaled`` terms into ``density`` (and log); Σ w log-density."""
+    """Each observation's summed ``scaled`` terms (J, n) into ``density`` (and log); Σ w log p."""
+    for i in range(sw.size):
+        density[i] = 0.0
+    for j in range(size):
+        for i in range(sw.size):
+            density[i] += scaled[j, i]
     total = 0.0
     for i in range(sw.size):
-        point = 0.0
-        for j in range(size):
-            point += scaled[i, j]
-        density[i] = point
-        log_density[i] = math.log(point)
+        log_density[i] = math.log(density[i])
         total += sw[i] * (peak[i] + log_density[i])
     return total
 
@@ -210,6 +216,56 @@ def _closest_pairs(mu: NDArray, cov: NDArray, size: int, count: int) -> NDArray:
     return pairs[order[: min(count, n_pairs)]]
 
 
+@njit(fastmath={"contract", "nsz", "arcp"}, error_model="numpy")
+def _candidate_change(
+    scaled: NDArray,
+    size: int,
+    a: int,
+    b: int,
+    union: NDArray,
+    sw: NDArray,
+    density: NDArray,
+    log_density: NDArray,
+    gains: NDArray,
+) -> float:
+    r"""The change of :math:`\sum_i w_i \log p_i` when ``union`` replaces components ``a``, ``b``.
+
+    Only observations the pair or its union reaches change their density
+    (more than :data:`_UNTOUCHED` of it); there the new one is the kept one
+    less the pair's terms plus the union's, and its log ratio to the old is
+    :math:`\log(p'_i / p_i)`, in a branch-free loop that compiles to vector
+    instructions (:func:`~cliffmap.fit.log_kernel.vector_log`; Numba's
+    ``numpy`` error model, so that the division is not checked for zero:
+    :math:`p_i > 0`).  Where the subtraction leaves under :data:`_CANCELLED`
+    of the density, it is summed anew from the other components, afterwards.
+    ``gains`` is scratch of the observations' length.
+    """
+    n = union.size
+    cancelled = 0
+    for i in range(n):
+        pair = scaled[a, i] + scaled[b, i]
+        point = density[i] - pair + union[i]
+        touched = pair + union[i] > _UNTOUCHED * density[i]
+        exact = point >= _CANCELLED * density[i]
+        cancelled += touched and not exact
+        ratio = (point if touched and exact else density[i]) / density[i]
+        gains[i] = sw[i] * vector_log(ratio)
+    change = 0.0
+    for i in range(n):
+        change += gains[i]
+    if cancelled:
+        for i in range(n):
+            pair = scaled[a, i] + scaled[b, i]
+            point = density[i] - pair + union[i]
+            if pair + union[i] > _UNTOUCHED * density[i] and point < _CANCELLED * density[i]:
+                point = union[i]
+                for j in range(size):
+                    if j != a and j != b:
+                        point += scaled[j, i]
+                change += sw[i] * (math.log(point) - log_density[i])
+    return change
+
+
 @njit(fastmath={"contract", "nsz", "arcp"})
 def _merge_one(
     location: tuple,
@@ -232,14 +288,12 @@ def _merge_one(
     peak = np.full(n, -np.inf)
     for j in range(size):
         _peak_terms(theta, rho, _component(w[j], mu[j], cov[j], z, max_winding), peak)
-    scaled = np.empty((n, w.size))  # observation-major: the sums over components are contiguous
-    terms = np.empty(n)
+    # component-major: a candidate reads its pair's rows whole
+    scaled = np.empty((w.size, n))
     for j in range(size):
-        _scaled_terms(theta, rho, _component(w[j], mu[j], cov[j], z, max_winding), peak, terms)
-        for i in range(n):
-            scaled[i, j] = terms[i]
+        _scaled_terms(theta, rho, _component(w[j], mu[j], cov[j], z, max_winding), peak, scaled[j])
     # each observation's scaled density and its log
-    density, log_density = np.empty(n), np.empty(n)
+    density, log_density, gains = np.empty(n), np.empty(n), np.empty(n)
     current = _mixture_density(scaled, size, sw, peak, density, log_density) / total_weight
     # the unions of the last round's candidates, still valid where neither member merged
     cached = np.full((candidates, 2), -1, dtype=np.int64)
@@ -266,19 +320,7 @@ def _merge_one(
                     union[i] = cached_terms[hit, i]
             else:
                 _scaled_terms(theta, rho, _component(uw, umu, ucov, z, max_winding), peak, union)
-            # only observations the pair or its union reaches change their density
-            change = 0.0
-            for i in range(n):
-                pair = scaled[i, a] + scaled[i, b]
-                if pair + union[i] <= _UNTOUCHED * density[i]:
-                    continue
-                point = density[i] - pair + union[i]
-                if point < _CANCELLED * density[i]:
-                    point = union[i]
-                    for j in range(size):
-                        if j != a and j != b:
-                            point += scaled[i, j]
-                change += sw[i] * (math.log(point) - log_density[i])
+            change = _candidate_change(scaled, size, a, b, union, sw, density, log_density, gains)
             ll = current + change / total_weight
             if ll > best:
                 best, best_a, best_b, best_rank = ll, a, b, rank
@@ -297,8 +339,8 @@ def _merge_one(
                 cov[best_b, r, q] = cov[last, r, q]
                 cov[last, r, q] = 1.0 if r == q else 0.0
         for i in range(n):
-            scaled[i, best_a] = fresh_terms[best_rank, i]
-            scaled[i, best_b] = scaled[i, last]
+            scaled[best_a, i] = fresh_terms[best_rank, i]
+            scaled[best_b, i] = scaled[last, i]
         size -= 1
         current = _mixture_density(scaled, size, sw, peak, density, log_density) / total_weight
         merged = True
