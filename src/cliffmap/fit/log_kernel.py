@@ -36,28 +36,28 @@ _MAGIC, _MAGIC_BITS = 6755399441055744.0, 0x4338000000000000
 _SERIES = tuple(2.0 / (2 * k + 1) for k in range(10, 0, -1))
 
 
-@intrinsic
-def _bits(typingctx: Any, x: Any) -> Any:
-    """The IEEE 754 bits of a float64, as an int64 (a bitcast, no conversion)."""
-    if not isinstance(x, types.Float):
-        return None
+def _bitcast(target: Any, source: type) -> Any:
+    """A Numba intrinsic giving the ``target`` (64-bit) whose IEEE 754 bits are its argument's.
 
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        return builder.bitcast(args[0], context.get_value_type(types.int64))
+    ``source`` is the kind of argument it takes (``types.Float``,
+    ``types.Integer``); the value is reinterpreted, not converted.
+    """
 
-    return types.int64(types.float64), codegen
+    @intrinsic
+    def reinterpret(typingctx: Any, value: Any) -> Any:
+        if not (isinstance(value, source) and getattr(value, "bitwidth", 0) == 64):
+            return None
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            return builder.bitcast(args[0], context.get_value_type(target))
+
+        return target(value), codegen
+
+    return reinterpret
 
 
-@intrinsic
-def _float(typingctx: Any, n: Any) -> Any:
-    """The float64 whose IEEE 754 bits are the int64 ``n`` (a bitcast)."""
-    if not isinstance(n, types.Integer):
-        return None
-
-    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-        return builder.bitcast(args[0], context.get_value_type(types.float64))
-
-    return types.float64(types.int64), codegen
+#: A float64's bits as an int64, and the float64 of an int64's bits.
+_bits, _float = _bitcast(types.int64, types.Float), _bitcast(types.float64, types.Integer)
 
 
 @njit(fastmath={"contract"}, inline="always")
@@ -69,7 +69,7 @@ def vector_log(x: float) -> float:
     mantissa's bits are then rebased on that exponent.  ``inline`` so that
     the loops that call it vectorise.
     """
-    bits: int = _bits(x)  # type: ignore[call-arg]  # Numba passes the typing context
+    bits: int = _bits(x)
     exponent = (bits - _SQRT_HALF_BITS) >> 52  # floor(log2(x / sqrt(1/2)))
     mantissa = _float(bits - (exponent << 52))  # x / 2^e, in [sqrt(1/2), sqrt(2))
     s = (mantissa - 1.0) / (mantissa + 1.0)
