@@ -272,8 +272,8 @@ def _climb(
         j_r = -2.0 * alpha * a_r + alpha * alpha * v_r
         length = np.sqrt(j_t * j_t + j_r * j_r)
         long = length > MAX_JUMP
-        j_t = np.where(long, j_t * (MAX_JUMP / np.where(long, length, 1.0)), j_t)
-        j_r = np.where(long, j_r * (MAX_JUMP / np.where(long, length, 1.0)), j_r)
+        shrink = np.where(long, MAX_JUMP / np.where(long, length, 1.0), 1.0)
+        j_t, j_r = j_t * shrink, j_r * shrink
         t_x = wrap_angle(theta[active] + h[0] * j_t)
         r_x = rho[active] + h[1] * j_r
         at_x = np.full(active.size, -np.inf)

@@ -27,8 +27,8 @@ Two methods (``params["method"]``):
     a busy location's are left as its data say.  EM runs on every k-th
     observation (a track's neighbouring velocities are nearly equal): first
     on about :data:`COARSE_PER_TRACK` per track, to the tolerance
-    :data:`START_TOL`.  Then pairs of components are merged
-    while that lowers the BIC (:func:`_merge_down`), so that one flow is not left split into
+    :data:`START_TOL`.  Then pairs of components are merged while that lowers
+    the BIC (:func:`_merge_down`), so that one flow is not left split into
     near-copies (the paper's toy examples keep their components), EM runs on
     to ``tol`` at every location on about :data:`FIT_PER_TRACK` observations
     per track, and the flows share the density with two

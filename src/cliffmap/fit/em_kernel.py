@@ -196,7 +196,8 @@ def _em_one(
 
     One pass over the observations per iteration, a block at a time
     (:func:`_block_e_step`): the E-step's terms of an observation are turned
-    into responsibilities at once and added to the weighted moments of the residuals about the current means,
+    into responsibilities at once and added to the weighted moments of the
+    residuals about the current means,
     :math:`N_j, \sum\eta u, \sum\eta v, \sum\eta u^2, \sum\eta uv, \sum\eta v^2`
     (:math:`v = \rho - \mu_{j\rho}`); the anchors' moments about the same
     means are added to them, and the M-step reads the new means and the

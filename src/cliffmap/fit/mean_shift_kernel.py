@@ -82,9 +82,7 @@ def _step(sums: NDArray, theta: float, rho: float, h_theta: float, h_rho: float)
     """``M(x)`` from the sums read at ``x = (θ, ρ)``, and the step to it in bandwidths."""
     t_new = _wrap(math.atan2(sums[2], sums[1]))
     r_new = sums[3] / sums[0]
-    d = t_new - theta + math.pi
-    d = d - _TWO_PI * math.floor(d / _TWO_PI) - math.pi
-    return t_new, r_new, d / h_theta, (r_new - rho) / h_rho
+    return t_new, r_new, _angle_difference(t_new, theta) / h_theta, (r_new - rho) / h_rho
 
 
 @njit(parallel=True)
@@ -161,7 +159,8 @@ def climb(
                 j_r = -2.0 * alpha * a_r + alpha * alpha * v_r
                 length = math.sqrt(j_t * j_t + j_r * j_r)
                 if length > MAX_JUMP:
-                    j_t, j_r = j_t * (MAX_JUMP / length), j_r * (MAX_JUMP / length)
+                    shrink = MAX_JUMP / length
+                    j_t, j_r = j_t * shrink, j_r * shrink
                 t_x, r_x = _wrap(theta + h_theta * j_t), rho + h_rho * j_r
                 _read(fields, base, g, t_x, r_x, sums)
                 evaluations += 1

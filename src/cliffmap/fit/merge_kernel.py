@@ -96,6 +96,13 @@ def _component(w: float, mu: NDArray, cov: NDArray, z: float, max_winding: int) 
     return mu[0], mu[1], norm, cov[1, 1] / det, -cov[0, 1] / det, cov[0, 0] / det, n_wind
 
 
+@njit(fastmath={"contract", "nsz", "arcp"}, inline="always")
+def _log_term(component: tuple, u: float, v: float) -> float:
+    """Log of a :func:`_component`'s term at the residual ``(u, v)`` of one winding."""
+    norm, a, b, c = component[2:6]
+    return norm - 0.5 * (a * u * u + 2.0 * b * u * v + c * v * v)
+
+
 @njit(fastmath={"contract", "nsz", "arcp"})
 def _residuals(theta: NDArray, rho: NDArray, component: tuple) -> tuple[NDArray, NDArray]:
     """The points' residuals from a :func:`_component`'s mean: wrapped δ and v."""
@@ -110,13 +117,12 @@ def _residuals(theta: NDArray, rho: NDArray, component: tuple) -> tuple[NDArray,
 @njit(fastmath={"contract", "nsz", "arcp"})
 def _peak_terms(theta: NDArray, rho: NDArray, component: tuple, peak: NDArray) -> None:
     """``peak[i]`` raised to the log of a :func:`_component`'s largest winding term at point i."""
-    norm, a, b, c, n_wind = component[2:]
+    n_wind = component[6]
     delta, v = _residuals(theta, rho, component)
     for k in range(-n_wind, n_wind + 1):
         shift = _TWO_PI * k
         for i in range(theta.size):
-            u = delta[i] + shift
-            peak[i] = max(peak[i], norm - 0.5 * (a * u * u + 2.0 * b * u * v[i] + c * v[i] * v[i]))
+            peak[i] = max(peak[i], _log_term(component, delta[i] + shift, v[i]))
 
 
 @njit(fastmath={"contract", "nsz", "arcp"})
@@ -133,24 +139,20 @@ def _scaled_terms(
     may exceed that function's range (a union far above the mixture's
     largest term) is summed again with :func:`~cliffmap.fit.exp_kernel.table_exp`.
     """
-    norm, a, b, c, n_wind = component[2:]
+    n_wind = component[6]
     delta, v = _residuals(theta, rho, component)
     for i in range(theta.size):
         out[i] = 0.0
     for k in range(-n_wind, n_wind + 1):
         shift = _TWO_PI * k
         for i in range(theta.size):
-            u = delta[i] + shift
-            x = norm - 0.5 * (a * u * u + 2.0 * b * u * v[i] + c * v[i] * v[i]) - peak[i]
+            x = _log_term(component, delta[i] + shift, v[i]) - peak[i]
             out[i] += squared_exp(x) * (x > _NEGLIGIBLE)  # a product, not a branch: vectorised
     for i in range(theta.size):
         if out[i] >= _CLAMPED:
             total = 0.0
             for k in range(-n_wind, n_wind + 1):
-                u = delta[i] + _TWO_PI * k
-                total += table_exp(
-                    norm - 0.5 * (a * u * u + 2.0 * b * u * v[i] + c * v[i] * v[i]) - peak[i]
-                )
+                total += table_exp(_log_term(component, delta[i] + _TWO_PI * k, v[i]) - peak[i])
             out[i] = total
 
 
